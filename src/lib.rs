@@ -1,0 +1,14 @@
+//! relume: a texture streaming server for relightable surfaces.
+//!
+//! Layers, bottom up: `model` (the math: basis, fit, evaluate, quantise) and the
+//! data formats (`pyramid`, `codec`, `archive`, `interchange`) are pure and
+//! synchronous; `capture` reads capture archives; `synth` renders synthetic
+//! captures; `pipeline` ties capture → fit → pyramid → archive; the service
+//! layers (`store`, `jobs`, `http`) sit on top, and `main.rs` only parses the
+//! command line.
+#![forbid(unsafe_code)]
+// Numeric kernels index several parallel arrays by the same term or channel.
+#![allow(clippy::needless_range_loop)]
+
+pub mod archive;
+pub mod model;

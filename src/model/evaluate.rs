@@ -1,0 +1,225 @@
+//! The CPU reference relighter: C_c = k · base_c · f(lu, lv), in f32.
+//!
+//! Every other path (tiles, the server, viewers) is checked against this one, and
+//! the server uses this very code on decoded tiles, so it is written once, here.
+//!
+//! For a light l and the plane quantisation (scale s_j, bias β_j), f of codes q is
+//!
+//! ```text
+//! f = Σ_j (q_j − β_j) s_j b_j(l) = w₀ + Σ_j q_j w_j,   w_j = s_j b_j,  w₀ = −Σ_j β_j s_j b_j
+//! ```
+//!
+//! with w computed once per light in f64 and rounded to f32. Output values are in
+//! the texture's value space, clamped to [0, ∞) and finite; writers clamp to the
+//! range of their format (see `codec::image_out`).
+
+use super::basis::{LightDir, TERMS};
+use super::maps::{FloatMaps, QuantMaps, Region};
+use super::quantise::QuantParams;
+use super::ModelError;
+
+/// A relit RGB image (interleaved, row 0 at the top), values ≥ 0.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RelitImage {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<f32>,
+}
+
+/// Per-light constants of the quantised evaluator.
+#[derive(Clone, Copy, Debug)]
+pub struct TexelEvaluator {
+    w: [f32; TERMS],
+    w0: f32,
+    /// k / (2^bits − 1): colour code → base, times brightness.
+    color_gain: f32,
+}
+
+impl TexelEvaluator {
+    pub fn new(params: &QuantParams, light: &LightDir, k: f32) -> TexelEvaluator {
+        let b = light.basis();
+        let mut w = [0f32; TERMS];
+        let mut w0 = 0f64;
+        for j in 0..TERMS {
+            let s = params.coef[j].scale as f64;
+            w[j] = (s * b[j]) as f32;
+            w0 -= params.coef[j].bias as f64 * s * b[j];
+        }
+        let k = if k.is_finite() { k.max(0.0) } else { 0.0 };
+        TexelEvaluator {
+            w,
+            w0: w0 as f32,
+            color_gain: k / params.bits.max_code() as f32,
+        }
+    }
+
+    /// Relit RGB of one texel from its codes.
+    #[inline]
+    pub fn texel(&self, color: &[u16], coef: &[u16]) -> [f32; 3] {
+        let w = &self.w;
+        let f = self.w0
+            + coef[0] as f32 * w[0]
+            + coef[1] as f32 * w[1]
+            + coef[2] as f32 * w[2]
+            + coef[3] as f32 * w[3]
+            + coef[4] as f32 * w[4]
+            + coef[5] as f32 * w[5];
+        let g = self.color_gain * f;
+        [
+            clamp_value(color[0] as f32 * g),
+            clamp_value(color[1] as f32 * g),
+            clamp_value(color[2] as f32 * g),
+        ]
+    }
+}
+
+/// Clamps to [0, f32::MAX]; NaN becomes 0.
+#[inline]
+pub fn clamp_value(v: f32) -> f32 {
+    if v > 0.0 {
+        v.min(f32::MAX)
+    } else {
+        0.0
+    }
+}
+
+/// Relights a region of quantised maps (the reference path).
+pub fn relight(maps: &QuantMaps, region: Region, light: &LightDir, k: f32) -> Result<RelitImage, ModelError> {
+    region.check_inside(maps.width, maps.height)?;
+    let eval = TexelEvaluator::new(&maps.params, light, k);
+    let mut rgb = Vec::with_capacity(region.texels() * 3);
+    for y in region.y..region.y + region.h {
+        for x in region.x..region.x + region.w {
+            let t = y as usize * maps.width as usize + x as usize;
+            rgb.extend_from_slice(&eval.texel(
+                &maps.color[t * 3..t * 3 + 3],
+                &maps.coef[t * TERMS..t * TERMS + TERMS],
+            ));
+        }
+    }
+    Ok(RelitImage {
+        width: region.w,
+        height: region.h,
+        rgb,
+    })
+}
+
+/// Relights unquantised maps (for measuring what quantisation costs).
+pub fn relight_float(
+    maps: &FloatMaps,
+    region: Region,
+    light: &LightDir,
+    k: f32,
+) -> Result<RelitImage, ModelError> {
+    region.check_inside(maps.width, maps.height)?;
+    let b = light.basis_f32();
+    let mut rgb = Vec::with_capacity(region.texels() * 3);
+    for y in region.y..region.y + region.h {
+        for x in region.x..region.x + region.w {
+            let t = y as usize * maps.width as usize + x as usize;
+            let f = super::basis::eval_f32(&maps.coef[t * TERMS..t * TERMS + TERMS], &b);
+            for c in 0..3 {
+                rgb.push(clamp_value(k * maps.color[t * 3 + c] * f));
+            }
+        }
+    }
+    Ok(RelitImage {
+        width: region.w,
+        height: region.h,
+        rgb,
+    })
+}
+
+/// RMSE between two images of equal size, in the units of the values times `unit`
+/// (255 gives 8-bit units for [0, 1] values). Each value is clamped to [0, 1]
+/// first when `clamp01` is set, as an 8-bit output would be.
+pub fn rmse(a: &[f32], b: &[f32], unit: f64, clamp01: bool) -> f64 {
+    assert_eq!(a.len(), b.len());
+    if a.is_empty() {
+        return 0.0;
+    }
+    let c = |v: f32| if clamp01 { v.clamp(0.0, 1.0) } else { v } as f64;
+    let sum: f64 = a.iter().zip(b).map(|(&x, &y)| (c(x) - c(y)).powi(2)).sum();
+    (sum / a.len() as f64).sqrt() * unit
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::quantise::Bits;
+
+    fn maps() -> FloatMaps {
+        let mut m = FloatMaps::zeros(4, 3);
+        for t in 0..12 {
+            m.color[t * 3..t * 3 + 3].copy_from_slice(&[1.0, 0.5, 0.25]);
+            m.coef[t * 6..t * 6 + 6].copy_from_slice(&[-0.2, -0.1, 0.05, 0.3, 0.1, 0.6 + t as f32 * 0.01]);
+        }
+        m
+    }
+
+    #[test]
+    fn quantised_path_matches_float_within_bound() {
+        let m = maps();
+        for bits in [Bits::B8, Bits::B16] {
+            let q = m.quantise(bits);
+            let bound = q.params.f_error_bound() + 0.5 / bits.max_code() as f32;
+            for l in ["0,0,1", "0.7,0.1,0.3", "-1,0,0", "0,-1,0.001"] {
+                let light = LightDir::parse(l).unwrap();
+                let a = relight(&q, Region::full(4, 3), &light, 1.0).unwrap();
+                let b = relight_float(&m, Region::full(4, 3), &light, 1.0).unwrap();
+                for (x, y) in a.rgb.iter().zip(&b.rgb) {
+                    assert!((x - y).abs() <= bound * 1.5 + 1e-6, "{bits:?} {l}: {x} vs {y}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn region_and_k_are_honoured() {
+        let m = maps().quantise(Bits::B16);
+        let light = LightDir::parse("0,0,1").unwrap();
+        let full = relight(&m, Region::full(4, 3), &light, 1.0).unwrap();
+        let part = relight(
+            &m,
+            Region {
+                x: 1,
+                y: 2,
+                w: 3,
+                h: 1,
+            },
+            &light,
+            2.0,
+        )
+        .unwrap();
+        assert_eq!((part.width, part.height), (3, 1));
+        let t = 2 * 4 + 1;
+        assert!((part.rgb[0] - 2.0 * full.rgb[t * 3]).abs() < 1e-6);
+        let zero = relight(&m, Region::full(4, 3), &light, 0.0).unwrap();
+        assert!(zero.rgb.iter().all(|&v| v == 0.0));
+        assert!(relight(
+            &m,
+            Region {
+                x: 3,
+                y: 0,
+                w: 2,
+                h: 1
+            },
+            &light,
+            1.0
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn outputs_are_finite_and_clamped_at_extremes() {
+        let mut m = maps();
+        m.coef[0] = 1e30;
+        m.coef[6] = -1e30;
+        let q = m.quantise(Bits::B8);
+        for l in ["1,0,0", "0,1,0", "-0.70710678,0.70710678,0", "0,0,1"] {
+            let light = LightDir::parse(l).unwrap();
+            let img = relight(&q, Region::full(4, 3), &light, 1e30).unwrap();
+            assert!(img.rgb.iter().all(|v| v.is_finite() && *v >= 0.0), "{l}");
+        }
+    }
+}

@@ -1,0 +1,732 @@
+//! Streaming least-squares fit of colour × biquadratic luminance, per texel.
+//!
+//! Images arrive one batch at a time, in any order. For every texel the
+//! accumulator keeps b_c = Aᵀ y_c for c ∈ {R, G, B} (18 values) and Σ y² (one
+//! value): 19 f32, 76 bytes per texel whatever N is. A batch of B images is added
+//! in one pass over the accumulator, so memory traffic is 1/B of one pass per
+//! image. [`Accumulator::finish`] then solves, per texel:
+//!
+//! - the per-channel fit K = [k_R k_G k_B] = G⁺ [b_R b_G b_B] (6×3);
+//! - `fit` colour mode: the best rank-1 factor K ≈ k_f · baseᵀ in the metric of
+//!   the light set's Gram matrix G (this is the least-squares optimum of base · f
+//!   over all lights and channels): base ∝ the top eigenvector of S = Kᵀ G K,
+//!   whose entries are S_cd = k_c · b_d;
+//! - `ambient` colour mode: base = the ambient photo's chromaticity, and
+//!   k_f = K base / |base|², the least-squares luminance for that base;
+//! - the residual: RSS = Σy² − 2 k_f · (Σ_c base_c b_c) + |base|² k_fᵀ G k_f,
+//!   exact in one pass (it is the squared error over all N lights and channels).
+//!
+//! The per-light training RMSE needs each residual by light, which one pass
+//! cannot give exactly; it is measured on a regular sample of texels whose
+//! values are kept as they stream by (at most [`SAMPLE_VALUES`] numbers, so
+//! memory stays independent of N). The overall RMSE and the residual map are
+//! exact.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::basis::{LightDir, TERMS};
+use super::image::{Image, ValueMap, ValueSpace};
+use super::lightset::{Conditioning, LightSolver};
+use super::maps::FloatMaps;
+use super::ModelError;
+
+const ACC: usize = 3 * TERMS + 1;
+/// Rows per accumulator band: the unit of parallel work and of freeing memory.
+const BAND_ROWS: usize = 8;
+/// At most this many sample values are kept for the per-light RMSE.
+pub const SAMPLE_VALUES: usize = 1 << 21;
+
+/// How the colour map is obtained (METHOD.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ColorMode {
+    /// `ambient` when the capture has an ambient photo, else `fit`.
+    #[default]
+    Auto,
+    /// The ambient photo gives base; f is fitted to it.
+    Ambient,
+    /// base and f jointly, least squares over all channels.
+    Fit,
+}
+
+impl std::str::FromStr for ColorMode {
+    type Err = ModelError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "auto" => Ok(ColorMode::Auto),
+            "ambient" => Ok(ColorMode::Ambient),
+            "fit" => Ok(ColorMode::Fit),
+            other => Err(ModelError::BadColorMode(other.to_string())),
+        }
+    }
+}
+
+/// The fit report kept with the texture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    pub width: u32,
+    pub height: u32,
+    /// The colour mode that was applied (`ambient` or `fit`).
+    pub color_mode: ColorMode,
+    pub value_space: ValueSpace,
+    pub conditioning: Conditioning,
+    /// The unit of the RMSE figures: 255 for [0,1] values (8-bit units), 1 for
+    /// float (EXR) input.
+    pub rmse_unit: f64,
+    /// Training RMSE over all texels, lights and channels (exact).
+    pub training_rmse: f64,
+    /// Training RMSE per light, in .lp order, on a sample of texels.
+    pub training_rmse_per_light: Vec<f64>,
+    pub per_light_sample_texels: usize,
+    /// Texels where `ambient` mode fell back to `fit` (black ambient photo).
+    pub ambient_fallback_texels: u64,
+    pub warnings: Vec<String>,
+}
+
+/// The result of a fit: float maps, the RMS-residual map, the report.
+#[derive(Clone, Debug)]
+pub struct FitResult {
+    pub maps: FloatMaps,
+    /// Per-texel RMS residual over lights and channels, in value units.
+    pub residual: Vec<f32>,
+    pub report: FitReport,
+}
+
+/// Per-texel accumulators for one capture.
+pub struct Accumulator {
+    width: u32,
+    height: u32,
+    lights: usize,
+    bands: Vec<Vec<f32>>,
+    map: ValueMap,
+    space: ValueSpace,
+    added: Vec<bool>,
+    sample_stride: usize,
+    /// samples[light][s * 3 + c]
+    samples: Vec<Vec<f32>>,
+}
+
+impl Accumulator {
+    pub fn new(width: u32, height: u32, lights: usize, space: ValueSpace) -> Result<Self, ModelError> {
+        if width == 0 || height == 0 {
+            return Err(ModelError::EmptyImage);
+        }
+        let texels = width as usize * height as usize;
+        let band_texels = BAND_ROWS * width as usize;
+        let bands = (0..texels.div_ceil(band_texels))
+            .map(|b| vec![0f32; ACC * band_texels.min(texels - b * band_texels)])
+            .collect();
+        let per_light = (SAMPLE_VALUES / (3 * lights.max(1))).max(1);
+        let sample_stride = texels.div_ceil(per_light).max(1);
+        let n_samples = texels.div_ceil(sample_stride);
+        Ok(Accumulator {
+            width,
+            height,
+            lights,
+            bands,
+            map: ValueMap::new(space),
+            space,
+            added: vec![false; lights],
+            sample_stride,
+            samples: (0..lights).map(|_| vec![0f32; n_samples * 3]).collect(),
+        })
+    }
+
+    /// Adds a batch of images, each with its index in the light set, in one pass.
+    pub fn add_batch(&mut self, solver: &LightSolver, batch: &[(usize, &Image)]) -> Result<(), ModelError> {
+        for &(i, img) in batch {
+            if i >= self.lights {
+                return Err(ModelError::LightIndex(i));
+            }
+            if img.width != self.width || img.height != self.height {
+                return Err(ModelError::SizeMismatch {
+                    expected: (self.width, self.height),
+                    found: (img.width, img.height),
+                });
+            }
+            if self.added[i] {
+                return Err(ModelError::DuplicateImage(i));
+            }
+        }
+        let band_texels = BAND_ROWS * self.width as usize;
+        let map = &self.map;
+        let rows: Vec<[f32; TERMS]> = batch.iter().map(|&(i, _)| *solver.row_f32(i)).collect();
+        self.bands.par_iter_mut().enumerate().for_each(|(b, band)| {
+            let start = b * band_texels;
+            let n = band.len() / ACC;
+            let mut rgb = vec![0f32; n * 3];
+            for (&(_, img), a) in batch.iter().zip(&rows) {
+                map.rgb_into(img, start, &mut rgb);
+                for (acc, y) in band.chunks_exact_mut(ACC).zip(rgb.chunks_exact(3)) {
+                    for c in 0..3 {
+                        let v = y[c];
+                        let o = c * TERMS;
+                        for j in 0..TERMS {
+                            acc[o + j] += a[j] * v;
+                        }
+                    }
+                    acc[ACC - 1] += y[0] * y[0] + y[1] * y[1] + y[2] * y[2];
+                }
+            }
+        });
+        let stride = self.sample_stride;
+        for &(i, img) in batch {
+            let samples = &mut self.samples[i];
+            let mut rgb = [0f32; 3];
+            for (s, out) in samples.chunks_exact_mut(3).enumerate() {
+                self.map.rgb_into(img, s * stride, &mut rgb);
+                out.copy_from_slice(&rgb);
+            }
+            self.added[i] = true;
+        }
+        Ok(())
+    }
+
+    /// Solves every texel. `ambient` is the ambient photo (same size) when the
+    /// mode is `ambient` (or `auto` with a photo).
+    pub fn finish(
+        self,
+        solver: &LightSolver,
+        mode: ColorMode,
+        ambient: Option<&Image>,
+        rmse_unit: f64,
+    ) -> Result<FitResult, ModelError> {
+        if let Some(missing) = self.added.iter().position(|a| !a) {
+            return Err(ModelError::MissingImage(missing));
+        }
+        let mode = match (mode, ambient) {
+            (ColorMode::Auto, Some(_)) | (ColorMode::Ambient, Some(_)) => ColorMode::Ambient,
+            (ColorMode::Ambient, None) => return Err(ModelError::NoAmbient),
+            (_, _) => ColorMode::Fit,
+        };
+        if let Some(a) = ambient {
+            if a.width != self.width || a.height != self.height {
+                return Err(ModelError::SizeMismatch {
+                    expected: (self.width, self.height),
+                    found: (a.width, a.height),
+                });
+            }
+        }
+        let (width, height) = (self.width, self.height);
+        let texels = width as usize * height as usize;
+        let band_texels = BAND_ROWS * width as usize;
+        let gp = solver.gram_pinv();
+        let g = solver.gram();
+        let gp: [[f64; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| gp[(r, c)]));
+        let g: [[f64; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| g[(r, c)]));
+        let values_per_texel = (3 * self.lights) as f64;
+
+        let mut maps = FloatMaps::zeros(width, height);
+        let mut residual = vec![0f32; texels];
+        let map = &self.map;
+        let ambient_mode = mode == ColorMode::Ambient;
+        let (fallback, rss_total): (u64, f64) = self
+            .bands
+            .into_par_iter()
+            .zip(maps.color.par_chunks_mut(band_texels * 3))
+            .zip(maps.coef.par_chunks_mut(band_texels * TERMS))
+            .zip(residual.par_chunks_mut(band_texels))
+            .enumerate()
+            .map(|(b, (((band, color), coef), res))| {
+                let mut fallback = 0u64;
+                let mut rss_sum = 0f64;
+                let mut amb = [0f32; 3];
+                for (t, acc) in band.chunks_exact(ACC).enumerate() {
+                    let amb_base = if ambient_mode {
+                        map.rgb_into(
+                            ambient.expect("ambient mode has a photo"),
+                            b * band_texels + t,
+                            &mut amb,
+                        );
+                        Some(amb)
+                    } else {
+                        None
+                    };
+                    let s = solve_texel(acc, &gp, &g, amb_base);
+                    fallback += s.fell_back as u64;
+                    color[t * 3..t * 3 + 3].copy_from_slice(&s.base.map(|v| v as f32));
+                    coef[t * TERMS..t * TERMS + TERMS].copy_from_slice(&s.k.map(|v| v as f32));
+                    res[t] = (s.rss / values_per_texel).sqrt() as f32;
+                    rss_sum += s.rss;
+                }
+                (fallback, rss_sum)
+            })
+            .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+
+        // per-light RMSE on the sample, with the final model
+        let stride = self.sample_stride;
+        let n_samples = texels.div_ceil(stride);
+        let lights = solver.lights();
+        let per_light: Vec<f64> = (0..self.lights)
+            .into_par_iter()
+            .map(|i| {
+                let b = lights[i].basis_f32();
+                let mut sum = 0f64;
+                for s in 0..n_samples {
+                    let t = s * stride;
+                    let f = super::basis::eval_f32(&maps.coef[t * TERMS..t * TERMS + TERMS], &b);
+                    for c in 0..3 {
+                        let d = self.samples[i][s * 3 + c] - maps.color[t * 3 + c] * f;
+                        sum += (d as f64).powi(2);
+                    }
+                }
+                (sum / (3 * n_samples) as f64).sqrt() * rmse_unit
+            })
+            .collect();
+
+        let mut warnings = Vec::new();
+        let cond = solver.conditioning().clone();
+        if cond.rank < TERMS {
+            warnings.push(format!(
+                "the light set supports rank {} of {TERMS}: terms {} are not separable and were fitted minimum-norm",
+                cond.rank,
+                cond.dropped_terms.join(", ")
+            ));
+        }
+        if self.lights < TERMS {
+            warnings.push(format!(
+                "{} lights: the full biquadratic needs at least {TERMS}; only the supported terms were fitted",
+                self.lights
+            ));
+        }
+        if fallback > 0 {
+            warnings.push(format!(
+                "{fallback} texels are black in the ambient photo; their colour was fitted from the captures"
+            ));
+        }
+        let report = FitReport {
+            width,
+            height,
+            color_mode: mode,
+            value_space: self.space,
+            conditioning: cond,
+            rmse_unit,
+            training_rmse: (rss_total.max(0.0) / (texels as f64 * values_per_texel)).sqrt() * rmse_unit,
+            training_rmse_per_light: per_light,
+            per_light_sample_texels: n_samples,
+            ambient_fallback_texels: fallback,
+            warnings,
+        };
+        Ok(FitResult {
+            maps,
+            residual,
+            report,
+        })
+    }
+}
+
+struct TexelSolution {
+    base: [f64; 3],
+    k: [f64; TERMS],
+    rss: f64,
+    fell_back: bool,
+}
+
+#[inline]
+fn mat_vec(m: &[[f64; TERMS]; TERMS], v: &[f64; TERMS]) -> [f64; TERMS] {
+    std::array::from_fn(|r| (0..TERMS).map(|c| m[r][c] * v[c]).sum())
+}
+
+#[inline]
+fn dot(a: &[f64; TERMS], b: &[f64; TERMS]) -> f64 {
+    (0..TERMS).map(|j| a[j] * b[j]).sum()
+}
+
+/// Solves one texel from its accumulator (see the module docs).
+fn solve_texel(
+    acc: &[f32],
+    gp: &[[f64; TERMS]; TERMS],
+    g: &[[f64; TERMS]; TERMS],
+    ambient: Option<[f32; 3]>,
+) -> TexelSolution {
+    let b: [[f64; TERMS]; 3] = std::array::from_fn(|c| std::array::from_fn(|j| acc[c * TERMS + j] as f64));
+    let yy = acc[ACC - 1] as f64;
+    let k: [[f64; TERMS]; 3] = std::array::from_fn(|c| mat_vec(gp, &b[c]));
+
+    let mut fell_back = false;
+    let base = match ambient {
+        Some(a) if a.iter().all(|v| v.is_finite()) && a.iter().cloned().fold(0f32, f32::max) > 1e-6 => {
+            let m = a.iter().cloned().fold(0f32, f32::max) as f64;
+            a.map(|v| (v.max(0.0) as f64) / m)
+        }
+        other => {
+            fell_back = other.is_some();
+            rank1_base(&k, &b)
+        }
+    };
+    let n2 = base[0] * base[0] + base[1] * base[1] + base[2] * base[2];
+    if n2 <= 0.0 {
+        return TexelSolution {
+            base: [0.0; 3],
+            k: [0.0; TERMS],
+            rss: yy.max(0.0),
+            fell_back,
+        };
+    }
+    let kf: [f64; TERMS] = std::array::from_fn(|j| (0..3).map(|c| base[c] * k[c][j]).sum::<f64>() / n2);
+    let bb: [f64; TERMS] = std::array::from_fn(|j| (0..3).map(|c| base[c] * b[c][j]).sum());
+    let gk = mat_vec(g, &kf);
+    let rss = (yy - 2.0 * dot(&kf, &bb) + n2 * dot(&kf, &gk)).max(0.0);
+    TexelSolution {
+        base,
+        k: kf,
+        rss,
+        fell_back,
+    }
+}
+
+/// The colour direction of the best rank-1 factor of K in the G metric, scaled
+/// so its largest channel is 1 (zero for a black texel).
+fn rank1_base(k: &[[f64; TERMS]; 3], b: &[[f64; TERMS]; 3]) -> [f64; 3] {
+    // S_cd = k_c · G k_d = k_c · b_d (b is in the range of G up to dropped
+    // directions, which k does not see); symmetrise against round-off.
+    let mut s = [[0f64; 3]; 3];
+    for c in 0..3 {
+        for d in 0..3 {
+            s[c][d] = 0.5 * (dot(&k[c], &b[d]) + dot(&k[d], &b[c]));
+        }
+    }
+    top_eigenvector(&s)
+        .map(|u| {
+            let m = u[0].max(u[1]).max(u[2]);
+            if m > 0.0 {
+                u.map(|v| (v / m).max(0.0))
+            } else {
+                [0.0; 3]
+            }
+        })
+        .unwrap_or([0.0; 3])
+}
+
+/// Top eigenvector of a symmetric PSD 3×3 matrix by power iteration, its sign
+/// chosen so the components sum to a non-negative value. None for a zero matrix.
+pub(crate) fn top_eigenvector(s: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
+    let trace = s[0][0] + s[1][1] + s[2][2];
+    if trace.is_nan() || trace <= 1e-30 || !trace.is_finite() {
+        return None;
+    }
+    // Start from the column of the largest diagonal entry: never orthogonal to
+    // the top eigenvector of a PSD matrix unless that column is zero.
+    let c0 = (0..3).max_by(|&a, &b| s[a][a].total_cmp(&s[b][b])).unwrap_or(0);
+    let mut v = [s[0][c0], s[1][c0], s[2][c0]];
+    for _ in 0..64 {
+        let w = [
+            s[0][0] * v[0] + s[0][1] * v[1] + s[0][2] * v[2],
+            s[1][0] * v[0] + s[1][1] * v[1] + s[1][2] * v[2],
+            s[2][0] * v[0] + s[2][1] * v[1] + s[2][2] * v[2],
+        ];
+        let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+        if n.is_nan() || n <= 0.0 {
+            return None;
+        }
+        let w = w.map(|x| x / n);
+        let change = (w[0] - v[0]).abs() + (w[1] - v[1]).abs() + (w[2] - v[2]).abs();
+        v = w;
+        if change < 1e-13 {
+            break;
+        }
+    }
+    if v[0] + v[1] + v[2] < 0.0 {
+        v = v.map(|x| -x);
+    }
+    Some(v)
+}
+
+/// Fits an in-memory capture in one call (synthetic data, tests, benchmarks).
+pub fn fit_images(
+    lights: &[LightDir],
+    images: &[Image],
+    ambient: Option<&Image>,
+    mode: ColorMode,
+    space: ValueSpace,
+    rcond: f64,
+) -> Result<FitResult, ModelError> {
+    let first = images.first().ok_or(ModelError::NoLights)?;
+    if images.len() != lights.len() {
+        return Err(ModelError::CountMismatch {
+            lights: lights.len(),
+            images: images.len(),
+        });
+    }
+    let solver = LightSolver::new(lights, rcond)?;
+    let mut acc = Accumulator::new(first.width, first.height, lights.len(), space)?;
+    let unit = match first.data {
+        super::image::PixelData::F32(_) => 1.0,
+        _ => 255.0,
+    };
+    for (start, chunk) in images.chunks(4).enumerate() {
+        let batch: Vec<(usize, &Image)> = chunk
+            .iter()
+            .enumerate()
+            .map(|(i, img)| (start * 4 + i, img))
+            .collect();
+        acc.add_batch(&solver, &batch)?;
+    }
+    acc.finish(&solver, mode, ambient, unit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::basis::eval_f32;
+    use crate::model::image::PixelData;
+    use rand::{Rng, SeedableRng};
+
+    fn dome(n_ring: usize) -> Vec<LightDir> {
+        let mut v = Vec::new();
+        for el in [20.0, 45.0, 70.0] {
+            for i in 0..n_ring {
+                v.push(LightDir::from_azimuth_elevation(360.0 * i as f64 / n_ring as f64 + el, el).unwrap());
+            }
+        }
+        v.push(LightDir::new(0.0, 0.0, 1.0).unwrap());
+        v
+    }
+
+    /// Renders base · f for known per-texel maps, as float images.
+    fn render(maps: &FloatMaps, lights: &[LightDir]) -> Vec<Image> {
+        lights
+            .iter()
+            .map(|l| {
+                let b = l.basis_f32();
+                let mut d = Vec::with_capacity(maps.texels() * 3);
+                for t in 0..maps.texels() {
+                    let f = eval_f32(&maps.coef[t * 6..t * 6 + 6], &b);
+                    for c in 0..3 {
+                        d.push(maps.color[t * 3 + c] * f);
+                    }
+                }
+                Image::rgb_f32(maps.width, maps.height, d)
+            })
+            .collect()
+    }
+
+    fn random_maps(w: u32, h: u32, seed: u64) -> FloatMaps {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+        let mut m = FloatMaps::zeros(w, h);
+        for t in 0..m.texels() {
+            let mut base = [
+                rng.gen_range(0.05..1.0f32),
+                rng.gen_range(0.05..1.0),
+                rng.gen_range(0.05..1.0),
+            ];
+            let mx = base.iter().cloned().fold(0f32, f32::max);
+            base.iter_mut().for_each(|v| *v /= mx);
+            m.color[t * 3..t * 3 + 3].copy_from_slice(&base);
+            let k = [
+                rng.gen_range(-0.5..0.1f32),
+                rng.gen_range(-0.5..0.1),
+                rng.gen_range(-0.2..0.2),
+                rng.gen_range(-0.3..0.3),
+                rng.gen_range(-0.3..0.3),
+                rng.gen_range(0.4..0.9),
+            ];
+            m.coef[t * 6..t * 6 + 6].copy_from_slice(&k);
+        }
+        m
+    }
+
+    #[test]
+    fn recovers_known_float_maps_exactly() {
+        let lights = dome(8);
+        let truth = random_maps(13, 7, 1);
+        let images = render(&truth, &lights);
+        let r = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Encoded, 1e-6).unwrap();
+        assert_eq!(r.report.color_mode, ColorMode::Fit);
+        for t in 0..truth.texels() {
+            for j in 0..6 {
+                let (a, b) = (r.maps.coef[t * 6 + j], truth.coef[t * 6 + j]);
+                assert!((a - b).abs() < 1e-4, "texel {t} k{j}: {a} vs {b}");
+            }
+            for c in 0..3 {
+                assert!((r.maps.color[t * 3 + c] - truth.color[t * 3 + c]).abs() < 1e-4);
+            }
+            assert!(r.residual[t] < 1e-3);
+        }
+        assert!(r.report.training_rmse < 0.05, "{}", r.report.training_rmse);
+    }
+
+    #[test]
+    fn ambient_mode_uses_the_photo_chromaticity() {
+        let lights = dome(6);
+        let truth = random_maps(5, 4, 2);
+        let images = render(&truth, &lights);
+        // ambient photo: base times some brightness
+        let amb: Vec<f32> = truth.color.iter().map(|c| c * 0.37).collect();
+        let ambient = Image::rgb_f32(5, 4, amb);
+        let r = fit_images(
+            &lights,
+            &images,
+            Some(&ambient),
+            ColorMode::Auto,
+            ValueSpace::Encoded,
+            1e-6,
+        )
+        .unwrap();
+        assert_eq!(r.report.color_mode, ColorMode::Ambient);
+        for (a, b) in r.maps.coef.iter().zip(&truth.coef) {
+            assert!((a - b).abs() < 1e-4);
+        }
+        assert!(matches!(
+            fit_images(
+                &lights,
+                &images,
+                None,
+                ColorMode::Ambient,
+                ValueSpace::Encoded,
+                1e-6
+            ),
+            Err(ModelError::NoAmbient)
+        ));
+    }
+
+    /// Independent per-texel f64 least squares (nalgebra SVD solve per texel)
+    /// of the per-channel model, then the exact best rank-1 over all channels by
+    /// a full SVD of G^{1/2} K: the streaming fit must match it to 1e-4 relative.
+    #[test]
+    fn equals_independent_f64_least_squares() {
+        use nalgebra::{DMatrix, DVector};
+        let lights = dome(7);
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(9);
+        let (w, h) = (6u32, 5u32);
+        // noisy, not exactly representable data: 8-bit images
+        let images: Vec<Image> = lights
+            .iter()
+            .map(|_| Image {
+                width: w,
+                height: h,
+                channels: 3,
+                data: PixelData::U8((0..w * h * 3).map(|_| rng.gen_range(0..=255u8)).collect()),
+            })
+            .collect();
+        let r = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Encoded, 1e-6).unwrap();
+        let a = DMatrix::from_fn(lights.len(), 6, |i, j| lights[i].basis()[j]);
+        let svd_a = a.clone().svd(true, true);
+        for t in 0..(w * h) as usize {
+            // per-channel least squares
+            let mut kmat = DMatrix::zeros(6, 3);
+            for c in 0..3 {
+                let y = DVector::from_fn(lights.len(), |i, _| match &images[i].data {
+                    PixelData::U8(d) => d[t * 3 + c] as f64 / 255.0,
+                    _ => unreachable!(),
+                });
+                let k = svd_a.solve(&y, 1e-12).unwrap();
+                kmat.set_column(c, &k);
+            }
+            // reconstruction A K, best rank-1 of it in the plain Frobenius norm
+            let recon = &a * &kmat;
+            let svd = recon.clone().svd(true, true);
+            let (i0, _) = svd.singular_values.argmax();
+            let u = svd.u.as_ref().unwrap().column(i0) * svd.singular_values[i0];
+            let v = svd.v_t.as_ref().unwrap().row(i0).transpose();
+            let best = &u * v.transpose(); // N×3
+            let ours = DMatrix::from_fn(lights.len(), 3, |i, c| {
+                let f = eval_f32(&r.maps.coef[t * 6..t * 6 + 6], &lights[i].basis_f32()) as f64;
+                f * r.maps.color[t * 3 + c] as f64
+            });
+            let scale = best.norm().max(1e-9);
+            let diff = (&ours - &best).norm() / scale;
+            assert!(diff < 1e-4, "texel {t}: relative difference {diff}");
+        }
+    }
+
+    #[test]
+    fn residual_matches_direct_computation() {
+        let lights = dome(5);
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(4);
+        let images: Vec<Image> = lights
+            .iter()
+            .map(|_| Image::rgb_f32(3, 3, (0..27).map(|_| rng.gen_range(0.0..1.0f32)).collect()))
+            .collect();
+        let r = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Encoded, 1e-6).unwrap();
+        let mut total = 0f64;
+        for t in 0..9 {
+            let mut sum = 0f64;
+            for (i, l) in lights.iter().enumerate() {
+                let f = eval_f32(&r.maps.coef[t * 6..t * 6 + 6], &l.basis_f32());
+                let PixelData::F32(d) = &images[i].data else {
+                    unreachable!()
+                };
+                for c in 0..3 {
+                    sum += ((d[t * 3 + c] - r.maps.color[t * 3 + c] * f) as f64).powi(2);
+                }
+            }
+            total += sum;
+            let direct = (sum / (3 * lights.len()) as f64).sqrt();
+            assert!(
+                (direct - r.residual[t] as f64).abs() < 1e-4,
+                "{direct} vs {}",
+                r.residual[t]
+            );
+        }
+        let overall = (total / (27 * lights.len()) as f64).sqrt();
+        assert!((overall - r.report.training_rmse).abs() < 1e-4);
+        // the sample covers every texel here, so the per-light figures are exact
+        assert_eq!(r.report.per_light_sample_texels, 9);
+        let mean_sq: f64 = r
+            .report
+            .training_rmse_per_light
+            .iter()
+            .map(|v| v * v)
+            .sum::<f64>()
+            / lights.len() as f64;
+        assert!((mean_sq.sqrt() - overall).abs() < 1e-4);
+    }
+
+    #[test]
+    fn single_ring_fits_minimum_norm_and_reports() {
+        let lights: Vec<LightDir> = (0..10)
+            .map(|i| LightDir::from_azimuth_elevation(36.0 * i as f64, 35.0).unwrap())
+            .collect();
+        let truth = random_maps(4, 4, 5);
+        let images = render(&truth, &lights);
+        let r = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Encoded, 1e-6).unwrap();
+        assert_eq!(r.report.conditioning.rank, 5);
+        assert!(r.report.warnings.iter().any(|w| w.contains("lu², lv², 1")));
+        assert!(r.maps.coef.iter().all(|v| v.is_finite()));
+        // the training data are still reproduced exactly
+        assert!(r.report.training_rmse < 0.01 * 255.0);
+    }
+
+    #[test]
+    fn rejects_wrong_sizes_duplicates_and_missing_images() {
+        let lights = dome(3);
+        let solver = LightSolver::new(&lights, 1e-6).unwrap();
+        let mut acc = Accumulator::new(2, 2, lights.len(), ValueSpace::Encoded).unwrap();
+        let ok = Image::rgb_f32(2, 2, vec![0.5; 12]);
+        let bad = Image::rgb_f32(3, 2, vec![0.5; 18]);
+        assert!(matches!(
+            acc.add_batch(&solver, &[(0, &bad)]),
+            Err(ModelError::SizeMismatch { .. })
+        ));
+        acc.add_batch(&solver, &[(0, &ok)]).unwrap();
+        assert!(matches!(
+            acc.add_batch(&solver, &[(0, &ok)]),
+            Err(ModelError::DuplicateImage(0))
+        ));
+        assert!(matches!(
+            acc.finish(&solver, ColorMode::Fit, None, 255.0),
+            Err(ModelError::MissingImage(1))
+        ));
+    }
+
+    #[test]
+    fn black_and_saturated_texels_are_finite() {
+        let lights = dome(4);
+        let images: Vec<Image> = lights
+            .iter()
+            .enumerate()
+            .map(|(i, _)| Image::rgb_f32(2, 1, vec![0.0, 0.0, 0.0, 1.0, 1.0, (i % 2) as f32]))
+            .collect();
+        let r = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Encoded, 1e-6).unwrap();
+        assert_eq!(&r.maps.color[0..3], &[0.0, 0.0, 0.0]);
+        assert!(r
+            .maps
+            .coef
+            .iter()
+            .chain(&r.maps.color)
+            .chain(&r.residual)
+            .all(|v| v.is_finite()));
+    }
+}

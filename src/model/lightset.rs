@@ -1,0 +1,293 @@
+//! The light matrix of one light set and its pseudo-inverse, computed once.
+//!
+//! A is N×6, row i = basis(l_i). Its SVD (f64, nalgebra) gives the pseudo-inverse
+//! P = V Σ⁺ Uᵀ and the Gram pseudo-inverse G⁺ = V Σ⁻² Vᵀ, where singular values
+//! below `rcond · σ_max` are dropped. Dropping a singular value removes one
+//! direction of coefficient space; the fit then returns the minimum-norm solution
+//! of the supported terms, and the report names the terms that the dropped
+//! directions mix (e.g. one elevation ring: lu² + lv² − sin²θ · 1 is invisible).
+//!
+//! Streaming uses the normal equations in this factored form: per texel the
+//! accumulator collects b = Aᵀ y one image at a time, and k = G⁺ b at the end.
+//! That equals P y exactly (P = G⁺ Aᵀ on the kept subspace) and needs only the
+//! N rows of A, never all images at once.
+
+use nalgebra::{DMatrix, SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+use super::basis::{LightDir, TERMS, TERM_NAMES};
+use super::ModelError;
+
+/// Default relative tolerance under which singular values are dropped.
+///
+/// 1e-6 keeps every light set whose terms are separable at all (condition
+/// numbers up to 10⁶, where 8-bit noise is amplified at most ~10⁶/√N) and drops
+/// exact or round-off-level degeneracies such as a single elevation ring.
+pub const DEFAULT_RCOND: f64 = 1e-6;
+
+/// One dropped direction of coefficient space, as a report can show it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DroppedDirection {
+    /// The singular value that was dropped.
+    pub singular_value: f64,
+    /// The (unit) coefficient-space direction the light set cannot see.
+    pub direction: [f64; TERMS],
+    /// The terms with a weight above 0.1 in that direction: they are inseparable.
+    pub terms: Vec<String>,
+}
+
+/// What the light set supports, for the fit report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Conditioning {
+    pub lights: usize,
+    pub rank: usize,
+    pub rcond: f64,
+    /// σ_max / σ_min over the kept singular values.
+    pub condition_number: f64,
+    /// All six singular values, largest first.
+    pub singular_values: Vec<f64>,
+    pub dropped: Vec<DroppedDirection>,
+    /// Sorted, de-duplicated names of the terms involved in dropped directions.
+    pub dropped_terms: Vec<String>,
+}
+
+/// The pseudo-inverse of one light set, ready to be applied to every texel.
+#[derive(Clone, Debug)]
+pub struct LightSolver {
+    lights: Vec<LightDir>,
+    /// Rows of A, in f32 for the accumulation loop.
+    rows_f32: Vec<[f32; TERMS]>,
+    /// G⁺ = V Σ⁻² Vᵀ over the kept singular values.
+    gram_pinv: SMatrix<f64, TERMS, TERMS>,
+    /// G = AᵀA.
+    gram: SMatrix<f64, TERMS, TERMS>,
+    conditioning: Conditioning,
+}
+
+impl LightSolver {
+    /// Builds the solver; fails only for an empty light set.
+    pub fn new(lights: &[LightDir], rcond: f64) -> Result<Self, ModelError> {
+        if lights.is_empty() {
+            return Err(ModelError::NoLights);
+        }
+        let rcond = if rcond.is_finite() && rcond > 0.0 {
+            rcond
+        } else {
+            DEFAULT_RCOND
+        };
+        let n = lights.len();
+        let a = DMatrix::from_fn(n, TERMS, |i, j| lights[i].basis()[j]);
+        // For N < 6 the SVD of the N×6 matrix is thin; pad to 6 rows with zeros
+        // so that V is always 6×6 (zero rows change neither the Gram matrix nor
+        // the least-squares solution).
+        let padded = if n < TERMS {
+            let mut p = DMatrix::zeros(TERMS, TERMS);
+            p.view_mut((0, 0), (n, TERMS)).copy_from(&a);
+            p
+        } else {
+            a.clone()
+        };
+        let svd = padded.svd(false, true);
+        let v_t = svd.v_t.expect("requested V");
+        // nalgebra does not sort singular values; sort them with their vectors.
+        let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
+        order.sort_by(|&p, &q| svd.singular_values[q].total_cmp(&svd.singular_values[p]));
+        let sigma: Vec<f64> = order.iter().map(|&i| svd.singular_values[i]).collect();
+        let sigma_max = sigma.first().copied().unwrap_or(0.0);
+        let threshold = rcond * sigma_max;
+
+        let mut gram_pinv = SMatrix::<f64, TERMS, TERMS>::zeros();
+        let mut dropped = Vec::new();
+        let mut kept_min = f64::INFINITY;
+        let mut rank = 0;
+        for (pos, &i) in order.iter().enumerate() {
+            let s = sigma[pos];
+            let v: SVector<f64, TERMS> = SVector::from_fn(|j, _| v_t[(i, j)]);
+            if s > threshold && s > 0.0 {
+                rank += 1;
+                kept_min = kept_min.min(s);
+                gram_pinv += v * v.transpose() / (s * s);
+            } else {
+                // Make the direction's sign canonical: largest component positive.
+                let big = (0..TERMS)
+                    .max_by(|&p, &q| v[p].abs().total_cmp(&v[q].abs()))
+                    .unwrap_or(0);
+                let sign = if v[big] < 0.0 { -1.0 } else { 1.0 };
+                let direction: [f64; TERMS] = std::array::from_fn(|j| sign * v[j]);
+                let terms = (0..TERMS)
+                    .filter(|&j| direction[j].abs() > 0.1)
+                    .map(|j| TERM_NAMES[j].to_string())
+                    .collect();
+                dropped.push(DroppedDirection {
+                    singular_value: s,
+                    direction,
+                    terms,
+                });
+            }
+        }
+        let mut dropped_terms: Vec<String> = Vec::new();
+        for j in 0..TERMS {
+            if dropped.iter().any(|d| d.direction[j].abs() > 0.1) {
+                dropped_terms.push(TERM_NAMES[j].to_string());
+            }
+        }
+        let gram_dyn = a.transpose() * &a;
+        let gram = SMatrix::<f64, TERMS, TERMS>::from_fn(|r, c| gram_dyn[(r, c)]);
+        let condition_number = if rank > 0 {
+            sigma_max / kept_min
+        } else {
+            f64::INFINITY
+        };
+        Ok(LightSolver {
+            lights: lights.to_vec(),
+            rows_f32: lights.iter().map(|l| l.basis_f32()).collect(),
+            gram_pinv,
+            gram,
+            conditioning: Conditioning {
+                lights: n,
+                rank,
+                rcond,
+                condition_number,
+                singular_values: sigma,
+                dropped,
+                dropped_terms,
+            },
+        })
+    }
+
+    pub fn lights(&self) -> &[LightDir] {
+        &self.lights
+    }
+
+    /// Row i of A in f32: what image i's values are multiplied by when accumulated.
+    pub fn row_f32(&self, i: usize) -> &[f32; TERMS] {
+        &self.rows_f32[i]
+    }
+
+    pub fn gram(&self) -> &SMatrix<f64, TERMS, TERMS> {
+        &self.gram
+    }
+
+    pub fn gram_pinv(&self) -> &SMatrix<f64, TERMS, TERMS> {
+        &self.gram_pinv
+    }
+
+    /// G⁺ in f32, row-major, for the per-texel solve.
+    pub fn gram_pinv_f32(&self) -> [[f32; TERMS]; TERMS] {
+        std::array::from_fn(|r| std::array::from_fn(|c| self.gram_pinv[(r, c)] as f32))
+    }
+
+    /// G in f32, row-major.
+    pub fn gram_f32(&self) -> [[f32; TERMS]; TERMS] {
+        std::array::from_fn(|r| std::array::from_fn(|c| self.gram[(r, c)] as f32))
+    }
+
+    pub fn conditioning(&self) -> &Conditioning {
+        &self.conditioning
+    }
+
+    /// The pseudo-inverse P (6×N, f64): k = P y. Used by references and tests.
+    pub fn pinv(&self) -> DMatrix<f64> {
+        let n = self.lights.len();
+        DMatrix::from_fn(TERMS, n, |r, i| {
+            let row = self.lights[i].basis();
+            (0..TERMS).map(|c| self.gram_pinv[(r, c)] * row[c]).sum()
+        })
+    }
+}
+
+/// The Gram matrix of the basis over the upper hemisphere, uniform in solid
+/// angle: the metric in which "error over all lights" is measured when no light
+/// set is given (mip filtering, imported textures). Closed form: for a unit
+/// vector uniform on the hemisphere, E[lu²] = E[lv²] = 1/3, E[lu⁴] = E[lv⁴] = 1/5,
+/// E[lu² lv²] = 1/15, odd moments vanish.
+pub fn hemisphere_gram() -> SMatrix<f64, TERMS, TERMS> {
+    let mut g = SMatrix::<f64, TERMS, TERMS>::zeros();
+    let (m2, m4, m22) = (1.0 / 3.0, 1.0 / 5.0, 1.0 / 15.0);
+    // order: lu², lv², lu·lv, lu, lv, 1
+    g[(0, 0)] = m4;
+    g[(1, 1)] = m4;
+    g[(0, 1)] = m22;
+    g[(1, 0)] = m22;
+    g[(2, 2)] = m22;
+    g[(3, 3)] = m2;
+    g[(4, 4)] = m2;
+    g[(5, 5)] = 1.0;
+    g[(0, 5)] = m2;
+    g[(5, 0)] = m2;
+    g[(1, 5)] = m2;
+    g[(5, 1)] = m2;
+    g
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ring(n: usize, elevation_deg: f64) -> Vec<LightDir> {
+        (0..n)
+            .map(|i| LightDir::from_azimuth_elevation(360.0 * i as f64 / n as f64, elevation_deg).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn pinv_solves_an_exact_system() {
+        let mut lights = ring(8, 30.0);
+        lights.extend(ring(8, 60.0));
+        lights.push(LightDir::new(0.0, 0.0, 1.0).unwrap());
+        let s = LightSolver::new(&lights, DEFAULT_RCOND).unwrap();
+        assert_eq!(s.conditioning().rank, 6);
+        let k = [0.3, -0.2, 0.1, 0.5, -0.4, 0.7];
+        let y: Vec<f64> = lights
+            .iter()
+            .map(|l| l.basis().iter().zip(&k).map(|(b, c)| b * c).sum())
+            .collect();
+        let p = s.pinv();
+        for (r, want) in k.iter().enumerate() {
+            let got: f64 = (0..lights.len()).map(|i| p[(r, i)] * y[i]).sum();
+            assert!((got - want).abs() < 1e-12, "k{r}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn single_ring_drops_the_radial_direction() {
+        let s = LightSolver::new(&ring(12, 40.0), DEFAULT_RCOND).unwrap();
+        let c = s.conditioning();
+        assert_eq!(c.rank, 5);
+        assert_eq!(c.dropped_terms, vec!["lu²", "lv²", "1"]);
+        // the invisible direction is lu² + lv² − cos²(40°)·1, up to scale
+        let d = c.dropped[0].direction;
+        let cos2 = 40f64.to_radians().cos().powi(2);
+        assert!((d[0] - d[1]).abs() < 1e-9 && (d[5] / d[0] + cos2).abs() < 1e-9);
+    }
+
+    #[test]
+    fn fewer_than_six_lights_gives_rank_n() {
+        let s = LightSolver::new(&ring(4, 45.0), DEFAULT_RCOND).unwrap();
+        assert!(s.conditioning().rank <= 4);
+        assert_eq!(s.conditioning().singular_values.len(), 6);
+        assert!(LightSolver::new(&[], DEFAULT_RCOND).is_err());
+    }
+
+    #[test]
+    fn hemisphere_gram_matches_monte_carlo() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(7);
+        let mut g = SMatrix::<f64, TERMS, TERMS>::zeros();
+        let n = 200_000;
+        for _ in 0..n {
+            // uniform on the hemisphere: z uniform in [0,1], azimuth uniform
+            let z: f64 = rng.gen();
+            let phi: f64 = rng.gen::<f64>() * std::f64::consts::TAU;
+            let r = (1.0 - z * z).sqrt();
+            let b = super::super::basis::basis(r * phi.cos(), r * phi.sin());
+            for i in 0..TERMS {
+                for j in 0..TERMS {
+                    g[(i, j)] += b[i] * b[j] / n as f64;
+                }
+            }
+        }
+        let h = hemisphere_gram();
+        assert!((g - h).abs().max() < 5e-3, "{g} vs {h}");
+    }
+}

@@ -11,4 +11,13 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod archive;
+pub mod capture;
+pub mod codec;
+pub mod http;
+pub mod interchange;
+pub mod jobs;
 pub mod model;
+pub mod pipeline;
+pub mod pyramid;
+pub mod store;
+pub mod synth;

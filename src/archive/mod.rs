@@ -66,7 +66,12 @@ pub struct ArchiveIndex {
 
 impl ArchiveIndex {
     /// Builds the index from the header and the three ranges it named.
-    pub fn from_parts(_header: &Header, _root: &[u8], _metadata: &[u8], _leaves: &[u8]) -> Result<ArchiveIndex, ArchiveError> {
+    pub fn from_parts(
+        _header: &Header,
+        _root: &[u8],
+        _metadata: &[u8],
+        _leaves: &[u8],
+    ) -> Result<ArchiveIndex, ArchiveError> {
         todo!("archive helper")
     }
 
@@ -89,7 +94,12 @@ pub fn open(_src: &dyn RangeRead) -> Result<ArchiveIndex, ArchiveError> {
 
 /// Reads the quantised maps of a region of one level, touching only the tiles
 /// under it. `region` is in texels of that level.
-pub fn read_region(_index: &ArchiveIndex, _src: &dyn RangeRead, _level: u32, _region: crate::model::Region) -> Result<QuantMaps, ArchiveError> {
+pub fn read_region(
+    _index: &ArchiveIndex,
+    _src: &dyn RangeRead,
+    _level: u32,
+    _region: crate::model::Region,
+) -> Result<QuantMaps, ArchiveError> {
     todo!("archive helper")
 }
 
@@ -113,6 +123,12 @@ impl Default for WriteOptions {
 
 /// Writes a complete archive sequentially to `out`. `levels[L]` is level L,
 /// all with the same quantisation; `residual[L]` its RMS-residual map (may be empty).
-pub fn write(_out: &mut dyn Write, _manifest: &Manifest, _levels: &[QuantMaps], _residual: &[Vec<f32>], _opts: &WriteOptions) -> Result<u64, ArchiveError> {
+pub fn write(
+    _out: &mut dyn Write,
+    _manifest: &Manifest,
+    _levels: &[QuantMaps],
+    _residual: &[Vec<f32>],
+    _opts: &WriteOptions,
+) -> Result<u64, ArchiveError> {
     todo!("archive helper")
 }

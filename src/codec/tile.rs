@@ -1,0 +1,1 @@
+//! The tile payload: planar, optionally delta-filtered, zstd-compressed. (Being implemented.)

@@ -1,0 +1,1 @@
+//! Background fitting jobs. (Being implemented.)

@@ -1,0 +1,1 @@
+//! Metadata and blob stores behind small traits. (Being implemented.)

@@ -1,0 +1,2 @@
+//! Synthetic captures with analytic ground truth (slippery, bumps, lambert).
+//! (Being implemented.)

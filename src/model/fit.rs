@@ -1,20 +1,23 @@
 //! Streaming least-squares fit of colour × biquadratic luminance, per texel.
 //!
 //! Images arrive one batch at a time, in any order. For every texel the
-//! accumulator keeps b_c = Aᵀ y_c for c ∈ {R, G, B} (18 values) and Σ y² (one
-//! value): 19 f32, 76 bytes per texel whatever N is. A batch of B images is added
-//! in one pass over the accumulator, so memory traffic is 1/B of one pass per
-//! image. [`Accumulator::finish`] then solves, per texel:
+//! accumulator keeps the per-channel coefficients k_c = P y_c for c ∈ {R, G, B}
+//! (18 values; image i adds column i of the pseudo-inverse P times its value)
+//! and Σ y² (one value): 19 f32, 76 bytes per texel whatever N is. A batch of B
+//! images is added in one pass over the accumulator, band by band, so the band
+//! stays in cache. [`Accumulator::finish`] then solves, per texel:
 //!
-//! - the per-channel fit K = [k_R k_G k_B] = G⁺ [b_R b_G b_B] (6×3);
-//! - `fit` colour mode: the best rank-1 factor K ≈ k_f · baseᵀ in the metric of
-//!   the light set's Gram matrix G (this is the least-squares optimum of base · f
-//!   over all lights and channels): base ∝ the top eigenvector of S = Kᵀ G K,
-//!   whose entries are S_cd = k_c · b_d;
-//! - `ambient` colour mode: base = the ambient photo's chromaticity, and
-//!   k_f = K base / |base|², the least-squares luminance for that base;
-//! - the residual: RSS = Σy² − 2 k_f · (Σ_c base_c b_c) + |base|² k_fᵀ G k_f,
-//!   exact in one pass (it is the squared error over all N lights and channels).
+//! - `fit` colour mode: the best rank-1 factor K ≈ k_f · baseᵀ of K = [k_R k_G
+//!   k_B] in the metric of the light set's Gram matrix G = AᵀA, which is the
+//!   least-squares optimum of base · f over all lights and channels (the error
+//!   splits as ‖Y − AK‖² + ‖A(K − k_f baseᵀ)‖²): base ∝ the top eigenvector of
+//!   S = Kᵀ G K, found by repeated squaring of S (branch-free, so eight texels
+//!   are solved at once in SIMD lanes);
+//! - `ambient` colour mode: base = the ambient photo's chromaticity;
+//! - in both, k_f = K base / |base|², the least-squares luminance for that base,
+//!   and base is scaled so its largest channel is 1;
+//! - the residual: RSS = Σy² − |base|² k_fᵀ G k_f, exact in one pass (the
+//!   squared error over all N lights and channels of the final model).
 //!
 //! The per-light training RMSE needs each residual by light, which one pass
 //! cannot give exactly; it is measured on a regular sample of texels whose
@@ -93,7 +96,8 @@ pub struct FitResult {
     pub report: FitReport,
 }
 
-/// Per-texel accumulators for one capture.
+/// Per-texel accumulators for one capture, in bands of [`BAND_ROWS`] rows, each
+/// band planar: ACC planes (b_R0..5, b_G0..5, b_B0..5, Σy²) of its texels.
 pub struct Accumulator {
     width: u32,
     height: u32,
@@ -151,22 +155,29 @@ impl Accumulator {
         }
         let band_texels = BAND_ROWS * self.width as usize;
         let map = &self.map;
-        let rows: Vec<[f32; TERMS]> = batch.iter().map(|&(i, _)| *solver.row_f32(i)).collect();
+        let rows: Vec<[f32; TERMS]> = batch.iter().map(|&(i, _)| *solver.pinv_col_f32(i)).collect();
+        // Each band is planar (ACC planes of its texels) so every update is an
+        // axpy over contiguous floats, which the compiler vectorises; a band
+        // (8 rows) stays in cache while the whole batch is added to it.
         self.bands.par_iter_mut().enumerate().for_each(|(b, band)| {
             let start = b * band_texels;
             let n = band.len() / ACC;
-            let mut rgb = vec![0f32; n * 3];
+            let mut y = vec![0f32; n * 3];
             for (&(_, img), a) in batch.iter().zip(&rows) {
-                map.rgb_into(img, start, &mut rgb);
-                for (acc, y) in band.chunks_exact_mut(ACC).zip(rgb.chunks_exact(3)) {
-                    for c in 0..3 {
-                        let v = y[c];
-                        let o = c * TERMS;
-                        for j in 0..TERMS {
-                            acc[o + j] += a[j] * v;
-                        }
+                map.rgb_planes_into(img, start, &mut y);
+                let (planes, yy) = band.split_at_mut(3 * TERMS * n);
+                for c in 0..3 {
+                    let yc = &y[c * n..(c + 1) * n];
+                    for j in 0..TERMS {
+                        let aj = a[j];
+                        let dst = &mut planes[(c * TERMS + j) * n..(c * TERMS + j + 1) * n];
+                        axpy(dst, aj, yc);
                     }
-                    acc[ACC - 1] += y[0] * y[0] + y[1] * y[1] + y[2] * y[2];
+                }
+                let (yr, rest) = y.split_at(n);
+                let (yg, yb) = rest.split_at(n);
+                for (d, ((r, g), b)) in yy.iter_mut().zip(yr.iter().zip(yg).zip(yb)) {
+                    *d += r * r + g * g + b * b;
                 }
             }
         });
@@ -211,10 +222,7 @@ impl Accumulator {
         let (width, height) = (self.width, self.height);
         let texels = width as usize * height as usize;
         let band_texels = BAND_ROWS * width as usize;
-        let gp = solver.gram_pinv();
-        let g = solver.gram();
-        let gp: [[f64; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| gp[(r, c)]));
-        let g: [[f64; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| g[(r, c)]));
+        let g = solver.gram_f32();
         let values_per_texel = (3 * self.lights) as f64;
 
         let mut maps = FloatMaps::zeros(width, height);
@@ -231,24 +239,45 @@ impl Accumulator {
             .map(|(b, (((band, color), coef), res))| {
                 let mut fallback = 0u64;
                 let mut rss_sum = 0f64;
-                let mut amb = [0f32; 3];
-                for (t, acc) in band.chunks_exact(ACC).enumerate() {
-                    let amb_base = if ambient_mode {
-                        map.rgb_into(
-                            ambient.expect("ambient mode has a photo"),
-                            b * band_texels + t,
-                            &mut amb,
-                        );
-                        Some(amb)
-                    } else {
-                        None
-                    };
-                    let s = solve_texel(acc, &gp, &g, amb_base);
-                    fallback += s.fell_back as u64;
-                    color[t * 3..t * 3 + 3].copy_from_slice(&s.base.map(|v| v as f32));
-                    coef[t * TERMS..t * TERMS + TERMS].copy_from_slice(&s.k.map(|v| v as f32));
-                    res[t] = (s.rss / values_per_texel).sqrt() as f32;
-                    rss_sum += s.rss;
+                let n = band.len() / ACC;
+                let mut amb = vec![0f32; if ambient_mode { n * 3 } else { 0 }];
+                if let (true, Some(a)) = (ambient_mode, ambient) {
+                    map.rgb_planes_into(a, b * band_texels, &mut amb);
+                }
+                for t0 in (0..n).step_by(LANES) {
+                    let lanes = LANES.min(n - t0);
+                    let mut k = [[[0f32; LANES]; TERMS]; 3];
+                    let mut yy = [0f32; LANES];
+                    for l in 0..lanes {
+                        for c in 0..3 {
+                            for j in 0..TERMS {
+                                k[c][j][l] = band[(c * TERMS + j) * n + t0 + l];
+                            }
+                        }
+                        yy[l] = band[(ACC - 1) * n + t0 + l];
+                    }
+                    let amb_lanes = ambient_mode.then(|| {
+                        let mut a = [[0f32; LANES]; 3];
+                        for l in 0..lanes {
+                            for c in 0..3 {
+                                a[c][l] = amb[c * n + t0 + l];
+                            }
+                        }
+                        a
+                    });
+                    let s = solve_lanes(&k, &yy, &g, amb_lanes.as_ref());
+                    for l in 0..lanes {
+                        let t = t0 + l;
+                        for c in 0..3 {
+                            color[t * 3 + c] = s.base[c][l];
+                        }
+                        for j in 0..TERMS {
+                            coef[t * TERMS + j] = s.k[j][l];
+                        }
+                        res[t] = (s.rss[l] as f64 / values_per_texel).sqrt() as f32;
+                        rss_sum += s.rss[l] as f64;
+                        fallback += s.fell_back[l] as u64;
+                    }
                 }
                 (fallback, rss_sum)
             })
@@ -316,59 +345,110 @@ impl Accumulator {
     }
 }
 
-struct TexelSolution {
-    base: [f64; 3],
-    k: [f64; TERMS],
-    rss: f64,
-    fell_back: bool,
-}
-
+/// dst += a · x, in blocks of 16 so the loop body is straight-line SIMD.
 #[inline]
-fn mat_vec(m: &[[f64; TERMS]; TERMS], v: &[f64; TERMS]) -> [f64; TERMS] {
-    std::array::from_fn(|r| (0..TERMS).map(|c| m[r][c] * v[c]).sum())
-}
-
-#[inline]
-fn dot(a: &[f64; TERMS], b: &[f64; TERMS]) -> f64 {
-    (0..TERMS).map(|j| a[j] * b[j]).sum()
-}
-
-/// Solves one texel from its accumulator (see the module docs).
-fn solve_texel(
-    acc: &[f32],
-    gp: &[[f64; TERMS]; TERMS],
-    g: &[[f64; TERMS]; TERMS],
-    ambient: Option<[f32; 3]>,
-) -> TexelSolution {
-    let b: [[f64; TERMS]; 3] = std::array::from_fn(|c| std::array::from_fn(|j| acc[c * TERMS + j] as f64));
-    let yy = acc[ACC - 1] as f64;
-    let k: [[f64; TERMS]; 3] = std::array::from_fn(|c| mat_vec(gp, &b[c]));
-
-    let mut fell_back = false;
-    let base = match ambient {
-        Some(a) if a.iter().all(|v| v.is_finite()) && a.iter().cloned().fold(0f32, f32::max) > 1e-6 => {
-            let m = a.iter().cloned().fold(0f32, f32::max) as f64;
-            a.map(|v| (v.max(0.0) as f64) / m)
+fn axpy(dst: &mut [f32], a: f32, x: &[f32]) {
+    let mut d = dst.chunks_exact_mut(16);
+    let mut s = x.chunks_exact(16);
+    for (d, s) in (&mut d).zip(&mut s) {
+        for i in 0..16 {
+            d[i] += a * s[i];
         }
-        other => {
-            fell_back = other.is_some();
-            rank1_base(&k, &b)
-        }
-    };
-    let n2 = base[0] * base[0] + base[1] * base[1] + base[2] * base[2];
-    if n2 <= 0.0 {
-        return TexelSolution {
-            base: [0.0; 3],
-            k: [0.0; TERMS],
-            rss: yy.max(0.0),
-            fell_back,
-        };
     }
-    let kf: [f64; TERMS] = std::array::from_fn(|j| (0..3).map(|c| base[c] * k[c][j]).sum::<f64>() / n2);
-    let bb: [f64; TERMS] = std::array::from_fn(|j| (0..3).map(|c| base[c] * b[c][j]).sum());
-    let gk = mat_vec(g, &kf);
-    let rss = (yy - 2.0 * dot(&kf, &bb) + n2 * dot(&kf, &gk)).max(0.0);
-    TexelSolution {
+    for (d, s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d += a * s;
+    }
+}
+
+/// Texels solved at once; every step below is a loop over the lanes, which the
+/// compiler turns into SIMD.
+const LANES: usize = 8;
+type Lanes = [f32; LANES];
+
+struct LaneSolution {
+    base: [Lanes; 3],
+    k: [Lanes; TERMS],
+    rss: Lanes,
+    fell_back: [bool; LANES],
+}
+
+/// Solves LANES texels from their accumulated per-channel coefficients (see
+/// the module docs). `g` is the Gram matrix; `ambient` the photo's values.
+fn solve_lanes(
+    k: &[[Lanes; TERMS]; 3],
+    yy: &Lanes,
+    g: &[[f32; TERMS]; TERMS],
+    ambient: Option<&[Lanes; 3]>,
+) -> LaneSolution {
+    // Written as plain loops over the lanes so that LLVM vectorises them.
+    // G k_c
+    let mut gk = [[[0f32; LANES]; TERMS]; 3];
+    for c in 0..3 {
+        for r in 0..TERMS {
+            for m in 0..TERMS {
+                let gv = g[r][m];
+                for l in 0..LANES {
+                    gk[c][r][l] += gv * k[c][m][l];
+                }
+            }
+        }
+    }
+    // S = Kᵀ G K, symmetric, packed (00, 11, 22, 01, 02, 12)
+    const PAIRS: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)];
+    let mut s = [[0f32; LANES]; 6];
+    for (p, &(c, d)) in PAIRS.iter().enumerate() {
+        for j in 0..TERMS {
+            for l in 0..LANES {
+                s[p][l] += 0.5 * (k[c][j][l] * gk[d][j][l] + k[d][j][l] * gk[c][j][l]);
+            }
+        }
+    }
+    let mut base = top_eigenvector_lanes(&s);
+
+    let mut fell_back = [false; LANES];
+    if let Some(a) = ambient {
+        for l in 0..LANES {
+            let v = [a[0][l], a[1][l], a[2][l]];
+            let m = v[0].max(v[1]).max(v[2]);
+            if m > 1e-6 && v.iter().all(|x| x.is_finite()) {
+                for c in 0..3 {
+                    base[c][l] = v[c].max(0.0) / m;
+                }
+            } else {
+                fell_back[l] = true;
+            }
+        }
+    }
+    let mut inv = [0f32; LANES];
+    let mut n2 = [0f32; LANES];
+    for l in 0..LANES {
+        n2[l] = base[0][l] * base[0][l] + base[1][l] * base[1][l] + base[2][l] * base[2][l];
+        inv[l] = if n2[l] > 0.0 { 1.0 / n2[l] } else { 0.0 };
+    }
+    // k_f = K base / n2, and (Σ_c base_c G k_c) = n2 · G k_f
+    let mut kf = [[0f32; LANES]; TERMS];
+    let mut gkf = [[0f32; LANES]; TERMS];
+    for j in 0..TERMS {
+        for c in 0..3 {
+            for l in 0..LANES {
+                kf[j][l] += base[c][l] * k[c][j][l];
+                gkf[j][l] += base[c][l] * gk[c][j][l];
+            }
+        }
+    }
+    let mut quad = [0f32; LANES];
+    for j in 0..TERMS {
+        for l in 0..LANES {
+            kf[j][l] *= inv[l];
+            quad[l] += kf[j][l] * gkf[j][l];
+        }
+    }
+    // RSS = Σy² − n2 · k_fᵀ G k_f = Σy² − k_f · (n2 G k_f)
+    let mut rss = [0f32; LANES];
+    for l in 0..LANES {
+        rss[l] = (yy[l] - quad[l]).max(0.0);
+    }
+    LaneSolution {
         base,
         k: kf,
         rss,
@@ -376,27 +456,82 @@ fn solve_texel(
     }
 }
 
-/// The colour direction of the best rank-1 factor of K in the G metric, scaled
-/// so its largest channel is 1 (zero for a black texel).
-fn rank1_base(k: &[[f64; TERMS]; 3], b: &[[f64; TERMS]; 3]) -> [f64; 3] {
-    // S_cd = k_c · G k_d = k_c · b_d (b is in the range of G up to dropped
-    // directions, which k does not see); symmetrise against round-off.
-    let mut s = [[0f64; 3]; 3];
-    for c in 0..3 {
-        for d in 0..3 {
-            s[c][d] = 0.5 * (dot(&k[c], &b[d]) + dot(&k[d], &b[c]));
+/// The top eigenvector of symmetric PSD 3×3 matrices (packed 00, 11, 22, 01, 02,
+/// 12) by six squarings (S⁶⁴, renormalised by the trace each time), scaled so
+/// the largest component is 1 and clamped at 0; zero for a zero matrix. The
+/// error in direction is (λ₂/λ₁)⁶⁴, negligible unless the two top eigenvalues
+/// are nearly equal, where the choice hardly changes the fit.
+fn top_eigenvector_lanes(s: &[Lanes; 6]) -> [Lanes; 3] {
+    let mut m = *s;
+    let normalise = |m: &mut [Lanes; 6]| {
+        let mut inv = [0f32; LANES];
+        for l in 0..LANES {
+            let tr = m[0][l] + m[1][l] + m[2][l];
+            inv[l] = if tr > 1e-30 && tr.is_finite() {
+                1.0 / tr
+            } else {
+                0.0
+            };
+        }
+        for e in m.iter_mut() {
+            for l in 0..LANES {
+                let v = e[l] * inv[l];
+                // flush what would become denormal on the next squaring
+                e[l] = if v.abs() < 1e-18 { 0.0 } else { v };
+            }
+        }
+    };
+    normalise(&mut m);
+    for _ in 0..6 {
+        let [a, b, c, d, e, f] = m; // 00 11 22 01 02 12
+        for l in 0..LANES {
+            m[0][l] = a[l] * a[l] + d[l] * d[l] + e[l] * e[l];
+            m[1][l] = d[l] * d[l] + b[l] * b[l] + f[l] * f[l];
+            m[2][l] = e[l] * e[l] + f[l] * f[l] + c[l] * c[l];
+            m[3][l] = a[l] * d[l] + d[l] * b[l] + e[l] * f[l];
+            m[4][l] = a[l] * e[l] + d[l] * f[l] + e[l] * c[l];
+            m[5][l] = d[l] * e[l] + b[l] * f[l] + f[l] * c[l];
+        }
+        normalise(&mut m);
+    }
+    let mut out = [[0f32; LANES]; 3];
+    for l in 0..LANES {
+        let [a, b, c, d, e, f] = m.map(|x| x[l]);
+        // the column with the largest diagonal entry is the best-conditioned copy of u
+        let col = if a >= b && a >= c {
+            [a, d, e]
+        } else if b >= c {
+            [d, b, f]
+        } else {
+            [e, f, c]
+        };
+        let sign = if col[0] + col[1] + col[2] < 0.0 { -1.0 } else { 1.0 };
+        let col = col.map(|v| v * sign);
+        let mx = col[0].max(col[1]).max(col[2]);
+        if mx > 0.0 && mx.is_finite() {
+            for ch in 0..3 {
+                out[ch][l] = (col[ch] / mx).max(0.0);
+            }
         }
     }
-    top_eigenvector(&s)
-        .map(|u| {
-            let m = u[0].max(u[1]).max(u[2]);
-            if m > 0.0 {
-                u.map(|v| (v / m).max(0.0))
-            } else {
-                [0.0; 3]
-            }
-        })
-        .unwrap_or([0.0; 3])
+    out
+}
+
+/// Best rank-1 colour × luminance factor of one texel's per-channel model K
+/// (channel-major, K[c][j]) in the metric `g`: (base with max channel 1, k_f).
+/// The same code as the fit; the pyramid and importers use it to re-factor.
+pub fn refactor_texel(k: &[[f32; TERMS]; 3], g: &[[f32; TERMS]; TERMS]) -> ([f32; 3], [f32; TERMS]) {
+    let mut lanes_k = [[[0f32; LANES]; TERMS]; 3];
+    for c in 0..3 {
+        for j in 0..TERMS {
+            lanes_k[c][j][0] = k[c][j];
+        }
+    }
+    let s = solve_lanes(&lanes_k, &[0f32; LANES], g, None);
+    (
+        std::array::from_fn(|c| s.base[c][0]),
+        std::array::from_fn(|j| s.k[j][0]),
+    )
 }
 
 /// Top eigenvector of a symmetric PSD 3×3 matrix by power iteration, its sign
@@ -406,16 +541,10 @@ pub(crate) fn top_eigenvector(s: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
     if trace.is_nan() || trace <= 1e-30 || !trace.is_finite() {
         return None;
     }
-    // Start from the column of the largest diagonal entry: never orthogonal to
-    // the top eigenvector of a PSD matrix unless that column is zero.
     let c0 = (0..3).max_by(|&a, &b| s[a][a].total_cmp(&s[b][b])).unwrap_or(0);
     let mut v = [s[0][c0], s[1][c0], s[2][c0]];
     for _ in 0..64 {
-        let w = [
-            s[0][0] * v[0] + s[0][1] * v[1] + s[0][2] * v[2],
-            s[1][0] * v[0] + s[1][1] * v[1] + s[1][2] * v[2],
-            s[2][0] * v[0] + s[2][1] * v[1] + s[2][2] * v[2],
-        ];
+        let w: [f64; 3] = std::array::from_fn(|r| s[r][0] * v[0] + s[r][1] * v[1] + s[r][2] * v[2]);
         let n = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
         if n.is_nan() || n <= 0.0 {
             return None;
@@ -709,6 +838,31 @@ mod tests {
             acc.finish(&solver, ColorMode::Fit, None, 255.0),
             Err(ModelError::MissingImage(1))
         ));
+    }
+
+    #[test]
+    fn lane_eigenvectors_match_power_iteration_in_f64() {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
+        for _ in 0..200 {
+            // S = Σ w wᵀ over a few random non-negative colour vectors
+            let mut s = [[0f64; 3]; 3];
+            for _ in 0..3 {
+                let w: [f64; 3] = std::array::from_fn(|_| rng.gen_range(0.0..1.0));
+                for a in 0..3 {
+                    for b in 0..3 {
+                        s[a][b] += w[a] * w[b];
+                    }
+                }
+            }
+            let want = top_eigenvector(&s).unwrap();
+            let m = want[0].max(want[1]).max(want[2]);
+            let packed = [s[0][0], s[1][1], s[2][2], s[0][1], s[0][2], s[1][2]].map(|v| [v as f32; LANES]);
+            let got = top_eigenvector_lanes(&packed);
+            for c in 0..3 {
+                assert!((got[c][3] as f64 - want[c] / m).abs() < 1e-4, "{s:?}: {c}");
+            }
+        }
+        assert_eq!(top_eigenvector_lanes(&[[0f32; LANES]; 6])[0], [0f32; LANES]);
     }
 
     #[test]

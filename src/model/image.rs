@@ -93,6 +93,7 @@ pub fn linear_to_srgb(v: f32) -> f32 {
 
 /// Sample → model value, by table for integer samples.
 pub struct ValueMap {
+    space: ValueSpace,
     lut8: Vec<f32>,
     lut16: Vec<f32>,
 }
@@ -104,6 +105,7 @@ impl ValueMap {
             ValueSpace::Linear => srgb_to_linear(v),
         };
         ValueMap {
+            space,
             lut8: (0..=255u32).map(|q| conv(q as f32 / 255.0)).collect(),
             lut16: (0..=65535u32).map(|q| conv(q as f32 / 65535.0)).collect(),
         }
@@ -154,6 +156,47 @@ impl ValueMap {
     }
 }
 
+impl ValueMap {
+    /// Like [`ValueMap::rgb_into`] but planar: `planes` is R, then G, then B,
+    /// each `planes.len() / 3` texels long, starting at texel `start`.
+    pub fn rgb_planes_into(&self, image: &Image, start: usize, planes: &mut [f32]) {
+        let n = planes.len() / 3;
+        let ch = image.channels as usize;
+        let (r, rest) = planes.split_at_mut(n);
+        let (g, b) = rest.split_at_mut(n);
+        // One loop per channel count, so the stride is a constant and the
+        // loops vectorise.
+        macro_rules! convert {
+            ($d:expr, $f:expr) => {{
+                let d = &$d[start * ch..(start + n) * ch];
+                if ch == 3 {
+                    for (t, px) in d.chunks_exact(3).enumerate() {
+                        r[t] = $f(px[0]);
+                        g[t] = $f(px[1]);
+                        b[t] = $f(px[2]);
+                    }
+                } else {
+                    for (t, &px) in d.iter().enumerate() {
+                        let v = $f(px);
+                        r[t] = v;
+                        g[t] = v;
+                        b[t] = v;
+                    }
+                }
+            }};
+        }
+        // Encoded integer samples are a plain scale (vectorises); linear ones
+        // go through the sRGB table.
+        match (&image.data, self.space) {
+            (PixelData::U8(d), ValueSpace::Encoded) => convert!(d, |q: u8| q as f32 * (1.0 / 255.0)),
+            (PixelData::U16(d), ValueSpace::Encoded) => convert!(d, |q: u16| q as f32 * (1.0 / 65535.0)),
+            (PixelData::U8(d), ValueSpace::Linear) => convert!(d, |q| self.u8(q)),
+            (PixelData::U16(d), ValueSpace::Linear) => convert!(d, |q| self.u16(q)),
+            (PixelData::F32(d), _) => convert!(d, |v: f32| v),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,6 +209,27 @@ mod tests {
         }
         assert_eq!(srgb_to_linear(0.0), 0.0);
         assert!((srgb_to_linear(1.0) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn planar_and_interleaved_conversions_agree() {
+        for space in [ValueSpace::Encoded, ValueSpace::Linear] {
+            let map = ValueMap::new(space);
+            let img = Image {
+                width: 3,
+                height: 1,
+                channels: 3,
+                data: PixelData::U8((0..9).map(|v| v * 30).collect()),
+            };
+            let (mut a, mut b) = ([0f32; 6], [0f32; 6]);
+            map.rgb_into(&img, 1, &mut a);
+            map.rgb_planes_into(&img, 1, &mut b);
+            for t in 0..2 {
+                for c in 0..3 {
+                    assert!((a[t * 3 + c] - b[c * 2 + t]).abs() < 1e-6);
+                }
+            }
+        }
     }
 
     #[test]

@@ -7,10 +7,11 @@
 //! of the supported terms, and the report names the terms that the dropped
 //! directions mix (e.g. one elevation ring: lu² + lv² − sin²θ · 1 is invisible).
 //!
-//! Streaming uses the normal equations in this factored form: per texel the
-//! accumulator collects b = Aᵀ y one image at a time, and k = G⁺ b at the end.
-//! That equals P y exactly (P = G⁺ Aᵀ on the kept subspace) and needs only the
-//! N rows of A, never all images at once.
+//! Streaming applies P one image at a time: k = P y = Σ_i P[:, i] · y_i, so each
+//! image adds its column of P times its value to every texel's coefficients,
+//! and no image is needed twice. Accumulating k (rather than Aᵀy and solving
+//! with G⁺ at the end) keeps the f32 accumulation error at ~√N · ε · |k|
+//! instead of amplifying it by G⁺'s condition number.
 
 use nalgebra::{DMatrix, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
@@ -55,8 +56,9 @@ pub struct Conditioning {
 #[derive(Clone, Debug)]
 pub struct LightSolver {
     lights: Vec<LightDir>,
-    /// Rows of A, in f32 for the accumulation loop.
-    rows_f32: Vec<[f32; TERMS]>,
+    /// Columns of the pseudo-inverse P = G⁺Aᵀ in f32: image i's texel values are
+    /// multiplied by column i and added to the texel's coefficients.
+    pinv_cols_f32: Vec<[f32; TERMS]>,
     /// G⁺ = V Σ⁻² Vᵀ over the kept singular values.
     gram_pinv: SMatrix<f64, TERMS, TERMS>,
     /// G = AᵀA.
@@ -138,9 +140,16 @@ impl LightSolver {
         } else {
             f64::INFINITY
         };
+        let pinv_cols_f32 = lights
+            .iter()
+            .map(|l| {
+                let row = l.basis();
+                std::array::from_fn(|r| (0..TERMS).map(|c| gram_pinv[(r, c)] * row[c]).sum::<f64>() as f32)
+            })
+            .collect();
         Ok(LightSolver {
             lights: lights.to_vec(),
-            rows_f32: lights.iter().map(|l| l.basis_f32()).collect(),
+            pinv_cols_f32,
             gram_pinv,
             gram,
             conditioning: Conditioning {
@@ -159,9 +168,9 @@ impl LightSolver {
         &self.lights
     }
 
-    /// Row i of A in f32: what image i's values are multiplied by when accumulated.
-    pub fn row_f32(&self, i: usize) -> &[f32; TERMS] {
-        &self.rows_f32[i]
+    /// Column i of the pseudo-inverse in f32: the weights of image i.
+    pub fn pinv_col_f32(&self, i: usize) -> &[f32; TERMS] {
+        &self.pinv_cols_f32[i]
     }
 
     pub fn gram(&self) -> &SMatrix<f64, TERMS, TERMS> {

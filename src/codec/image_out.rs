@@ -1,1 +1,487 @@
-//! Relit images to PNG (8/16-bit), JPEG, WebP and float EXR bytes. (Being implemented.)
+//! Relit images to file bytes: PNG (8 or 16-bit), JPEG, WebP and float OpenEXR.
+//!
+//! A [`RelitImage`] holds RGB values ≥ 0 in the texture's value space. Integer
+//! formats quantise them as `q = round(clamp(v, 0, 1) · (2^b − 1))`, after
+//! encoding with the sRGB transfer function when the space is
+//! [`ValueSpace::Linear`] (integer image files are expected to be sRGB-encoded;
+//! in the default `Encoded` space the values already are). [`to_u8`] returns
+//! exactly the 8-bit samples every 8-bit format is given.
+//!
+//! EXR is written as 32-bit float R, G, B with the values as they are, in the
+//! model's value space: linear for `--linear` and EXR captures, the file's
+//! encoded values otherwise (EXR readers assume linear, so an `Encoded` texture
+//! looks as its source photos did only in 8/16-bit outputs).
+//!
+//! Encoders (all pure Rust): PNG by the `image` crate's `PngEncoder` (the `png`
+//! crate, fast deflate, adaptive filter); JPEG by `image`'s baseline
+//! `JpegEncoder` with the given quality; WebP by `image`'s `WebPEncoder`
+//! (`image-webp`), which in image 0.25 is **lossless only**, so WebP has no
+//! quality setting; EXR by the `exr` crate (RLE, lossless).
+//!
+//! [`write_file`] encodes in memory first, then writes a temporary file in the
+//! target's folder and renames it over the target, so a failed write leaves no
+//! partial output.
+
+use std::io::{Cursor, Write};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::sync::OnceLock;
+
+use image::codecs::jpeg::JpegEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use image::codecs::webp::WebPEncoder;
+use image::{ExtendedColorType, ImageEncoder};
+
+use crate::model::image::linear_to_srgb;
+use crate::model::{RelitImage, ValueSpace};
+
+/// JPEG quality used when a format is chosen by name or extension alone.
+pub const DEFAULT_JPEG_QUALITY: u8 = 90;
+
+/// Errors of relit-image output.
+#[derive(Debug, thiserror::Error)]
+pub enum ImageOutError {
+    /// A format name or file extension that is not png, jpg/jpeg, webp or exr.
+    #[error("unknown image format '{0}' (use png, jpg, jpeg, webp or exr)")]
+    UnknownFormat(String),
+    /// A JPEG quality outside 1..=100.
+    #[error("JPEG quality {0} is outside 1..=100")]
+    BadQuality(u8),
+    /// The image has zero width or height.
+    #[error("the image is empty ({width}×{height})")]
+    EmptyImage { width: u32, height: u32 },
+    /// The sample buffer does not hold width × height × 3 values.
+    #[error("the image is {width}×{height} but holds {values} values (expected {expected})")]
+    SizeMismatch {
+        width: u32,
+        height: u32,
+        values: usize,
+        expected: usize,
+    },
+    /// The image is larger than the format can hold (JPEG: 65535 per side, WebP: 16383).
+    #[error("a {width}×{height} image is too large for {format}")]
+    TooLarge {
+        width: u32,
+        height: u32,
+        format: &'static str,
+    },
+    /// The `image` crate's encoder failed.
+    #[error("{format} encoding failed: {source}")]
+    Encode {
+        format: &'static str,
+        #[source]
+        source: image::ImageError,
+    },
+    /// The `exr` crate's encoder failed.
+    #[error("EXR encoding failed: {0}")]
+    Exr(#[source] exr::error::Error),
+    /// Writing the output file failed (the message names the file).
+    #[error("cannot write {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// An output image format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputFormat {
+    /// 8-bit RGB PNG.
+    Png8,
+    /// 16-bit RGB PNG.
+    Png16,
+    /// Baseline JPEG, quality 1..=100.
+    Jpeg { quality: u8 },
+    /// Lossless 8-bit RGB WebP (the only WebP the pure-Rust encoder writes).
+    Webp,
+    /// 32-bit float RGB OpenEXR, values unquantised in the model's space.
+    Exr,
+}
+
+impl OutputFormat {
+    /// The format of a file extension (case-insensitive, without the dot):
+    /// png (8-bit), jpg/jpeg (quality [`DEFAULT_JPEG_QUALITY`]), webp, exr.
+    pub fn from_extension(ext: &str) -> Option<OutputFormat> {
+        match ext.to_ascii_lowercase().as_str() {
+            "png" => Some(OutputFormat::Png8),
+            "jpg" | "jpeg" => Some(OutputFormat::Jpeg {
+                quality: DEFAULT_JPEG_QUALITY,
+            }),
+            "webp" => Some(OutputFormat::Webp),
+            "exr" => Some(OutputFormat::Exr),
+            _ => None,
+        }
+    }
+
+    /// The format for an output path by its extension; `bits16` selects 16-bit
+    /// PNG and is ignored by the other formats (JPEG and WebP are 8-bit, EXR float).
+    pub fn from_path(path: &Path, bits16: bool) -> Result<OutputFormat, ImageOutError> {
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        match OutputFormat::from_extension(ext) {
+            Some(OutputFormat::Png8) if bits16 => Ok(OutputFormat::Png16),
+            Some(f) => Ok(f),
+            None => Err(ImageOutError::UnknownFormat(path.display().to_string())),
+        }
+    }
+
+    /// The MIME type of the encoded bytes.
+    pub fn content_type(self) -> &'static str {
+        match self {
+            OutputFormat::Png8 | OutputFormat::Png16 => "image/png",
+            OutputFormat::Jpeg { .. } => "image/jpeg",
+            OutputFormat::Webp => "image/webp",
+            OutputFormat::Exr => "image/x-exr",
+        }
+    }
+
+    /// The usual file extension.
+    pub fn extension(self) -> &'static str {
+        match self {
+            OutputFormat::Png8 | OutputFormat::Png16 => "png",
+            OutputFormat::Jpeg { .. } => "jpg",
+            OutputFormat::Webp => "webp",
+            OutputFormat::Exr => "exr",
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            OutputFormat::Png8 | OutputFormat::Png16 => "PNG",
+            OutputFormat::Jpeg { .. } => "JPEG",
+            OutputFormat::Webp => "WebP",
+            OutputFormat::Exr => "EXR",
+        }
+    }
+}
+
+impl FromStr for OutputFormat {
+    type Err = ImageOutError;
+
+    /// Parses png, png16, jpg, jpeg, webp, exr (case-insensitive).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let name = s.trim();
+        if name.eq_ignore_ascii_case("png16") {
+            return Ok(OutputFormat::Png16);
+        }
+        OutputFormat::from_extension(name).ok_or_else(|| ImageOutError::UnknownFormat(name.to_string()))
+    }
+}
+
+/// The 8-bit samples written for `img` (RGB interleaved, row 0 at the top):
+/// `round(clamp(v, 0, 1) · 255)` of the value, sRGB-encoded first when `space`
+/// is `Linear`. NaN maps to 0.
+pub fn to_u8(img: &RelitImage, space: ValueSpace) -> Vec<u8> {
+    match space {
+        ValueSpace::Encoded => img.rgb.iter().map(|&v| quantise_u8(v)).collect(),
+        ValueSpace::Linear => {
+            let table = srgb_u8_table();
+            img.rgb.iter().map(|&v| linear_to_srgb_u8(v, table)).collect()
+        }
+    }
+}
+
+/// The 16-bit samples written for `img`, as [`to_u8`] with 65535 for 255.
+pub fn to_u16(img: &RelitImage, space: ValueSpace) -> Vec<u16> {
+    let top = 65535.0f32;
+    img.rgb
+        .iter()
+        .map(|&v| {
+            let v = clamp01(v);
+            let v = match space {
+                ValueSpace::Encoded => v,
+                ValueSpace::Linear => clamp01(linear_to_srgb(v)),
+            };
+            round_non_negative(v * top) as u16
+        })
+        .collect()
+}
+
+/// Encodes `img` (values in `space`) as the bytes of a `format` file.
+pub fn encode(img: &RelitImage, space: ValueSpace, format: OutputFormat) -> Result<Vec<u8>, ImageOutError> {
+    check_image(img)?;
+    let (w, h) = (img.width, img.height);
+    let mut out = Vec::new();
+    let image_err = |source| ImageOutError::Encode {
+        format: format.name(),
+        source,
+    };
+    match format {
+        OutputFormat::Png8 => {
+            let enc = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive);
+            enc.write_image(&to_u8(img, space), w, h, ExtendedColorType::Rgb8)
+                .map_err(image_err)?;
+        }
+        OutputFormat::Png16 => {
+            // PngEncoder takes 16-bit samples in native byte order.
+            let bytes: Vec<u8> = to_u16(img, space).iter().flat_map(|q| q.to_ne_bytes()).collect();
+            let enc = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive);
+            enc.write_image(&bytes, w, h, ExtendedColorType::Rgb16)
+                .map_err(image_err)?;
+        }
+        OutputFormat::Jpeg { quality } => {
+            if !(1..=100).contains(&quality) {
+                return Err(ImageOutError::BadQuality(quality));
+            }
+            if w > 65535 || h > 65535 {
+                return Err(ImageOutError::TooLarge {
+                    width: w,
+                    height: h,
+                    format: "JPEG",
+                });
+            }
+            let mut enc = JpegEncoder::new_with_quality(&mut out, quality);
+            enc.encode(&to_u8(img, space), w, h, ExtendedColorType::Rgb8)
+                .map_err(image_err)?;
+        }
+        OutputFormat::Webp => {
+            if w > 16383 || h > 16383 {
+                return Err(ImageOutError::TooLarge {
+                    width: w,
+                    height: h,
+                    format: "WebP",
+                });
+            }
+            let enc = WebPEncoder::new_lossless(&mut out);
+            enc.encode(&to_u8(img, space), w, h, ExtendedColorType::Rgb8)
+                .map_err(image_err)?;
+        }
+        OutputFormat::Exr => out = encode_exr(img)?,
+    }
+    Ok(out)
+}
+
+/// Encodes `img` and writes it to `path` through a temporary file in the same
+/// folder and a rename: on any failure no file (partial or temporary) is left.
+pub fn write_file(
+    img: &RelitImage,
+    space: ValueSpace,
+    format: OutputFormat,
+    path: &Path,
+) -> Result<(), ImageOutError> {
+    let bytes = encode(img, space, format)?;
+    write_atomic(path, &bytes).map_err(|source| ImageOutError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Writes `bytes` to `path` via a temporary file in the same folder, synced and
+/// renamed over `path`. The temporary file is removed on failure. The folder
+/// must exist. Shared by the other file writers of the crate.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let stem = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let prefix = format!(".{stem}.");
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".tmp");
+    #[cfg(unix)]
+    {
+        // tempfile creates 0600 files; outputs should get the usual mode (umask applies).
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let mut tmp = builder.tempfile_in(dir)?;
+    tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    Ok(())
+}
+
+fn check_image(img: &RelitImage) -> Result<(), ImageOutError> {
+    if img.width == 0 || img.height == 0 {
+        return Err(ImageOutError::EmptyImage {
+            width: img.width,
+            height: img.height,
+        });
+    }
+    let expected = (img.width as usize)
+        .checked_mul(img.height as usize)
+        .and_then(|n| n.checked_mul(3));
+    if expected != Some(img.rgb.len()) {
+        return Err(ImageOutError::SizeMismatch {
+            width: img.width,
+            height: img.height,
+            values: img.rgb.len(),
+            expected: expected.unwrap_or(usize::MAX),
+        });
+    }
+    Ok(())
+}
+
+fn encode_exr(img: &RelitImage) -> Result<Vec<u8>, ImageOutError> {
+    use exr::prelude::*;
+    let w = img.width as usize;
+    let rgb = &img.rgb;
+    let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
+        let i = (pos.y() * w + pos.x()) * 3;
+        (rgb[i], rgb[i + 1], rgb[i + 2])
+    });
+    let image = Image::from_encoded_channels((w, img.height as usize), Encoding::FAST_LOSSLESS, channels);
+    let mut cursor = Cursor::new(Vec::new());
+    image
+        .write()
+        .non_parallel()
+        .to_buffered(&mut cursor)
+        .map_err(ImageOutError::Exr)?;
+    Ok(cursor.into_inner())
+}
+
+#[inline]
+fn clamp01(v: f32) -> f32 {
+    if v > 0.0 {
+        v.min(1.0)
+    } else {
+        0.0 // also NaN
+    }
+}
+
+/// `x.round()` for finite x ≥ 0 (halves away from zero), without the libm call
+/// `f32::round` compiles to on baseline x86-64, so loops vectorise. Exact: the
+/// fractional part x − trunc(x) of an f32 is itself an f32.
+#[inline]
+fn round_non_negative(x: f32) -> u32 {
+    let t = x as u32;
+    t + ((x - t as f32) >= 0.5) as u32
+}
+
+#[inline]
+fn quantise_u8(v: f32) -> u8 {
+    round_non_negative(clamp01(v) * 255.0) as u8
+}
+
+/// The direct definition of a Linear-space 8-bit sample.
+#[inline]
+fn linear_to_srgb_u8_direct(v: f32) -> u8 {
+    quantise_u8(linear_to_srgb(clamp01(v)))
+}
+
+/// Exact table form of [`linear_to_srgb_u8_direct`], replacing a `powf` per
+/// sample by a lookup and at most a couple of compares.
+struct SrgbTable {
+    /// thresholds[q] is the smallest f32 in [0, 1] whose direct code is ≥ q + 1
+    /// (q = 0..254), found by bisection on the bit pattern of the direct
+    /// function itself, so the table reproduces it exactly (it is monotone:
+    /// powf, scaling and rounding are).
+    thresholds: [f32; 255],
+    /// start[i] = the code of i / BUCKETS: a lower bound for every v in the bucket.
+    start: Vec<u8>,
+}
+
+/// Buckets of [0, 1]; more than the steepest code density (12.92 · 255 per
+/// unit), so a bucket spans at most two codes.
+const BUCKETS: usize = 4096;
+
+fn srgb_u8_table() -> &'static SrgbTable {
+    static TABLE: OnceLock<SrgbTable> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let thresholds: [f32; 255] = std::array::from_fn(|q| {
+            let want = q as u8 + 1;
+            // invariant: code(lo) < want <= code(hi), on bit patterns of [0, 1]
+            let (mut lo, mut hi) = (0u32, 1.0f32.to_bits());
+            while hi - lo > 1 {
+                let mid = lo + (hi - lo) / 2;
+                if linear_to_srgb_u8_direct(f32::from_bits(mid)) >= want {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            f32::from_bits(hi)
+        });
+        let start = (0..=BUCKETS)
+            .map(|i| {
+                let v = i as f32 / BUCKETS as f32;
+                thresholds.partition_point(|&t| t <= v) as u8
+            })
+            .collect();
+        SrgbTable { thresholds, start }
+    })
+}
+
+#[inline]
+fn linear_to_srgb_u8(v: f32, table: &SrgbTable) -> u8 {
+    let v = clamp01(v);
+    // v · 4096 is exact (a power of two), so the bucket's start is ≤ v.
+    let mut q = table.start[(v * BUCKETS as f32) as usize];
+    while q < 255 && v >= table.thresholds[q as usize] {
+        q += 1;
+    }
+    q
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn srgb_table_equals_the_direct_formula_around_every_step() {
+        let table = srgb_u8_table();
+        for &t in table.thresholds.iter() {
+            let bits = t.to_bits();
+            for d in 0..64u32 {
+                for b in [bits.saturating_sub(d), bits + d] {
+                    let v = f32::from_bits(b);
+                    if v <= 1.0 {
+                        assert_eq!(linear_to_srgb_u8(v, table), linear_to_srgb_u8_direct(v), "{v:e}");
+                    }
+                }
+            }
+        }
+        for i in 0..=1_000_000 {
+            let v = i as f32 / 1_000_000.0;
+            assert_eq!(linear_to_srgb_u8(v, table), linear_to_srgb_u8_direct(v), "{v}");
+        }
+        for v in [-1.0, 0.0, f32::NAN, 1.0, 2.0, f32::INFINITY] {
+            assert_eq!(linear_to_srgb_u8(v, table), linear_to_srgb_u8_direct(v), "{v}");
+        }
+    }
+
+    #[test]
+    fn fast_rounding_equals_round() {
+        let mut x = 0.0f32;
+        while x <= 65535.5 {
+            for v in [
+                x,
+                f32::from_bits(x.to_bits() + 1),
+                f32::from_bits(x.to_bits().saturating_sub(1)),
+            ] {
+                assert_eq!(round_non_negative(v), v.round() as u32, "{v:e}");
+            }
+            x += 0.25;
+        }
+        assert_eq!(round_non_negative(0.5 - f32::EPSILON / 4.0), 0);
+        assert_eq!(round_non_negative(0.5), 1);
+    }
+
+    #[test]
+    fn format_names_and_extensions() {
+        assert_eq!("PNG".parse::<OutputFormat>().unwrap(), OutputFormat::Png8);
+        assert_eq!("png16".parse::<OutputFormat>().unwrap(), OutputFormat::Png16);
+        assert_eq!(
+            "jpeg".parse::<OutputFormat>().unwrap(),
+            OutputFormat::Jpeg {
+                quality: DEFAULT_JPEG_QUALITY
+            }
+        );
+        assert!(matches!(
+            "tiff".parse::<OutputFormat>(),
+            Err(ImageOutError::UnknownFormat(n)) if n == "tiff"
+        ));
+        assert_eq!(
+            OutputFormat::from_path(Path::new("a/b.PNG"), true).unwrap(),
+            OutputFormat::Png16
+        );
+        assert_eq!(
+            OutputFormat::from_path(Path::new("x.exr"), true).unwrap(),
+            OutputFormat::Exr
+        );
+        assert!(OutputFormat::from_path(Path::new("noext"), false).is_err());
+    }
+}

@@ -1,2 +1,115 @@
-//! Interchange with other tools: HP PTM (.ptm) import/export, multi-channel EXR
-//! and PNG map export. (Being implemented.)
+//! Interchange with other tools: HP PTM (`.ptm`) import and export ([`ptm`]),
+//! one multi-channel float EXR of all maps ([`exr_maps`]) and the paper's
+//! "six coefficients in two maps" PNG export ([`png_maps`]).
+//!
+//! The byte-level PTM functions report [`ptm::PtmError`]; every file-level
+//! function reports [`InterchangeError`], whose messages name the file. Files
+//! are written through a temporary file in the same folder and a rename, so a
+//! failed export leaves no partial file.
+
+use std::path::Path;
+
+pub mod exr_maps;
+pub mod png_maps;
+pub mod ptm;
+
+pub use exr_maps::{decode_exr_maps, encode_exr_maps, read_exr_maps, write_exr};
+pub use png_maps::{read_png_maps, write_png_maps, write_png_maps_float, PngMapsManifest};
+pub use ptm::{PtmError, PtmFormat, PtmHeader};
+
+/// The largest texel count any interchange reader accepts, 2^28 (16384²).
+pub const MAX_TEXELS: u64 = ptm::MAX_TEXELS;
+
+/// Errors of the file-level interchange functions; `file` names the file (or
+/// the in-memory data) concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum InterchangeError {
+    /// Reading, writing or creating a file or folder failed.
+    #[error("{file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A PTM that cannot be read, or maps that cannot be written as one.
+    #[error("{file}: {source}")]
+    Ptm {
+        file: String,
+        #[source]
+        source: PtmError,
+    },
+    /// The `exr` crate could not encode or decode the EXR.
+    #[error("{file}: EXR error: {source}")]
+    Exr {
+        file: String,
+        #[source]
+        source: exr::error::Error,
+    },
+    /// The `image` crate could not encode or decode a PNG.
+    #[error("{file}: PNG error: {source}")]
+    Png {
+        file: String,
+        #[source]
+        source: image::ImageError,
+    },
+    /// maps.json is not valid JSON of the expected shape.
+    #[error("{file}: invalid maps manifest: {source}")]
+    Manifest {
+        file: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A file whose content disagrees with what relume writes or needs
+    /// (missing channel, wrong size or bit depth, bad scale, unknown version…).
+    #[error("{file}: {problem}")]
+    Invalid { file: String, problem: String },
+    /// Maps to export that are empty, too large, or whose buffers disagree with their size.
+    #[error("cannot export to {file}: {problem}")]
+    BadMaps { file: String, problem: String },
+}
+
+/// The name used for `path` in error messages.
+pub(crate) fn file_name(path: &Path) -> String {
+    path.display().to_string()
+}
+
+/// Writes `bytes` to `path` atomically (temporary file + rename), as an
+/// [`InterchangeError::Io`] naming the file on failure.
+pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), InterchangeError> {
+    crate::codec::image_out::write_atomic(path, bytes).map_err(|source| InterchangeError::Io {
+        file: file_name(path),
+        source,
+    })
+}
+
+/// Checks maps' size and buffer lengths before export; returns the texel count.
+pub(crate) fn check_sizes(
+    file: &Path,
+    width: u32,
+    height: u32,
+    color_len: usize,
+    coef_len: usize,
+) -> Result<usize, InterchangeError> {
+    let bad = |problem: String| InterchangeError::BadMaps {
+        file: file_name(file),
+        problem,
+    };
+    if width == 0 || height == 0 {
+        return Err(bad(format!("the maps are empty ({width}×{height})")));
+    }
+    let texels = width as u64 * height as u64;
+    if texels > MAX_TEXELS {
+        return Err(bad(format!(
+            "{width}×{height} is more than the {MAX_TEXELS} texels accepted"
+        )));
+    }
+    let n = texels as usize;
+    if color_len != n * 3 || coef_len != n * crate::model::TERMS {
+        return Err(bad(format!(
+            "{width}×{height} maps hold {color_len} colour and {coef_len} coefficient values (expected {} and {})",
+            n * 3,
+            n * crate::model::TERMS
+        )));
+    }
+    Ok(n)
+}

@@ -3,7 +3,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::{FitReport, LightDir, ValueSpace};
+use super::ArchiveError;
+use crate::codec::tile::{tiles_across, Group, GroupSet, MAX_BORDER, MAX_TILE_SIZE};
+use crate::model::{Bits, FitReport, LightDir, PlaneQuant, QuantParams, ValueSpace, TERMS, TERM_NAMES};
+use crate::pyramid::{level_count, levels, MipFilter};
 
 /// Name in `Manifest::format`.
 pub const FORMAT_NAME: &str = "relume-texture";
@@ -59,4 +62,298 @@ pub struct Manifest {
     pub source_sha256: Option<String>,
     /// The mip filter that built levels 1.. (`refactor` or `naive`).
     pub mip_filter: String,
+}
+
+/// The relighting formula recorded in every manifest.
+pub const FORMULA: &str =
+    "C_c = k · base_c · f(lu, lv); f = k0·lu² + k1·lv² + k2·lu·lv + k3·lu + k4·lv + k5; \
+k_j = (q_j − bias_j) · scale_j; base_c = q_c / (2^bits − 1)";
+
+/// Names of the colour planes, in storage order.
+pub const COLOR_PLANES: [&str; 3] = ["color_r", "color_g", "color_b"];
+/// Names of the coefficient planes, in storage order.
+pub const COEF_PLANES: [&str; TERMS] = ["k0", "k1", "k2", "k3", "k4", "k5"];
+/// Name of the residual plane.
+pub const RESIDUAL_PLANE: &str = "residual";
+/// The largest texture side (2^31): its pyramid has at most 32 levels, so
+/// every zoom fits PMTiles' 0..=31.
+pub const MAX_SIDE: u32 = 1 << 31;
+
+/// What [`build_manifest`] needs: everything about a texture but its tiles.
+#[derive(Clone, Debug)]
+pub struct ManifestInput {
+    pub width: u32,
+    pub height: u32,
+    pub tile_size: u32,
+    pub border: u32,
+    pub value_space: ValueSpace,
+    /// Coefficient quantisation shared by all levels (it also gives the bit depth).
+    pub quant: QuantParams,
+    /// Quantisation of the residual plane; None stores no residual.
+    pub residual: Option<PlaneQuant>,
+    pub lights: Vec<LightDir>,
+    pub fit: Option<FitReport>,
+    pub title: Option<String>,
+    pub source_sha256: Option<String>,
+    pub mip_filter: MipFilter,
+}
+
+/// What is wrong with a manifest: foreign (another format or version) or invalid.
+#[derive(Debug)]
+pub(crate) enum ManifestProblem {
+    Foreign(String),
+    Invalid(String),
+}
+
+impl ManifestProblem {
+    /// As a reader sees it: foreign → not an archive of ours, else corrupt.
+    pub(crate) fn when_reading(self) -> ArchiveError {
+        match self {
+            ManifestProblem::Foreign(m) => ArchiveError::NotAnArchive(format!("metadata: {m}")),
+            ManifestProblem::Invalid(m) => ArchiveError::Corrupt(format!("manifest: {m}")),
+        }
+    }
+    /// As a writer sees it: the caller's input is wrong.
+    pub(crate) fn when_writing(self) -> ArchiveError {
+        match self {
+            ManifestProblem::Foreign(m) | ManifestProblem::Invalid(m) => {
+                ArchiveError::BadInput(format!("manifest: {m}"))
+            }
+        }
+    }
+}
+
+use ManifestProblem::{Foreign, Invalid};
+
+/// Builds a complete manifest: the level list (sizes, tile grids, zooms), the
+/// planes with their quantisation, the formula. Checks it as a reader would
+/// ([`ArchiveError::BadInput`] if that fails).
+pub fn build_manifest(input: ManifestInput) -> Result<Manifest, ArchiveError> {
+    let bits = input.quant.bits;
+    if input.width == 0 || input.height == 0 || input.width > MAX_SIDE || input.height > MAX_SIDE {
+        return Err(ArchiveError::BadInput(format!(
+            "texture size {}×{} (each side must be 1 to 2^31)",
+            input.width, input.height
+        )));
+    }
+    if input.tile_size == 0 || input.tile_size > MAX_TILE_SIZE {
+        return Err(ArchiveError::BadInput(format!(
+            "tile size {} (must be 1 to {MAX_TILE_SIZE})",
+            input.tile_size
+        )));
+    }
+    let count = level_count(input.width, input.height);
+    let levels = levels(input.width, input.height)
+        .map(|l| LevelInfo {
+            level: l.level,
+            width: l.width,
+            height: l.height,
+            tiles_x: tiles_across(l.width, input.tile_size),
+            tiles_y: tiles_across(l.height, input.tile_size),
+            zoom: (count - 1 - l.level) as u8,
+        })
+        .collect();
+    let color_scale = 1.0 / bits.max_code() as f32;
+    let mut planes: Vec<PlaneInfo> = COLOR_PLANES
+        .iter()
+        .map(|name| PlaneInfo {
+            name: name.to_string(),
+            group: Group::Color.name().into(),
+            scale: color_scale,
+            bias: 0.0,
+        })
+        .collect();
+    planes.extend(
+        COEF_PLANES
+            .iter()
+            .zip(&input.quant.coef)
+            .map(|(name, q)| PlaneInfo {
+                name: name.to_string(),
+                group: Group::Coef.name().into(),
+                scale: q.scale,
+                bias: q.bias,
+            }),
+    );
+    if let Some(q) = input.residual {
+        planes.push(PlaneInfo {
+            name: RESIDUAL_PLANE.into(),
+            group: Group::Residual.name().into(),
+            scale: q.scale,
+            bias: q.bias,
+        });
+    }
+    let manifest = Manifest {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        title: input.title,
+        width: input.width,
+        height: input.height,
+        tile_size: input.tile_size,
+        border: input.border,
+        bits: bits.count(),
+        value_space: input.value_space,
+        levels,
+        planes,
+        formula: FORMULA.into(),
+        coefficient_order: TERM_NAMES.iter().map(|s| s.to_string()).collect(),
+        lights: input.lights,
+        fit: input.fit,
+        source_sha256: input.source_sha256,
+        mip_filter: input.mip_filter.name().into(),
+    };
+    manifest.check().map_err(ManifestProblem::when_writing)?;
+    Ok(manifest)
+}
+
+impl Manifest {
+    /// The bit depth of every plane.
+    pub fn bit_depth(&self) -> Result<Bits, ArchiveError> {
+        Bits::from_u32(self.bits).map_err(|e| ArchiveError::Corrupt(format!("manifest: {e}")))
+    }
+
+    /// The coefficient quantisation, from the k0..k5 planes.
+    pub fn quant_params(&self) -> Result<QuantParams, ArchiveError> {
+        let bits = self.bit_depth()?;
+        let mut coef = [PlaneQuant {
+            scale: 1.0,
+            bias: 0.0,
+        }; TERMS];
+        for (j, name) in COEF_PLANES.iter().enumerate() {
+            let p = self
+                .planes
+                .iter()
+                .find(|p| p.name == *name)
+                .ok_or_else(|| ArchiveError::Corrupt(format!("the manifest has no plane {name}")))?;
+            coef[j] = PlaneQuant {
+                scale: p.scale,
+                bias: p.bias,
+            };
+        }
+        Ok(QuantParams { bits, coef })
+    }
+
+    /// The residual plane's quantisation, if the texture stores one.
+    pub fn residual_quant(&self) -> Option<PlaneQuant> {
+        self.planes
+            .iter()
+            .find(|p| p.name == RESIDUAL_PLANE)
+            .map(|p| PlaneQuant {
+                scale: p.scale,
+                bias: p.bias,
+            })
+    }
+
+    /// The plane groups every tile holds.
+    pub fn groups(&self) -> GroupSet {
+        if self.residual_quant().is_some() {
+            GroupSet::ALL
+        } else {
+            GroupSet::RELIGHT
+        }
+    }
+
+    pub fn level(&self, level: u32) -> Option<&LevelInfo> {
+        self.levels.get(level as usize)
+    }
+
+    /// The largest stored tile, in texels: (tile_size + 2·border)².
+    pub fn max_tile_texels(&self) -> usize {
+        let side = self.tile_size as usize + 2 * self.border as usize;
+        side * side
+    }
+
+    /// Checks everything a reader relies on (see [`Manifest::check`]):
+    /// [`ArchiveError::NotAnArchive`] for another format or version, else
+    /// [`ArchiveError::Corrupt`].
+    pub fn validate(&self) -> Result<(), ArchiveError> {
+        self.check().map_err(ManifestProblem::when_reading)
+    }
+
+    /// Format and version, sizes, the level list against the level maths, the
+    /// plane list and its numbers.
+    pub(crate) fn check(&self) -> Result<(), ManifestProblem> {
+        if self.format != FORMAT_NAME {
+            return Err(Foreign(format!(
+                "format '{}' is not '{FORMAT_NAME}'",
+                self.format
+            )));
+        }
+        if self.version != FORMAT_VERSION {
+            return Err(Foreign(format!(
+                "format version {} (this reader knows {FORMAT_VERSION})",
+                self.version
+            )));
+        }
+        let (w, h) = (self.width, self.height);
+        if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
+            return Err(Invalid(format!(
+                "texture size {w}×{h} (each side must be 1 to 2^31)"
+            )));
+        }
+        if self.tile_size == 0 || self.tile_size > MAX_TILE_SIZE {
+            return Err(Invalid(format!(
+                "tile size {} (must be 1 to {MAX_TILE_SIZE})",
+                self.tile_size
+            )));
+        }
+        if self.border > MAX_BORDER || self.border > self.tile_size {
+            return Err(Invalid(format!(
+                "border {} (must be at most the tile size and {MAX_BORDER})",
+                self.border
+            )));
+        }
+        Bits::from_u32(self.bits).map_err(|e| Invalid(e.to_string()))?;
+        let count = level_count(w, h);
+        if self.levels.len() != count as usize {
+            return Err(Invalid(format!(
+                "{} levels listed, a {w}×{h} texture has {count}",
+                self.levels.len()
+            )));
+        }
+        for (info, l) in self.levels.iter().zip(levels(w, h)) {
+            let want = LevelInfo {
+                level: l.level,
+                width: l.width,
+                height: l.height,
+                tiles_x: tiles_across(l.width, self.tile_size),
+                tiles_y: tiles_across(l.height, self.tile_size),
+                zoom: (count - 1 - l.level) as u8,
+            };
+            if *info != want {
+                return Err(Invalid(format!("level entry {info:?} should be {want:?}")));
+            }
+        }
+        let mut names: Vec<&str> = COLOR_PLANES.iter().chain(&COEF_PLANES).copied().collect();
+        if self.planes.len() == names.len() + 1 {
+            names.push(RESIDUAL_PLANE);
+        }
+        if self.planes.len() != names.len() {
+            return Err(Invalid(format!(
+                "{} planes listed (must be 9 or 10)",
+                self.planes.len()
+            )));
+        }
+        for (p, name) in self.planes.iter().zip(&names) {
+            let group = match *name {
+                n if COLOR_PLANES.contains(&n) => Group::Color,
+                RESIDUAL_PLANE => Group::Residual,
+                _ => Group::Coef,
+            };
+            if p.name != *name || p.group != group.name() {
+                return Err(Invalid(format!(
+                    "plane '{}' in group '{}' where {name} in group {} belongs",
+                    p.name,
+                    p.group,
+                    group.name()
+                )));
+            }
+            if !(p.scale.is_finite() && p.bias.is_finite()) {
+                return Err(Invalid(format!(
+                    "plane {name} has scale {} and bias {}",
+                    p.scale, p.bias
+                )));
+            }
+        }
+        Ok(())
+    }
 }

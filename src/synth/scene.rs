@@ -11,7 +11,9 @@
 //! Shading (Phong with the Blinn half vector, as the paper's Eq. 1 with I_p = 1
 //! and k_a = 0), per channel c:
 //!
-//!     value_c = albedo_c · k_d · max(0, n·l) + k_s · max(0, n·h)^n,  h = normalize(l + v)
+//! ```text
+//! value_c = albedo_c · k_d · max(0, n·l) + k_s · max(0, n·h)^n,  h = normalize(l + v)
+//! ```
 //!
 //! with v = (0, 0, 1) and a white specular colour; the specular term is zero
 //! where n·l ≤ 0 (a light behind the surface lights nothing). No shadows, no

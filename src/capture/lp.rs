@@ -197,6 +197,31 @@ mod tests {
         ));
     }
 
+    proptest::proptest! {
+        #[test]
+        fn never_panics_on_any_text(text in "\\PC{0,200}") {
+            let _ = parse_lp(&text, "fuzz.lp");
+        }
+
+        #[test]
+        fn round_trips_written_lights(
+            lights in proptest::collection::vec(
+                ("[A-Za-z0-9_][A-Za-z0-9_ .\\\\/:-]{0,16}", -10.0f64..10.0, -10.0f64..10.0, 0.01f64..10.0),
+                1..20,
+            )
+        ) {
+            let mut text = format!("{}\n", lights.len());
+            for (i, (name, x, y, z)) in lights.iter().enumerate() {
+                text += &format!("{}{i}.png  {x} {y}\t{z}\n", name.trim_end());
+            }
+            let parsed = parse_lp(&text, "p.lp").unwrap();
+            for (i, ((name, x, y, z), (got_name, dir))) in lights.iter().zip(&parsed).enumerate() {
+                proptest::prop_assert_eq!(got_name, &format!("{}{i}.png", name.trim_end()));
+                proptest::prop_assert_eq!(*dir, LightDir::new(*x, *y, *z).unwrap());
+            }
+        }
+    }
+
     #[test]
     fn decodes_utf8_utf16_and_latin1() {
         assert_eq!(

@@ -32,6 +32,8 @@
 //! - Archive members: no absolute paths, drive letters or `..`; no symlinks or
 //!   hard links; no duplicate names; sizes checked as declared and again while
 //!   reading. Directory sources follow a symlink only to a file inside the folder.
+//!   Tar and directory names must be UTF-8; zip names without the UTF-8 flag are
+//!   read as CP437, as the zip format specifies.
 
 mod images;
 mod lp;

@@ -11,6 +11,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod archive;
+pub mod bench;
 pub mod capture;
 pub mod codec;
 pub mod http;

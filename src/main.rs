@@ -1,1 +1,534 @@
-fn main() {}
+//! The `relume` command line: parses arguments and calls the library. Nothing
+//! here computes anything the library does not offer.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use relume::archive;
+use relume::codec::image_out::{self, OutputFormat};
+use relume::model::{Bits, ColorMode, LightDir, Region, ValueSpace};
+use relume::pipeline::{self, FitOptions, Progress};
+use relume::pyramid::MipFilter;
+
+#[derive(Parser)]
+#[command(
+    name = "relume",
+    version,
+    about = "Relightable texture fitting and streaming (colour map + PTM coefficient maps)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render a synthetic capture with analytic ground truth.
+    Synth(SynthArgs),
+    /// Fit a capture (directory, .zip, .tar, .tar.gz) into a texture archive.
+    Fit(FitArgs),
+    /// Relight a texture archive under one light into an image.
+    Relight(RelightArgs),
+    /// Export a texture as HP .ptm, multi-channel EXR or PNG maps.
+    Export(ExportArgs),
+    /// Import an HP .ptm (PTM_FORMAT_LRGB or PTM_FORMAT_RGB) as a texture archive.
+    Import(ImportArgs),
+    /// Print a texture archive's manifest as JSON.
+    Info {
+        /// The texture archive.
+        texture: PathBuf,
+    },
+    /// Measure speed, memory and error (see README "Benchmarks").
+    Bench(BenchArgs),
+}
+
+#[derive(Copy, Clone, ValueEnum)]
+enum SceneArg {
+    Slippery,
+    Bumps,
+    Lambert,
+}
+
+#[derive(Copy, Clone, ValueEnum)]
+enum SynthFormat {
+    Png,
+    Png16,
+    Jpeg,
+    Exr,
+}
+
+#[derive(clap::Args)]
+struct SynthArgs {
+    #[arg(long, value_enum)]
+    scene: SceneArg,
+    /// Width and height in texels.
+    #[arg(long, default_value_t = 512)]
+    size: u32,
+    /// Number of training lights (default: the 40 of a once-subdivided icosahedron).
+    #[arg(long)]
+    lights: Option<usize>,
+    /// Number of held-out lights, written with ground truth beside the capture.
+    #[arg(long, default_value_t = 8)]
+    held: usize,
+    /// Also write an ambient (colour map) photo.
+    #[arg(long)]
+    ambient: bool,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Image format of the photos.
+    #[arg(long, value_enum, default_value_t = SynthFormat::Png)]
+    format: SynthFormat,
+    /// JPEG quality.
+    #[arg(long, default_value_t = 95)]
+    quality: u8,
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct FitArgs {
+    /// Capture directory or archive.
+    capture: PathBuf,
+    /// Texture archive to write.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Bits per stored value: 8 or 16.
+    #[arg(long, default_value_t = 8)]
+    bits: u32,
+    /// Colour map: auto (ambient if the capture has a photo), ambient, fit.
+    #[arg(long, default_value = "auto")]
+    color: ColorMode,
+    /// Decode sRGB to linear before fitting.
+    #[arg(long)]
+    linear: bool,
+    /// Print the fit report as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Tile size in texels.
+    #[arg(long, default_value_t = 256)]
+    tile: u32,
+    /// Tile border in texels.
+    #[arg(long, default_value_t = 1)]
+    border: u32,
+    /// Relative tolerance below which singular values of the light matrix are dropped.
+    #[arg(long, default_value_t = relume::model::DEFAULT_RCOND)]
+    rcond: f64,
+    /// Mip filter: refactor (colour × luminance re-fitted per level) or naive.
+    #[arg(long, default_value = "refactor")]
+    mip: MipFilter,
+    /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
+    #[arg(long, hide = true)]
+    stats: bool,
+}
+
+#[derive(clap::Args)]
+struct RelightArgs {
+    /// Texture archive.
+    texture: PathBuf,
+    /// Light direction X,Y,Z (normalised) or AZIMUTH:ELEVATION in degrees.
+    #[arg(long, allow_hyphen_values = true)]
+    light: String,
+    /// Brightness factor.
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    k: f32,
+    /// Region X,Y,W,H in level-0 texels.
+    #[arg(long)]
+    region: Option<String>,
+    /// Mip level to relight (0 is full resolution).
+    #[arg(long, conflicts_with_all = ["width", "height"])]
+    level: Option<u32>,
+    /// Output width: the coarsest level with at least this many texels is used,
+    /// then resampled to exactly this size.
+    #[arg(long)]
+    width: Option<u32>,
+    #[arg(long)]
+    height: Option<u32>,
+    /// JPEG quality.
+    #[arg(long, default_value_t = 90)]
+    quality: u8,
+    /// Write 16-bit PNG.
+    #[arg(long)]
+    png16: bool,
+    /// Output image: .png, .jpg/.jpeg, .webp or .exr.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    #[command(subcommand)]
+    which: BenchCommand,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Fit wall time and peak RSS against decode-only (issue 2's benchmark).
+    Fit {
+        #[arg(long, default_value_t = 2048)]
+        size: u32,
+        /// Light counts to measure, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "40,160")]
+        lights: Vec<usize>,
+        #[arg(long, default_value_t = 95)]
+        quality: u8,
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Folder for synthetic captures (reused) and outputs.
+        #[arg(long, default_value = "target/bench")]
+        work: PathBuf,
+    },
+}
+
+#[derive(Copy, Clone, ValueEnum)]
+enum ExportFormat {
+    Ptm,
+    Exr,
+    Png,
+}
+
+#[derive(clap::Args)]
+struct ExportArgs {
+    texture: PathBuf,
+    #[arg(long, value_enum)]
+    format: ExportFormat,
+    #[arg(long, default_value_t = 0)]
+    level: u32,
+    /// Output file (.ptm, .exr) or folder (png).
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct ImportArgs {
+    /// An HP .ptm file.
+    input: PathBuf,
+    #[arg(short, long)]
+    output: PathBuf,
+    #[arg(long, default_value_t = 8)]
+    bits: u32,
+    #[arg(long, default_value_t = 256)]
+    tile: u32,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Synth(a) => synth(a),
+        Command::Fit(a) => fit(a),
+        Command::Relight(a) => relight(a),
+        Command::Export(a) => export(a),
+        Command::Import(a) => import(a),
+        Command::Bench(b) => bench(b),
+        Command::Info { texture } => {
+            let (index, _) = open_texture(&texture)?;
+            println!("{}", serde_json::to_string_pretty(&index.manifest)?);
+            Ok(())
+        }
+    }
+}
+
+fn synth(a: SynthArgs) -> Result<()> {
+    use relume::synth::{ImageFormat, Scene, SynthOptions};
+    let opts = SynthOptions {
+        scene: match a.scene {
+            SceneArg::Slippery => Scene::Slippery,
+            SceneArg::Bumps => Scene::Bumps,
+            SceneArg::Lambert => Scene::Lambert,
+        },
+        size: a.size,
+        lights: a.lights,
+        held: a.held,
+        ambient: a.ambient,
+        seed: a.seed,
+        format: match a.format {
+            SynthFormat::Png => ImageFormat::Png8,
+            SynthFormat::Png16 => ImageFormat::Png16,
+            SynthFormat::Jpeg => ImageFormat::Jpeg { quality: a.quality },
+            SynthFormat::Exr => ImageFormat::Exr,
+        },
+    };
+    let out = relume::synth::write_capture(&opts, &a.output)
+        .with_context(|| format!("writing synthetic capture {}", a.output.display()))?;
+    eprintln!(
+        "wrote {} ({} lights){}",
+        out.capture.display(),
+        out.train_lights.len(),
+        out.held
+            .as_ref()
+            .map(|h| format!(
+                ", held-out ground truth {} ({} lights)",
+                h.display(),
+                out.held_lights.len()
+            ))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
+
+/// A terminal progress bar (indicatif), silent when stderr is not a terminal.
+struct BarProgress(Option<indicatif::ProgressBar>);
+
+impl BarProgress {
+    fn new() -> BarProgress {
+        if !std::io::stderr().is_terminal() {
+            return BarProgress(None);
+        }
+        let bar = indicatif::ProgressBar::new(1000);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} {msg:10} [{bar:40}] {percent:>3}% {elapsed}")
+                .expect("static template")
+                .progress_chars("=> "),
+        );
+        BarProgress(Some(bar))
+    }
+}
+
+impl Progress for BarProgress {
+    fn report(&self, stage: &str, fraction: f64) -> bool {
+        if let Some(bar) = &self.0 {
+            bar.set_message(stage.to_string());
+            bar.set_position((fraction.clamp(0.0, 1.0) * 1000.0) as u64);
+        }
+        true
+    }
+}
+
+impl Drop for BarProgress {
+    fn drop(&mut self) {
+        if let Some(bar) = &self.0 {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+/// Writes a file through a temporary sibling that is renamed into place only
+/// when `write` succeeds, so a failure leaves no partial output.
+fn write_atomically<T>(path: &Path, write: impl FnOnce(&mut std::fs::File) -> Result<T>) -> Result<T> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".relume-")
+        .tempfile_in(dir)
+        .with_context(|| format!("cannot create a file in {}", dir.display()))?;
+    let value = write(tmp.as_file_mut())?;
+    tmp.as_file().sync_all()?;
+    // temporary files are created 0600; outputs get the usual 0644
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))?;
+    }
+    tmp.persist(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(value)
+}
+
+fn fit(a: FitArgs) -> Result<()> {
+    let opts = FitOptions {
+        bits: Bits::from_u32(a.bits)?,
+        color: a.color,
+        space: if a.linear {
+            ValueSpace::Linear
+        } else {
+            ValueSpace::Encoded
+        },
+        tile_size: a.tile,
+        border: a.border,
+        rcond: a.rcond,
+        mip_filter: a.mip,
+        ..FitOptions::default()
+    };
+    if a.tile < 16 || a.tile > 4096 {
+        bail!("--tile {} is outside 16..4096", a.tile);
+    }
+    let started = std::time::Instant::now();
+    let progress = BarProgress::new();
+    let (_, report) = write_atomically(&a.output, |file| {
+        let mut out = std::io::BufWriter::new(file);
+        let r = pipeline::fit_to_archive(&a.capture, &opts, &progress, &mut out)
+            .with_context(|| format!("fitting {}", a.capture.display()))?;
+        use std::io::Write;
+        out.flush()?;
+        Ok(r)
+    })?;
+    drop(progress);
+    if a.stats {
+        let stats = serde_json::json!({
+            "wall_s": started.elapsed().as_secs_f64(),
+            "peak_rss_bytes": relume::bench::peak_rss_bytes(),
+        });
+        println!("{stats}");
+    } else if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        let c = &report.conditioning;
+        eprintln!(
+            "fitted {}×{} from {} lights: rank {}/6, condition {:.3e}, training RMSE {:.3} ({}), colour {:?}",
+            report.width,
+            report.height,
+            c.lights,
+            c.rank,
+            c.condition_number,
+            report.training_rmse,
+            if report.rmse_unit == 255.0 {
+                "8-bit units"
+            } else {
+                "linear units"
+            },
+            report.color_mode
+        );
+        for w in &report.warnings {
+            eprintln!("warning: {w}");
+        }
+    }
+    Ok(())
+}
+
+fn open_texture(path: &Path) -> Result<(archive::ArchiveIndex, std::fs::File)> {
+    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let index = archive::open(&file).with_context(|| format!("reading texture {}", path.display()))?;
+    Ok((index, file))
+}
+
+fn relight(a: RelightArgs) -> Result<()> {
+    let light = LightDir::parse(&a.light)?;
+    let region = a.region.as_deref().map(Region::parse).transpose()?;
+    let format = match OutputFormat::from_path(&a.output, a.png16)? {
+        OutputFormat::Jpeg { .. } => OutputFormat::Jpeg { quality: a.quality },
+        other => other,
+    };
+    let (index, file) = open_texture(&a.texture)?;
+    let pick = pipeline::pick_level(&index.manifest, region, a.level, a.width, a.height)?;
+    let mut img = pipeline::relight_archive(&index, &file, pick, &light, a.k)?;
+    if a.width.is_some() || a.height.is_some() {
+        // keep the aspect ratio of the region when only one side is given
+        let (w, h) = match (a.width, a.height) {
+            (Some(w), Some(h)) => (w, h),
+            (Some(w), None) => (
+                w,
+                ((w as u64 * img.height as u64) as f64 / img.width as f64)
+                    .round()
+                    .max(1.0) as u32,
+            ),
+            (None, Some(h)) => (
+                ((h as u64 * img.width as u64) as f64 / img.height as f64)
+                    .round()
+                    .max(1.0) as u32,
+                h,
+            ),
+            (None, None) => unreachable!(),
+        };
+        img = pipeline::resample(&img, w, h);
+    }
+    let space = index.manifest.value_space;
+    write_atomically(&a.output, |file| {
+        use std::io::Write;
+        file.write_all(&image_out::encode(&img, space, format)?)?;
+        Ok(())
+    })?;
+    eprintln!(
+        "wrote {} ({}×{}, level {})",
+        a.output.display(),
+        img.width,
+        img.height,
+        pick.level
+    );
+    Ok(())
+}
+
+fn export(a: ExportArgs) -> Result<()> {
+    let (index, file) = open_texture(&a.texture)?;
+    let m = &index.manifest;
+    let info = m
+        .levels
+        .get(a.level as usize)
+        .with_context(|| format!("level {} is outside 0..{}", a.level, m.levels.len()))?;
+    let maps = archive::read_region(&index, &file, a.level, Region::full(info.width, info.height))?;
+    match a.format {
+        ExportFormat::Ptm => {
+            let bytes = relume::interchange::ptm::write_lrgb(&maps.dequantise())?;
+            write_atomically(&a.output, |f| {
+                use std::io::Write;
+                f.write_all(&bytes)?;
+                Ok(())
+            })?;
+        }
+        ExportFormat::Exr => relume::interchange::exr_maps::write_exr(&maps.dequantise(), &a.output)?,
+        ExportFormat::Png => relume::interchange::png_maps::write_png_maps(&maps, &a.output)?,
+    }
+    eprintln!("wrote {}", a.output.display());
+    Ok(())
+}
+
+fn import(a: ImportArgs) -> Result<()> {
+    let bytes = std::fs::read(&a.input).with_context(|| format!("cannot read {}", a.input.display()))?;
+    let maps =
+        relume::interchange::ptm::read(&bytes).with_context(|| format!("reading {}", a.input.display()))?;
+    let opts = FitOptions {
+        bits: Bits::from_u32(a.bits)?,
+        tile_size: a.tile,
+        ..FitOptions::default()
+    };
+    let residual = vec![0f32; maps.width as usize * maps.height as usize];
+    let pyr = relume::pyramid::build_from(maps, residual, opts.mip_filter);
+    let fitted = pipeline::quantise_pyramid(
+        pyr,
+        &opts,
+        pipeline::TextureInfo {
+            title: a.input.file_stem().map(|s| s.to_string_lossy().into_owned()),
+            lights: vec![],
+            value_space: ValueSpace::Encoded,
+            report: None,
+        },
+    )?;
+    write_atomically(&a.output, |f| {
+        let mut out = std::io::BufWriter::new(f);
+        pipeline::write_texture(&fitted, &opts, &mut out)?;
+        use std::io::Write;
+        out.flush()?;
+        Ok(())
+    })?;
+    eprintln!("wrote {}", a.output.display());
+    Ok(())
+}
+
+fn bench(b: BenchArgs) -> Result<()> {
+    match b.which {
+        BenchCommand::Fit {
+            size,
+            lights,
+            quality,
+            runs,
+            work,
+        } => {
+            let machine = relume::bench::machine();
+            let rows = relume::bench::fit::run(&relume::bench::fit::FitBench {
+                size,
+                lights,
+                quality,
+                runs,
+                work,
+                exe: std::env::current_exe()?,
+            })?;
+            println!("{}", relume::bench::fit::markdown(&rows, &machine));
+            Ok(())
+        }
+    }
+}

@@ -1,22 +1,39 @@
 //! capture → fit → pyramid → archive, and archive → relit image: the work the
-//! CLI and the job workers share. Synchronous; callers run it on a blocking
-//! thread. STUB: signatures are the contract; bodies are being implemented.
+//! CLI and the job workers share. Synchronous; async callers run it on a
+//! blocking thread.
+//!
+//! The fit streams: images are decoded a batch at a time (in parallel) while the
+//! previous batch is accumulated, so peak memory is the accumulator (76 bytes per
+//! texel), two batches of decoded images and, at the end, the float maps and
+//! their pyramid — independent of the number of lights.
 
 use std::io::Write;
 use std::path::Path;
 
-use crate::archive::{ArchiveError, Manifest};
-use crate::model::{Bits, ColorMode, FitReport, ValueSpace};
+use crate::archive::{self, ArchiveError, ArchiveIndex, Manifest, RangeRead};
+use crate::capture::{Capture, CaptureError, Limits};
+use crate::model::image::SampleKind;
+use crate::model::{
+    Accumulator, Bits, ColorMode, FitReport, FitResult, Image, LightSolver, ModelError, QuantMaps, Region,
+    RelitImage, ValueSpace,
+};
+use crate::pyramid::{self, MipFilter};
 
 /// Errors of the pipeline: each wraps the module that failed.
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
+    /// The capture could not be read or failed its checks.
+    #[error(transparent)]
+    Capture(#[from] CaptureError),
     /// The fit itself refused the data (see the model error).
     #[error(transparent)]
-    Model(#[from] crate::model::ModelError),
+    Model(#[from] ModelError),
     /// The texture archive could not be written or read.
     #[error(transparent)]
     Archive(#[from] ArchiveError),
+    /// A relight request asked for a size or level the texture does not have.
+    #[error("{0}")]
+    BadRequest(String),
     /// The job was cancelled through its progress sink.
     #[error("cancelled")]
     Cancelled,
@@ -31,8 +48,15 @@ pub struct FitOptions {
     pub tile_size: u32,
     pub border: u32,
     pub rcond: f64,
+    pub mip_filter: MipFilter,
+    /// zstd level of the tile payloads: 1 measured 0.6% larger than 9 and 3× faster
+    /// to encode (archive helper's 512² measurement), so the fit uses 1.
+    pub zstd_level: i32,
     pub title: Option<String>,
     pub source_sha256: Option<String>,
+    pub limits: Limits,
+    /// Images decoded per accumulation pass (memory: two batches are alive).
+    pub batch: usize,
 }
 
 impl Default for FitOptions {
@@ -44,8 +68,12 @@ impl Default for FitOptions {
             tile_size: 256,
             border: 1,
             rcond: crate::model::DEFAULT_RCOND,
+            mip_filter: MipFilter::Refactor,
+            zstd_level: 1,
             title: None,
             source_sha256: None,
+            limits: Limits::default(),
+            batch: 4,
         }
     }
 }
@@ -55,13 +83,384 @@ pub trait Progress: Sync {
     fn report(&self, stage: &str, fraction: f64) -> bool;
 }
 
+/// A progress sink that ignores everything.
+pub struct NoProgress;
+
+impl Progress for NoProgress {
+    fn report(&self, _stage: &str, _fraction: f64) -> bool {
+        true
+    }
+}
+
+/// The outcome of a fit, before it is written anywhere.
+pub struct FittedTexture {
+    pub manifest: Manifest,
+    pub levels: Vec<QuantMaps>,
+    pub residual: Vec<Vec<f32>>,
+    pub report: FitReport,
+}
+
 /// Fits the capture at `capture` (directory or archive file) and writes the
 /// texture archive to `out`. Returns the manifest written and the fit report.
 pub fn fit_to_archive(
-    _capture: &Path,
-    _opts: &FitOptions,
-    _progress: &dyn Progress,
-    _out: &mut dyn Write,
+    capture: &Path,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+    out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport), PipelineError> {
-    todo!("pipeline")
+    let cap = Capture::open(capture, &opts.limits)?;
+    let fitted = fit_capture(&cap, opts, progress)?;
+    if !progress.report("write", 0.95) {
+        return Err(PipelineError::Cancelled);
+    }
+    write_texture(&fitted, opts, out)?;
+    progress.report("done", 1.0);
+    Ok((fitted.manifest, fitted.report))
+}
+
+/// Writes a fitted texture as an archive.
+pub fn write_texture(
+    fitted: &FittedTexture,
+    opts: &FitOptions,
+    out: &mut dyn Write,
+) -> Result<u64, PipelineError> {
+    let wopts = archive::WriteOptions {
+        tile_size: opts.tile_size,
+        border: opts.border,
+        zstd_level: opts.zstd_level,
+    };
+    Ok(archive::write(
+        out,
+        &fitted.manifest,
+        &fitted.levels,
+        &fitted.residual,
+        &wopts,
+    )?)
+}
+
+/// Decodes and accumulates every image of an opened capture and solves every
+/// texel: the float maps, the residual map and the report.
+pub fn fit_maps(
+    cap: &Capture,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+) -> Result<FitResult, PipelineError> {
+    let lights = cap.lights();
+    let solver = LightSolver::new(lights, opts.rcond)?;
+    let mut acc = Accumulator::new(
+        cap.width(),
+        cap.height(),
+        lights.len(),
+        opts.space_for(cap.sample_kind()),
+    )?;
+    let batch = opts.batch.max(1);
+    let indices: Vec<usize> = (0..lights.len()).collect();
+    let batches: Vec<&[usize]> = indices.chunks(batch).collect();
+    let decode = |ids: &[usize]| -> Result<Vec<(usize, Image)>, CaptureError> {
+        use rayon::prelude::*;
+        ids.par_iter()
+            .map(|&i| cap.decode(i).map(|img| (i, img)))
+            .collect()
+    };
+    if !progress.report("decode", 0.0) {
+        return Err(PipelineError::Cancelled);
+    }
+    // Decode batch n+1 while batch n is accumulated.
+    let mut current = decode(batches[0])?;
+    for n in 0..batches.len() {
+        let next_ids = batches.get(n + 1).copied();
+        let (next, added) = rayon::join(
+            || next_ids.map(decode),
+            || {
+                let refs: Vec<(usize, &Image)> = current.iter().map(|(i, img)| (*i, img)).collect();
+                acc.add_batch(&solver, &refs)
+            },
+        );
+        added?;
+        if !progress.report("fit", 0.85 * (n + 1) as f64 / batches.len() as f64) {
+            return Err(PipelineError::Cancelled);
+        }
+        match next {
+            Some(next) => current = next?,
+            None => break,
+        }
+    }
+    drop(current);
+    let ambient = match opts.color {
+        ColorMode::Fit => None,
+        _ => cap.decode_ambient()?,
+    };
+    let unit = match cap.sample_kind() {
+        SampleKind::F32 => 1.0,
+        _ => 255.0,
+    };
+    Ok(acc.finish(&solver, opts.color, ambient.as_ref(), unit)?)
+}
+
+/// Fits an opened capture and builds the quantised pyramid and its manifest.
+pub fn fit_capture(
+    cap: &Capture,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+) -> Result<FittedTexture, PipelineError> {
+    let result = fit_maps(cap, opts, progress)?;
+    if !progress.report("pyramid", 0.88) {
+        return Err(PipelineError::Cancelled);
+    }
+    let report = result.report;
+    let pyr = pyramid::build_from(result.maps, result.residual, opts.mip_filter);
+    let fitted = quantise_pyramid(
+        pyr,
+        opts,
+        TextureInfo {
+            title: opts.title.clone().or_else(|| cap.title().map(str::to_string)),
+            lights: cap.lights().to_vec(),
+            value_space: opts.space_for(cap.sample_kind()),
+            report: Some(report.clone()),
+        },
+    )?;
+    Ok(FittedTexture { report, ..fitted })
+}
+
+impl FitOptions {
+    /// EXR input is linear whatever was asked.
+    fn space_for(&self, kind: SampleKind) -> ValueSpace {
+        match kind {
+            SampleKind::F32 => ValueSpace::Linear,
+            _ => self.space,
+        }
+    }
+}
+
+/// What the manifest says about a texture besides its maps.
+pub struct TextureInfo {
+    pub title: Option<String>,
+    pub lights: Vec<crate::model::LightDir>,
+    pub value_space: ValueSpace,
+    pub report: Option<FitReport>,
+}
+
+/// Quantises every level with one set of per-plane parameters (covering all
+/// levels, so an engine needs one scale/bias per plane) and builds the manifest.
+pub fn quantise_pyramid(
+    pyr: pyramid::Pyramid,
+    opts: &FitOptions,
+    info: TextureInfo,
+) -> Result<FittedTexture, PipelineError> {
+    let quant = pyr.quant_params(opts.bits);
+    let levels = pyr.quantise(opts.bits);
+    let level0 = &levels[0];
+    let manifest = archive::build_manifest(archive::manifest::ManifestInput {
+        width: level0.width,
+        height: level0.height,
+        tile_size: opts.tile_size,
+        border: opts.border,
+        value_space: info.value_space,
+        quant,
+        residual: pyr.residual_quant(opts.bits),
+        lights: info.lights.clone(),
+        fit: info.report.clone(),
+        title: info.title.clone(),
+        source_sha256: opts.source_sha256.clone(),
+        mip_filter: opts.mip_filter,
+    })?;
+    let report = info
+        .report
+        .clone()
+        .unwrap_or_else(|| empty_report(level0, info.value_space));
+    Ok(FittedTexture {
+        manifest,
+        levels,
+        residual: pyr.residual,
+        report,
+    })
+}
+
+fn empty_report(level0: &QuantMaps, space: ValueSpace) -> FitReport {
+    FitReport {
+        width: level0.width,
+        height: level0.height,
+        color_mode: ColorMode::Fit,
+        value_space: space,
+        conditioning: crate::model::Conditioning {
+            lights: 0,
+            rank: 0,
+            rcond: 0.0,
+            condition_number: 0.0,
+            singular_values: vec![],
+            dropped: vec![],
+            dropped_terms: vec![],
+        },
+        rmse_unit: 255.0,
+        training_rmse: 0.0,
+        training_rmse_per_light: vec![],
+        per_light_sample_texels: 0,
+        ambient_fallback_texels: 0,
+        warnings: vec!["imported texture: no fit report".into()],
+    }
+}
+
+/// What part of which level a relight request reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LevelPick {
+    pub level: u32,
+    /// The region in texels of that level.
+    pub region: Region,
+}
+
+/// Maps a level-0 region to level `level`: the texels that cover it (outward
+/// rounding, clamped to the level).
+pub fn region_at_level(manifest: &Manifest, region0: Region, level: u32) -> Result<Region, PipelineError> {
+    let info = manifest.levels.get(level as usize).ok_or_else(|| {
+        PipelineError::BadRequest(format!("level {level} is outside 0..{}", manifest.levels.len()))
+    })?;
+    let s = 1u64 << level;
+    let x0 = (region0.x as u64 / s) as u32;
+    let y0 = (region0.y as u64 / s) as u32;
+    let x1 = ((region0.x as u64 + region0.w as u64).div_ceil(s) as u32).min(info.width);
+    let y1 = ((region0.y as u64 + region0.h as u64).div_ceil(s) as u32).min(info.height);
+    Ok(Region {
+        x: x0,
+        y: y0,
+        w: (x1 - x0).max(1),
+        h: (y1 - y0).max(1),
+    })
+}
+
+/// Picks the level for a request: an explicit `level`, else the coarsest level
+/// whose copy of the region is at least `width` × `height` texels (either may be
+/// absent), else level 0.
+pub fn pick_level(
+    manifest: &Manifest,
+    region0: Option<Region>,
+    level: Option<u32>,
+    width: Option<u32>,
+    height: Option<u32>,
+) -> Result<LevelPick, PipelineError> {
+    let region0 = region0.unwrap_or(Region::full(manifest.width, manifest.height));
+    region0
+        .check_inside(manifest.width, manifest.height)
+        .map_err(PipelineError::Model)?;
+    if let Some(level) = level {
+        if width.is_some() || height.is_some() {
+            return Err(PipelineError::BadRequest(
+                "give either level or width/height, not both".into(),
+            ));
+        }
+        let region = region_at_level(manifest, region0, level)?;
+        return Ok(LevelPick { level, region });
+    }
+    let mut pick = LevelPick {
+        level: 0,
+        region: region0,
+    };
+    if width.is_none() && height.is_none() {
+        return Ok(pick);
+    }
+    for l in 1..manifest.levels.len() as u32 {
+        let r = region_at_level(manifest, region0, l)?;
+        let wide_enough = width.is_none_or(|w| r.w >= w);
+        let tall_enough = height.is_none_or(|h| r.h >= h);
+        if wide_enough && tall_enough {
+            pick = LevelPick { level: l, region: r };
+        } else {
+            break;
+        }
+    }
+    Ok(pick)
+}
+
+/// Relights a region of an archive from a range source: reads only the tiles
+/// under the region of the picked level, evaluates with the reference relighter.
+pub fn relight_archive(
+    index: &ArchiveIndex,
+    src: &dyn RangeRead,
+    pick: LevelPick,
+    light: &crate::model::LightDir,
+    k: f32,
+) -> Result<RelitImage, PipelineError> {
+    let maps = archive::read_region(index, src, pick.level, pick.region)?;
+    let full = Region::full(maps.width, maps.height);
+    Ok(crate::model::relight(&maps, full, light, k)?)
+}
+
+/// Resamples a relit image to exactly `width` × `height` by area averaging
+/// (each output pixel averages the source area it covers, with fractional
+/// weights at its edges). Identity when the size already matches.
+pub fn resample(img: &RelitImage, width: u32, height: u32) -> RelitImage {
+    if img.width == width && img.height == height {
+        return img.clone();
+    }
+    let (sw, sh) = (img.width as usize, img.height as usize);
+    let (dw, dh) = (width.max(1) as usize, height.max(1) as usize);
+    // Separable: horizontal pass, then vertical, each an exact box integral.
+    let weights = |src: usize, dst: usize| -> Vec<Vec<(usize, f32)>> {
+        let scale = src as f64 / dst as f64;
+        (0..dst)
+            .map(|o| {
+                let (a, b) = (o as f64 * scale, (o + 1) as f64 * scale);
+                let mut w = Vec::new();
+                let mut i = a.floor() as usize;
+                while (i as f64) < b && i < src {
+                    let lo = a.max(i as f64);
+                    let hi = b.min((i + 1) as f64);
+                    if hi > lo {
+                        w.push((i, ((hi - lo) / scale) as f32));
+                    }
+                    i += 1;
+                }
+                w
+            })
+            .collect()
+    };
+    let wx = weights(sw, dw);
+    let wy = weights(sh, dh);
+    let mut tmp = vec![0f32; dw * sh * 3];
+    for y in 0..sh {
+        for (o, ws) in wx.iter().enumerate() {
+            for &(i, w) in ws {
+                for c in 0..3 {
+                    tmp[(y * dw + o) * 3 + c] += w * img.rgb[(y * sw + i) * 3 + c];
+                }
+            }
+        }
+    }
+    let mut rgb = vec![0f32; dw * dh * 3];
+    for (o, ws) in wy.iter().enumerate() {
+        for &(i, w) in ws {
+            for x in 0..dw {
+                for c in 0..3 {
+                    rgb[(o * dw + x) * 3 + c] += w * tmp[(i * dw + x) * 3 + c];
+                }
+            }
+        }
+    }
+    RelitImage {
+        width: dw as u32,
+        height: dh as u32,
+        rgb,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resample_averages_blocks_exactly() {
+        let img = RelitImage {
+            width: 4,
+            height: 2,
+            rgb: (0..24).map(|v| v as f32).collect(),
+        };
+        let half = resample(&img, 2, 1);
+        // output (0,0) averages texels (0,0),(1,0),(0,1),(1,1)
+        let want: f32 = [0.0, 3.0, 12.0, 15.0].iter().sum::<f32>() / 4.0;
+        assert!((half.rgb[0] - want).abs() < 1e-5);
+        assert_eq!(resample(&img, 4, 2), img);
+        // non-integer ratio preserves the mean
+        let odd = resample(&img, 3, 2);
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        assert!((mean(&odd.rgb) - mean(&img.rgb)).abs() < 1e-4);
+    }
 }

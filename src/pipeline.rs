@@ -113,7 +113,9 @@ pub fn fit_to_archive(
     if !progress.report("write", 0.95) {
         return Err(PipelineError::Cancelled);
     }
+    let started = std::time::Instant::now();
     write_texture(&fitted, opts, out)?;
+    tracing::debug!(seconds = started.elapsed().as_secs_f64(), "archive written");
     progress.report("done", 1.0);
     Ok((fitted.manifest, fitted.report))
 }
@@ -203,7 +205,10 @@ pub fn fit_capture(
     opts: &FitOptions,
     progress: &dyn Progress,
 ) -> Result<FittedTexture, PipelineError> {
+    let started = std::time::Instant::now();
     let result = fit_maps(cap, opts, progress)?;
+    tracing::debug!(seconds = started.elapsed().as_secs_f64(), "decoded and fitted");
+    let started = std::time::Instant::now();
     if !progress.report("pyramid", 0.88) {
         return Err(PipelineError::Cancelled);
     }
@@ -219,6 +224,7 @@ pub fn fit_capture(
             report: Some(report.clone()),
         },
     )?;
+    tracing::debug!(seconds = started.elapsed().as_secs_f64(), "pyramid built and quantised");
     Ok(FittedTexture { report, ..fitted })
 }
 

@@ -1,0 +1,295 @@
+//! The metadata store: texture rows and job rows, and the job queue's claim
+//! protocol (claim, heartbeat, complete, fail, release, recover).
+//!
+//! The queue is designed for a shared database: a worker claims a queued job
+//! atomically (`claimed_by`, `heartbeat_at`, `attempts + 1`), heartbeats while
+//! it runs, and every later update is conditional on still holding the claim, so
+//! a job whose worker died can be re-queued by anyone (`recover_jobs`) without
+//! the dead worker's late writes landing.
+
+use serde::Serialize;
+use uuid::Uuid;
+
+use super::StoreError;
+
+/// State of a texture row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TextureState {
+    /// Its job is queued or running; no archive yet.
+    Pending,
+    /// The archive is completely written and committed.
+    Ready,
+    /// Its job failed; see the job's error.
+    Failed,
+}
+
+/// State of a job row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+}
+
+impl TextureState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TextureState::Pending => "pending",
+            TextureState::Ready => "ready",
+            TextureState::Failed => "failed",
+        }
+    }
+    pub fn parse(s: &str) -> Result<TextureState, StoreError> {
+        match s {
+            "pending" => Ok(TextureState::Pending),
+            "ready" => Ok(TextureState::Ready),
+            "failed" => Ok(TextureState::Failed),
+            other => Err(StoreError::BadValue {
+                column: "textures.state",
+                value: other.to_string(),
+            }),
+        }
+    }
+}
+
+impl JobState {
+    pub const ALL: [JobState; 4] = [
+        JobState::Queued,
+        JobState::Running,
+        JobState::Succeeded,
+        JobState::Failed,
+    ];
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Running => "running",
+            JobState::Succeeded => "succeeded",
+            JobState::Failed => "failed",
+        }
+    }
+    pub fn parse(s: &str) -> Result<JobState, StoreError> {
+        match s {
+            "queued" => Ok(JobState::Queued),
+            "running" => Ok(JobState::Running),
+            "succeeded" => Ok(JobState::Succeeded),
+            "failed" => Ok(JobState::Failed),
+            other => Err(StoreError::BadValue {
+                column: "jobs.state",
+                value: other.to_string(),
+            }),
+        }
+    }
+    /// Succeeded or failed: the job will not change any more.
+    pub fn is_final(self) -> bool {
+        matches!(self, JobState::Succeeded | JobState::Failed)
+    }
+}
+
+/// One texture.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TextureRow {
+    pub id: Uuid,
+    pub name: Option<String>,
+    pub state: TextureState,
+    pub source_sha256: String,
+    /// Canonical text of the fit options (part of the identity, see `jobs::FitParams::key`).
+    pub fit_key: String,
+    /// Blob key of the texture archive, once ready.
+    pub archive_key: Option<String>,
+    pub archive_bytes: Option<u64>,
+    /// The manifest JSON, once ready (kept here so listing needs no blob reads).
+    pub manifest: Option<String>,
+    pub created_at: i64,
+    pub updated_at: i64,
+}
+
+/// One fit job.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JobRow {
+    pub id: Uuid,
+    pub texture_id: Uuid,
+    pub state: JobState,
+    pub progress: f64,
+    pub stage: String,
+    pub error_code: Option<String>,
+    pub error_message: Option<String>,
+    /// The fit options as JSON (`jobs::FitParams`).
+    pub fit_options: String,
+    /// Blob key of the uploaded capture.
+    pub capture_key: String,
+    pub attempts: u32,
+    pub claimed_by: Option<String>,
+    pub heartbeat_at: Option<i64>,
+    pub created_at: i64,
+    pub updated_at: i64,
+    pub finished_at: Option<i64>,
+}
+
+/// A texture to insert (state pending).
+#[derive(Clone, Debug)]
+pub struct NewTexture {
+    pub id: Uuid,
+    pub name: Option<String>,
+    pub source_sha256: String,
+    pub fit_key: String,
+    pub created_at: i64,
+}
+
+/// A job to insert (state queued).
+#[derive(Clone, Debug)]
+pub struct NewJob {
+    pub id: Uuid,
+    pub texture_id: Uuid,
+    pub fit_options: String,
+    pub capture_key: String,
+    pub created_at: i64,
+}
+
+/// What `recover_jobs` did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Recovery {
+    /// Jobs put back in the queue.
+    pub requeued: u64,
+    /// Jobs marked failed because they had used up their attempts.
+    pub abandoned: u64,
+}
+
+/// The metadata database. Every method is one short transaction.
+#[async_trait::async_trait]
+pub trait MetaStore: Send + Sync + 'static {
+    /// `sqlite` or `postgres`.
+    fn backend(&self) -> &'static str;
+    /// True when the database belongs to this process alone (embedded SQLite):
+    /// then every running job at start-up is a leftover of a crash.
+    fn is_embedded(&self) -> bool;
+    /// Checks that the database answers.
+    async fn ping(&self) -> Result<(), StoreError>;
+
+    /// Inserts a pending texture and its queued job together.
+    /// `Err(Duplicate)` when (source_sha256, fit_key) exists already.
+    async fn create_texture_with_job(&self, texture: &NewTexture, job: &NewJob) -> Result<(), StoreError>;
+    /// The texture with this source and fit options, if any.
+    async fn texture_by_source(&self, sha256: &str, fit_key: &str) -> Result<Option<TextureRow>, StoreError>;
+    async fn texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError>;
+    /// Textures newest first; `before` is the cursor (the last id of the previous page).
+    async fn list_textures(&self, before: Option<Uuid>, limit: u32) -> Result<Vec<TextureRow>, StoreError>;
+    /// Deletes a texture and its jobs; returns the row it deleted.
+    async fn delete_texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError>;
+
+    async fn job(&self, id: Uuid) -> Result<Option<JobRow>, StoreError>;
+    /// The newest job of a texture.
+    async fn job_of_texture(&self, texture_id: Uuid) -> Result<Option<JobRow>, StoreError>;
+    /// Number of jobs in each state (states with none are absent).
+    async fn count_jobs(&self) -> Result<Vec<(JobState, u64)>, StoreError>;
+
+    /// Claims the oldest queued job for `worker`: running, attempts + 1.
+    async fn claim_job(&self, worker: &str, now: i64) -> Result<Option<JobRow>, StoreError>;
+    /// Progress and heartbeat of a claimed job; false when the claim is lost
+    /// (the job was deleted or re-queued): the worker should stop.
+    async fn heartbeat(
+        &self,
+        job: Uuid,
+        worker: &str,
+        stage: &str,
+        progress: f64,
+        now: i64,
+    ) -> Result<bool, StoreError>;
+    /// Marks the job succeeded and its texture ready with its archive, in one
+    /// transaction; false when the claim was lost or the texture is gone.
+    #[allow(clippy::too_many_arguments)]
+    async fn complete_job(
+        &self,
+        job: Uuid,
+        worker: &str,
+        texture: Uuid,
+        archive_key: &str,
+        archive_bytes: u64,
+        manifest_json: &str,
+        now: i64,
+    ) -> Result<bool, StoreError>;
+    /// Marks the job and its texture failed; false when the claim was lost.
+    async fn fail_job(
+        &self,
+        job: Uuid,
+        worker: &str,
+        code: &str,
+        message: &str,
+        now: i64,
+    ) -> Result<bool, StoreError>;
+    /// Puts a claimed job back in the queue without counting the attempt
+    /// (graceful shutdown); false when the claim was lost.
+    async fn release_job(&self, job: Uuid, worker: &str, now: i64) -> Result<bool, StoreError>;
+    /// Running jobs whose heartbeat is older than `stale_before` (all running
+    /// jobs when it is `i64::MAX`): re-queued, or failed with code `abandoned`
+    /// once they have had `max_attempts` attempts.
+    async fn recover_jobs(
+        &self,
+        stale_before: i64,
+        max_attempts: u32,
+        now: i64,
+    ) -> Result<Recovery, StoreError>;
+    /// Blob keys that rows still need: archives of textures and captures of
+    /// unfinished jobs. Everything else under those prefixes is garbage.
+    async fn live_blob_keys(&self) -> Result<Vec<String>, StoreError>;
+}
+
+/// Milliseconds since the Unix epoch.
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// `YYYY-MM-DDTHH:MM:SS.mmmZ` of Unix milliseconds (UTC), for JSON.
+pub fn rfc3339(ms: i64) -> String {
+    let (days, rem) = (ms.div_euclid(86_400_000), ms.rem_euclid(86_400_000));
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + if month <= 2 { 1 } else { 0 };
+    let (h, m, s, milli) = (rem / 3_600_000, rem / 60_000 % 60, rem / 1000 % 60, rem % 1000);
+    format!("{year:04}-{month:02}-{day:02}T{h:02}:{m:02}:{s:02}.{milli:03}Z")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rfc3339_of_known_instants() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00.000Z");
+        // 2000-02-29T12:34:56.789Z, a leap day in a century leap year.
+        assert_eq!(rfc3339(951_827_696_789), "2000-02-29T12:34:56.789Z");
+        // 2024-12-31T23:59:59.999Z
+        assert_eq!(rfc3339(1_735_689_599_999), "2024-12-31T23:59:59.999Z");
+        assert_eq!(rfc3339(-1), "1969-12-31T23:59:59.999Z");
+    }
+
+    #[test]
+    fn states_round_trip_and_refuse_unknown_names() {
+        for s in JobState::ALL {
+            assert_eq!(JobState::parse(s.as_str()).unwrap(), s);
+        }
+        for s in [TextureState::Pending, TextureState::Ready, TextureState::Failed] {
+            assert_eq!(TextureState::parse(s.as_str()).unwrap(), s);
+        }
+        assert!(matches!(
+            JobState::parse("done"),
+            Err(StoreError::BadValue { .. })
+        ));
+        assert!(matches!(
+            TextureState::parse(""),
+            Err(StoreError::BadValue { .. })
+        ));
+    }
+}

@@ -1,1 +1,442 @@
-//! The HTTP service (axum). (Being implemented.)
+//! The HTTP service, `relume serve` (axum): API v1 over the stores and the job
+//! queue. Handlers are thin: they parse (`params`), call the job queue, the
+//! stores or the renderer (`render`, on the bounded CPU pool `cpu`), and turn
+//! errors into responses in one place (`error`). Routes, configuration and
+//! limits are listed in `src/http/README.md`; `/openapi.json` documents them.
+//!
+//! Entry points: [`serve`] (what `main.rs` calls) and [`Server`] (start-up,
+//! router and run separated, for tests).
+
+pub mod cache;
+pub mod config;
+pub mod cpu;
+pub mod error;
+pub mod metrics;
+pub mod openapi;
+pub mod params;
+pub mod render;
+
+mod jobs_api;
+mod ops;
+mod relight;
+mod textures;
+mod tiles;
+
+use std::future::{Future, IntoFuture};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{header, HeaderName, HeaderValue, Method};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use tokio_util::sync::CancellationToken;
+use tower_http::cors::{AllowOrigin, CorsLayer};
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
+use uuid::Uuid;
+
+pub use config::{CacheSizes, RelightLimits, ServeConfig};
+pub use error::ApiError;
+
+use crate::archive::ArchiveIndex;
+use crate::codec::tile::GroupSet;
+use crate::jobs::{self, JobContext, Workers};
+use crate::model::QuantMaps;
+use crate::store::{BlobSource, BlobStore, MetaStore, ObjectBlobStore, SqlMetaStore};
+use cache::ByteLru;
+use cpu::CpuPool;
+use metrics::Metrics;
+use render::{ImageFormat, LightKey, RelightPlan};
+
+/// An opened texture archive: its index and a reader on its blob.
+pub struct OpenArchive {
+    pub texture: Uuid,
+    pub index: ArchiveIndex,
+    pub source: BlobSource,
+}
+
+/// Key of a compressed tile payload (with the plane groups kept).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct TileKey {
+    pub texture: Uuid,
+    pub level: u32,
+    pub x: u32,
+    pub y: u32,
+    pub groups: GroupSet,
+}
+
+/// Key of a decoded tile core.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct DecodedKey {
+    pub texture: Uuid,
+    pub level: u32,
+    pub x: u32,
+    pub y: u32,
+}
+
+/// Key of a relit response: everything that determines its bytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct RelitKey {
+    pub texture: Uuid,
+    pub plan: RelightPlan,
+    pub light: LightKey,
+    /// `k.to_bits()`.
+    pub k: u32,
+    pub format: ImageFormat,
+}
+
+/// A response body with its strong ETag.
+pub struct CachedBody {
+    pub bytes: bytes::Bytes,
+    pub etag: String,
+}
+
+/// The server's caches.
+pub struct Caches {
+    pub index: ByteLru<Uuid, Arc<OpenArchive>>,
+    pub tiles: ByteLru<TileKey, Arc<CachedBody>>,
+    pub decoded: ByteLru<DecodedKey, Arc<QuantMaps>>,
+    pub relit: ByteLru<RelitKey, Arc<CachedBody>>,
+}
+
+impl Caches {
+    pub fn new(sizes: &CacheSizes) -> Caches {
+        Caches {
+            index: ByteLru::new("index", sizes.index_bytes),
+            tiles: ByteLru::new("tiles", sizes.tile_bytes),
+            decoded: ByteLru::new("decoded", sizes.decoded_bytes),
+            relit: ByteLru::new("relit", sizes.relit_bytes),
+        }
+    }
+
+    /// Forgets everything of a texture (on delete).
+    pub fn forget(&self, texture: Uuid) {
+        self.index.remove_where(|k| *k == texture);
+        self.tiles.remove_where(|k| k.texture == texture);
+        self.decoded.remove_where(|k| k.texture == texture);
+        self.relit.remove_where(|k| k.texture == texture);
+    }
+}
+
+/// What every handler sees.
+pub struct AppState {
+    pub config: ServeConfig,
+    pub jobs: Arc<JobContext>,
+    pub caches: Caches,
+    pub cpu: CpuPool,
+    pub metrics: Metrics,
+    /// Cancelled on shutdown: ends event streams and running fits.
+    pub shutdown: CancellationToken,
+}
+
+impl AppState {
+    pub fn meta(&self) -> &Arc<dyn MetaStore> {
+        &self.jobs.meta
+    }
+    pub fn blobs(&self) -> &Arc<dyn BlobStore> {
+        &self.jobs.blobs
+    }
+}
+
+/// A started server: stores open, recovery done, workers running.
+pub struct Server {
+    pub state: Arc<AppState>,
+    workers: Option<Workers>,
+    reaper: tokio::task::JoinHandle<()>,
+}
+
+impl Server {
+    /// Opens the stores (running migrations), recovers jobs a crash left
+    /// running, removes garbage blobs and starts the workers.
+    pub async fn start(config: ServeConfig) -> anyhow::Result<Server> {
+        std::fs::create_dir_all(&config.data_dir)
+            .with_context(|| format!("creating the data folder {}", config.data_dir.display()))?;
+        let meta: Arc<dyn MetaStore> = Arc::new(
+            SqlMetaStore::connect(&config.database_url(), config.database_connections)
+                .await
+                .context("opening the metadata database")?,
+        );
+        let blobs: Arc<dyn BlobStore> = Arc::new(
+            match &config.storage_url {
+                Some(url) => ObjectBlobStore::from_url(url),
+                None => ObjectBlobStore::local(&config.data_dir),
+            }
+            .context("opening the blob store")?,
+        );
+        tracing::info!(database = meta.backend(), storage = %blobs.describe(), "stores open");
+        let ctx = Arc::new(JobContext::new(
+            meta,
+            blobs,
+            config.spool_dir(),
+            config.limits.clone(),
+            config.queue.clone(),
+            Arc::new(error::job_error_code),
+        ));
+        jobs::recover(&ctx, true).await.context("recovering jobs")?;
+        let grace = if ctx.meta.is_embedded() {
+            Duration::ZERO
+        } else {
+            // Other processes may be writing right now.
+            Duration::from_secs(3600)
+        };
+        jobs::collect_garbage(&ctx, grace)
+            .await
+            .context("removing garbage blobs")?;
+
+        let shutdown = CancellationToken::new();
+        let workers = (!config.no_worker).then(|| Workers::start(ctx.clone(), shutdown.child_token()));
+        let reaper = tokio::spawn(reap(ctx.clone(), shutdown.clone()));
+        let state = Arc::new(AppState {
+            caches: Caches::new(&config.cache),
+            cpu: CpuPool::new(config.cpu_threads, config.cpu_queue),
+            metrics: Metrics::default(),
+            jobs: ctx,
+            config,
+            shutdown,
+        });
+        Ok(Server {
+            state,
+            workers,
+            reaper,
+        })
+    }
+
+    pub fn router(&self) -> Router {
+        router(self.state.clone())
+    }
+
+    /// Serves on `listener` until `signal` completes, then stops accepting,
+    /// finishes in-flight requests (up to the shutdown grace) and stops the
+    /// workers (running fits go back to the queue).
+    pub async fn run(
+        self,
+        listener: tokio::net::TcpListener,
+        signal: impl Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<()> {
+        let token = self.state.shutdown.clone();
+        let grace = self.state.config.shutdown_grace;
+        let stop = token.clone();
+        let serving = axum::serve(listener, self.router())
+            .with_graceful_shutdown(async move {
+                signal.await;
+                tracing::info!("shutting down: finishing in-flight requests");
+                stop.cancel();
+            })
+            .into_future();
+        let expired = async {
+            token.cancelled().await;
+            tokio::time::sleep(grace).await;
+        };
+        tokio::select! {
+            r = serving => r.context("serving")?,
+            _ = expired => tracing::warn!("shutdown grace expired; dropping open connections"),
+        }
+        self.stop().await;
+        Ok(())
+    }
+
+    /// Stops the workers (running fits are released to the queue) and the reaper.
+    pub async fn stop(self) {
+        self.state.shutdown.cancel();
+        if let Some(w) = self.workers {
+            if tokio::time::timeout(self.state.config.shutdown_grace, w.shutdown())
+                .await
+                .is_err()
+            {
+                tracing::warn!("fits did not stop in time; they are re-queued at the next start");
+            }
+        }
+        let _ = self.reaper.await;
+    }
+}
+
+/// Periodically re-queues jobs whose worker stopped heartbeating.
+async fn reap(ctx: Arc<JobContext>, stop: CancellationToken) {
+    let period = (ctx.queue.stale_after / 2).max(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            _ = tokio::time::sleep(period) => {}
+            _ = stop.cancelled() => return,
+        }
+        if let Err(e) = jobs::recover(&ctx, false).await {
+            tracing::warn!(error = %e, "recovering stale jobs failed");
+        }
+    }
+}
+
+/// `relume serve`: runs until SIGTERM or Ctrl-C.
+pub async fn serve(config: ServeConfig) -> anyhow::Result<()> {
+    let bind = config.bind;
+    let server = Server::start(config).await?;
+    let listener = tokio::net::TcpListener::bind(bind)
+        .await
+        .with_context(|| format!("listening on {bind}"))?;
+    tracing::info!(addr = %listener.local_addr()?, "relume serve listening");
+    server.run(listener, shutdown_signal()).await
+}
+
+/// Completes on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+    }
+}
+
+const X_REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
+pub(crate) const X_RELUME_LIGHT: HeaderName = HeaderName::from_static("x-relume-light");
+pub(crate) const X_RELUME_LEVEL: HeaderName = HeaderName::from_static("x-relume-level");
+
+/// All routes with their middleware.
+pub fn router(state: Arc<AppState>) -> Router {
+    let api = Router::new()
+        .route("/v1/textures", get(textures::list).post(textures::upload))
+        .route(
+            "/v1/textures/{id}",
+            get(textures::get_one).delete(textures::delete),
+        )
+        .route("/v1/textures/{id}/relight", get(relight::relight))
+        .route("/v1/textures/{id}/tiles/{level}/{x}/{y}", get(tiles::tile))
+        .route(
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}",
+            get(tiles::relit_tile),
+        )
+        .route("/v1/jobs/{id}", get(jobs_api::get_one))
+        .route("/v1/jobs/{id}/events", get(jobs_api::events))
+        .route("/healthz", get(ops::healthz))
+        .route("/readyz", get(ops::readyz))
+        .route("/metrics", get(ops::metrics))
+        .route("/openapi.json", get(ops::openapi))
+        .route_layer(middleware::from_fn_with_state(state.clone(), track))
+        .fallback(|| async { ApiError::not_found("no such route") })
+        .method_not_allowed_fallback(|| async { ApiError::method_not_allowed() })
+        // Uploads enforce their own limit while streaming.
+        .layer(axum::extract::DefaultBodyLimit::disable())
+        .layer(middleware::from_fn_with_state(state.clone(), require_token));
+
+    let trace = TraceLayer::new_for_http()
+        .make_span_with(|req: &Request| {
+            let id = req
+                .headers()
+                .get(&X_REQUEST_ID)
+                .and_then(|v| v.to_str().ok())
+                .unwrap_or("-");
+            tracing::info_span!("request", method = %req.method(), uri = %req.uri(), id = %id)
+        })
+        .on_request(())
+        .on_response(
+            DefaultOnResponse::new()
+                .level(tracing::Level::INFO)
+                .latency_unit(tower_http::LatencyUnit::Millis),
+        );
+    let mut app = api
+        .layer(tower_http::catch_panic::CatchPanicLayer::custom(|_| {
+            ApiError::internal("the request handler failed unexpectedly").into_response()
+        }))
+        .layer(trace)
+        .layer(PropagateRequestIdLayer::new(X_REQUEST_ID))
+        .layer(SetRequestIdLayer::new(X_REQUEST_ID, MakeRequestUuid));
+    if let Some(cors) = cors(&state.config.cors_origins) {
+        app = app.layer(cors);
+    }
+    app.with_state(state)
+}
+
+fn cors(origins: &[String]) -> Option<CorsLayer> {
+    if origins.is_empty() {
+        return None;
+    }
+    let allow = if origins.iter().any(|o| o == "*") {
+        AllowOrigin::any()
+    } else {
+        AllowOrigin::list(origins.iter().filter_map(|o| HeaderValue::from_str(o).ok()))
+    };
+    Some(
+        CorsLayer::new()
+            .allow_origin(allow)
+            .allow_methods([Method::GET, Method::POST, Method::DELETE, Method::OPTIONS])
+            .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE, header::IF_NONE_MATCH])
+            .expose_headers([
+                header::ETAG,
+                header::RETRY_AFTER,
+                header::LOCATION,
+                X_RELUME_LIGHT,
+                X_RELUME_LEVEL,
+            ])
+            .max_age(Duration::from_secs(3600)),
+    )
+}
+
+/// Equal in time independent of where the strings differ.
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Writes (POST, PUT, PATCH, DELETE) need the bearer token when one is set.
+async fn require_token(State(state): State<Arc<AppState>>, req: Request, next: Next) -> Response {
+    let writes = matches!(
+        *req.method(),
+        Method::POST | Method::PUT | Method::PATCH | Method::DELETE
+    );
+    if let (true, Some(token)) = (writes, &state.config.token) {
+        let given = req
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .map(str::trim);
+        if !given.is_some_and(|g| constant_time_eq(g.as_bytes(), token.as_bytes())) {
+            return ApiError::unauthorized().into_response();
+        }
+    }
+    next.run(req).await
+}
+
+/// Counts requests and latency by route.
+async fn track(State(state): State<Arc<AppState>>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |m| m.as_str().to_string());
+    let method = req.method().to_string();
+    let started = Instant::now();
+    let response = next.run(req).await;
+    state.metrics.record(
+        &route,
+        &method,
+        response.status().as_u16(),
+        started.elapsed().as_secs_f64(),
+    );
+    response
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn token_comparison() {
+        assert!(constant_time_eq(b"secret", b"secret"));
+        assert!(!constant_time_eq(b"secret", b"secreT"));
+        assert!(!constant_time_eq(b"secret", b"secret2"));
+        assert!(!constant_time_eq(b"", b"x"));
+    }
+}

@@ -1,0 +1,144 @@
+//! Configuration of `relume serve`, with documented defaults. The command line
+//! (clap, in `main.rs`) fills a [`ServeConfig`]; everything has a default so
+//! `relume serve` runs with nothing installed (SQLite and a local folder).
+//! The table of defaults is in `src/http/README.md`.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use crate::jobs::{Limits, QueueSettings};
+
+/// Limits on relight requests (memory per request is bounded by these).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RelightLimits {
+    /// Pixels of one relit image (width × height of the output).
+    pub max_output_pixels: u64,
+    /// Texels read from the archive for one relit image (the region at the chosen level).
+    pub max_source_texels: u64,
+}
+
+impl Default for RelightLimits {
+    fn default() -> Self {
+        RelightLimits {
+            max_output_pixels: 4096 * 4096,
+            max_source_texels: 4096 * 4096,
+        }
+    }
+}
+
+/// Byte budgets of the in-memory caches.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CacheSizes {
+    /// Archive indexes (manifest and tile directory), per texture.
+    pub index_bytes: u64,
+    /// Compressed tile payloads served by the tile route.
+    pub tile_bytes: u64,
+    /// Decoded tiles (quantised maps) used by relit tiles.
+    pub decoded_bytes: u64,
+    /// Encoded relit responses.
+    pub relit_bytes: u64,
+}
+
+impl Default for CacheSizes {
+    fn default() -> Self {
+        CacheSizes {
+            index_bytes: 32 << 20,
+            tile_bytes: 128 << 20,
+            decoded_bytes: 256 << 20,
+            relit_bytes: 128 << 20,
+        }
+    }
+}
+
+/// Everything `relume serve` needs.
+#[derive(Clone, Debug)]
+pub struct ServeConfig {
+    /// Address to listen on.
+    pub bind: SocketAddr,
+    /// Data folder: `relume.db` (embedded database) and, by default, the blobs.
+    pub data_dir: PathBuf,
+    /// `sqlite://…` or `postgres://…`; default `sqlite://<data>/relume.db` (env RELUME_DATABASE_URL).
+    pub database_url: Option<String>,
+    /// `file:///…`, `s3://bucket/prefix` or `memory://`; default the data folder (env RELUME_STORAGE_URL).
+    pub storage_url: Option<String>,
+    /// Connections in the database pool.
+    pub database_connections: u32,
+    /// Run no fit workers in this process (an API-only node).
+    pub no_worker: bool,
+    /// Bearer token required by POST and DELETE when set (env RELUME_TOKEN).
+    pub token: Option<String>,
+    /// Origins allowed by CORS; empty: no CORS headers; `*`: any origin.
+    pub cors_origins: Vec<String>,
+    /// Upload limits (also passed to the capture reader).
+    pub limits: Limits,
+    /// Job queue: worker concurrency, queue limit, attempts, heartbeats.
+    pub queue: QueueSettings,
+    pub relight: RelightLimits,
+    pub cache: CacheSizes,
+    /// Threads for decoding, relighting and encoding (the blocking pool's permits).
+    pub cpu_threads: usize,
+    /// CPU tasks allowed to wait for a thread; beyond, requests get 503 `overloaded`.
+    pub cpu_queue: usize,
+    /// Seconds clients are told to wait (`Retry-After`) when overloaded.
+    pub retry_after_secs: u64,
+    /// How long shutdown waits for in-flight requests and running fits.
+    pub shutdown_grace: Duration,
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        ServeConfig {
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            data_dir: PathBuf::from("storage"),
+            database_url: None,
+            storage_url: None,
+            database_connections: 8,
+            no_worker: false,
+            token: None,
+            cors_origins: Vec::new(),
+            limits: Limits::default(),
+            queue: QueueSettings::default(),
+            relight: RelightLimits::default(),
+            cache: CacheSizes::default(),
+            cpu_threads: cores,
+            cpu_queue: 64,
+            retry_after_secs: 1,
+            shutdown_grace: Duration::from_secs(30),
+        }
+    }
+}
+
+impl ServeConfig {
+    /// Defaults with another data folder.
+    pub fn with_data_dir(data_dir: impl AsRef<Path>) -> ServeConfig {
+        ServeConfig {
+            data_dir: data_dir.as_ref().to_path_buf(),
+            ..ServeConfig::default()
+        }
+    }
+
+    /// Fills `token`, `database_url` and `storage_url` from RELUME_TOKEN,
+    /// RELUME_DATABASE_URL and RELUME_STORAGE_URL where they are unset (for
+    /// callers that do not read the environment through clap).
+    pub fn with_env(mut self) -> ServeConfig {
+        let var = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
+        self.token = self.token.or_else(|| var("RELUME_TOKEN"));
+        self.database_url = self.database_url.or_else(|| var("RELUME_DATABASE_URL"));
+        self.storage_url = self.storage_url.or_else(|| var("RELUME_STORAGE_URL"));
+        self
+    }
+
+    /// The database URL in effect.
+    pub fn database_url(&self) -> String {
+        self.database_url
+            .clone()
+            .unwrap_or_else(|| crate::store::sql::sqlite_url(&self.data_dir.join("relume.db")))
+    }
+
+    /// Local folder for spool files (uploads being received, archives being written).
+    pub fn spool_dir(&self) -> PathBuf {
+        self.data_dir.join(crate::store::blob::TMP_PREFIX)
+    }
+}

@@ -1,0 +1,111 @@
+//! Job routes: the job's state as JSON, and the same as Server-Sent Events
+//! (`event: job`, one per change, the last one the final state) until the job
+//! ends.
+
+use std::convert::Infallible;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::{Path, State};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde_json::{json, Value};
+
+use super::error::ApiError;
+use super::params::parse_id;
+use super::AppState;
+use crate::store::{rfc3339, JobRow};
+
+/// The public form of a job row.
+pub(crate) fn job_json(job: &JobRow) -> Value {
+    let mut v = json!({
+        "id": job.id,
+        "state": job.state,
+        "progress": job.progress,
+        "stage": job.stage,
+        "texture_id": job.texture_id,
+        "attempts": job.attempts,
+        "created": rfc3339(job.created_at),
+        "updated": rfc3339(job.updated_at),
+    });
+    if let (Some(code), Some(obj)) = (&job.error_code, v.as_object_mut()) {
+        obj.insert(
+            "error".into(),
+            json!({"code": code, "message": job.error_message.as_deref().unwrap_or("")}),
+        );
+    }
+    v
+}
+
+async fn find(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
+    let id = parse_id("job", id)?;
+    state
+        .meta()
+        .job(id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no job '{id}'")))
+}
+
+/// `GET /v1/jobs/{id}`.
+pub async fn get_one(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let job = find(&state, &id).await?;
+    Ok(Json(job_json(&job)).into_response())
+}
+
+/// How often a stream re-reads its job without a notification (jobs run by
+/// other processes notify nobody here).
+const REREAD: Duration = Duration::from_secs(1);
+
+/// `GET /v1/jobs/{id}/events`.
+pub async fn events(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let first = find(&state, &id).await?;
+    let job_id = first.id;
+    let mut changes = state.jobs.events.subscribe();
+    let stream = async_stream::stream! {
+        let mut last = job_json(&first);
+        yield Ok::<Event, Infallible>(Event::default().event("job").data(last.to_string()));
+        let mut done = first.state.is_final();
+        while !done {
+            let wake = async {
+                loop {
+                    match changes.recv().await {
+                        Ok(changed) if changed != job_id => continue,
+                        Err(tokio::sync::broadcast::error::RecvError::Closed) => {
+                            std::future::pending::<()>().await
+                        }
+                        _ => return,
+                    }
+                }
+            };
+            tokio::select! {
+                _ = wake => {}
+                _ = tokio::time::sleep(REREAD) => {}
+                _ = state.shutdown.cancelled() => break,
+            }
+            match state.meta().job(job_id).await {
+                Ok(Some(job)) => {
+                    done = job.state.is_final();
+                    let now = job_json(&job);
+                    if now != last {
+                        yield Ok(Event::default().event("job").data(now.to_string()));
+                        last = now;
+                    }
+                }
+                Ok(None) => {
+                    let gone = json!({"error": {"code": "not_found", "message": format!("job {job_id} was deleted")}});
+                    yield Ok(Event::default().event("error").data(gone.to_string()));
+                    break;
+                }
+                Err(e) => tracing::warn!(job = %job_id, error = %e, "re-reading a job for its event stream failed"),
+            }
+        }
+    };
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()).into_response())
+}

@@ -1,0 +1,274 @@
+//! The hand-written OpenAPI 3.1 document of API v1, served at `/openapi.json`.
+//! A test checks that every route of the router appears here.
+
+use serde_json::{json, Value};
+
+fn query(name: &str, description: &str, schema: Value) -> Value {
+    json!({"name": name, "in": "query", "required": false, "description": description, "schema": schema})
+}
+
+fn path(name: &str, description: &str, schema: Value) -> Value {
+    json!({"name": name, "in": "path", "required": true, "description": description, "schema": schema})
+}
+
+fn error(description: &str) -> Value {
+    json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
+}
+
+/// The document.
+pub fn document() -> Value {
+    let id = || {
+        path(
+            "id",
+            "Texture id (UUID).",
+            json!({"type": "string", "format": "uuid"}),
+        )
+    };
+    let tile_params = || {
+        vec![
+            id(),
+            path(
+                "level",
+                "Mip level, 0 = full resolution.",
+                json!({"type": "integer", "minimum": 0}),
+            ),
+            path("x", "Tile column.", json!({"type": "integer", "minimum": 0})),
+            path(
+                "y",
+                "Tile row (row 0 at the top).",
+                json!({"type": "integer", "minimum": 0}),
+            ),
+        ]
+    };
+    let light = query(
+        "light",
+        "Light direction: `X,Y,Z` (x right, y up the image, z toward the camera; normalised) or \
+         `AZIMUTH:ELEVATION` in degrees. Snapped to a 1e-6 grid per component (header X-Relume-Light).",
+        json!({"type": "string", "example": "0.3,0.2,0.9"}),
+    );
+    let k = query(
+        "k",
+        "Brightness factor ≥ 0 (default 1).",
+        json!({"type": "number", "minimum": 0}),
+    );
+    let quality = query(
+        "quality",
+        "JPEG quality 1..=100 (default 90).",
+        json!({"type": "integer", "minimum": 1, "maximum": 100}),
+    );
+    let image = |formats: &[&str]| {
+        let content: serde_json::Map<String, Value> = formats
+            .iter()
+            .map(|f| {
+                (
+                    f.to_string(),
+                    json!({"schema": {"type": "string", "format": "binary"}}),
+                )
+            })
+            .collect();
+        json!({"description": "The relit image (strong ETag, immutable).", "content": content})
+    };
+    let mut relight_params = vec![id(), light.clone()];
+    relight_params.extend([
+        query("level", "Relight this level at its size (not with width/height).", json!({"type": "integer", "minimum": 0})),
+        query("width", "Output width; the coarsest level with at least this resolution is used, then area-averaged to size.", json!({"type": "integer", "minimum": 1})),
+        query("height", "Output height (default: keep the region's aspect ratio).", json!({"type": "integer", "minimum": 1})),
+        query("region", "`X,Y,W,H` in level-0 texels (default the whole texture).", json!({"type": "string"})),
+        k.clone(),
+        query("format", "png (8-bit, default), png16, jpeg, webp, exr.", json!({"type": "string", "enum": ["png", "png16", "jpeg", "jpg", "webp", "exr"]})),
+        quality.clone(),
+    ]);
+    let mut relit_tile_params = tile_params();
+    relit_tile_params.push(path(
+        "file",
+        "relit.png, relit.jpg or relit.webp.",
+        json!({"type": "string", "enum": ["relit.png", "relit.jpg", "relit.webp"]}),
+    ));
+    relit_tile_params.extend([light, k, quality]);
+    let mut tile_only = tile_params();
+    tile_only.push(query(
+        "planes",
+        "Comma-separated plane groups to keep (color, coef, residual); default the payload as stored.",
+        json!({"type": "string", "example": "color,coef"}),
+    ));
+    let bearer = json!([{"bearer": []}]);
+    json!({
+        "openapi": "3.1.0",
+        "info": {
+            "title": "relume",
+            "version": env!("CARGO_PKG_VERSION"),
+            "description": "Relightable textures (colour map + six PTM coefficient maps): upload captures, follow fit jobs, \
+                            read manifests and tiles, relight. Errors are {\"error\":{\"code\",\"message\"}}."
+        },
+        "components": {
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer", "description": "Needed by POST and DELETE when the server has RELUME_TOKEN set."}},
+            "schemas": {
+                "Error": {"type": "object", "required": ["error"], "properties": {"error": {"type": "object", "required": ["code", "message"], "properties": {
+                    "code": {"type": "string", "description": "Stable snake_case code, e.g. not_found, not_ready, bad_light, payload_too_large, overloaded."},
+                    "message": {"type": "string"}}}}},
+                "Submitted": {"type": "object", "properties": {"texture_id": {"type": "string", "format": "uuid"}, "job_id": {"type": ["string", "null"], "format": "uuid"}}},
+                "Job": {"type": "object", "properties": {
+                    "id": {"type": "string", "format": "uuid"},
+                    "state": {"type": "string", "enum": ["queued", "running", "succeeded", "failed"]},
+                    "progress": {"type": "number", "minimum": 0, "maximum": 1},
+                    "stage": {"type": "string"},
+                    "texture_id": {"type": "string", "format": "uuid"},
+                    "attempts": {"type": "integer"},
+                    "created": {"type": "string", "format": "date-time"},
+                    "updated": {"type": "string", "format": "date-time"},
+                    "error": {"type": "object", "properties": {"code": {"type": "string"}, "message": {"type": "string"}}}}},
+                "TextureSummary": {"type": "object", "properties": {
+                    "id": {"type": "string", "format": "uuid"}, "name": {"type": ["string", "null"]},
+                    "state": {"type": "string", "enum": ["pending", "ready", "failed"]},
+                    "created": {"type": "string", "format": "date-time"},
+                    "width": {"type": ["integer", "null"]}, "height": {"type": ["integer", "null"]},
+                    "bits": {"type": ["integer", "null"]}, "levels": {"type": ["integer", "null"]},
+                    "archive_bytes": {"type": ["integer", "null"]}}},
+                "Texture": {"type": "object", "description": "The texture manifest (width, height, levels with size and tile grid, tile_size, border, bits, value_space, planes with scale/bias, formula, coefficient_order, lights, fit report, source_sha256, mip_filter) plus id, name, state, created, archive_bytes.",
+                    "additionalProperties": true}
+            }
+        },
+        "paths": {
+            "/v1/textures": {
+                "post": {
+                    "summary": "Upload a capture and queue its fit",
+                    "description": "Body: a capture archive (zip or tar, recognised by content) or multipart/form-data with the images, the .lp and optionally a part named `ambient`. \
+                                    The same archive with the same fit options answers 200 with the existing ids.",
+                    "security": bearer,
+                    "parameters": [
+                        query("name", "Texture name.", json!({"type": "string"})),
+                        query("bits", "8 (default) or 16.", json!({"type": "integer", "enum": [8, 16]})),
+                        query("color", "auto (default), ambient or fit.", json!({"type": "string", "enum": ["auto", "ambient", "fit"]})),
+                        query("tile", "Tile size, a power of two in 16..=4096 (default 256).", json!({"type": "integer"}))
+                    ],
+                    "requestBody": {"required": true, "content": {
+                        "application/zip": {"schema": {"type": "string", "format": "binary"}},
+                        "application/x-tar": {"schema": {"type": "string", "format": "binary"}},
+                        "multipart/form-data": {"schema": {"type": "object"}}}},
+                    "responses": {
+                        "202": {"description": "Queued.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Submitted"}}}},
+                        "200": {"description": "Already uploaded with these options.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Submitted"}}}},
+                        "400": error("Bad option, unsafe file name (unsafe_path), broken body."),
+                        "401": error("Missing or wrong token (unauthorized)."),
+                        "413": error("Larger than the upload limit (payload_too_large)."),
+                        "422": error("Not a usable capture (bad archive, .lp, image headers, limits)."),
+                        "503": error("Too many queued jobs (overloaded), with Retry-After.")
+                    }
+                },
+                "get": {
+                    "summary": "List textures, newest first",
+                    "parameters": [
+                        query("limit", "Page size 1..=500 (default 50).", json!({"type": "integer"})),
+                        query("cursor", "next_cursor of the previous page.", json!({"type": "string", "format": "uuid"}))
+                    ],
+                    "responses": {
+                        "200": {"description": "A page.", "content": {"application/json": {"schema": {"type": "object", "properties": {
+                            "textures": {"type": "array", "items": {"$ref": "#/components/schemas/TextureSummary"}},
+                            "next_cursor": {"type": ["string", "null"]}}}}}},
+                        "400": error("Bad limit or cursor (bad_paging).")
+                    }
+                }
+            },
+            "/v1/textures/{id}": {
+                "get": {
+                    "summary": "The texture's manifest",
+                    "parameters": [id()],
+                    "responses": {
+                        "200": {"description": "Manifest plus id/name/state/created.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Texture"}}}},
+                        "404": error("Unknown texture (not_found)."),
+                        "409": error("Its job is still running (not_ready) or failed (fit_failed).")
+                    }
+                },
+                "delete": {
+                    "summary": "Delete the texture and its blobs",
+                    "security": bearer,
+                    "parameters": [id()],
+                    "responses": {"204": {"description": "Deleted."}, "401": error("unauthorized"), "404": error("not_found")}
+                }
+            },
+            "/v1/textures/{id}/relight": {
+                "get": {
+                    "summary": "Relight a region at a size",
+                    "parameters": relight_params,
+                    "responses": {
+                        "200": image(&["image/png", "image/jpeg", "image/webp", "image/x-exr"]),
+                        "304": {"description": "If-None-Match matched."},
+                        "400": error("bad_light, bad_region, bad_level, bad_size, bad_format, bad_quality, bad_k, too_large, missing_parameter."),
+                        "404": error("not_found"), "409": error("not_ready"),
+                        "503": error("overloaded (Retry-After)")
+                    }
+                }
+            },
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}": {
+                "get": {
+                    "summary": "A compressed tile payload as stored",
+                    "parameters": tile_only,
+                    "responses": {
+                        "200": {"description": "The payload (strong ETag, immutable).", "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}},
+                        "304": {"description": "If-None-Match matched."},
+                        "400": error("bad_level, bad_planes"), "404": error("not_found, no_such_tile"), "409": error("not_ready")
+                    }
+                }
+            },
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}": {
+                "get": {
+                    "summary": "One relit tile (its core, no border)",
+                    "parameters": relit_tile_params,
+                    "responses": {
+                        "200": image(&["image/png", "image/jpeg", "image/webp"]),
+                        "304": {"description": "If-None-Match matched."},
+                        "400": error("bad_light, bad_level, bad_k, bad_quality"),
+                        "404": error("not_found, no_such_tile"), "409": error("not_ready"), "503": error("overloaded")
+                    }
+                }
+            },
+            "/v1/jobs/{id}": {
+                "get": {
+                    "summary": "A fit job",
+                    "parameters": [path("id", "Job id.", json!({"type": "string", "format": "uuid"}))],
+                    "responses": {"200": {"description": "The job.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Job"}}}}, "404": error("not_found")}
+                }
+            },
+            "/v1/jobs/{id}/events": {
+                "get": {
+                    "summary": "A fit job as Server-Sent Events until it ends",
+                    "description": "Events named `job` whose data is the Job JSON, one per change; the stream ends after the final state.",
+                    "parameters": [path("id", "Job id.", json!({"type": "string", "format": "uuid"}))],
+                    "responses": {"200": {"description": "text/event-stream", "content": {"text/event-stream": {"schema": {"type": "string"}}}}, "404": error("not_found")}
+                }
+            },
+            "/healthz": {"get": {"summary": "Liveness", "responses": {"200": {"description": "{\"status\":\"ok\"}"}}}},
+            "/readyz": {"get": {"summary": "Readiness: the database answers", "responses": {"200": {"description": "ready"}, "503": error("database_unavailable")}}},
+            "/metrics": {"get": {"summary": "Prometheus metrics", "responses": {"200": {"description": "text/plain; version=0.0.4"}}}},
+            "/openapi.json": {"get": {"summary": "This document", "responses": {"200": {"description": "OpenAPI 3.1"}}}}
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn documents_every_route_and_method() {
+        let doc = super::document();
+        let expected = [
+            ("/v1/textures", "post"),
+            ("/v1/textures", "get"),
+            ("/v1/textures/{id}", "get"),
+            ("/v1/textures/{id}", "delete"),
+            ("/v1/textures/{id}/relight", "get"),
+            ("/v1/textures/{id}/tiles/{level}/{x}/{y}", "get"),
+            ("/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}", "get"),
+            ("/v1/jobs/{id}", "get"),
+            ("/v1/jobs/{id}/events", "get"),
+            ("/healthz", "get"),
+            ("/readyz", "get"),
+            ("/metrics", "get"),
+            ("/openapi.json", "get"),
+        ];
+        for (p, m) in expected {
+            assert!(doc["paths"][p][m].is_object(), "{m} {p} missing");
+        }
+        assert_eq!(doc["paths"].as_object().unwrap().len(), 11);
+        assert_eq!(doc["openapi"], "3.1.0");
+    }
+}

@@ -1,0 +1,49 @@
+//! Operational routes: liveness, readiness (the database answers), Prometheus
+//! metrics and the OpenAPI document.
+
+use std::sync::Arc;
+
+use axum::extract::State;
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde_json::json;
+
+use super::error::ApiError;
+use super::metrics::CacheStats;
+use super::AppState;
+
+/// `GET /healthz`: the process is up.
+pub async fn healthz() -> Response {
+    Json(json!({"status": "ok"})).into_response()
+}
+
+/// `GET /readyz`: the metadata database answers.
+pub async fn readyz(State(state): State<Arc<AppState>>) -> Result<Response, ApiError> {
+    match state.meta().ping().await {
+        Ok(()) => Ok(Json(json!({"status": "ready", "database": state.meta().backend()})).into_response()),
+        Err(e) => Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "database_unavailable",
+            e.to_string(),
+        )),
+    }
+}
+
+/// `GET /metrics`: Prometheus text format.
+pub async fn metrics(State(state): State<Arc<AppState>>) -> Response {
+    let jobs = state.meta().count_jobs().await.unwrap_or_default();
+    let c = &state.caches;
+    let caches: [&dyn CacheStats; 4] = [&c.index, &c.tiles, &c.decoded, &c.relit];
+    let text = state.metrics.render(&jobs, &caches, state.cpu.stats());
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
+        text,
+    )
+        .into_response()
+}
+
+/// `GET /openapi.json`.
+pub async fn openapi() -> Response {
+    Json(super::openapi::document()).into_response()
+}

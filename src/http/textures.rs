@@ -1,0 +1,259 @@
+//! Texture routes: upload (`POST /v1/textures`), list, get (the manifest),
+//! delete; and [`ready_archive`], the shared "open this texture's archive"
+//! step of the tile and relight routes.
+
+use std::sync::Arc;
+
+use axum::extract::{FromRequest, Path, RawQuery, Request, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use futures::TryStreamExt;
+use serde_json::{json, Value};
+
+use super::error::{cpu_error, ApiError};
+use super::params::{parse_id, parse_paging, QueryMap};
+use super::{AppState, OpenArchive};
+use crate::jobs::{self, FitParams, JobError, Part};
+use crate::store::{rfc3339, BlobSource, TextureRow, TextureState};
+
+/// `POST /v1/textures`: a capture archive as the body, or a multipart form.
+pub async fn upload(
+    State(state): State<Arc<AppState>>,
+    RawQuery(raw): RawQuery,
+    req: Request,
+) -> Result<Response, ApiError> {
+    let q = QueryMap::parse(raw.as_deref());
+    let params = FitParams::parse(q.get("bits"), q.get("color"), q.get("tile"))?;
+    let name = q.get("name").map(str::to_string).filter(|n| !n.is_empty());
+    let limit = state.config.limits.upload_bytes;
+    let declared = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > limit) {
+        return Err(JobError::TooLarge { limit }.into());
+    }
+    let spool = state.jobs.spool.clone();
+    let upload = if is_multipart(req.headers()) {
+        let form = axum::extract::Multipart::from_request(req, &())
+            .await
+            .map_err(|e| ApiError::from(JobError::Body(e.body_text())))?;
+        receive_form(&state, form).await?
+    } else {
+        let body = req.into_body().into_data_stream();
+        jobs::spool_stream(&spool, body, limit).await?
+    };
+    let submitted = jobs::submit(&state.jobs, upload, &params, name).await?;
+    let status = if submitted.created {
+        StatusCode::ACCEPTED
+    } else {
+        StatusCode::OK
+    };
+    let body = json!({"texture_id": submitted.texture_id, "job_id": submitted.job_id});
+    let location = format!("/v1/textures/{}", submitted.texture_id);
+    Ok((status, [(header::LOCATION, location)], Json(body)).into_response())
+}
+
+fn is_multipart(headers: &HeaderMap) -> bool {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| {
+            v.trim_start()
+                .to_ascii_lowercase()
+                .starts_with("multipart/form-data")
+        })
+}
+
+/// Spools every file of the form (within the one upload budget) and packs them
+/// into a tar. A part named `ambient` becomes `ambient.<its extension>`.
+async fn receive_form(
+    state: &AppState,
+    mut form: axum::extract::Multipart,
+) -> Result<jobs::Spooled, ApiError> {
+    let limits = &state.config.limits;
+    let spool = &state.jobs.spool;
+    let mut parts = Vec::new();
+    let mut used = 0u64;
+    while let Some(field) = form
+        .next_field()
+        .await
+        .map_err(|e| ApiError::from(JobError::Body(e.body_text())))?
+    {
+        let Some(file_name) = field.file_name().map(str::to_string) else {
+            continue; // a plain form value, not a file
+        };
+        let name = if field.name() == Some("ambient") {
+            let ext = std::path::Path::new(&file_name)
+                .extension()
+                .and_then(|e| e.to_str())
+                .unwrap_or("png");
+            format!("ambient.{ext}")
+        } else {
+            file_name
+        };
+        jobs::ingest::check_part_name(&name)?;
+        if parts.len() as u64 >= limits.archive_entries {
+            return Err(JobError::TooManyParts {
+                limit: limits.archive_entries,
+            }
+            .into());
+        }
+        let budget = limits.upload_bytes - used;
+        let stream = field.map_err(|e| e.body_text());
+        let file = match jobs::spool_stream(spool, Box::pin(stream), budget).await {
+            Err(JobError::TooLarge { .. }) => {
+                return Err(JobError::TooLarge {
+                    limit: limits.upload_bytes,
+                }
+                .into())
+            }
+            other => other?,
+        };
+        used += file.bytes;
+        parts.push(Part { name, file });
+    }
+    Ok(jobs::pack_parts(spool, parts).await?)
+}
+
+/// One line of the texture list.
+fn summary(row: &TextureRow) -> Value {
+    let manifest: Option<Value> = row.manifest.as_deref().and_then(|m| serde_json::from_str(m).ok());
+    let field = |name: &str| manifest.as_ref().map_or(Value::Null, |m| m[name].clone());
+    json!({
+        "id": row.id,
+        "name": row.name,
+        "state": row.state,
+        "created": rfc3339(row.created_at),
+        "width": field("width"),
+        "height": field("height"),
+        "bits": field("bits"),
+        "levels": manifest.as_ref().and_then(|m| m["levels"].as_array().map(Vec::len)),
+        "archive_bytes": row.archive_bytes,
+    })
+}
+
+/// `GET /v1/textures?limit=&cursor=`: newest first; `next_cursor` is the
+/// cursor of the next page (null on the last page).
+pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -> Result<Response, ApiError> {
+    let q = QueryMap::parse(raw.as_deref());
+    let (limit, cursor) = parse_paging(q.get("limit"), q.get("cursor"))?;
+    let rows = state.meta().list_textures(cursor, limit).await?;
+    let next = (rows.len() as u32 == limit)
+        .then(|| rows.last().map(|r| r.id))
+        .flatten();
+    let items: Vec<Value> = rows.iter().map(summary).collect();
+    Ok(Json(json!({"textures": items, "next_cursor": next})).into_response())
+}
+
+/// The texture row, or 404.
+async fn row(state: &AppState, id: &str) -> Result<TextureRow, ApiError> {
+    let id = parse_id("texture", id)?;
+    state
+        .meta()
+        .texture(id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no texture '{id}'")))
+}
+
+/// 409 for a texture that is not ready, naming its job's state.
+async fn not_ready(state: &AppState, row: &TextureRow) -> ApiError {
+    let job = state.meta().job_of_texture(row.id).await.ok().flatten();
+    match (row.state, job) {
+        (TextureState::Failed, Some(j)) => ApiError::fit_failed(format!(
+            "the fit of texture {} failed ({}): {}",
+            row.id,
+            j.error_code.as_deref().unwrap_or("failed"),
+            j.error_message.as_deref().unwrap_or("")
+        )),
+        (TextureState::Failed, None) => ApiError::fit_failed(format!("the fit of texture {} failed", row.id)),
+        (_, Some(j)) => ApiError::not_ready(format!(
+            "texture {} is being fitted: job {} is {} ({}, {:.0}%)",
+            row.id,
+            j.id,
+            j.state.as_str(),
+            j.stage,
+            j.progress * 100.0
+        )),
+        (_, None) => ApiError::not_ready(format!("texture {} is not ready", row.id)),
+    }
+}
+
+/// `GET /v1/textures/{id}`: the manifest plus id, name, state, created.
+pub async fn get_one(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let row = row(&state, &id).await?;
+    if row.state != TextureState::Ready {
+        return Err(not_ready(&state, &row).await);
+    }
+    let manifest = row.manifest.as_deref().unwrap_or("{}");
+    let mut body: Value =
+        serde_json::from_str(manifest).map_err(|e| ApiError::internal(format!("stored manifest: {e}")))?;
+    let Some(object) = body.as_object_mut() else {
+        return Err(ApiError::internal("stored manifest is not an object"));
+    };
+    object.insert("id".into(), json!(row.id));
+    object.insert("name".into(), json!(row.name));
+    object.insert("state".into(), json!(row.state));
+    object.insert("created".into(), json!(rfc3339(row.created_at)));
+    object.insert("archive_bytes".into(), json!(row.archive_bytes));
+    Ok(Json(body).into_response())
+}
+
+/// `DELETE /v1/textures/{id}`: 204, or 404.
+pub async fn delete(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let id = parse_id("texture", &id)?;
+    state.caches.forget(id);
+    match jobs::remove_texture(&state.jobs, id).await? {
+        Some(_) => {
+            state.caches.forget(id);
+            Ok(StatusCode::NO_CONTENT.into_response())
+        }
+        None => Err(ApiError::not_found(format!("no texture '{id}'"))),
+    }
+}
+
+/// The opened archive of a ready texture (cached): 404 unknown, 409 not ready.
+pub(crate) async fn ready_archive(state: &AppState, id: &str) -> Result<Arc<OpenArchive>, ApiError> {
+    let uuid = parse_id("texture", id)?;
+    if let Some(open) = state.caches.index.get(&uuid) {
+        return Ok(open);
+    }
+    let row = row(state, id).await?;
+    if row.state != TextureState::Ready {
+        return Err(not_ready(state, &row).await);
+    }
+    let key = row
+        .archive_key
+        .clone()
+        .ok_or_else(|| ApiError::internal(format!("texture {uuid} is ready without an archive")))?;
+    let source = BlobSource::open(state.blobs().clone(), &key).await?;
+    let opened = state
+        .cpu
+        .run(move || crate::archive::open(&source).map(|index| (index, source)))
+        .await
+        .map_err(|e| cpu_error(&e, state.config.retry_after_secs))?;
+    let (index, source) = opened?;
+    let tiles: u64 = index
+        .manifest
+        .levels
+        .iter()
+        .map(|l| l.tiles_x as u64 * l.tiles_y as u64)
+        .sum();
+    // The directory holds a few words per tile; the manifest is its JSON.
+    let estimate = 4096 + tiles * 32 + row.manifest.as_ref().map_or(0, |m| m.len() as u64);
+    let open = Arc::new(OpenArchive {
+        texture: uuid,
+        index,
+        source,
+    });
+    state.caches.index.insert(uuid, open.clone(), estimate);
+    Ok(open)
+}

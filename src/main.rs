@@ -41,6 +41,8 @@ enum Command {
         /// The texture archive.
         texture: PathBuf,
     },
+    /// Run the HTTP service (API and fitting workers).
+    Serve(ServeArgs),
     /// Measure speed, memory and error (see README "Benchmarks").
     Bench(BenchArgs),
 }
@@ -158,6 +160,31 @@ struct RelightArgs {
 }
 
 #[derive(clap::Args)]
+struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: std::net::SocketAddr,
+    /// Data folder (SQLite database and blobs by default).
+    #[arg(long, default_value = "storage")]
+    data: PathBuf,
+    /// Metadata database: sqlite://PATH or postgres://…
+    #[arg(long, env = "RELUME_DATABASE_URL")]
+    database_url: Option<String>,
+    /// Blob store: file:///PATH or s3://bucket/prefix.
+    #[arg(long, env = "RELUME_STORAGE_URL")]
+    storage_url: Option<String>,
+    /// Concurrent fit jobs in this process.
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Serve the API only; run no fit workers.
+    #[arg(long)]
+    no_worker: bool,
+    /// Allowed CORS origins (comma separated; `*` for any).
+    #[arg(long, value_delimiter = ',')]
+    cors: Vec<String>,
+}
+
+#[derive(clap::Args)]
 struct BenchArgs {
     #[command(subcommand)]
     which: BenchCommand,
@@ -234,6 +261,18 @@ fn run(cli: Cli) -> Result<()> {
         Command::Export(a) => export(a),
         Command::Import(a) => import(a),
         Command::Bench(b) => bench(b),
+        Command::Serve(a) => {
+            let mut config = relume::http::ServeConfig::with_data_dir(&a.data);
+            config.bind = a.bind;
+            config.database_url = a.database_url;
+            config.storage_url = a.storage_url;
+            config.no_worker = a.no_worker;
+            config.cors_origins = a.cors;
+            if let Some(w) = a.workers {
+                config.queue.concurrency = w;
+            }
+            tokio::runtime::Runtime::new()?.block_on(relume::http::serve(config.with_env()))
+        }
         Command::Info { texture } => {
             let (index, _) = open_texture(&texture)?;
             println!("{}", serde_json::to_string_pretty(&index.manifest)?);

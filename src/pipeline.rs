@@ -224,7 +224,10 @@ pub fn fit_capture(
             report: Some(report.clone()),
         },
     )?;
-    tracing::debug!(seconds = started.elapsed().as_secs_f64(), "pyramid built and quantised");
+    tracing::debug!(
+        seconds = started.elapsed().as_secs_f64(),
+        "pyramid built and quantised"
+    );
     Ok(FittedTexture { report, ..fitted })
 }
 

@@ -141,9 +141,38 @@ pub fn model_error(err: &ModelError) -> ApiError {
 
 /// Capture errors: the upload is not a usable capture.
 pub fn capture_error(err: &CaptureError) -> ApiError {
-    match err {
-        CaptureError::Unreadable(_) => e(UNPROCESSABLE, "bad_capture", err),
-    }
+    use CaptureError as C;
+    let too_large = StatusCode::PAYLOAD_TOO_LARGE;
+    let (status, code) = match err {
+        C::NotFound { .. } | C::Io { .. } | C::NoSuchImage { .. } => (INTERNAL, "storage_error"),
+        C::UnknownFormat { .. } => (UNPROCESSABLE, "unknown_archive_format"),
+        C::CorruptArchive { .. } => (UNPROCESSABLE, "corrupt_archive"),
+        C::NoLpFile { .. } => (UNPROCESSABLE, "no_lp_file"),
+        C::MultipleLpFiles { .. } => (UNPROCESSABLE, "multiple_lp_files"),
+        C::LpSyntax { .. } | C::LpDuplicate { .. } => (UNPROCESSABLE, "bad_lp"),
+        C::LpCount { .. } => (UNPROCESSABLE, "lp_count_mismatch"),
+        C::ZeroLight { .. } => (UNPROCESSABLE, "zero_light"),
+        C::NoLights { .. } => (UNPROCESSABLE, "no_lights"),
+        C::MissingImage { .. } => (UNPROCESSABLE, "missing_image"),
+        C::AmbiguousImage { .. } | C::AmbiguousAmbient { .. } => (UNPROCESSABLE, "ambiguous_image"),
+        C::ExtraImage { .. } => (UNPROCESSABLE, "extra_image"),
+        C::DuplicateEntry { .. } => (UNPROCESSABLE, "duplicate_entry"),
+        C::UnsafePath { .. } => (UNPROCESSABLE, "unsafe_path"),
+        C::NonUtf8Name { .. } => (UNPROCESSABLE, "bad_name_encoding"),
+        C::Symlink { .. } | C::UnsupportedEntry { .. } => (UNPROCESSABLE, "unsupported_entry"),
+        C::TooManyEntries { .. } => (too_large, "too_many_entries"),
+        C::EntryTooLarge { .. } | C::ArchiveTooLarge { .. } | C::TotalTooLarge { .. } => {
+            (too_large, "payload_too_large")
+        }
+        C::TooManyImages { .. } => (too_large, "too_many_images"),
+        C::TooManyPixels { .. } | C::TooManyTotalPixels { .. } => (too_large, "too_many_pixels"),
+        C::SizeMismatch { .. } => (UNPROCESSABLE, "size_mismatch"),
+        C::SampleKindMismatch { .. } | C::UnsupportedImage { .. } => (UNPROCESSABLE, "unsupported_image"),
+        C::CorruptImage { .. } => (UNPROCESSABLE, "corrupt_image"),
+        C::NonFiniteSample { .. } => (UNPROCESSABLE, "non_finite_sample"),
+        C::BadCaptureJson { .. } => (UNPROCESSABLE, "bad_capture_json"),
+    };
+    e(status, code, err)
 }
 
 /// Archive errors. Stored archives are written by us, so damage is a 500;
@@ -163,6 +192,10 @@ pub fn pipeline_error(err: &PipelineError) -> ApiError {
     match err {
         PipelineError::Model(m) => model_error(m),
         PipelineError::Archive(a) => archive_error(a),
+        // The worker's fit re-reads the capture; upload-time checks map the
+        // capture reader's errors one by one (capture_error).
+        PipelineError::Capture(c) => capture_error(c),
+        PipelineError::BadRequest(_) => e(BAD, "bad_request", err),
         PipelineError::Cancelled => e(UNAVAILABLE, "cancelled", err),
     }
 }

@@ -3,19 +3,27 @@
 //! light file and image headers without decoding pixels, so that a bad upload
 //! is refused at once instead of failing later in a worker.
 //!
-//! PENDING: `capture` is being written; until it lands this only checks that
-//! the file exists, and `CaptureError` is a stand-in for `capture::CaptureError`.
+//! The service's upload limits become the capture reader's limits here.
 
 use std::path::Path;
 
 use super::Limits;
 
-/// Stand-in for `capture::CaptureError` until the capture module lands.
-#[derive(Debug, thiserror::Error)]
-pub enum CaptureError {
-    /// The capture file cannot be read.
-    #[error("{0}")]
-    Unreadable(String),
+pub use crate::capture::CaptureError;
+
+impl Limits {
+    /// The capture reader's limits for these upload limits (the reader's own
+    /// defaults for what the service does not configure).
+    pub fn capture_limits(&self) -> crate::capture::Limits {
+        crate::capture::Limits {
+            max_archive_bytes: self.upload_bytes,
+            max_entries: self.archive_entries as usize,
+            max_images: self.images as usize,
+            max_pixels_per_image: self.pixels_per_image,
+            max_total_pixels: self.total_pixels,
+            ..crate::capture::Limits::default()
+        }
+    }
 }
 
 /// What the check learnt about a capture.
@@ -28,13 +36,14 @@ pub struct CaptureSummary {
     pub has_ambient: bool,
 }
 
-/// Opens the capture at `path` under `limits`.
-pub fn check_capture(path: &Path, _limits: &Limits) -> Result<CaptureSummary, CaptureError> {
-    std::fs::metadata(path).map_err(|e| CaptureError::Unreadable(format!("{}: {e}", path.display())))?;
+/// Opens the capture at `path` under `limits`: directory, .lp, pairing and
+/// image headers are checked; no pixel is decoded.
+pub fn check_capture(path: &Path, limits: &Limits) -> Result<CaptureSummary, CaptureError> {
+    let cap = crate::capture::Capture::open(path, &limits.capture_limits())?;
     Ok(CaptureSummary {
-        lights: 0,
-        width: 0,
-        height: 0,
-        has_ambient: false,
+        lights: cap.lights().len(),
+        width: cap.width(),
+        height: cap.height(),
+        has_ambient: cap.ambient_name().is_some(),
     })
 }

@@ -2,10 +2,10 @@
 //! CLI and the job workers share. Synchronous; async callers run it on a
 //! blocking thread.
 //!
-//! The fit streams: images are decoded a batch at a time (in parallel) while the
-//! previous batch is accumulated, so peak memory is the accumulator (76 bytes per
-//! texel), two batches of decoded images and, at the end, the float maps and
-//! their pyramid — independent of the number of lights.
+//! The fit streams: images are decoded a batch at a time (in parallel) and the
+//! batch is accumulated, so peak memory is the accumulator (76 bytes per texel),
+//! one batch of decoded images and, at the end, the float maps and their
+//! pyramid — independent of the number of lights.
 
 use std::io::Write;
 use std::path::Path;
@@ -55,7 +55,8 @@ pub struct FitOptions {
     pub title: Option<String>,
     pub source_sha256: Option<String>,
     pub limits: Limits,
-    /// Images decoded per accumulation pass (memory: two batches are alive).
+    /// Images decoded per accumulation pass (memory: one batch is alive; each
+    /// pass reads and writes the whole accumulator once).
     pub batch: usize,
 }
 
@@ -158,36 +159,35 @@ pub fn fit_maps(
     let batch = opts.batch.max(1);
     let indices: Vec<usize> = (0..lights.len()).collect();
     let batches: Vec<&[usize]> = indices.chunks(batch).collect();
-    let decode = |ids: &[usize]| -> Result<Vec<(usize, Image)>, CaptureError> {
+    // Each batch decodes into the previous batch's buffers (see
+    // Capture::decode_reusing): without it a 2048² fit spent a third of its
+    // time in the kernel, faulting in and unmapping a fresh buffer per photo.
+    let decode = |ids: &[usize], spare: Vec<Image>| -> Result<Vec<(usize, Image)>, CaptureError> {
         use rayon::prelude::*;
+        let mut spare: Vec<Option<Image>> = spare.into_iter().map(Some).collect();
+        spare.resize_with(ids.len(), || None);
         ids.par_iter()
-            .map(|&i| cap.decode(i).map(|img| (i, img)))
+            .zip(spare.into_par_iter())
+            .map(|(&i, reuse)| cap.decode_reusing(i, reuse).map(|img| (i, img)))
             .collect()
     };
     if !progress.report("decode", 0.0) {
         return Err(PipelineError::Cancelled);
     }
-    // Decode batch n+1 while batch n is accumulated.
-    let mut current = decode(batches[0])?;
-    for n in 0..batches.len() {
-        let next_ids = batches.get(n + 1).copied();
-        let (next, added) = rayon::join(
-            || next_ids.map(decode),
-            || {
-                let refs: Vec<(usize, &Image)> = current.iter().map(|(i, img)| (*i, img)).collect();
-                acc.add_batch(&solver, &refs)
-            },
-        );
-        added?;
+    // One batch is alive at a time: decoding and accumulating each use every
+    // core, so overlapping them (which needs a second batch in memory) measured
+    // no faster, and the second batch pushed peak RSS from 380 to 440 MB at 2048².
+    let mut spare = Vec::new();
+    for (n, ids) in batches.iter().enumerate() {
+        let current = decode(ids, std::mem::take(&mut spare))?;
+        let refs: Vec<(usize, &Image)> = current.iter().map(|(i, img)| (*i, img)).collect();
+        acc.add_batch(&solver, &refs)?;
+        spare = current.into_iter().map(|(_, img)| img).collect();
         if !progress.report("fit", 0.85 * (n + 1) as f64 / batches.len() as f64) {
             return Err(PipelineError::Cancelled);
         }
-        match next {
-            Some(next) => current = next?,
-            None => break,
-        }
     }
-    drop(current);
+    let started = std::time::Instant::now();
     let ambient = match opts.color {
         ColorMode::Fit => None,
         _ => cap.decode_ambient()?,
@@ -196,7 +196,9 @@ pub fn fit_maps(
         SampleKind::F32 => 1.0,
         _ => 255.0,
     };
-    Ok(acc.finish(&solver, opts.color, ambient.as_ref(), unit)?)
+    let r = acc.finish(&solver, opts.color, ambient.as_ref(), unit)?;
+    tracing::debug!(seconds = started.elapsed().as_secs_f64(), "texels solved");
+    Ok(r)
 }
 
 /// Fits an opened capture and builds the quantised pyramid and its manifest.

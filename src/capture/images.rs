@@ -6,7 +6,7 @@
 
 use std::io::{BufRead, Cursor, Read, Seek, SeekFrom};
 
-use image::{ColorType, DynamicImage, ImageDecoder, ImageFormat, ImageReader};
+use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
 
 use super::{CaptureError, Limits};
 use crate::model::image::{Image, PixelData, SampleKind};
@@ -325,6 +325,7 @@ pub(crate) fn decode(
     bytes: &[u8],
     expected: &Header,
     limits: &Limits,
+    reuse: Option<PixelData>,
 ) -> Result<Image, CaptureError> {
     let header = read_header(name, Cursor::new(bytes), limits)?;
     let size = |h: &Header| (h.width, h.height);
@@ -353,8 +354,7 @@ pub(crate) fn decode(
             // Room for the decoded RGBA16 image plus the decoders' working buffers.
             reader.limits(codec_limits(header.pixels() * 8 + (256 << 20)));
             let decoder = reader.into_decoder().map_err(|e| image_error(name, e))?;
-            let dynamic = DynamicImage::from_decoder(decoder).map_err(|e| image_error(name, e))?;
-            to_model_image(name, dynamic)?
+            decode_reusing(name, decoder, &header, reuse)?
         }
     };
     if (image.width, image.height) != size(&header) || image.channels != header.channels {
@@ -403,20 +403,51 @@ fn check_jpeg_complete(name: &str, bytes: &[u8]) -> Result<(), CaptureError> {
     Ok(())
 }
 
-fn to_model_image(name: &str, dynamic: DynamicImage) -> Result<Image, CaptureError> {
-    let (width, height) = (dynamic.width(), dynamic.height());
-    let (_, channels, alpha) = sample_layout(name, dynamic.color())?;
+/// Decodes into `reuse`'s storage when it holds the same sample type, so a fit
+/// cycles through a batch's worth of buffers instead of faulting in (and later
+/// unmapping) fresh pages for every photo. The decoder overwrites every byte,
+/// so the old contents are not cleared.
+fn decode_reusing(
+    name: &str,
+    decoder: impl ImageDecoder,
+    header: &Header,
+    reuse: Option<PixelData>,
+) -> Result<Image, CaptureError> {
+    let (width, height) = decoder.dimensions();
+    let (kind, channels, alpha) = sample_layout(name, decoder.color_type())?;
     let stride = channels as usize + alpha as usize;
-    let data = match dynamic {
-        DynamicImage::ImageLuma8(b) => PixelData::U8(b.into_raw()),
-        DynamicImage::ImageLumaA8(b) => PixelData::U8(drop_alpha(b.into_raw(), stride)),
-        DynamicImage::ImageRgb8(b) => PixelData::U8(b.into_raw()),
-        DynamicImage::ImageRgba8(b) => PixelData::U8(drop_alpha(b.into_raw(), stride)),
-        DynamicImage::ImageLuma16(b) => PixelData::U16(b.into_raw()),
-        DynamicImage::ImageLumaA16(b) => PixelData::U16(drop_alpha(b.into_raw(), stride)),
-        DynamicImage::ImageRgb16(b) => PixelData::U16(b.into_raw()),
-        DynamicImage::ImageRgba16(b) => PixelData::U16(drop_alpha(b.into_raw(), stride)),
-        other => return Err(unsupported(name, format!("colour type {:?}", other.color()))),
+    let samples = width as u64 * height as u64 * stride as u64;
+    let sample_bytes = if kind == SampleKind::U16 { 2 } else { 1 };
+    // the buffer is sized from the header checked against the limits at open
+    if (width, height) != (header.width, header.height) || decoder.total_bytes() != samples * sample_bytes {
+        return Err(corrupt(name, "the decoder disagrees with the image header"));
+    }
+    let samples = samples as usize;
+    let data = match kind {
+        SampleKind::U8 => {
+            let mut v = match reuse {
+                Some(PixelData::U8(v)) => v,
+                _ => Vec::new(),
+            };
+            v.truncate(samples);
+            v.resize(samples, 0);
+            decoder.read_image(&mut v).map_err(|e| image_error(name, e))?;
+            PixelData::U8(if alpha { drop_alpha(v, stride) } else { v })
+        }
+        SampleKind::U16 => {
+            let mut v = match reuse {
+                Some(PixelData::U16(v)) => v,
+                _ => Vec::new(),
+            };
+            v.truncate(samples);
+            v.resize(samples, 0);
+            // the decoder writes native-endian u16 samples as bytes
+            decoder
+                .read_image(bytemuck::cast_slice_mut(&mut v))
+                .map_err(|e| image_error(name, e))?;
+            PixelData::U16(if alpha { drop_alpha(v, stride) } else { v })
+        }
+        SampleKind::F32 => return Err(unsupported(name, "float samples outside OpenEXR")),
     };
     Ok(Image {
         width,

@@ -382,22 +382,37 @@ impl Capture {
 
     /// Decodes light image `i` (in `.lp` order).
     pub fn decode(&self, i: usize) -> Result<Image, CaptureError> {
+        self.decode_reusing(i, None)
+    }
+
+    /// As [`Capture::decode`], decoding into the storage of `reuse` (an image
+    /// of this capture no longer needed) when its sample type matches.
+    pub fn decode_reusing(&self, i: usize, reuse: Option<Image>) -> Result<Image, CaptureError> {
         let image = self.images.get(i).ok_or(CaptureError::NoSuchImage {
             index: i,
             count: self.images.len(),
         })?;
-        self.decode_ref(image)
+        self.decode_ref(image, reuse)
     }
 
     /// Decodes the ambient photo, if the capture has one.
     pub fn decode_ambient(&self) -> Result<Option<Image>, CaptureError> {
-        self.ambient.as_ref().map(|a| self.decode_ref(a)).transpose()
+        self.ambient
+            .as_ref()
+            .map(|a| self.decode_ref(a, None))
+            .transpose()
     }
 
-    fn decode_ref(&self, image: &ImageRef) -> Result<Image, CaptureError> {
+    fn decode_ref(&self, image: &ImageRef, reuse: Option<Image>) -> Result<Image, CaptureError> {
         let entry = &self.entries[image.entry];
         let bytes = self.source.read_all(entry, self.limits.max_entry_bytes)?;
-        images::decode(&entry.name, &bytes, &image.header, &self.limits)
+        images::decode(
+            &entry.name,
+            &bytes,
+            &image.header,
+            &self.limits,
+            reuse.map(|r| r.data),
+        )
     }
 }
 

@@ -38,6 +38,8 @@ pub const MAX_BORDER: u32 = 255;
 /// requested level): measuring every candidate at a high level would multiply
 /// the encoding time for a choice that rarely differs.
 const PROBE_LEVEL: i32 = 1;
+/// Rows per band of the probe sample (see [`encode_tile_with`]).
+const PROBE_ROWS: usize = 8;
 
 /// Errors encoding, decoding or rewriting a tile payload.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -626,6 +628,13 @@ fn unfilter_planes(buf: &mut [u16], n: usize, w: usize, filter: Filter, mask: u1
     }
 }
 
+/// [`filter_plane`] over every plane (`n` values each) of a group.
+fn filter_group(src: &[u16], dst: &mut [u16], n: usize, w: usize, filter: Filter, mask: u16) {
+    for (s, d) in src.chunks_exact(n).zip(dst.chunks_exact_mut(n)) {
+        filter_plane(s, d, w, filter, mask);
+    }
+}
+
 /// Serialises planar values: bytes for 8 bits, u16 little-endian for 16.
 fn to_bytes(values: &[u16], bits: Bits, out: &mut Vec<u8>) {
     out.clear();
@@ -751,32 +760,39 @@ pub fn encode_tile_with(
     let mut final_zstd = zstd_compressor(zstd_level)?;
     for &group in &groups {
         let original = gather(maps, residual, group, geom)?;
-        // (probe block, filter, filtered bytes) of the smallest candidate so far
-        let mut best: Option<(Vec<u8>, Filter, Vec<u8>)> = None;
+        // Each candidate filter is judged by compressing a sample of its rows
+        // (every fourth band of PROBE_ROWS rows of every plane), and only the
+        // winner is compressed whole. (Compressing whole candidates took about
+        // 20% longer for archives at most 0.6% smaller on the synthetic scenes; a
+        // residual-magnitude or entropy estimate instead of zstd picked filters
+        // up to 7% worse on smooth 8-bit maps, where zstd's matches decide.)
+        let mut best: Option<(usize, Filter)> = None;
         let mut values = vec![0u16; original.len()];
+        let mut sample = Vec::new();
         for &filter in filters {
-            for (src, dst) in original
-                .chunks_exact(sw * sh)
-                .zip(values.chunks_exact_mut(sw * sh))
-            {
-                filter_plane(src, dst, sw, filter, mask);
+            filter_group(&original, &mut values, sw * sh, sw, filter, mask);
+            sample.clear();
+            for plane in values.chunks_exact(sw * sh) {
+                for (r, rows) in plane.chunks(sw * PROBE_ROWS).enumerate() {
+                    if r % 4 == 0 || sh <= 2 * PROBE_ROWS {
+                        sample.extend_from_slice(rows);
+                    }
+                }
             }
-            to_bytes(&values, bits, &mut bytes);
+            to_bytes(&sample, bits, &mut bytes);
             let probe = probe_zstd
                 .compress(&bytes)
                 .map_err(|e| TileError::Compress(e.to_string()))?;
-            if best.as_ref().is_none_or(|(b, _, _)| probe.len() < b.len()) {
-                best = Some((probe, filter, std::mem::take(&mut bytes)));
+            if best.is_none_or(|(b, _)| probe.len() < b) {
+                best = Some((probe.len(), filter));
             }
         }
-        let (probe, filter, raw) = best.expect("filters is not empty");
-        let block = if zstd_level == PROBE_LEVEL {
-            probe
-        } else {
-            final_zstd
-                .compress(&raw)
-                .map_err(|e| TileError::Compress(e.to_string()))?
-        };
+        let (_, filter) = best.expect("filters is not empty");
+        filter_group(&original, &mut values, sw * sh, sw, filter, mask);
+        to_bytes(&values, bits, &mut bytes);
+        let block = final_zstd
+            .compress(&bytes)
+            .map_err(|e| TileError::Compress(e.to_string()))?;
         blocks.push((group, filter, block));
     }
     let mut header = TileHeader {

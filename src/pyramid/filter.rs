@@ -1,7 +1,8 @@
 //! The 2 × 2 reduction kernels (see the module docs of `pyramid` for which
 //! children a parent averages).
 //!
-//! Refactor, per parent texel, in f64:
+//! Refactor, per parent texel, in f32, eight parents at a time (the fit's own
+//! SIMD solver, so levels and fit factor alike):
 //! 1. K_c = mean over the children of base_c · k (the 18 per-channel
 //!    coefficients; relit colour is linear in them, so this average is exact).
 //! 2. S = Kᵀ G K (3 × 3), G = [`hemisphere_gram`]: Σ_cd of S is the squared
@@ -17,7 +18,7 @@
 use rayon::prelude::*;
 
 use super::MipFilter;
-use crate::model::fit::top_eigenvector;
+use crate::model::fit::{refactor_lanes, LANES};
 use crate::model::lightset::hemisphere_gram;
 use crate::model::{FloatMaps, TERMS};
 
@@ -77,74 +78,47 @@ fn reduce_refactor(child: &FloatMaps) -> FloatMaps {
     let mut parent = FloatMaps::zeros(child.width.div_ceil(2), child.height.div_ceil(2));
     let pw = parent.width as usize;
     let gm = hemisphere_gram();
-    let g: [[f64; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| gm[(r, c)]));
+    let g: [[f32; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| gm[(r, c)] as f32));
     parent
         .color
         .par_chunks_mut(pw * 3)
         .zip(parent.coef.par_chunks_mut(pw * TERMS))
         .enumerate()
         .for_each(|(py, (color_row, coef_row))| {
-            for px in 0..pw {
-                let (xs, ys) = children(px, py, cw, ch);
-                let n = (xs.len() * ys.len()) as f64;
-                let mut k = [[0f64; TERMS]; 3];
-                for y in ys {
-                    for x in xs.clone() {
-                        let t = y * cw + x;
-                        let base = &child.color[t * 3..t * 3 + 3];
-                        let coef = &child.coef[t * TERMS..t * TERMS + TERMS];
-                        for c in 0..3 {
-                            for j in 0..TERMS {
-                                k[c][j] += base[c] as f64 * coef[j] as f64;
+            // LANES parents at a time, so the re-factoring runs as SIMD
+            for p0 in (0..pw).step_by(LANES) {
+                let lanes = LANES.min(pw - p0);
+                let mut k = [[[0f32; LANES]; TERMS]; 3];
+                for l in 0..lanes {
+                    let (xs, ys) = children(p0 + l, py, cw, ch);
+                    let inv_n = 1.0 / (xs.len() * ys.len()) as f32;
+                    for y in ys {
+                        for x in xs.clone() {
+                            let t = y * cw + x;
+                            let base = &child.color[t * 3..t * 3 + 3];
+                            let coef = &child.coef[t * TERMS..t * TERMS + TERMS];
+                            for c in 0..3 {
+                                let b = base[c] * inv_n;
+                                for j in 0..TERMS {
+                                    k[c][j][l] += b * coef[j];
+                                }
                             }
                         }
                     }
                 }
-                for kc in k.iter_mut() {
-                    kc.iter_mut().for_each(|v| *v /= n);
+                let (base, kf) = refactor_lanes(&k, &g);
+                for l in 0..lanes {
+                    let px = p0 + l;
+                    for c in 0..3 {
+                        color_row[px * 3 + c] = base[c][l];
+                    }
+                    for j in 0..TERMS {
+                        coef_row[px * TERMS + j] = kf[j][l];
+                    }
                 }
-                let (base, kf) = refactor(&k, &g);
-                color_row[px * 3..px * 3 + 3].copy_from_slice(&base.map(|v| v as f32));
-                coef_row[px * TERMS..px * TERMS + TERMS].copy_from_slice(&kf.map(|v| v as f32));
             }
         });
     parent
-}
-
-/// The best rank-1 colour × luminance of the per-channel model K in metric G.
-pub(crate) fn refactor(k: &[[f64; TERMS]; 3], g: &[[f64; TERMS]; TERMS]) -> ([f64; 3], [f64; TERMS]) {
-    let gk: [[f64; TERMS]; 3] =
-        std::array::from_fn(|c| std::array::from_fn(|r| (0..TERMS).map(|j| g[r][j] * k[c][j]).sum()));
-    let mut s = [[0f64; 3]; 3];
-    for c in 0..3 {
-        for d in 0..3 {
-            s[c][d] = (0..TERMS).map(|j| k[c][j] * gk[d][j]).sum();
-        }
-    }
-    // symmetrise against round-off (top_eigenvector assumes a symmetric matrix)
-    for c in 0..3 {
-        for d in c + 1..3 {
-            let m = 0.5 * (s[c][d] + s[d][c]);
-            s[c][d] = m;
-            s[d][c] = m;
-        }
-    }
-    let base = top_eigenvector(&s)
-        .map(|u| {
-            let m = u[0].max(u[1]).max(u[2]);
-            if m > 0.0 {
-                u.map(|v| (v / m).max(0.0))
-            } else {
-                [0.0; 3]
-            }
-        })
-        .unwrap_or([0.0; 3]);
-    let n2 = base[0] * base[0] + base[1] * base[1] + base[2] * base[2];
-    if !(n2 > 0.0 && n2.is_finite()) {
-        return ([0.0; 3], [0.0; TERMS]);
-    }
-    let kf = std::array::from_fn(|j| (0..3).map(|c| base[c] * k[c][j]).sum::<f64>() / n2);
-    (base, kf)
 }
 
 /// The next level of an RMS-residual map: sqrt of the mean of the children's squares.
@@ -172,6 +146,99 @@ pub fn reduce_residual(child: &[f32], width: u32, height: u32) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::fit::top_eigenvector;
+
+    /// Reference: the best rank-1 colour × luminance of the per-channel model K in metric G, in f64
+    /// with power iteration (independent of the SIMD solver).
+    fn refactor(k: &[[f64; TERMS]; 3], g: &[[f64; TERMS]; TERMS]) -> ([f64; 3], [f64; TERMS]) {
+        let gk: [[f64; TERMS]; 3] =
+            std::array::from_fn(|c| std::array::from_fn(|r| (0..TERMS).map(|j| g[r][j] * k[c][j]).sum()));
+        let mut s = [[0f64; 3]; 3];
+        for c in 0..3 {
+            for d in 0..3 {
+                s[c][d] = (0..TERMS).map(|j| k[c][j] * gk[d][j]).sum();
+            }
+        }
+        // symmetrise against round-off (top_eigenvector assumes a symmetric matrix)
+        for c in 0..3 {
+            for d in c + 1..3 {
+                let m = 0.5 * (s[c][d] + s[d][c]);
+                s[c][d] = m;
+                s[d][c] = m;
+            }
+        }
+        let base = top_eigenvector(&s)
+            .map(|u| {
+                let m = u[0].max(u[1]).max(u[2]);
+                if m > 0.0 {
+                    u.map(|v| (v / m).max(0.0))
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .unwrap_or([0.0; 3]);
+        let n2 = base[0] * base[0] + base[1] * base[1] + base[2] * base[2];
+        if !(n2 > 0.0 && n2.is_finite()) {
+            return ([0.0; 3], [0.0; TERMS]);
+        }
+        let kf = std::array::from_fn(|j| (0..3).map(|c| base[c] * k[c][j]).sum::<f64>() / n2);
+        (base, kf)
+    }
+
+    #[test]
+    fn simd_refactor_matches_the_f64_reference_on_odd_sizes() {
+        // 5×3: parents with 4, 2 and 1 children; colours and shading vary together
+        let (w, h) = (5u32, 3u32);
+        let mut child = FloatMaps::zeros(w, h);
+        let mut seed = 0x9e37_79b9u32;
+        let mut rnd = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32
+        };
+        for v in child.color.iter_mut() {
+            *v = rnd();
+        }
+        for v in child.coef.iter_mut() {
+            *v = rnd() * 2.0 - 1.0;
+        }
+        let parent = reduce_maps(&child, MipFilter::Refactor);
+        assert_eq!((parent.width, parent.height), (3, 2));
+        let gm = hemisphere_gram();
+        let g: [[f64; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| gm[(r, c)]));
+        for py in 0..2usize {
+            for px in 0..3usize {
+                let (xs, ys) = children(px, py, w as usize, h as usize);
+                let n = (xs.len() * ys.len()) as f64;
+                let mut k = [[0f64; TERMS]; 3];
+                for y in ys {
+                    for x in xs.clone() {
+                        let t = y * w as usize + x;
+                        for c in 0..3 {
+                            for j in 0..TERMS {
+                                k[c][j] +=
+                                    child.color[t * 3 + c] as f64 * child.coef[t * TERMS + j] as f64 / n;
+                            }
+                        }
+                    }
+                }
+                let (b, f) = refactor(&k, &g);
+                let t = py * 3 + px;
+                // compare the products base_c · k_j, which is what relighting sees
+                for c in 0..3 {
+                    for j in 0..TERMS {
+                        let want = b[c] * f[j];
+                        let got = (parent.color[t * 3 + c] * parent.coef[t * TERMS + j]) as f64;
+                        assert!(
+                            (got - want).abs() < 1e-4,
+                            "parent {px},{py} c{c} j{j}: {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn refactor_of_a_rank1_model_is_exact() {

@@ -286,6 +286,7 @@ pub fn request_error(err: &RequestError) -> ApiError {
         RequestError::BadK(_) => e(BAD, "bad_k", err),
         RequestError::BadPlanes(_) => e(BAD, "bad_planes", err),
         RequestError::BadPaging(_) => e(BAD, "bad_paging", err),
+        RequestError::BadFilter { .. } => e(BAD, "bad_parameter", err),
     }
 }
 

@@ -1,19 +1,19 @@
-//! Job routes: the job's state as JSON, and the same as Server-Sent Events
-//! (`event: job`, one per change, the last one the final state) until the job
-//! ends.
+//! Job routes: the job list (newest first, by state, paged), the job's state
+//! as JSON, and the same as Server-Sent Events (`event: job`, one per change,
+//! the last one the final state) until the job ends.
 
 use std::convert::Infallible;
 use std::sync::Arc;
 use std::time::Duration;
 
-use axum::extract::{Path, State};
+use axum::extract::{Path, RawQuery, State};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde_json::{json, Value};
 
 use super::error::ApiError;
-use super::params::parse_id;
+use super::params::{parse_id, parse_job_state, parse_paging, QueryMap};
 use super::AppState;
 use crate::store::{rfc3339, JobRow};
 
@@ -45,6 +45,24 @@ async fn find(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
         .job(id)
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no job '{id}'")))
+}
+
+/// `GET /v1/jobs?state=queued|running|succeeded|failed&limit=&cursor=`: newest
+/// first; `next_cursor` is the cursor of the next page (null on the last page).
+pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -> Result<Response, ApiError> {
+    let q = QueryMap::parse(raw.as_deref());
+    let (limit, cursor) = parse_paging(q.get("limit"), q.get("cursor"))?;
+    let filter = q
+        .get("state")
+        .filter(|s| !s.is_empty())
+        .map(parse_job_state)
+        .transpose()?;
+    let rows = state.meta().list_jobs(filter, cursor, limit).await?;
+    let next = (rows.len() as u32 == limit)
+        .then(|| rows.last().map(|r| r.id))
+        .flatten();
+    let items: Vec<Value> = rows.iter().map(job_json).collect();
+    Ok(Json(json!({"jobs": items, "next_cursor": next})).into_response())
 }
 
 /// `GET /v1/jobs/{id}`.

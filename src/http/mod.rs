@@ -319,6 +319,7 @@ pub fn router(state: Arc<AppState>) -> Router {
             "/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}",
             get(tiles::relit_tile),
         )
+        .route("/v1/jobs", get(jobs_api::list))
         .route("/v1/jobs/{id}", get(jobs_api::get_one))
         .route("/v1/jobs/{id}/events", get(jobs_api::events))
         .route("/healthz", get(ops::healthz))

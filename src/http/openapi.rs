@@ -123,7 +123,9 @@ pub fn document() -> Value {
                     "created": {"type": "string", "format": "date-time"},
                     "width": {"type": ["integer", "null"]}, "height": {"type": ["integer", "null"]},
                     "bits": {"type": ["integer", "null"]}, "levels": {"type": ["integer", "null"]},
-                    "archive_bytes": {"type": ["integer", "null"]}}},
+                    "archive_bytes": {"type": ["integer", "null"]},
+                    "source_sha256": {"type": "string", "description": "SHA-256 of the uploaded capture archive."},
+                    "job_id": {"type": ["string", "null"], "format": "uuid", "description": "Only in the `hash` listing: the texture's job."}}},
                 "Texture": {"type": "object", "description": "The texture manifest (width, height, levels with size and tile grid, tile_size, border, bits, value_space, planes with scale/bias, formula, coefficient_order, lights, fit report, source_sha256, mip_filter) plus id, name, state, created, archive_bytes.",
                     "additionalProperties": true}
             }
@@ -156,16 +158,24 @@ pub fn document() -> Value {
                     }
                 },
                 "get": {
-                    "summary": "List textures, newest first",
+                    "summary": "List textures, newest first; or the textures of one archive (by hash)",
+                    "description": "With `hash`: the textures fitted from the archive with that SHA-256 (each with its `job_id`), one page, \
+                                    `next_cursor` null; an empty list when the server does not have it. With any of `bits`, `color`, `tile` \
+                                    as well, only the texture an upload with those options would find (the others at their defaults), \
+                                    so a client can skip uploads the server would not fit again.",
                     "parameters": [
                         query("limit", "Page size 1..=500 (default 50).", json!({"type": "integer"})),
-                        query("cursor", "next_cursor of the previous page.", json!({"type": "string", "format": "uuid"}))
+                        query("cursor", "next_cursor of the previous page.", json!({"type": "string", "format": "uuid"})),
+                        query("hash", "SHA-256 (64 hex digits) of an uploaded capture archive (the bytes of the POST body).", json!({"type": "string", "pattern": "^[0-9a-fA-F]{64}$"})),
+                        query("bits", "With hash: fit option filter, as in POST.", json!({"type": "integer", "enum": [8, 16]})),
+                        query("color", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ["auto", "ambient", "fit"]})),
+                        query("tile", "With hash: fit option filter, as in POST.", json!({"type": "integer"}))
                     ],
                     "responses": {
                         "200": {"description": "A page.", "content": {"application/json": {"schema": {"type": "object", "properties": {
                             "textures": {"type": "array", "items": {"$ref": "#/components/schemas/TextureSummary"}},
                             "next_cursor": {"type": ["string", "null"]}}}}}},
-                        "400": error("Bad limit or cursor (bad_paging).")
+                        "400": error("Bad limit or cursor (bad_paging), bad hash (bad_parameter), bad fit option.")
                     }
                 }
             },
@@ -222,6 +232,22 @@ pub fn document() -> Value {
                     }
                 }
             },
+            "/v1/jobs": {
+                "get": {
+                    "summary": "List jobs, newest first",
+                    "parameters": [
+                        query("state", "Only jobs in this state.", json!({"type": "string", "enum": ["queued", "running", "succeeded", "failed"]})),
+                        query("limit", "Page size 1..=500 (default 50).", json!({"type": "integer"})),
+                        query("cursor", "next_cursor of the previous page.", json!({"type": "string", "format": "uuid"}))
+                    ],
+                    "responses": {
+                        "200": {"description": "A page.", "content": {"application/json": {"schema": {"type": "object", "properties": {
+                            "jobs": {"type": "array", "items": {"$ref": "#/components/schemas/Job"}},
+                            "next_cursor": {"type": ["string", "null"]}}}}}},
+                        "400": error("Bad limit or cursor (bad_paging), unknown state (bad_parameter).")
+                    }
+                }
+            },
             "/v1/jobs/{id}": {
                 "get": {
                     "summary": "A fit job",
@@ -258,6 +284,7 @@ mod tests {
             ("/v1/textures/{id}/relight", "get"),
             ("/v1/textures/{id}/tiles/{level}/{x}/{y}", "get"),
             ("/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}", "get"),
+            ("/v1/jobs", "get"),
             ("/v1/jobs/{id}", "get"),
             ("/v1/jobs/{id}/events", "get"),
             ("/healthz", "get"),
@@ -268,7 +295,7 @@ mod tests {
         for (p, m) in expected {
             assert!(doc["paths"][p][m].is_object(), "{m} {p} missing");
         }
-        assert_eq!(doc["paths"].as_object().unwrap().len(), 11);
+        assert_eq!(doc["paths"].as_object().unwrap().len(), 12);
         assert_eq!(doc["openapi"], "3.1.0");
     }
 }

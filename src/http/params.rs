@@ -44,9 +44,16 @@ pub enum RequestError {
     /// An unknown plane group.
     #[error("planes '{0}' must be a comma-separated list of color, coef, residual")]
     BadPlanes(String),
-    /// A page size outside 1..=max, or a cursor that is not a texture id.
+    /// A page size outside 1..=max, or a cursor that is not an id of the list.
     #[error("bad paging: {0}")]
     BadPaging(String),
+    /// A list filter that is not valid (`hash` not 64 hex digits, an unknown job `state`).
+    #[error("{name} '{value}' is not valid: expected {expected}")]
+    BadFilter {
+        name: &'static str,
+        value: String,
+        expected: &'static str,
+    },
 }
 
 /// The query string as name → value (the last value of a repeated name wins;
@@ -174,10 +181,33 @@ pub fn parse_paging(limit: Option<&str>, cursor: Option<&str>) -> Result<(u32, O
         .filter(|c| !c.is_empty())
         .map(|c| {
             Uuid::parse_str(c)
-                .map_err(|_| RequestError::BadPaging(format!("cursor '{c}' is not a texture id")))
+                .map_err(|_| RequestError::BadPaging(format!("cursor '{c}' is not an id of this list")))
         })
         .transpose()?;
     Ok((limit, cursor))
+}
+
+/// A SHA-256 in hex (64 digits, either case), as lowercase.
+pub fn parse_sha256(text: &str) -> Result<String, RequestError> {
+    let t = text.trim();
+    if t.len() == 64 && t.bytes().all(|b| b.is_ascii_hexdigit()) {
+        Ok(t.to_ascii_lowercase())
+    } else {
+        Err(RequestError::BadFilter {
+            name: "hash",
+            value: text.chars().take(80).collect(),
+            expected: "a SHA-256 of 64 hex digits",
+        })
+    }
+}
+
+/// A job state name for the job list filter.
+pub fn parse_job_state(text: &str) -> Result<crate::store::JobState, RequestError> {
+    crate::store::JobState::parse(text.trim()).map_err(|_| RequestError::BadFilter {
+        name: "state",
+        value: text.chars().take(80).collect(),
+        expected: "queued, running, succeeded or failed",
+    })
 }
 
 #[cfg(test)]
@@ -300,6 +330,29 @@ mod tests {
         assert!(matches!(
             parse_paging(None, Some("zz")),
             Err(RequestError::BadPaging(_))
+        ));
+    }
+
+    #[test]
+    fn list_filters() {
+        let upper = "BA7816BF8F01CFEA414140DE5DAE2223B00361A396177A9CB410FF61F20015AD";
+        assert_eq!(parse_sha256(upper).unwrap(), upper.to_ascii_lowercase());
+        for bad in ["", "abc", &"g".repeat(64), &"a".repeat(65)] {
+            assert!(
+                matches!(
+                    parse_sha256(bad),
+                    Err(RequestError::BadFilter { name: "hash", .. })
+                ),
+                "{bad}"
+            );
+        }
+        assert_eq!(
+            parse_job_state("running").unwrap(),
+            crate::store::JobState::Running
+        );
+        assert!(matches!(
+            parse_job_state("done"),
+            Err(RequestError::BadFilter { name: "state", .. })
         ));
     }
 }

@@ -12,7 +12,7 @@ use futures::TryStreamExt;
 use serde_json::{json, Value};
 
 use super::error::{cpu_error, ApiError};
-use super::params::{parse_id, parse_paging, QueryMap};
+use super::params::{parse_id, parse_paging, parse_sha256, QueryMap};
 use super::{AppState, OpenArchive};
 use crate::jobs::{self, FitParams, JobError, Part};
 use crate::store::{rfc3339, BlobSource, TextureRow, TextureState};
@@ -132,13 +132,23 @@ fn summary(row: &TextureRow) -> Value {
         "bits": field("bits"),
         "levels": manifest.as_ref().and_then(|m| m["levels"].as_array().map(Vec::len)),
         "archive_bytes": row.archive_bytes,
+        "source_sha256": row.source_sha256,
     })
 }
 
 /// `GET /v1/textures?limit=&cursor=`: newest first; `next_cursor` is the
 /// cursor of the next page (null on the last page).
+///
+/// `GET /v1/textures?hash=SHA256[&bits=&color=&tile=]`: the textures fitted
+/// from the archive with that SHA-256 (one page, `next_cursor` null), each
+/// with its `job_id`; with any of `bits`, `color`, `tile` only the one an
+/// upload with those options would find (defaults for the others), so a
+/// client can skip an upload the server would not fit again.
 pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -> Result<Response, ApiError> {
     let q = QueryMap::parse(raw.as_deref());
+    if let Some(hash) = q.get("hash") {
+        return by_hash(&state, &q, hash).await;
+    }
     let (limit, cursor) = parse_paging(q.get("limit"), q.get("cursor"))?;
     let rows = state.meta().list_textures(cursor, limit).await?;
     let next = (rows.len() as u32 == limit)
@@ -146,6 +156,33 @@ pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -
         .flatten();
     let items: Vec<Value> = rows.iter().map(summary).collect();
     Ok(Json(json!({"textures": items, "next_cursor": next})).into_response())
+}
+
+/// Textures from one archive: there is one per distinct set of fit options.
+const MAX_BY_HASH: u32 = 500;
+
+async fn by_hash(state: &AppState, q: &QueryMap, hash: &str) -> Result<Response, ApiError> {
+    let sha256 = parse_sha256(hash)?;
+    let (bits, color, tile) = (q.get("bits"), q.get("color"), q.get("tile"));
+    let fit_key = if bits.is_some() || color.is_some() || tile.is_some() {
+        Some(FitParams::parse(bits, color, tile)?.key())
+    } else {
+        None
+    };
+    let rows = state.meta().textures_by_sha256(&sha256, MAX_BY_HASH).await?;
+    let mut items = Vec::new();
+    for row in rows
+        .iter()
+        .filter(|r| fit_key.as_ref().is_none_or(|k| *k == r.fit_key))
+    {
+        let job = state.meta().job_of_texture(row.id).await?;
+        let mut item = summary(row);
+        if let Some(obj) = item.as_object_mut() {
+            obj.insert("job_id".into(), json!(job.map(|j| j.id)));
+        }
+        items.push(item);
+    }
+    Ok(Json(json!({"textures": items, "next_cursor": null})).into_response())
 }
 
 /// The texture row, or 404.

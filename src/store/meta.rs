@@ -176,12 +176,23 @@ pub trait MetaStore: Send + Sync + 'static {
     async fn texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError>;
     /// Textures newest first; `before` is the cursor (the last id of the previous page).
     async fn list_textures(&self, before: Option<Uuid>, limit: u32) -> Result<Vec<TextureRow>, StoreError>;
+    /// Textures fitted from the archive with this SHA-256 (any fit options), newest
+    /// first, at most `limit`.
+    async fn textures_by_sha256(&self, sha256: &str, limit: u32) -> Result<Vec<TextureRow>, StoreError>;
     /// Deletes a texture and its jobs; returns the row it deleted.
     async fn delete_texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError>;
 
     async fn job(&self, id: Uuid) -> Result<Option<JobRow>, StoreError>;
     /// The newest job of a texture.
     async fn job_of_texture(&self, texture_id: Uuid) -> Result<Option<JobRow>, StoreError>;
+    /// Jobs newest first (by id, which is time-ordered), optionally only those
+    /// in `state`; `before` is the cursor (the last id of the previous page).
+    async fn list_jobs(
+        &self,
+        state: Option<JobState>,
+        before: Option<Uuid>,
+        limit: u32,
+    ) -> Result<Vec<JobRow>, StoreError>;
     /// Number of jobs in each state (states with none are absent).
     async fn count_jobs(&self) -> Result<Vec<(JobState, u64)>, StoreError>;
 

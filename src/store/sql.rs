@@ -251,6 +251,18 @@ impl MetaStore for SqlMetaStore {
         rows.iter().map(texture_of).collect()
     }
 
+    async fn textures_by_sha256(&self, sha256: &str, limit: u32) -> Result<Vec<TextureRow>, StoreError> {
+        let q = format!(
+            "SELECT {TEXTURE_COLUMNS} FROM textures WHERE source_sha256 = $1 ORDER BY id DESC LIMIT $2"
+        );
+        let rows = sqlx::query(&q)
+            .bind(sha256.to_string())
+            .bind(limit as i64)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(texture_of).collect()
+    }
+
     async fn delete_texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError> {
         let mut tx = self.pool.begin().await?;
         let q = format!("SELECT {TEXTURE_COLUMNS} FROM textures WHERE id = $1");
@@ -294,6 +306,44 @@ impl MetaStore for SqlMetaStore {
             .fetch_optional(&self.pool)
             .await?;
         row.as_ref().map(job_of).transpose()
+    }
+
+    async fn list_jobs(
+        &self,
+        state: Option<JobState>,
+        before: Option<Uuid>,
+        limit: u32,
+    ) -> Result<Vec<JobRow>, StoreError> {
+        let mut conditions = Vec::new();
+        let mut n = 0;
+        let mut next = || {
+            n += 1;
+            format!("${n}")
+        };
+        if state.is_some() {
+            conditions.push(format!("state = {}", next()));
+        }
+        if before.is_some() {
+            conditions.push(format!("id < {}", next()));
+        }
+        let filter = if conditions.is_empty() {
+            String::new()
+        } else {
+            format!("WHERE {}", conditions.join(" AND "))
+        };
+        let q = format!(
+            "SELECT {JOB_COLUMNS} FROM jobs {filter} ORDER BY id DESC LIMIT {}",
+            next()
+        );
+        let mut query = sqlx::query(&q);
+        if let Some(s) = state {
+            query = query.bind(s.as_str().to_string());
+        }
+        if let Some(b) = before {
+            query = query.bind(b.to_string());
+        }
+        let rows = query.bind(limit as i64).fetch_all(&self.pool).await?;
+        rows.iter().map(job_of).collect()
     }
 
     async fn count_jobs(&self) -> Result<Vec<(JobState, u64)>, StoreError> {
@@ -739,6 +789,70 @@ mod tests {
         assert!(store.job(ids[2].1).await.unwrap().is_none());
         assert!(store.delete_texture(ids[2].0).await.unwrap().is_none());
         assert_eq!(store.list_textures(None, 10).await.unwrap().len(), 4);
+    }
+
+    #[tokio::test]
+    async fn jobs_list_by_state_in_pages_and_textures_by_hash() {
+        let (_dir, store) = temp_store().await;
+        let mut ids = Vec::new();
+        for i in 0..5 {
+            let (t, j) = new_pair(&format!("h{i}"), i);
+            store.create_texture_with_job(&t, &j).await.unwrap();
+            ids.push((t.id, j.id));
+        }
+        let running = store.claim_job("w", 10).await.unwrap().unwrap();
+        assert_eq!(running.id, ids[0].1);
+        let all = store.list_jobs(None, None, 10).await.unwrap();
+        assert_eq!(
+            all.iter().map(|j| j.id).collect::<Vec<_>>(),
+            ids.iter().rev().map(|p| p.1).collect::<Vec<_>>()
+        );
+        let queued = store.list_jobs(Some(JobState::Queued), None, 2).await.unwrap();
+        assert_eq!(
+            queued.iter().map(|j| j.id).collect::<Vec<_>>(),
+            vec![ids[4].1, ids[3].1]
+        );
+        let rest = store
+            .list_jobs(Some(JobState::Queued), Some(queued[1].id), 10)
+            .await
+            .unwrap();
+        assert_eq!(
+            rest.iter().map(|j| j.id).collect::<Vec<_>>(),
+            vec![ids[2].1, ids[1].1]
+        );
+        let only_running = store.list_jobs(Some(JobState::Running), None, 10).await.unwrap();
+        assert_eq!(
+            only_running.iter().map(|j| j.id).collect::<Vec<_>>(),
+            vec![ids[0].1]
+        );
+        assert!(store
+            .list_jobs(Some(JobState::Failed), None, 10)
+            .await
+            .unwrap()
+            .is_empty());
+
+        let by_hash = store.textures_by_sha256("h3", 10).await.unwrap();
+        assert_eq!(by_hash.iter().map(|t| t.id).collect::<Vec<_>>(), vec![ids[3].0]);
+        assert!(store.textures_by_sha256("nope", 10).await.unwrap().is_empty());
+    }
+
+    #[tokio::test]
+    async fn the_queue_is_fifo_by_created_time_not_by_insertion() {
+        let (_dir, store) = temp_store().await;
+        // Inserted newest first: the claim still takes the oldest.
+        let (late_t, late_j) = new_pair("late", 300);
+        let (mid_t, mid_j) = new_pair("mid", 200);
+        let (early_t, early_j) = new_pair("early", 100);
+        for (t, j) in [(&late_t, &late_j), (&mid_t, &mid_j), (&early_t, &early_j)] {
+            store.create_texture_with_job(t, j).await.unwrap();
+        }
+        let order: Vec<Uuid> = [
+            store.claim_job("w", 400).await.unwrap().unwrap().id,
+            store.claim_job("w", 401).await.unwrap().unwrap().id,
+            store.claim_job("w", 402).await.unwrap().unwrap().id,
+        ]
+        .to_vec();
+        assert_eq!(order, vec![early_j.id, mid_j.id, late_j.id]);
     }
 
     #[tokio::test]

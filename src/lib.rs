@@ -13,6 +13,7 @@
 pub mod archive;
 pub mod bench;
 pub mod capture;
+pub mod client;
 pub mod codec;
 pub mod http;
 pub mod interchange;

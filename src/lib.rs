@@ -4,7 +4,8 @@
 //! data formats (`pyramid`, `codec`, `archive`, `interchange`) are pure and
 //! synchronous; `capture` reads capture archives; `synth` renders synthetic
 //! captures; `pipeline` ties capture → fit → pyramid → archive; the service
-//! layers (`store`, `jobs`, `http`) sit on top, and `main.rs` only parses the
+//! layers (`store`, `jobs`, `http`) sit on top, `client` talks to a server
+//! over HTTP (`relume upload`, `relume status`), and `main.rs` only parses the
 //! command line.
 #![forbid(unsafe_code)]
 // Numeric kernels index several parallel arrays by the same term or channel.

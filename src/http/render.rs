@@ -10,9 +10,10 @@
 //!    relit by the reference evaluator (`model::relight`), so the result is
 //!    the CPU evaluator's, value for value;
 //! 4. when W × H is not the mapped region's size, the relit image is resampled
-//!    by area averaging ([`resample_area`]: every output pixel is the mean of
-//!    the source area it covers, pixels weighted by overlap; for enlargement
-//!    this is the nearest pixel, blended at pixel seams);
+//!    by area averaging (`pipeline::resample`, the one `relume relight` uses:
+//!    every output pixel is the mean of the source area it covers, pixels
+//!    weighted by overlap; for enlargement this is the nearest pixel, blended
+//!    at pixel seams);
 //! 5. the image is encoded by `codec::image_out`.
 //!
 //! The light is snapped to a grid of 10⁻⁶ per component ([`LightKey`]) before
@@ -221,63 +222,9 @@ pub fn relight_maps(
     if (image.width, image.height) == (width, height) {
         return Ok(image);
     }
-    Ok(resample_area(&image, width, height))
-}
-
-/// For each output index, the source indices it covers and their weights
-/// (overlap length / covered length, summing to 1).
-fn area_weights(src: u32, dst: u32) -> Vec<Vec<(usize, f64)>> {
-    let scale = src as f64 / dst as f64;
-    (0..dst)
-        .map(|o| {
-            let (a, b) = (o as f64 * scale, (o as f64 + 1.0) * scale);
-            let first = a.floor() as u32;
-            let last = (b.ceil() as u32).min(src).max(first + 1);
-            (first..last)
-                .filter_map(|s| {
-                    let overlap = (b.min(s as f64 + 1.0) - a.max(s as f64)).max(0.0);
-                    (overlap > 0.0).then_some((s as usize, overlap / scale))
-                })
-                .collect()
-        })
-        .collect()
-}
-
-/// Area-average resampling of an RGB image to `width` × `height` (separable:
-/// rows first, then columns; f64 accumulation).
-pub fn resample_area(image: &RelitImage, width: u32, height: u32) -> RelitImage {
-    let (sw, sh) = (image.width as usize, image.height as usize);
-    let wx = area_weights(image.width, width);
-    let wy = area_weights(image.height, height);
-    let (w, h) = (width as usize, height as usize);
-    // Horizontal pass: sh rows of w pixels.
-    let mut rows = vec![0f64; sh * w * 3];
-    for y in 0..sh {
-        let src = &image.rgb[y * sw * 3..(y + 1) * sw * 3];
-        for (ox, weights) in wx.iter().enumerate() {
-            let out = &mut rows[(y * w + ox) * 3..(y * w + ox) * 3 + 3];
-            for &(sx, wgt) in weights {
-                for c in 0..3 {
-                    out[c] += src[sx * 3 + c] as f64 * wgt;
-                }
-            }
-        }
-    }
-    let mut rgb = vec![0f32; w * h * 3];
-    for (oy, weights) in wy.iter().enumerate() {
-        for ox in 0..w {
-            let mut acc = [0f64; 3];
-            for &(sy, wgt) in weights {
-                for c in 0..3 {
-                    acc[c] += rows[(sy * w + ox) * 3 + c] * wgt;
-                }
-            }
-            for c in 0..3 {
-                rgb[(oy * w + ox) * 3 + c] = acc[c] as f32;
-            }
-        }
-    }
-    RelitImage { width, height, rgb }
+    // The resampler of `relume relight`, so that sized responses equal the
+    // CLI's value for value (a separate f64 version differed in the last bit).
+    Ok(crate::pipeline::resample(&image, width, height))
 }
 
 /// Steps per unit of a light component in [`LightKey`].
@@ -644,12 +591,12 @@ mod tests {
     fn area_resampling_averages_covered_areas() {
         // 4×2 → 2×1: each output pixel is the mean of a 2×2 block.
         let img = image(4, 2, |x, y| (x + 4 * y) as f32);
-        let out = resample_area(&img, 2, 1);
+        let out = crate::pipeline::resample(&img, 2, 1);
         assert_eq!((out.width, out.height), (2, 1));
         assert_eq!(out.rgb, vec![2.5, 5.0, 0.5, 4.5, 9.0, 0.5]);
         // 3 → 2: the middle source pixel is split half and half.
         let img = image(3, 1, |x, _| [0.0, 3.0, 6.0][x as usize]);
-        let out = resample_area(&img, 2, 1);
+        let out = crate::pipeline::resample(&img, 2, 1);
         // (0·1 + 3·0.5)/1.5 = 1, (3·0.5 + 6·1)/1.5 = 5
         assert!(
             (out.rgb[0] - 1.0).abs() < 1e-6 && (out.rgb[3] - 5.0).abs() < 1e-6,
@@ -658,12 +605,12 @@ mod tests {
         );
         // Enlarging 2 → 4 repeats pixels.
         let img = image(2, 1, |x, _| x as f32);
-        let out = resample_area(&img, 4, 1);
+        let out = crate::pipeline::resample(&img, 4, 1);
         let reds: Vec<f32> = out.rgb.chunks(3).map(|p| p[0]).collect();
         assert_eq!(reds, vec![0.0, 0.0, 1.0, 1.0]);
         // Same size: identity.
         let img = image(5, 3, |x, y| (x * y) as f32 * 0.1);
-        assert_eq!(resample_area(&img, 5, 3), img);
+        assert_eq!(crate::pipeline::resample(&img, 5, 3), img);
     }
 
     #[test]

@@ -820,6 +820,22 @@ async fn bad_captures_are_refused_at_upload_with_their_codes() {
             (too_large, code.to_string()),
             "{code}"
         );
+        // The same files as a form get the same answer.
+        let (ctype, body) = common::multipart(&files);
+        let r = s
+            .call(
+                Request::post("/v1/textures")
+                    .header(header::CONTENT_TYPE, ctype)
+                    .body(Body::from(body))
+                    .unwrap(),
+            )
+            .await;
+        assert_eq!(
+            (r.status, r.code().as_str()),
+            (too_large, code),
+            "form: {}",
+            r.text()
+        );
         s.stop().await;
     }
     // At the limits exactly, the same capture is accepted.

@@ -223,7 +223,7 @@ pub fn job_error(err: &JobError) -> ApiError {
         JobError::Body(_) => e(BAD, "bad_body", err),
         JobError::UnsafeName(_) => e(BAD, "unsafe_path", err),
         JobError::DuplicatePart(_) => e(BAD, "duplicate_file", err),
-        JobError::TooManyParts { .. } => e(UNPROCESSABLE, "too_many_entries", err),
+        JobError::TooManyParts { .. } => e(StatusCode::PAYLOAD_TOO_LARGE, "too_many_entries", err),
         JobError::Capture(c) => capture_error(c),
         JobError::Model(m) => model_error(m),
         JobError::BadOption { .. } => e(BAD, "bad_parameter", err),

@@ -207,6 +207,39 @@ enum BenchCommand {
         #[arg(long, default_value = "target/bench")]
         work: PathBuf,
     },
+    /// Relit tiles and previews over loopback HTTP against their floors (issue 4's benchmark).
+    Serve {
+        /// Side of the texture whose relit tiles are timed.
+        #[arg(long, default_value_t = 2048)]
+        size: u32,
+        #[arg(long, default_value_t = 256)]
+        tile: u32,
+        /// Sides of the large and small textures of the preview comparison.
+        #[arg(long, default_value_t = 4096)]
+        preview_large: u32,
+        #[arg(long, default_value_t = 512)]
+        preview_small: u32,
+        #[arg(long, default_value_t = 512)]
+        preview_width: u32,
+        /// Lights of the synthetic captures.
+        #[arg(long, default_value_t = 8)]
+        lights: usize,
+        /// JPEG quality of relit tiles and previews.
+        #[arg(long, default_value_t = 90)]
+        quality: u8,
+        /// Seconds each phase runs.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Clients of the concurrent phase.
+        #[arg(long, default_value_t = 16)]
+        clients: usize,
+        /// Folder for synthetic captures (reused).
+        #[arg(long, default_value = "target/bench")]
+        work: PathBuf,
+        /// Also write the figures as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
 }
 
 #[derive(Copy, Clone, ValueEnum)]
@@ -242,7 +275,17 @@ struct ImportArgs {
 
 fn main() {
     let cli = Cli::parse();
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    // The serving benchmark runs the server in this process: one log line per
+    // request would be part of every timing, so it logs warnings only unless
+    // RUST_LOG says otherwise.
+    let default_filter = match cli.command {
+        Command::Bench(BenchArgs {
+            which: BenchCommand::Serve { .. },
+        }) => "warn",
+        _ => "info",
+    };
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default_filter.into());
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -567,6 +610,38 @@ fn bench(b: BenchArgs) -> Result<()> {
                 exe: std::env::current_exe()?,
             })?;
             println!("{}", relume::bench::fit::markdown(&rows, &machine));
+            Ok(())
+        }
+        BenchCommand::Serve {
+            size,
+            tile,
+            preview_large,
+            preview_small,
+            preview_width,
+            lights,
+            quality,
+            seconds,
+            clients,
+            work,
+            json,
+        } => {
+            let report = relume::bench::serve::run(&relume::bench::serve::ServeBench {
+                size,
+                tile,
+                preview_large,
+                preview_small,
+                preview_width,
+                lights,
+                quality,
+                phase: std::time::Duration::from_secs_f64(seconds.max(0.0)),
+                clients,
+                work,
+            })?;
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_vec_pretty(&report)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            println!("{}", relume::bench::serve::markdown(&report));
             Ok(())
         }
     }

@@ -3,6 +3,7 @@
 //! drives them; results are printed as Markdown and written as CSV/JSON.
 
 pub mod fit;
+pub mod serve;
 
 use std::time::Duration;
 

@@ -1,0 +1,527 @@
+//! Serving benchmark (issue 4): `relume serve` started in this process on a
+//! loopback port with a temporary data folder, textures fitted through the
+//! real upload route, then timed with a real HTTP client (reqwest, HTTP/1.1
+//! keep-alive) over loopback, each phase bounded in time:
+//!
+//! - **cold**: one client, relit 256×256 JPEG tiles (`relit.jpg`), every request
+//!   a new light, so no relit response is cached (the decoded tiles are: one
+//!   warm-up pass over the tiles first, as for a viewer that has the tiles);
+//! - **warm**: the same with a few repeated lights (relit-cache hits);
+//! - **floor**: in the same run, JPEG-encoding the same relit 256×256 tile alone
+//!   with the same encoder (`codec::image_out`, the `image` crate's baseline
+//!   `JpegEncoder`), and beside it the evaluator alone (`model::relight`);
+//! - **concurrent**: N clients (default 16) at once, cold lights: throughput,
+//!   latency percentiles and errors, against what the floor allows on all
+//!   cores (cores ÷ floor);
+//! - **preview**: a 512×512 JPEG preview (`relight?width=512`, cold lights) of
+//!   a large texture (default 4096²) against one of a 512² texture.
+//!
+//! The load generator shares the machine with the server, so on few cores the
+//! client's own work is part of the figures. Nothing here asserts a time.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+
+use crate::codec::image_out::{self, OutputFormat};
+use crate::http::{ServeConfig, Server};
+use crate::model::{LightDir, Region};
+
+/// What to measure.
+#[derive(Clone, Debug)]
+pub struct ServeBench {
+    /// Side of the texture whose tiles are relit.
+    pub size: u32,
+    /// Tile size of the textures (the relit tiles are this size).
+    pub tile: u32,
+    /// Side of the large and the small texture of the preview comparison.
+    pub preview_large: u32,
+    pub preview_small: u32,
+    /// Side of the preview image.
+    pub preview_width: u32,
+    /// Lights of the synthetic captures (few: only the serving is measured).
+    pub lights: usize,
+    /// JPEG quality of relit tiles and previews.
+    pub quality: u8,
+    /// Time bound of each phase.
+    pub phase: Duration,
+    /// Clients of the concurrent phase.
+    pub clients: usize,
+    /// Folder for the synthetic captures (reused between runs).
+    pub work: PathBuf,
+}
+
+/// Latencies of one phase.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Latencies {
+    pub requests: usize,
+    pub errors: usize,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    /// Successful requests per second over the phase's wall time.
+    pub per_second: f64,
+}
+
+/// Everything measured in one run.
+#[derive(Clone, Debug, Serialize)]
+pub struct ServeBenchReport {
+    pub machine: String,
+    pub cores: usize,
+    pub encoder: String,
+    pub size: u32,
+    pub tile: u32,
+    pub quality: u8,
+    pub phase_seconds: f64,
+    /// Median time to JPEG-encode the relit tile alone.
+    pub floor_ms: f64,
+    /// Median time to relight the decoded tile alone (`model::relight`).
+    pub evaluate_ms: f64,
+    pub cold: Latencies,
+    pub warm: Latencies,
+    pub clients: usize,
+    pub concurrent: Latencies,
+    /// cores ÷ floor, in requests per second.
+    pub floor_throughput: f64,
+    pub preview_large: u32,
+    pub preview_small: u32,
+    pub preview_width: u32,
+    pub preview_large_ms: f64,
+    pub preview_small_ms: f64,
+}
+
+/// The encoder the floor and the server use for JPEG.
+pub const JPEG_ENCODER: &str = "image 0.25 JpegEncoder (pure Rust, baseline)";
+
+/// Nearest-rank percentile (q in 0..=1) of sorted durations, in ms.
+pub fn percentile_ms(sorted: &[Duration], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1].as_secs_f64() * 1e3
+}
+
+fn latencies(mut times: Vec<Duration>, errors: usize, wall: Duration) -> Latencies {
+    times.sort();
+    Latencies {
+        requests: times.len() + errors,
+        errors,
+        p50_ms: percentile_ms(&times, 0.5),
+        p99_ms: percentile_ms(&times, 0.99),
+        per_second: times.len() as f64 / wall.as_secs_f64().max(1e-9),
+    }
+}
+
+/// Light number `i` of a sequence of distinct lights (golden-angle azimuths,
+/// elevations between 25° and 75°), as `azimuth:elevation`. Distinct numbers
+/// give lights that differ far beyond the server's 10⁻⁶ cache grid.
+pub fn light_number(i: u64) -> String {
+    let az = (i as f64 * 137.507_764_050_037_85) % 360.0;
+    let el = 25.0 + 50.0 * ((i as f64 * 0.618_033_988_749_895) % 1.0);
+    format!("{az:.6}:{el:.6}")
+}
+
+/// The running server and what the clients need to reach it.
+struct Running {
+    base: String,
+    data: tempfile::TempDir,
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<()>>,
+}
+
+async fn start_server() -> Result<Running> {
+    let data = tempfile::tempdir().context("creating the data folder")?;
+    let mut config = ServeConfig::with_data_dir(data.path());
+    config.queue.poll = Duration::from_millis(100);
+    let server = Server::start(config).await?;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let base = format!("http://{}", listener.local_addr()?);
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(server.run(listener, async {
+        let _ = stopped.await;
+    }));
+    Ok(Running {
+        base,
+        data,
+        stop,
+        task,
+    })
+}
+
+/// Uploads a capture and waits for its fit; returns the texture id.
+async fn fit_texture(client: &reqwest::Client, base: &str, capture: &Path, tile: u32) -> Result<String> {
+    let body = std::fs::read(capture).with_context(|| format!("reading {}", capture.display()))?;
+    let up = client
+        .post(format!("{base}/v1/textures?tile={tile}"))
+        .body(body)
+        .send()
+        .await?;
+    if !up.status().is_success() {
+        bail!("upload of {} failed: {}", capture.display(), up.text().await?);
+    }
+    let ids: serde_json::Value = up.json().await?;
+    let (texture, job) = (
+        ids["texture_id"].as_str().context("no texture_id")?.to_string(),
+        ids["job_id"].as_str().context("no job_id")?.to_string(),
+    );
+    loop {
+        let j: serde_json::Value = client
+            .get(format!("{base}/v1/jobs/{job}"))
+            .send()
+            .await?
+            .json()
+            .await?;
+        match j["state"].as_str() {
+            Some("succeeded") => return Ok(texture),
+            Some("failed") => bail!("the fit of {} failed: {}", capture.display(), j["error"]),
+            _ => tokio::time::sleep(Duration::from_millis(100)).await,
+        }
+    }
+}
+
+/// One GET, body read whole; Ok(latency) on 200.
+async fn timed_get(client: &reqwest::Client, url: &str) -> Result<Duration> {
+    let started = Instant::now();
+    let r = client.get(url).send().await?;
+    let status = r.status();
+    let body = r.bytes().await?;
+    let took = started.elapsed();
+    if status != reqwest::StatusCode::OK || body.is_empty() {
+        bail!("{url}: {status}");
+    }
+    Ok(took)
+}
+
+/// Requests `url_of(i)` for i = 0, 1, … until `phase` has passed.
+async fn run_phase(
+    client: &reqwest::Client,
+    phase: Duration,
+    mut url_of: impl FnMut(u64) -> String,
+) -> Latencies {
+    let started = Instant::now();
+    let (mut times, mut errors) = (Vec::new(), 0);
+    let mut i = 0;
+    while started.elapsed() < phase {
+        match timed_get(client, &url_of(i)).await {
+            Ok(t) => times.push(t),
+            Err(_) => errors += 1,
+        }
+        i += 1;
+    }
+    latencies(times, errors, started.elapsed())
+}
+
+/// Level-0 tile coordinates whose core is a full tile.
+fn full_tiles(size: u32, tile: u32) -> Vec<(u32, u32)> {
+    let n = size / tile;
+    (0..n).flat_map(|y| (0..n).map(move |x| (x, y))).collect()
+}
+
+/// The stored archive of a texture in the server's local data folder.
+fn archive_path(data: &Path, texture: &str) -> Result<PathBuf> {
+    let dir = data.join("textures").join(texture);
+    std::fs::read_dir(&dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|e| e == "pmtiles"))
+        .with_context(|| format!("no archive in {}", dir.display()))
+}
+
+/// Median times of the evaluator and of the JPEG encoder alone on tile (0, 0)
+/// of level 0, each repeated for up to `phase` (at least 5 times).
+fn floor_times(archive: &Path, tile: u32, quality: u8, phase: Duration) -> Result<(Duration, Duration)> {
+    let file = std::fs::File::open(archive)?;
+    let index = crate::archive::open(&file)?;
+    let core = Region {
+        x: 0,
+        y: 0,
+        w: tile.min(index.manifest.width),
+        h: tile.min(index.manifest.height),
+    };
+    let maps = crate::archive::read_region(&index, &file, 0, core)?;
+    let light = LightDir::parse(&light_number(1))?;
+    let full = Region::full(maps.width, maps.height);
+    let repeat = |f: &mut dyn FnMut() -> Result<()>| -> Result<Duration> {
+        let (started, mut times) = (Instant::now(), Vec::new());
+        while times.len() < 5 || started.elapsed() < phase {
+            let t = Instant::now();
+            f()?;
+            times.push(t.elapsed());
+        }
+        Ok(super::median(times))
+    };
+    let evaluate = repeat(&mut || {
+        std::hint::black_box(crate::model::relight(&maps, full, &light, 1.0)?);
+        Ok(())
+    })?;
+    let image = crate::model::relight(&maps, full, &light, 1.0)?;
+    let space = index.manifest.value_space;
+    let encode = repeat(&mut || {
+        std::hint::black_box(image_out::encode(&image, space, OutputFormat::Jpeg { quality })?);
+        Ok(())
+    })?;
+    Ok((evaluate, encode))
+}
+
+/// Runs every phase (see the module documentation).
+pub fn run(b: &ServeBench) -> Result<ServeBenchReport> {
+    if b.size < b.tile || b.tile == 0 {
+        bail!(
+            "the texture ({}²) must hold at least one {}² tile",
+            b.size,
+            b.tile
+        );
+    }
+    let captures = [b.size, b.preview_large, b.preview_small]
+        .map(|side| super::fit::capture_for(&b.work, side, b.lights, 95));
+    let [main_capture, large_capture, small_capture] = captures;
+    let (main_capture, large_capture, small_capture) = (main_capture?, large_capture?, small_capture?);
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async {
+        let server = start_server().await?;
+        let report = measure(b, &server, &main_capture, &large_capture, &small_capture).await;
+        let _ = server.stop.send(());
+        server.task.await??;
+        drop(server.data);
+        report
+    })
+}
+
+async fn measure(
+    b: &ServeBench,
+    server: &Running,
+    main_capture: &Path,
+    large_capture: &Path,
+    small_capture: &Path,
+) -> Result<ServeBenchReport> {
+    let base = &server.base;
+    let client = reqwest::Client::new();
+    let main = fit_texture(&client, base, main_capture, b.tile).await?;
+    let large = fit_texture(&client, base, large_capture, b.tile).await?;
+    let small = fit_texture(&client, base, small_capture, b.tile).await?;
+    let tiles = Arc::new(full_tiles(b.size, b.tile));
+    let q = b.quality;
+    let tile_url = {
+        let (base, main, tiles) = (base.clone(), main.clone(), tiles.clone());
+        move |i: u64, light: &str| {
+            let (x, y) = tiles[i as usize % tiles.len()];
+            format!("{base}/v1/textures/{main}/tiles/0/{x}/{y}/relit.jpg?light={light}&quality={q}")
+        }
+    };
+
+    // Warm-up: every tile decoded once (the decoded-tile cache), connections open.
+    let warm_lights: Vec<String> = (0..4).map(|i| light_number(1_000_000 + i)).collect();
+    for i in 0..tiles.len() as u64 * warm_lights.len() as u64 {
+        let light = &warm_lights[(i / tiles.len() as u64) as usize];
+        timed_get(&client, &tile_url(i, light)).await?;
+    }
+    let cold = run_phase(&client, b.phase, |i| tile_url(i, &light_number(i))).await;
+    let warm = run_phase(&client, b.phase, |i| {
+        let light = &warm_lights[(i / tiles.len() as u64) as usize % warm_lights.len()];
+        tile_url(i, light)
+    })
+    .await;
+
+    let archive = archive_path(server.data.path(), &main)?;
+    let (tile, phase) = (b.tile, b.phase);
+    let (evaluate, floor) =
+        tokio::task::spawn_blocking(move || floor_times(&archive, tile, q, phase)).await??;
+
+    // Concurrent clients, each with its own connection, lights never repeated.
+    let next = Arc::new(AtomicU64::new(10_000_000));
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for _ in 0..b.clients.max(1) {
+        let (next, tile_url, phase) = (next.clone(), tile_url.clone(), b.phase);
+        tasks.push(tokio::spawn(async move {
+            let client = reqwest::Client::new();
+            let (mut times, mut errors) = (Vec::new(), 0usize);
+            let started = Instant::now();
+            while started.elapsed() < phase {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                match timed_get(&client, &tile_url(i, &light_number(i))).await {
+                    Ok(t) => times.push(t),
+                    Err(_) => errors += 1,
+                }
+            }
+            (times, errors)
+        }));
+    }
+    let (mut times, mut errors) = (Vec::new(), 0);
+    for t in tasks {
+        let (t, e) = t.await?;
+        times.extend(t);
+        errors += e;
+    }
+    let concurrent = latencies(times, errors, started.elapsed());
+
+    // Previews: the same output size from a large and a small texture.
+    let pw = b.preview_width;
+    let preview = |texture: String| {
+        let base = base.clone();
+        move |i: u64| {
+            format!(
+                "{base}/v1/textures/{texture}/relight?light={}&width={pw}&format=jpeg&quality={q}",
+                light_number(20_000_000 + i)
+            )
+        }
+    };
+    let mut preview_ms = Vec::new();
+    for texture in [large, small] {
+        let url = preview(texture);
+        for i in 0..3 {
+            timed_get(&client, &url(1_000_000 + i)).await?;
+        }
+        let l = run_phase(&client, b.phase, url).await;
+        if l.errors > 0 {
+            bail!("{} of {} preview requests failed", l.errors, l.requests);
+        }
+        preview_ms.push(l.p50_ms);
+    }
+
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let floor_ms = floor.as_secs_f64() * 1e3;
+    Ok(ServeBenchReport {
+        machine: super::machine(),
+        cores,
+        encoder: JPEG_ENCODER.into(),
+        size: b.size,
+        tile: b.tile,
+        quality: q,
+        phase_seconds: b.phase.as_secs_f64(),
+        floor_ms,
+        evaluate_ms: evaluate.as_secs_f64() * 1e3,
+        cold,
+        warm,
+        clients: b.clients.max(1),
+        concurrent,
+        floor_throughput: cores as f64 / floor.as_secs_f64(),
+        preview_large: b.preview_large,
+        preview_small: b.preview_small,
+        preview_width: pw,
+        preview_large_ms: preview_ms[0],
+        preview_small_ms: preview_ms[1],
+    })
+}
+
+/// The three targets of issue 4, each with its measured value and limit.
+pub struct Target {
+    pub name: String,
+    pub measured: String,
+    pub limit: String,
+    pub met: bool,
+}
+
+pub fn targets(r: &ServeBenchReport) -> Vec<Target> {
+    let cold_limit = 2.0 * r.floor_ms + 0.2;
+    let throughput_limit = 0.4 * r.floor_throughput;
+    let ratio = r.preview_large_ms / r.preview_small_ms.max(1e-9);
+    vec![
+        Target {
+            name: "p50 of a cold relit tile, 1 client".into(),
+            measured: format!("{:.3} ms", r.cold.p50_ms),
+            limit: format!("≤ 2 × floor + 0.2 ms = {cold_limit:.3} ms"),
+            met: r.cold.requests > r.cold.errors && r.cold.p50_ms <= cold_limit,
+        },
+        Target {
+            name: format!("throughput, {} clients, cold lights, 0 errors", r.clients),
+            measured: format!(
+                "{:.0} /s, {} errors",
+                r.concurrent.per_second, r.concurrent.errors
+            ),
+            limit: format!("≥ 40% of cores ÷ floor = {throughput_limit:.0} /s, 0 errors"),
+            met: r.concurrent.per_second >= throughput_limit && r.concurrent.errors == 0,
+        },
+        Target {
+            name: format!(
+                "{0}² preview of {1}² ÷ of {2}²",
+                r.preview_width, r.preview_large, r.preview_small
+            ),
+            measured: format!("{ratio:.2}"),
+            limit: "≤ 1.5".into(),
+            met: ratio <= 1.5,
+        },
+    ]
+}
+
+/// The report as Markdown.
+pub fn markdown(r: &ServeBenchReport) -> String {
+    let mut s = format!(
+        "Machine: {}. Loopback HTTP/1.1 (reqwest), server in the same process; \
+         each phase {:.0} s; medians (p50) and nearest-rank p99.\n\n\
+         Relit tile: {t}×{t} JPEG quality {q} of a {n}×{n} texture (level 0), \
+         decoded tiles cached. Encoder: {}.\n\n\
+         | phase | requests | errors | p50 ms | p99 ms | per second |\n|---|---|---|---|---|---|\n",
+        r.machine,
+        r.phase_seconds,
+        r.encoder,
+        t = r.tile,
+        q = r.quality,
+        n = r.size
+    );
+    for (name, l) in [
+        ("cold lights, 1 client".to_string(), &r.cold),
+        ("repeated lights (cache hits), 1 client".to_string(), &r.warm),
+        (format!("cold lights, {} clients", r.clients), &r.concurrent),
+    ] {
+        s += &format!(
+            "| {name} | {} | {} | {:.3} | {:.3} | {:.0} |\n",
+            l.requests, l.errors, l.p50_ms, l.p99_ms, l.per_second
+        );
+    }
+    s += &format!(
+        "\nFloor (same run, same tile): JPEG encode alone {:.3} ms (median); evaluator alone \
+         (`model::relight`) {:.3} ms; cores ÷ floor = {:.0} /s.\n\n\
+         Preview {pw}×{pw} JPEG (cold lights, median): of a {}² texture {:.3} ms, of a {}² \
+         texture {:.3} ms.\n\n| target | measured | limit | |\n|---|---|---|---|\n",
+        r.floor_ms,
+        r.evaluate_ms,
+        r.floor_throughput,
+        r.preview_large,
+        r.preview_large_ms,
+        r.preview_small,
+        r.preview_small_ms,
+        pw = r.preview_width,
+    );
+    for t in targets(r) {
+        s += &format!(
+            "| {} | {} | {} | **{}** |\n",
+            t.name,
+            t.measured,
+            t.limit,
+            if t.met { "MET" } else { "MISSED" }
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_are_nearest_rank() {
+        let ms: Vec<Duration> = (1..=100).map(Duration::from_millis).collect();
+        assert_eq!(percentile_ms(&ms, 0.5), 50.0);
+        assert_eq!(percentile_ms(&ms, 0.99), 99.0);
+        assert_eq!(percentile_ms(&ms, 1.0), 100.0);
+        assert_eq!(percentile_ms(&ms[..1], 0.99), 1.0);
+        assert_eq!(percentile_ms(&[], 0.5), 0.0);
+    }
+
+    #[test]
+    fn numbered_lights_are_distinct_valid_directions() {
+        let keys: std::collections::HashSet<_> = (0..10_000u64)
+            .map(|i| {
+                let l = LightDir::parse(&light_number(i)).unwrap();
+                assert!(l.z > 0.4, "{l:?}");
+                crate::http::render::LightKey::of(&l)
+            })
+            .collect();
+        assert_eq!(keys.len(), 10_000);
+    }
+}

@@ -147,7 +147,7 @@ pub fn capture_error(err: &CaptureError) -> ApiError {
         C::NotFound { .. } | C::Io { .. } | C::NoSuchImage { .. } => (INTERNAL, "storage_error"),
         C::UnknownFormat { .. } => (UNPROCESSABLE, "unknown_archive_format"),
         C::CorruptArchive { .. } => (UNPROCESSABLE, "corrupt_archive"),
-        C::NoLpFile { .. } => (UNPROCESSABLE, "no_lp_file"),
+        C::NoLpFile => (UNPROCESSABLE, "no_lp_file"),
         C::MultipleLpFiles { .. } => (UNPROCESSABLE, "multiple_lp_files"),
         C::LpSyntax { .. } | C::LpDuplicate { .. } => (UNPROCESSABLE, "bad_lp"),
         C::LpCount { .. } => (UNPROCESSABLE, "lp_count_mismatch"),

@@ -581,24 +581,8 @@ fn relight(a: RelightArgs) -> Result<()> {
     let (index, file) = open_texture(&a.texture)?;
     let pick = pipeline::pick_level(&index.manifest, region, a.level, a.width, a.height)?;
     let mut img = pipeline::relight_archive(&index, &file, pick, &light, a.k)?;
-    if a.width.is_some() || a.height.is_some() {
-        // keep the aspect ratio of the region when only one side is given
-        let (w, h) = match (a.width, a.height) {
-            (Some(w), Some(h)) => (w, h),
-            (Some(w), None) => (
-                w,
-                ((w as u64 * img.height as u64) as f64 / img.width as f64)
-                    .round()
-                    .max(1.0) as u32,
-            ),
-            (None, Some(h)) => (
-                ((h as u64 * img.width as u64) as f64 / img.height as f64)
-                    .round()
-                    .max(1.0) as u32,
-                h,
-            ),
-            (None, None) => unreachable!(),
-        };
+    let region0 = region.unwrap_or(Region::full(index.manifest.width, index.manifest.height));
+    if let Some((w, h)) = pipeline::output_size(region0, a.width, a.height) {
         img = pipeline::resample(&img, w, h);
     }
     let space = index.manifest.value_space;

@@ -311,6 +311,23 @@ fn empty_report(level0: &QuantMaps, space: ValueSpace) -> FitReport {
     }
 }
 
+/// The output size for a requested width and/or height of a level-0 region: a
+/// missing side keeps the region's aspect ratio (rounded, at least 1). None when
+/// neither is given (the level's own size). The server plans the same way.
+pub fn output_size(region0: Region, width: Option<u32>, height: Option<u32>) -> Option<(u32, u32)> {
+    let other = |given: u32, num: u32, den: u32| -> u32 {
+        (given as f64 * num as f64 / den.max(1) as f64)
+            .round()
+            .clamp(1.0, u32::MAX as f64) as u32
+    };
+    match (width, height) {
+        (Some(w), Some(h)) => Some((w, h)),
+        (Some(w), None) => Some((w, other(w, region0.h, region0.w))),
+        (None, Some(h)) => Some((other(h, region0.w, region0.h), h)),
+        (None, None) => None,
+    }
+}
+
 /// What part of which level a relight request reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct LevelPick {
@@ -365,13 +382,13 @@ pub fn pick_level(
         level: 0,
         region: region0,
     };
-    if width.is_none() && height.is_none() {
+    let Some((width, height)) = output_size(region0, width, height) else {
         return Ok(pick);
-    }
+    };
     for l in 1..manifest.levels.len() as u32 {
         let r = region_at_level(manifest, region0, l)?;
-        let wide_enough = width.is_none_or(|w| r.w >= w);
-        let tall_enough = height.is_none_or(|h| r.h >= h);
+        let wide_enough = r.w >= width;
+        let tall_enough = r.h >= height;
         if wide_enough && tall_enough {
             pick = LevelPick { level: l, region: r };
         } else {
@@ -473,5 +490,59 @@ mod tests {
         let odd = resample(&img, 3, 2);
         let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
         assert!((mean(&odd.rgb) - mean(&img.rgb)).abs() < 1e-4);
+    }
+
+    fn manifest(w: u32, h: u32) -> Manifest {
+        let maps = crate::model::FloatMaps::zeros(w, h);
+        let pyr = pyramid::build(&maps, &[], pyramid::MipFilter::Refactor);
+        archive::build_manifest(archive::manifest::ManifestInput {
+            width: w,
+            height: h,
+            tile_size: 32,
+            border: 1,
+            value_space: ValueSpace::Encoded,
+            quant: pyr.quant_params(crate::model::Bits::B8),
+            residual: None,
+            lights: vec![crate::model::LightDir::new(0.0, 0.0, 1.0).unwrap()],
+            fit: None,
+            title: None,
+            source_sha256: None,
+            mip_filter: pyramid::MipFilter::Refactor,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_missing_side_keeps_the_region_aspect_for_size_and_level() {
+        let m = manifest(64, 64);
+        let tall = Region {
+            x: 0,
+            y: 0,
+            w: 3,
+            h: 64,
+        };
+        // width 2 implies height round(2·64/3) = 43: level 1 (2×32) is too short
+        assert_eq!(output_size(tall, Some(2), None), Some((2, 43)));
+        let pick = pick_level(&m, Some(tall), None, Some(2), None).unwrap();
+        assert_eq!((pick.level, pick.region), (0, tall));
+        // height 16 implies width round(16·3/64) = 1: level 2 (1×16) is the coarsest
+        assert_eq!(output_size(tall, None, Some(16)), Some((1, 16)));
+        let pick = pick_level(&m, Some(tall), None, None, Some(16)).unwrap();
+        assert_eq!(
+            (pick.level, pick.region),
+            (
+                2,
+                Region {
+                    x: 0,
+                    y: 0,
+                    w: 1,
+                    h: 16
+                }
+            )
+        );
+        // the whole texture at 16 wide: level 2 exactly
+        let pick = pick_level(&m, None, None, Some(16), None).unwrap();
+        assert_eq!((pick.level, pick.region.w, pick.region.h), (2, 16, 16));
+        assert_eq!(output_size(tall, None, None), None);
     }
 }

@@ -605,4 +605,51 @@ mod tests {
         let h = read_header("g.jpg", Cursor::new(&grey), &Limits::default()).unwrap();
         assert_eq!((h.width, h.height, h.channels), (5, 3, 1));
     }
+
+    #[test]
+    fn decoding_into_a_reused_buffer_gives_the_same_image() {
+        let png = |img: image::DynamicImage| {
+            let mut v = Vec::new();
+            img.write_to(&mut Cursor::new(&mut v), ImageFormat::Png).unwrap();
+            v
+        };
+        let rgba = png(image::DynamicImage::ImageRgba8(image::RgbaImage::from_fn(
+            7,
+            5,
+            |x, y| image::Rgba([x as u8 * 30, y as u8 * 40, 200, 77]),
+        )));
+        let rgb16 = png(image::DynamicImage::ImageRgb16(image::ImageBuffer::from_fn(
+            7,
+            5,
+            |x, y| image::Rgb([x as u16 * 9000, y as u16 * 13000, 65535]),
+        )));
+        let limits = Limits::default();
+        for (name, bytes) in [("a.png", &rgba), ("b.png", &rgb16)] {
+            let header = read_header(name, Cursor::new(bytes), &limits).unwrap();
+            let fresh = decode(name, bytes, &header, &limits, None).unwrap();
+            assert_eq!((fresh.width, fresh.height, fresh.channels), (7, 5, 3));
+            // a larger buffer of the same type with stale contents, and one of the other type
+            for reuse in [
+                PixelData::U8(vec![0xAB; 1000]),
+                PixelData::U16(vec![0xABCD; 1000]),
+                PixelData::U8(Vec::new()),
+            ] {
+                let again = decode(name, bytes, &header, &limits, Some(reuse)).unwrap();
+                assert_eq!(again, fresh, "{name}");
+            }
+        }
+        match decode(
+            "a.png",
+            &rgba,
+            &read_header("a.png", Cursor::new(&rgba), &limits).unwrap(),
+            &limits,
+            None,
+        )
+        .unwrap()
+        .data
+        {
+            PixelData::U8(v) => assert_eq!(&v[..6], &[0, 0, 200, 30, 0, 200]),
+            other => panic!("8-bit PNG decoded as {other:?}"),
+        }
+    }
 }

@@ -130,10 +130,8 @@ pub fn plan(
             if width == 0 || height == Some(0) {
                 return Err(RenderError::BadSize("width and height must be at least 1".into()));
             }
-            let height = height.unwrap_or_else(|| {
-                let h = (width as f64 * region0.h as f64 / region0.w as f64).round();
-                h.clamp(1.0, u32::MAX as f64) as u32
-            });
+            let (width, height) =
+                crate::pipeline::output_size(region0, Some(width), height).expect("a width is given");
             check(
                 "output pixels",
                 width as u64 * height as u64,

@@ -263,6 +263,17 @@ enum BenchCommand {
         #[arg(long, default_value = "target/bench")]
         work: PathBuf,
     },
+    /// Archive bytes per texel, encode/decode throughput and the mip error table (issue 3's benchmark).
+    Archive {
+        /// Side of the square synthetic scenes.
+        #[arg(long, default_value_t = 1024)]
+        size: u32,
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Held-out lights of the mip error.
+        #[arg(long, default_value_t = 24)]
+        held: usize,
+    },
     /// Relit tiles and previews over loopback HTTP against their floors (issue 4's benchmark).
     Serve {
         /// Side of the texture whose relit tiles are timed.
@@ -676,6 +687,19 @@ fn bench(b: BenchArgs) -> Result<()> {
                 exe: std::env::current_exe()?,
             })?;
             println!("{}", relume::bench::fit::markdown(&rows, &machine));
+            Ok(())
+        }
+        BenchCommand::Archive { size, runs, held } => {
+            let b = relume::bench::archive::ArchiveBench {
+                size,
+                runs,
+                held_lights: held,
+            };
+            let report = relume::bench::archive::run(&b)?;
+            println!(
+                "{}",
+                relume::bench::archive::markdown(&report, &b, &relume::bench::machine())
+            );
             Ok(())
         }
         BenchCommand::Serve {

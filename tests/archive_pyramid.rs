@@ -198,3 +198,51 @@ fn uniform_colour_makes_both_filters_exact() {
         }
     }
 }
+
+/// Issue 3's target on the `relume synth` bump scene (and the slippery one,
+/// whose colour varies with its shading): fitted from 8-bit photos under the 40
+/// training lights, relit level L within 1.0 RMSE (8-bit units) of level 0
+/// relit and block-averaged, over held-out lights, and closer than the naive
+/// filter.
+#[test]
+fn synth_scenes_meet_the_mip_target_and_refactor_beats_naive() {
+    use relume::bench::archive::{fit_variant, mip_table, Variant};
+    use relume::synth::{held_out_lights, Scene};
+    for scene in [Scene::Bumps, Scene::Slippery] {
+        let (lights, fit) = fit_variant(
+            Variant {
+                scene,
+                right_half_empty: false,
+            },
+            128,
+        )
+        .unwrap();
+        let held = held_out_lights(16, 7, &lights);
+        let rows = mip_table(&fit, &held, 4);
+        assert_eq!(rows.len(), 4);
+        for r in &rows {
+            println!(
+                "{} L{}: refactor {:.5}, naive {:.5}",
+                scene.name(),
+                r.level,
+                r.refactor,
+                r.naive
+            );
+            assert!(
+                r.refactor <= 1.0,
+                "{} level {}: {}",
+                scene.name(),
+                r.level,
+                r.refactor
+            );
+            assert!(
+                r.refactor < r.naive,
+                "{} level {}: {} vs naive {}",
+                scene.name(),
+                r.level,
+                r.refactor,
+                r.naive
+            );
+        }
+    }
+}

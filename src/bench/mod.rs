@@ -2,6 +2,7 @@
 //! the same run (decode-only, encode-only), memory, and error. `relume bench`
 //! drives them; results are printed as Markdown and written as CSV/JSON.
 
+pub mod archive;
 pub mod fit;
 pub mod serve;
 

@@ -8,8 +8,8 @@
 //!   warm-up pass over the tiles first, as for a viewer that has the tiles);
 //! - **warm**: the same with a few repeated lights (relit-cache hits);
 //! - **floor**: in the same run, JPEG-encoding the same relit 256×256 tile alone
-//!   with the same encoder (`codec::image_out`, the `image` crate's baseline
-//!   `JpegEncoder`), and beside it the evaluator alone (`model::relight`);
+//!   with the same encoder (`codec::image_out`, the `jpeg-encoder` crate,
+//!   AVX2, 4:2:0), and beside it the evaluator alone (`model::relight`);
 //! - **concurrent**: N clients (default 16) at once, cold lights: throughput,
 //!   latency percentiles and errors, against what the floor allows on all
 //!   cores (cores ÷ floor);
@@ -94,7 +94,7 @@ pub struct ServeBenchReport {
 }
 
 /// The encoder the floor and the server use for JPEG.
-pub const JPEG_ENCODER: &str = "image 0.25 JpegEncoder (pure Rust, baseline)";
+pub const JPEG_ENCODER: &str = "jpeg-encoder 0.6 (pure Rust, AVX2, baseline 4:2:0)";
 
 /// Nearest-rank percentile (q in 0..=1) of sorted durations, in ms.
 pub fn percentile_ms(sorted: &[Duration], q: f64) -> f64 {

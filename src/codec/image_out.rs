@@ -13,8 +13,9 @@
 //! looks as its source photos did only in 8/16-bit outputs).
 //!
 //! Encoders (all pure Rust): PNG by the `image` crate's `PngEncoder` (the `png`
-//! crate, fast deflate, adaptive filter); JPEG by `image`'s baseline
-//! `JpegEncoder` with the given quality; WebP by `image`'s `WebPEncoder`
+//! crate, fast deflate, adaptive filter); JPEG by the `jpeg-encoder` crate
+//! (baseline, AVX2 when the CPU has it) with the given quality, 4:2:0 chroma
+//! below quality 95 and 4:4:4 from 95; WebP by `image`'s `WebPEncoder`
 //! (`image-webp`), which in image 0.25 is **lossless only**, so WebP has no
 //! quality setting; EXR by the `exr` crate (RLE, lossless).
 //!
@@ -27,7 +28,6 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::OnceLock;
 
-use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::codecs::webp::WebPEncoder;
 use image::{ExtendedColorType, ImageEncoder};
@@ -72,6 +72,9 @@ pub enum ImageOutError {
         #[source]
         source: image::ImageError,
     },
+    /// The `jpeg-encoder` crate's encoder failed.
+    #[error("JPEG encoding failed: {0}")]
+    Jpeg(#[source] jpeg_encoder::EncodingError),
     /// The `exr` crate's encoder failed.
     #[error("EXR encoding failed: {0}")]
     Exr(#[source] exr::error::Error),
@@ -230,9 +233,21 @@ pub fn encode(img: &RelitImage, space: ValueSpace, format: OutputFormat) -> Resu
                     format: "JPEG",
                 });
             }
-            let mut enc = JpegEncoder::new_with_quality(&mut out, quality);
-            enc.encode(&to_u8(img, space), w, h, ExtendedColorType::Rgb8)
-                .map_err(image_err)?;
+            let mut enc = jpeg_encoder::Encoder::new(&mut out, quality);
+            // 4:2:0 chroma (libjpeg's default, half the encoder's work) except at
+            // quality ≥ 95, where whoever asks wants the colour edges kept
+            enc.set_sampling_factor(if quality >= 95 {
+                jpeg_encoder::SamplingFactor::F_1_1
+            } else {
+                jpeg_encoder::SamplingFactor::F_2_2
+            });
+            enc.encode(
+                &to_u8(img, space),
+                w as u16,
+                h as u16,
+                jpeg_encoder::ColorType::Rgb,
+            )
+            .map_err(ImageOutError::Jpeg)?;
         }
         OutputFormat::Webp => {
             if w > 16383 || h > 16383 {
@@ -483,5 +498,47 @@ mod tests {
             OutputFormat::Exr
         );
         assert!(OutputFormat::from_path(Path::new("noext"), false).is_err());
+    }
+
+    /// Not a test: encode time of a relit 256² tile, this encoder against the
+    /// image crate's (run with `--ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn measure_jpeg_encoders() {
+        let (w, h) = (256u32, 256u32);
+        let img = RelitImage {
+            width: w,
+            height: h,
+            rgb: (0..w * h * 3)
+                .map(|i| ((i * 7919) % 256) as f32 / 255.0 * 0.3 + (i % 768) as f32 / 768.0 * 0.6)
+                .collect(),
+        };
+        let rgb = to_u8(&img, ValueSpace::Encoded);
+        let time = |f: &dyn Fn() -> usize| {
+            let mut v: Vec<f64> = (0..50)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    std::hint::black_box(f());
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            v.sort_by(f64::total_cmp);
+            v[25]
+        };
+        let ours = time(&|| {
+            encode(&img, ValueSpace::Encoded, OutputFormat::Jpeg { quality: 90 })
+                .unwrap()
+                .len()
+        });
+        let theirs = time(&|| {
+            let mut out = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+                .encode(&rgb, w, h, ExtendedColorType::Rgb8)
+                .unwrap();
+            out.len()
+        });
+        println!(
+            "256² JPEG q90: jpeg-encoder {ours:.3} ms, image's JpegEncoder {theirs:.3} ms (medians of 50)"
+        );
     }
 }

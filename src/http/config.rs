@@ -62,6 +62,10 @@ pub struct ServeConfig {
     pub database_url: Option<String>,
     /// `file:///…`, `s3://bucket/prefix` or `memory://`; default the data folder (env RELUME_STORAGE_URL).
     pub storage_url: Option<String>,
+    /// Object-store options for `storage_url` by `object_store`'s names
+    /// (`aws_endpoint`, `aws_allow_http`, `aws_access_key_id`, …); they override
+    /// the `AWS_*` environment variables, which apply as well. Empty by default.
+    pub storage_options: Vec<(String, String)>,
     /// Connections in the database pool.
     pub database_connections: u32,
     /// Run no fit workers in this process (an API-only node).
@@ -94,6 +98,7 @@ impl Default for ServeConfig {
             data_dir: PathBuf::from("storage"),
             database_url: None,
             storage_url: None,
+            storage_options: Vec::new(),
             database_connections: 8,
             no_worker: false,
             token: None,

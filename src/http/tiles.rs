@@ -102,7 +102,7 @@ pub async fn tile(
                 .index
                 .tile_range(level, x, y)?
                 .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
-            let stored = state.blobs().read_range(open.source.key(), range).await?;
+            let stored = open.source.read_range_async(range).await?;
             let bytes = if groups == GroupSet::ALL {
                 stored
             } else {

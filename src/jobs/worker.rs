@@ -20,7 +20,7 @@ use uuid::Uuid;
 
 use super::{archive_key, FitParams, JobContext, JobError};
 use crate::pipeline::{self, PipelineError, Progress};
-use crate::store::{now_ms, JobRow};
+use crate::store::{now_ms, Claim, JobRow};
 
 /// The running workers.
 pub struct Workers {
@@ -106,11 +106,11 @@ async fn run_job(ctx: &Arc<JobContext>, worker: &str, job: JobRow, shutdown: &Ca
         stop: AtomicBool::new(false),
         shutdown: shutdown.clone(),
     });
+    let claim = Claim::of(&job, worker);
     let fit_done = CancellationToken::new();
     let reporter = tokio::spawn(report_progress(
         ctx.clone(),
-        worker.to_string(),
-        job.id,
+        claim.clone(),
         progress.clone(),
         fit_done.clone(),
     ));
@@ -123,7 +123,7 @@ async fn run_job(ctx: &Arc<JobContext>, worker: &str, job: JobRow, shutdown: &Ca
         Ok((key, bytes, manifest)) => {
             match ctx
                 .meta
-                .complete_job(job.id, worker, job.texture_id, &key, bytes, &manifest, now)
+                .complete_job(&claim, job.texture_id, &key, bytes, &manifest, now)
                 .await
             {
                 Ok(true) => {
@@ -146,7 +146,7 @@ async fn run_job(ctx: &Arc<JobContext>, worker: &str, job: JobRow, shutdown: &Ca
         }
         Err(JobError::Pipeline(PipelineError::Cancelled)) if shutdown.is_cancelled() => {
             tracing::info!(job = %job.id, "fit interrupted by shutdown; back in the queue");
-            ctx.meta.release_job(job.id, worker, now).await.map(|_| ())
+            ctx.meta.release_job(&claim, now).await.map(|_| ())
         }
         Err(JobError::Pipeline(PipelineError::Cancelled)) => {
             tracing::info!(job = %job.id, "fit stopped: its job was deleted or re-queued");
@@ -156,7 +156,7 @@ async fn run_job(ctx: &Arc<JobContext>, worker: &str, job: JobRow, shutdown: &Ca
             let code = (ctx.classify)(&e);
             tracing::warn!(job = %job.id, texture = %job.texture_id, code, error = %e, "fit failed");
             ctx.meta
-                .fail_job(job.id, worker, code, &e.to_string(), now)
+                .fail_job(&claim, code, &e.to_string(), now)
                 .await
                 .map(|_| ())
         }
@@ -225,8 +225,7 @@ async fn fit(
 /// Writes progress (throttled) and heartbeats until `done`.
 async fn report_progress(
     ctx: Arc<JobContext>,
-    worker: String,
-    job: Uuid,
+    claim: Claim,
     progress: Arc<JobProgress>,
     done: CancellationToken,
 ) {
@@ -244,21 +243,17 @@ async fn report_progress(
         if !changed && last_beat.elapsed() < ctx.queue.heartbeat {
             continue;
         }
-        match ctx
-            .meta
-            .heartbeat(job, &worker, &latest.0, latest.1, now_ms())
-            .await
-        {
+        match ctx.meta.heartbeat(&claim, &latest.0, latest.1, now_ms()).await {
             Ok(true) => {
                 written = Some(latest);
                 last_beat = Instant::now();
-                ctx.events.notify(job);
+                ctx.events.notify(claim.job);
             }
             Ok(false) => {
                 progress.stop.store(true, Ordering::Relaxed);
                 return;
             }
-            Err(e) => tracing::warn!(%job, error = %e, "writing job progress failed"),
+            Err(e) => tracing::warn!(job = %claim.job, error = %e, "writing job progress failed"),
         }
     }
 }

@@ -1,10 +1,17 @@
 //! The blob store: uploaded captures and texture archives, by key.
 //!
-//! Writes are put-to-temp + commit: a [`BlobWrite`] writes under `tmp/` and
-//! `commit` moves the bytes to their key in one step (a rename on a local
-//! folder, a server-side rename on object stores), so a reader never sees a
-//! partial blob and a crash leaves only `tmp/` garbage, which start-up removes.
-//! Reads are ranged, because texture archives are read tile by tile.
+//! Writes are put-to-temp + commit, so a reader never sees a partial blob:
+//! - on a local folder a [`BlobWrite`] writes a file under `tmp/` and `commit`
+//!   renames it to its key; a crash leaves only `tmp/` garbage, which start-up
+//!   removes;
+//! - on object stores (S3 and compatible) it is a multipart upload straight to
+//!   the key: the parts are invisible until `commit` completes the upload, and
+//!   `abort` (or a crash) leaves no object (S3 keeps the parts of an upload
+//!   neither completed nor aborted until a bucket lifecycle rule
+//!   `AbortIncompleteMultipartUpload` removes them; see README).
+//!
+//! Reads are ranged (`GET` with `Range` on S3), because texture archives are
+//! read tile by tile.
 //!
 //! Keys are relative paths of `/`-separated segments built by the service
 //! itself (`captures/<uuid>`, `textures/<uuid>.pmtiles`, `tmp/<uuid>`), never
@@ -56,7 +63,13 @@ pub trait BlobStore: Send + Sync + 'static {
     /// Stores a finished local file under `key` and removes the file: a rename
     /// when the store is a folder on the same file system, else an upload.
     async fn put_file(&self, key: &str, file: &Path) -> Result<u64, StoreError>;
+    /// Bytes `range` of `key`, checked against its size (one more request).
     async fn read_range(&self, key: &str, range: Range<u64>) -> Result<Bytes, StoreError>;
+    /// Bytes `range` of `key` in one ranged read, for callers that know the
+    /// blob's size and have checked the range against it ([`BlobSource`]).
+    async fn get_range(&self, key: &str, range: Range<u64>) -> Result<Bytes, StoreError> {
+        self.read_range(key, range).await
+    }
     async fn size(&self, key: &str) -> Result<u64, StoreError>;
     /// Deletes a blob; a missing blob is not an error.
     async fn delete(&self, key: &str) -> Result<(), StoreError>;
@@ -119,7 +132,8 @@ impl Drop for LocalCopy {
 }
 
 /// A [`BlobStore`] on any `object_store` backend, with a fast path for local
-/// folders (plain files, renames, `pread`-style reads).
+/// folders (plain files, renames, `pread`-style reads). Clones share the backend.
+#[derive(Clone)]
 pub struct ObjectBlobStore {
     store: Arc<dyn ObjectStore>,
     /// Prefix of every key inside the backend (the path of an `s3://bucket/path` URL).
@@ -148,8 +162,17 @@ impl ObjectBlobStore {
     }
 
     /// A store from a URL: `file:///path`, `memory://` (tests), `s3://bucket/prefix`
-    /// (credentials and region from the usual `AWS_*` environment variables).
+    /// (credentials, region and endpoint from the usual `AWS_*` environment
+    /// variables: `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`, `AWS_REGION`,
+    /// `AWS_ENDPOINT_URL`, `AWS_ALLOW_HTTP`, …).
     pub fn from_url(url: &str) -> Result<ObjectBlobStore, StoreError> {
+        ObjectBlobStore::from_url_with(url, &[])
+    }
+
+    /// [`from_url`](Self::from_url) with object-store options that override the
+    /// environment, by `object_store`'s names (`aws_endpoint`, `aws_allow_http`,
+    /// `aws_access_key_id`, `aws_region`, …).
+    pub fn from_url_with(url: &str, options: &[(String, String)]) -> Result<ObjectBlobStore, StoreError> {
         let bad = |reason: String| StoreError::BadUrl {
             url: url.to_string(),
             reason,
@@ -162,18 +185,24 @@ impl ObjectBlobStore {
                 return ObjectBlobStore::local(&path);
             }
             "memory" => Arc::new(object_store::memory::InMemory::new()),
-            "s3" => Arc::new(
-                object_store::aws::AmazonS3Builder::from_env()
-                    .with_url(url)
-                    .build()
-                    .map_err(|e| bad(e.to_string()))?,
-            ),
+            "s3" => {
+                let mut builder = object_store::aws::AmazonS3Builder::from_env().with_url(url);
+                for (key, value) in options {
+                    let key: object_store::aws::AmazonS3ConfigKey =
+                        key.parse().map_err(|e: object_store::Error| bad(e.to_string()))?;
+                    builder = builder.with_config(key, value);
+                }
+                Arc::new(builder.build().map_err(|e| bad(e.to_string()))?)
+            }
             other => {
                 return Err(bad(format!(
                     "unsupported scheme '{other}' (use file://, s3:// or memory://)"
                 )))
             }
         };
+        if !options.is_empty() && parsed.scheme() != "s3" {
+            return Err(bad("storage options apply to s3:// URLs only".into()));
+        }
         let base = if parsed.scheme() == "s3" {
             base
         } else {
@@ -257,12 +286,10 @@ impl BlobWrite for LocalWrite {
     }
 }
 
-/// An object-store write: a multipart upload to `tmp/…`, renamed at commit.
+/// An object-store write: a multipart upload to the key, invisible until it
+/// is completed at commit.
 struct ObjectWrite {
-    store: Arc<dyn ObjectStore>,
     upload: WriteMultipart,
-    tmp: ObjectPath,
-    dest: ObjectPath,
     key: String,
     bytes: u64,
 }
@@ -281,20 +308,9 @@ impl BlobWrite for ObjectWrite {
     }
 
     async fn commit(self: Box<Self>) -> Result<u64, StoreError> {
-        let ObjectWrite {
-            store,
-            upload,
-            tmp,
-            dest,
-            key,
-            bytes,
-        } = *self;
+        let ObjectWrite { upload, key, bytes } = *self;
         upload
             .finish()
-            .await
-            .map_err(|e| ObjectBlobStore::error(&key, e))?;
-        store
-            .rename(&tmp, &dest)
             .await
             .map_err(|e| ObjectBlobStore::error(&key, e))?;
         Ok(bytes)
@@ -315,9 +331,8 @@ impl BlobStore for ObjectBlobStore {
     }
 
     async fn begin_put(&self, key: &str) -> Result<Box<dyn BlobWrite>, StoreError> {
-        let tmp_key = Self::tmp_key();
         if let Some(root) = &self.local_root {
-            let tmp = root.join(&tmp_key);
+            let tmp = root.join(Self::tmp_key());
             if let Some(dir) = tmp.parent() {
                 tokio::fs::create_dir_all(dir)
                     .await
@@ -333,17 +348,13 @@ impl BlobStore for ObjectBlobStore {
                 bytes: 0,
             }));
         }
-        let tmp = self.path(&tmp_key);
         let upload = self
             .store
-            .put_multipart(&tmp)
+            .put_multipart(&self.path(key))
             .await
-            .map_err(|e| Self::error(&tmp_key, e))?;
+            .map_err(|e| Self::error(key, e))?;
         Ok(Box::new(ObjectWrite {
-            store: self.store.clone(),
             upload: WriteMultipart::new(upload),
-            tmp,
-            dest: self.path(key),
             key: key.to_string(),
             bytes: 0,
         }))
@@ -398,7 +409,11 @@ impl BlobStore for ObjectBlobStore {
                 size,
             });
         }
-        if range.start == range.end {
+        self.get_range(key, range).await
+    }
+
+    async fn get_range(&self, key: &str, range: Range<u64>) -> Result<Bytes, StoreError> {
+        if range.start >= range.end {
             return Ok(Bytes::new());
         }
         self.store
@@ -508,6 +523,43 @@ impl BlobSource {
     pub fn key(&self) -> &str {
         &self.key
     }
+
+    /// Bytes `range` of the blob, from async code: checked against the size
+    /// known since `open`, then one ranged read (a ranged `GET` on S3).
+    pub async fn read_range_async(&self, range: Range<u64>) -> Result<Bytes, StoreError> {
+        if range.start > range.end || range.end > self.size {
+            return Err(StoreError::BadRange {
+                key: self.key.clone(),
+                start: range.start,
+                end: range.end,
+                size: self.size,
+            });
+        }
+        match &self.inner {
+            SourceKind::Remote { blobs, .. } => blobs.get_range(&self.key, range).await,
+            #[cfg(unix)]
+            SourceKind::File(file) => {
+                use std::os::unix::fs::FileExt;
+                let file = file.try_clone().map_err(|e| StoreError::io(&self.key, e))?;
+                let key = self.key.clone();
+                tokio::task::spawn_blocking(move || {
+                    let mut buf = vec![0u8; (range.end - range.start) as usize];
+                    file.read_exact_at(&mut buf, range.start)
+                        .map(|()| Bytes::from(buf))
+                        .map_err(|e| StoreError::io(&key, e))
+                })
+                .await
+                .map_err(|e| StoreError::io(&self.key, std::io::Error::other(e)))?
+            }
+            #[cfg(not(unix))]
+            SourceKind::File(_) => {
+                use crate::archive::RangeRead;
+                self.read_range(range)
+                    .map(Bytes::from)
+                    .map_err(|e| StoreError::io(&self.key, e))
+            }
+        }
+    }
 }
 
 impl crate::archive::RangeRead for BlobSource {
@@ -539,7 +591,7 @@ impl crate::archive::RangeRead for BlobSource {
                 Ok(buf)
             }
             SourceKind::Remote { blobs, runtime } => runtime
-                .block_on(blobs.read_range(&self.key, range))
+                .block_on(blobs.get_range(&self.key, range))
                 .map(|b| b.to_vec())
                 .map_err(std::io::Error::other),
         }
@@ -627,6 +679,89 @@ mod tests {
         let store = Arc::new(ObjectBlobStore::from_url("memory://").unwrap());
         assert!(store.local_path("x").is_none());
         exercise(store).await;
+    }
+
+    #[tokio::test]
+    async fn s3_store_semantics() {
+        let Some(bucket) = crate::store::testing::S3TestBucket::create().await else {
+            return;
+        };
+        let store = Arc::new(bucket.store("relume/unit").unwrap());
+        assert!(store.local_path("x").is_none());
+        exercise(store).await;
+        // Everything lives under the URL's prefix; nothing is left but the
+        // committed blob (no temporary copies, no aborted uploads).
+        assert_eq!(
+            bucket.keys().await,
+            vec!["relume/unit/textures/a.bin".to_string()]
+        );
+    }
+
+    #[tokio::test]
+    async fn s3_multipart_writes_are_invisible_until_complete_and_aborts_leave_nothing() {
+        let Some(bucket) = crate::store::testing::S3TestBucket::create().await else {
+            return;
+        };
+        let store = bucket.store("p").unwrap();
+        // 12 MiB: three parts of the multipart upload (5 + 5 + 2 MiB).
+        let data: Vec<u8> = (0..12u32 << 20)
+            .map(|i| (i.wrapping_mul(7) % 251) as u8)
+            .collect();
+        let mut w = store.begin_put("textures/big.pmtiles").await.unwrap();
+        for chunk in data.chunks(1 << 20) {
+            w.write(Bytes::copy_from_slice(chunk)).await.unwrap();
+        }
+        assert!(matches!(
+            store.size("textures/big.pmtiles").await,
+            Err(StoreError::BlobNotFound(_))
+        ));
+        assert!(store.list("textures").await.unwrap().is_empty());
+        assert_eq!(w.commit().await.unwrap(), 12 << 20);
+        assert_eq!(store.size("textures/big.pmtiles").await.unwrap(), 12 << 20);
+        // Ranged reads, across part boundaries too.
+        for r in [0..1u64, (5 << 20) - 3..(5 << 20) + 3, (12 << 20) - 10..12 << 20] {
+            let got = store.read_range("textures/big.pmtiles", r.clone()).await.unwrap();
+            assert_eq!(&got[..], &data[r.start as usize..r.end as usize]);
+        }
+        let src = BlobSource::open(Arc::new(store.clone()), "textures/big.pmtiles")
+            .await
+            .unwrap();
+        assert_eq!(src.size(), 12 << 20);
+        assert_eq!(
+            &src.read_range_async(100..200).await.unwrap()[..],
+            &data[100..200]
+        );
+        assert!(matches!(
+            src.read_range_async(100..(12 << 20) + 1).await,
+            Err(StoreError::BadRange { .. })
+        ));
+
+        // An aborted write after a part went up, and one dropped without commit
+        // or abort (a crash): neither leaves a visible object.
+        let mut w = store.begin_put("textures/aborted.pmtiles").await.unwrap();
+        w.write(Bytes::from(data[..6 << 20].to_vec())).await.unwrap();
+        w.abort().await.unwrap();
+        let mut w = store.begin_put("textures/dropped.pmtiles").await.unwrap();
+        w.write(Bytes::from(data[..6 << 20].to_vec())).await.unwrap();
+        drop(w);
+        for key in ["textures/aborted.pmtiles", "textures/dropped.pmtiles"] {
+            assert!(
+                matches!(store.size(key).await, Err(StoreError::BlobNotFound(_))),
+                "{key}"
+            );
+        }
+        let listed = store.list("textures").await.unwrap();
+        assert_eq!(
+            listed
+                .iter()
+                .map(|b| (b.key.as_str(), b.size))
+                .collect::<Vec<_>>(),
+            vec![("textures/big.pmtiles", 12 << 20)]
+        );
+        assert_eq!(bucket.keys().await, vec!["p/textures/big.pmtiles".to_string()]);
+        store.delete("textures/big.pmtiles").await.unwrap();
+        store.delete("textures/big.pmtiles").await.unwrap();
+        assert!(bucket.keys().await.is_empty());
     }
 
     #[test]

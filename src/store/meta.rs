@@ -2,10 +2,13 @@
 //! protocol (claim, heartbeat, complete, fail, release, recover).
 //!
 //! The queue is designed for a shared database: a worker claims a queued job
-//! atomically (`claimed_by`, `heartbeat_at`, `attempts + 1`), heartbeats while
-//! it runs, and every later update is conditional on still holding the claim, so
+//! atomically (`claimed_by`, `heartbeat_at`, `attempts + 1`; `FOR UPDATE SKIP
+//! LOCKED` on PostgreSQL, so concurrent claimants never wait for or take the
+//! same row), heartbeats while it runs, and every later update is conditional
+//! on still holding the [`Claim`] (the same worker *and* the same attempt), so
 //! a job whose worker died can be re-queued by anyone (`recover_jobs`) without
-//! the dead worker's late writes landing.
+//! the dead worker's late writes landing, and a texture is committed at most
+//! once.
 
 use serde::Serialize;
 use uuid::Uuid;
@@ -128,6 +131,28 @@ pub struct JobRow {
     pub finished_at: Option<i64>,
 }
 
+/// A worker's hold on one attempt of a running job: what `claim_job` gave it.
+/// Every write of the run (heartbeat, complete, fail, release) is conditional
+/// on the job still being running under this worker and this attempt.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Claim {
+    pub job: Uuid,
+    pub worker: String,
+    /// The job's `attempts` after the claim.
+    pub attempt: u32,
+}
+
+impl Claim {
+    /// The claim `worker` holds on `job` (a row returned by `claim_job`).
+    pub fn of(job: &JobRow, worker: &str) -> Claim {
+        Claim {
+            job: job.id,
+            worker: worker.to_string(),
+            attempt: job.attempts,
+        }
+    }
+}
+
 /// A texture to insert (state pending).
 #[derive(Clone, Debug)]
 pub struct NewTexture {
@@ -202,19 +227,17 @@ pub trait MetaStore: Send + Sync + 'static {
     /// (the job was deleted or re-queued): the worker should stop.
     async fn heartbeat(
         &self,
-        job: Uuid,
-        worker: &str,
+        claim: &Claim,
         stage: &str,
         progress: f64,
         now: i64,
     ) -> Result<bool, StoreError>;
     /// Marks the job succeeded and its texture ready with its archive, in one
-    /// transaction; false when the claim was lost or the texture is gone.
-    #[allow(clippy::too_many_arguments)]
+    /// transaction; false (and nothing changed) when the claim was lost or the
+    /// texture is gone or ready already.
     async fn complete_job(
         &self,
-        job: Uuid,
-        worker: &str,
+        claim: &Claim,
         texture: Uuid,
         archive_key: &str,
         archive_bytes: u64,
@@ -222,17 +245,10 @@ pub trait MetaStore: Send + Sync + 'static {
         now: i64,
     ) -> Result<bool, StoreError>;
     /// Marks the job and its texture failed; false when the claim was lost.
-    async fn fail_job(
-        &self,
-        job: Uuid,
-        worker: &str,
-        code: &str,
-        message: &str,
-        now: i64,
-    ) -> Result<bool, StoreError>;
+    async fn fail_job(&self, claim: &Claim, code: &str, message: &str, now: i64) -> Result<bool, StoreError>;
     /// Puts a claimed job back in the queue without counting the attempt
     /// (graceful shutdown); false when the claim was lost.
-    async fn release_job(&self, job: Uuid, worker: &str, now: i64) -> Result<bool, StoreError>;
+    async fn release_job(&self, claim: &Claim, now: i64) -> Result<bool, StoreError>;
     /// Running jobs whose heartbeat is older than `stale_before` (all running
     /// jobs when it is `i64::MAX`): re-queued, or failed with code `abandoned`
     /// once they have had `max_attempts` attempts.

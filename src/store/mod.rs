@@ -9,10 +9,12 @@
 pub mod blob;
 pub mod meta;
 pub mod sql;
+pub mod testing;
 
 pub use blob::{BlobInfo, BlobSource, BlobStore, BlobWrite, LocalCopy, ObjectBlobStore};
 pub use meta::{
-    now_ms, rfc3339, JobRow, JobState, MetaStore, NewJob, NewTexture, Recovery, TextureRow, TextureState,
+    now_ms, rfc3339, Claim, JobRow, JobState, MetaStore, NewJob, NewTexture, Recovery, TextureRow,
+    TextureState,
 };
 pub use sql::SqlMetaStore;
 

@@ -16,7 +16,9 @@ use sqlx::any::{AnyConnectOptions, AnyPoolOptions, AnyRow};
 use sqlx::{AnyPool, Row};
 use uuid::Uuid;
 
-use super::meta::{JobRow, JobState, MetaStore, NewJob, NewTexture, Recovery, TextureRow, TextureState};
+use super::meta::{
+    Claim, JobRow, JobState, MetaStore, NewJob, NewTexture, Recovery, TextureRow, TextureState,
+};
 use super::StoreError;
 
 /// SQL flavour of the connected database.
@@ -380,21 +382,21 @@ impl MetaStore for SqlMetaStore {
 
     async fn heartbeat(
         &self,
-        job: Uuid,
-        worker: &str,
+        claim: &Claim,
         stage: &str,
         progress: f64,
         now: i64,
     ) -> Result<bool, StoreError> {
         let done = sqlx::query(
             "UPDATE jobs SET stage = $1, progress = $2, heartbeat_at = $3, updated_at = $3 \
-             WHERE id = $4 AND claimed_by = $5 AND state = 'running'",
+             WHERE id = $4 AND claimed_by = $5 AND attempts = $6 AND state = 'running'",
         )
         .bind(stage.to_string())
         .bind(progress.clamp(0.0, 1.0))
         .bind(now)
-        .bind(job.to_string())
-        .bind(worker.to_string())
+        .bind(claim.job.to_string())
+        .bind(claim.worker.clone())
+        .bind(claim.attempt as i64)
         .execute(&self.pool)
         .await?;
         Ok(done.rows_affected() == 1)
@@ -402,8 +404,7 @@ impl MetaStore for SqlMetaStore {
 
     async fn complete_job(
         &self,
-        job: Uuid,
-        worker: &str,
+        claim: &Claim,
         texture: Uuid,
         archive_key: &str,
         archive_bytes: u64,
@@ -411,13 +412,17 @@ impl MetaStore for SqlMetaStore {
         now: i64,
     ) -> Result<bool, StoreError> {
         let mut tx = self.pool.begin().await?;
+        // The job row first: on PostgreSQL its row lock orders this against a
+        // concurrent recovery or claim of the same job.
         let job_done = sqlx::query(
             "UPDATE jobs SET state = 'succeeded', stage = 'done', progress = 1.0, claimed_by = NULL, \
-             updated_at = $1, finished_at = $1 WHERE id = $2 AND claimed_by = $3 AND state = 'running'",
+             updated_at = $1, finished_at = $1 \
+             WHERE id = $2 AND claimed_by = $3 AND attempts = $4 AND state = 'running'",
         )
         .bind(now)
-        .bind(job.to_string())
-        .bind(worker.to_string())
+        .bind(claim.job.to_string())
+        .bind(claim.worker.clone())
+        .bind(claim.attempt as i64)
         .execute(&mut *tx)
         .await?;
         if job_done.rows_affected() != 1 {
@@ -435,32 +440,27 @@ impl MetaStore for SqlMetaStore {
         .execute(&mut *tx)
         .await?;
         if texture_done.rows_affected() != 1 {
+            // Rolled back (dropped): the job stays running under its claim.
             return Ok(false);
         }
         tx.commit().await?;
         Ok(true)
     }
 
-    async fn fail_job(
-        &self,
-        job: Uuid,
-        worker: &str,
-        code: &str,
-        message: &str,
-        now: i64,
-    ) -> Result<bool, StoreError> {
+    async fn fail_job(&self, claim: &Claim, code: &str, message: &str, now: i64) -> Result<bool, StoreError> {
         let mut tx = self.pool.begin().await?;
         let q = format!(
             "UPDATE jobs SET state = 'failed', stage = 'failed', error_code = $1, error_message = $2, \
              claimed_by = NULL, updated_at = $3, finished_at = $3 \
-             WHERE id = $4 AND claimed_by = $5 AND state = 'running' RETURNING {JOB_COLUMNS}"
+             WHERE id = $4 AND claimed_by = $5 AND attempts = $6 AND state = 'running' RETURNING {JOB_COLUMNS}"
         );
         let row = sqlx::query(&q)
             .bind(code.to_string())
             .bind(message.to_string())
             .bind(now)
-            .bind(job.to_string())
-            .bind(worker.to_string())
+            .bind(claim.job.to_string())
+            .bind(claim.worker.clone())
+            .bind(claim.attempt as i64)
             .fetch_optional(&mut *tx)
             .await?;
         let Some(row) = row else {
@@ -478,15 +478,16 @@ impl MetaStore for SqlMetaStore {
         Ok(true)
     }
 
-    async fn release_job(&self, job: Uuid, worker: &str, now: i64) -> Result<bool, StoreError> {
+    async fn release_job(&self, claim: &Claim, now: i64) -> Result<bool, StoreError> {
         let done = sqlx::query(
             "UPDATE jobs SET state = 'queued', stage = 'queued', progress = 0.0, claimed_by = NULL, \
              heartbeat_at = NULL, attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, \
-             updated_at = $1 WHERE id = $2 AND claimed_by = $3 AND state = 'running'",
+             updated_at = $1 WHERE id = $2 AND claimed_by = $3 AND attempts = $4 AND state = 'running'",
         )
         .bind(now)
-        .bind(job.to_string())
-        .bind(worker.to_string())
+        .bind(claim.job.to_string())
+        .bind(claim.worker.clone())
+        .bind(claim.attempt as i64)
         .execute(&self.pool)
         .await?;
         Ok(done.rows_affected() == 1)
@@ -560,12 +561,63 @@ mod tests {
         assert_eq!(redact("sqlite:///x.db"), "sqlite:///x.db");
     }
 
-    async fn temp_store() -> (tempfile::TempDir, SqlMetaStore) {
-        let dir = tempfile::tempdir().unwrap();
-        let store = SqlMetaStore::connect(&sqlite_url(&dir.path().join("relume.db")), 4)
-            .await
-            .unwrap();
-        (dir, store)
+    use crate::store::testing::PgTestDb;
+
+    /// What keeps a test database alive: a temporary folder or a PostgreSQL database.
+    #[allow(dead_code)]
+    enum Guard {
+        Sqlite(tempfile::TempDir),
+        Postgres(PgTestDb),
+    }
+
+    impl Guard {
+        /// Another connection pool on the same database (a second process).
+        async fn connect(&self) -> SqlMetaStore {
+            let url = match self {
+                Guard::Sqlite(dir) => sqlite_url(&dir.path().join("relume.db")),
+                Guard::Postgres(db) => db.url.clone(),
+            };
+            SqlMetaStore::connect(&url, 4).await.unwrap()
+        }
+    }
+
+    async fn sqlite_store() -> (Guard, SqlMetaStore) {
+        let guard = Guard::Sqlite(tempfile::tempdir().unwrap());
+        let store = guard.connect().await;
+        (guard, store)
+    }
+
+    /// `None` when the test is skipped (no server, and none required).
+    async fn postgres_store() -> Option<(Guard, SqlMetaStore)> {
+        let guard = Guard::Postgres(PgTestDb::create().await?);
+        let store = guard.connect().await;
+        assert_eq!(store.backend(), "postgres");
+        Some((guard, store))
+    }
+
+    /// Runs each behaviour test (an `async fn(&SqlMetaStore, &Guard)`) on a
+    /// fresh SQLite file (`NAME::sqlite`) and a fresh PostgreSQL database
+    /// (`NAME::postgres`).
+    macro_rules! on_both_backends {
+        ($($name:ident),* $(,)?) => {$(
+            mod $name {
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn sqlite() {
+                    let (guard, store) = super::sqlite_store().await;
+                    super::$name(&store, &guard).await;
+                    store.close().await;
+                }
+
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn postgres() {
+                    let Some((guard, store)) = super::postgres_store().await else {
+                        return;
+                    };
+                    super::$name(&store, &guard).await;
+                    store.close().await;
+                }
+            }
+        )*};
     }
 
     fn new_pair(sha: &str, created_at: i64) -> (NewTexture, NewJob) {
@@ -586,9 +638,7 @@ mod tests {
         (texture, job)
     }
 
-    #[tokio::test]
-    async fn texture_and_job_rows_round_trip_and_dedupe() {
-        let (_dir, store) = temp_store().await;
+    async fn texture_and_job_rows_round_trip_and_dedupe(store: &SqlMetaStore, _guard: &Guard) {
         let (t, j) = new_pair("aa", 1000);
         store.create_texture_with_job(&t, &j).await.unwrap();
         let row = store.texture(t.id).await.unwrap().unwrap();
@@ -624,9 +674,7 @@ mod tests {
         assert!(store.texture(Uuid::now_v7()).await.unwrap().is_none());
     }
 
-    #[tokio::test]
-    async fn claim_complete_and_the_claim_guard() {
-        let (_dir, store) = temp_store().await;
+    async fn claim_complete_and_the_claim_guard(store: &SqlMetaStore, _guard: &Guard) {
         let (t1, j1) = new_pair("one", 1);
         let (t2, j2) = new_pair("two", 2);
         store.create_texture_with_job(&t1, &j1).await.unwrap();
@@ -643,9 +691,22 @@ mod tests {
         assert_eq!(c2.id, j2.id);
         assert!(store.claim_job("w3", 12).await.unwrap().is_none());
 
-        assert!(store.heartbeat(j1.id, "w1", "fit", 0.5, 20).await.unwrap());
+        let w1 = Claim::of(&c1, "w1");
+        let w2 = Claim::of(&c2, "w2");
+        assert!(store.heartbeat(&w1, "fit", 0.5, 20).await.unwrap());
         assert!(
-            !store.heartbeat(j1.id, "w2", "fit", 0.9, 20).await.unwrap(),
+            !store
+                .heartbeat(
+                    &Claim {
+                        job: j1.id,
+                        ..w2.clone()
+                    },
+                    "fit",
+                    0.9,
+                    20
+                )
+                .await
+                .unwrap(),
             "not w2's job"
         );
         let job = store.job(j1.id).await.unwrap().unwrap();
@@ -655,11 +716,21 @@ mod tests {
         );
 
         assert!(!store
-            .complete_job(j1.id, "w2", t1.id, "k", 5, "{}", 30)
+            .complete_job(
+                &Claim {
+                    job: j1.id,
+                    ..w2.clone()
+                },
+                t1.id,
+                "k",
+                5,
+                "{}",
+                30
+            )
             .await
             .unwrap());
         assert!(store
-            .complete_job(j1.id, "w1", t1.id, "textures/x", 5, "{\"a\":1}", 30)
+            .complete_job(&w1, t1.id, "textures/x", 5, "{\"a\":1}", 30)
             .await
             .unwrap());
         let tex = store.texture(t1.id).await.unwrap().unwrap();
@@ -675,14 +746,11 @@ mod tests {
             (JobState::Succeeded, 1.0, Some(30))
         );
         assert!(
-            !store.heartbeat(j1.id, "w1", "late", 0.1, 40).await.unwrap(),
+            !store.heartbeat(&w1, "late", 0.1, 40).await.unwrap(),
             "finished jobs take no writes"
         );
 
-        assert!(store
-            .fail_job(j2.id, "w2", "bad_capture", "no", 31)
-            .await
-            .unwrap());
+        assert!(store.fail_job(&w2, "bad_capture", "no", 31).await.unwrap());
         let job = store.job(j2.id).await.unwrap().unwrap();
         assert_eq!(
             (job.state, job.error_code.as_deref()),
@@ -702,15 +770,13 @@ mod tests {
         );
     }
 
-    #[tokio::test]
-    async fn release_and_recovery_requeue_or_abandon() {
-        let (_dir, store) = temp_store().await;
+    async fn release_and_recovery_requeue_or_abandon(store: &SqlMetaStore, _guard: &Guard) {
         let (t, j) = new_pair("r", 1);
         store.create_texture_with_job(&t, &j).await.unwrap();
 
         // A graceful release does not use up an attempt.
-        store.claim_job("w", 10).await.unwrap().unwrap();
-        assert!(store.release_job(j.id, "w", 11).await.unwrap());
+        let c = store.claim_job("w", 10).await.unwrap().unwrap();
+        assert!(store.release_job(&Claim::of(&c, "w"), 11).await.unwrap());
         let job = store.job(j.id).await.unwrap().unwrap();
         assert_eq!(
             (job.state, job.attempts, job.claimed_by),
@@ -737,7 +803,10 @@ mod tests {
                 );
                 assert_eq!(store.job(j.id).await.unwrap().unwrap().state, JobState::Queued);
                 // The dead worker's late writes are refused.
-                assert!(!store.heartbeat(j.id, "w", "fit", 0.9, 160).await.unwrap());
+                assert!(!store
+                    .heartbeat(&Claim::of(&c, "w"), "fit", 0.9, 160)
+                    .await
+                    .unwrap());
             } else {
                 assert_eq!(
                     r,
@@ -761,9 +830,7 @@ mod tests {
         assert!(store.live_blob_keys().await.unwrap().is_empty());
     }
 
-    #[tokio::test]
-    async fn listing_pages_newest_first_and_delete_removes_jobs() {
-        let (_dir, store) = temp_store().await;
+    async fn listing_pages_newest_first_and_delete_removes_jobs(store: &SqlMetaStore, _guard: &Guard) {
         let mut ids = Vec::new();
         for i in 0..5 {
             let (t, j) = new_pair(&format!("s{i}"), i);
@@ -791,9 +858,7 @@ mod tests {
         assert_eq!(store.list_textures(None, 10).await.unwrap().len(), 4);
     }
 
-    #[tokio::test]
-    async fn jobs_list_by_state_in_pages_and_textures_by_hash() {
-        let (_dir, store) = temp_store().await;
+    async fn jobs_list_by_state_in_pages_and_textures_by_hash(store: &SqlMetaStore, _guard: &Guard) {
         let mut ids = Vec::new();
         for i in 0..5 {
             let (t, j) = new_pair(&format!("h{i}"), i);
@@ -836,9 +901,7 @@ mod tests {
         assert!(store.textures_by_sha256("nope", 10).await.unwrap().is_empty());
     }
 
-    #[tokio::test]
-    async fn the_queue_is_fifo_by_created_time_not_by_insertion() {
-        let (_dir, store) = temp_store().await;
+    async fn the_queue_is_fifo_by_created_time_not_by_insertion(store: &SqlMetaStore, _guard: &Guard) {
         // Inserted newest first: the claim still takes the oldest.
         let (late_t, late_j) = new_pair("late", 300);
         let (mid_t, mid_j) = new_pair("mid", 200);
@@ -855,8 +918,171 @@ mod tests {
         assert_eq!(order, vec![early_j.id, mid_j.id, late_j.id]);
     }
 
+    async fn a_late_attempt_cannot_commit_after_its_job_was_requeued(store: &SqlMetaStore, _guard: &Guard) {
+        let (t, j) = new_pair("late", 1);
+        store.create_texture_with_job(&t, &j).await.unwrap();
+        // The same worker name twice: only the attempt tells the claims apart.
+        let first = Claim::of(&store.claim_job("w", 10).await.unwrap().unwrap(), "w");
+        assert_eq!(store.recover_jobs(11, 5, 20).await.unwrap().requeued, 1);
+        let second = Claim::of(&store.claim_job("w", 30).await.unwrap().unwrap(), "w");
+        assert_eq!((first.attempt, second.attempt), (1, 2));
+        assert!(!store.heartbeat(&first, "fit", 0.5, 31).await.unwrap());
+        assert!(!store.fail_job(&first, "x", "late", 32).await.unwrap());
+        assert!(!store.release_job(&first, 32).await.unwrap());
+        assert!(!store
+            .complete_job(&first, t.id, "textures/first", 1, "{}", 33)
+            .await
+            .unwrap());
+        let tex = store.texture(t.id).await.unwrap().unwrap();
+        assert_eq!((tex.state, tex.archive_key), (TextureState::Pending, None));
+        assert!(store
+            .complete_job(&second, t.id, "textures/second", 2, "{}", 34)
+            .await
+            .unwrap());
+        assert!(
+            !store
+                .complete_job(&second, t.id, "textures/again", 3, "{}", 35)
+                .await
+                .unwrap(),
+            "committed once"
+        );
+        let tex = store.texture(t.id).await.unwrap().unwrap();
+        assert_eq!(
+            (tex.state, tex.archive_key.as_deref(), tex.archive_bytes),
+            (TextureState::Ready, Some("textures/second"), Some(2))
+        );
+        let job = store.job(j.id).await.unwrap().unwrap();
+        assert_eq!(
+            (job.state, job.attempts, job.claimed_by),
+            (JobState::Succeeded, 2, None)
+        );
+    }
+
+    async fn racing_claimants_take_each_job_once(store: &SqlMetaStore, guard: &Guard) {
+        const JOBS: usize = 24;
+        let mut all = Vec::new();
+        for i in 0..JOBS {
+            let (t, j) = new_pair(&format!("race{i}"), i as i64);
+            store.create_texture_with_job(&t, &j).await.unwrap();
+            all.push(j.id);
+        }
+        // Two "processes" (pools), four claimants each, all at once.
+        let other = std::sync::Arc::new(guard.connect().await);
+        let mine = std::sync::Arc::new(guard.connect().await);
+        let mut tasks = Vec::new();
+        for n in 0..8 {
+            let pool = if n % 2 == 0 { other.clone() } else { mine.clone() };
+            tasks.push(tokio::spawn(async move {
+                let worker = format!("w{n}");
+                let mut got = Vec::new();
+                while let Some(job) = pool.claim_job(&worker, 100).await.unwrap() {
+                    got.push(Claim::of(&job, &worker));
+                }
+                got
+            }));
+        }
+        let mut claims = Vec::new();
+        for t in tasks {
+            claims.extend(t.await.unwrap());
+        }
+        let mut ids: Vec<Uuid> = claims.iter().map(|c| c.job).collect();
+        ids.sort();
+        let mut expected = all.clone();
+        expected.sort();
+        assert_eq!(ids, expected, "every job claimed exactly once");
+        assert!(claims.iter().all(|c| c.attempt == 1));
+
+        // Each claimant completes while a reaper, believing every worker dead,
+        // re-queues running jobs and a rival claims them: per job exactly one
+        // of the two commits lands.
+        let mut races = Vec::new();
+        for claim in claims {
+            let (a, b) = (mine.clone(), other.clone());
+            races.push(tokio::spawn(async move {
+                let job = a.job(claim.job).await.unwrap().unwrap();
+                let key = format!("textures/{}-1", claim.job);
+                let commit = {
+                    let (a, claim, key) = (a.clone(), claim.clone(), key.clone());
+                    tokio::spawn(async move {
+                        a.complete_job(&claim, job.texture_id, &key, 1, "{}", 200)
+                            .await
+                            .unwrap()
+                    })
+                };
+                let rival = tokio::spawn(async move {
+                    b.recover_jobs(i64::MAX, 1000, 200).await.unwrap();
+                    // Whatever is queued now: it may be another race's job.
+                    let Some(next) = b.claim_job("rival", 201).await.unwrap() else {
+                        return None;
+                    };
+                    let key = format!("textures/{}-{}", next.id, next.attempts);
+                    let won = b
+                        .complete_job(&Claim::of(&next, "rival"), next.texture_id, &key, 2, "{}", 202)
+                        .await
+                        .unwrap();
+                    Some((next.id, won))
+                });
+                (claim.job, commit.await.unwrap(), rival.await.unwrap())
+            }));
+        }
+        let mut wins = std::collections::HashMap::<Uuid, u32>::new();
+        for r in races {
+            let (job, first_won, rival) = r.await.unwrap();
+            *wins.entry(job).or_default() += first_won as u32;
+            if let Some((job, true)) = rival {
+                *wins.entry(job).or_default() += 1;
+            }
+        }
+        // Jobs a rival re-queued and nobody claimed again are queued; claim and
+        // finish them, so that every job ends with exactly one commit.
+        while let Some(job) = store.claim_job("last", 300).await.unwrap() {
+            let key = format!("textures/{}-{}", job.id, job.attempts);
+            assert!(store
+                .complete_job(&Claim::of(&job, "last"), job.texture_id, &key, 3, "{}", 301)
+                .await
+                .unwrap());
+            *wins.entry(job.id).or_default() += 1;
+        }
+        for id in &all {
+            assert_eq!(wins.get(id).copied(), Some(1), "job {id}: one commit");
+            let job = store.job(*id).await.unwrap().unwrap();
+            assert_eq!(job.state, JobState::Succeeded);
+            let tex = store.texture(job.texture_id).await.unwrap().unwrap();
+            assert_eq!(tex.state, TextureState::Ready);
+            assert_eq!(
+                tex.archive_key,
+                Some(format!("textures/{id}-{}", job.attempts)),
+                "the texture holds the archive of the attempt that won"
+            );
+        }
+        other.close().await;
+        mine.close().await;
+    }
+
+    async fn a_reopened_database_keeps_its_rows(store: &SqlMetaStore, guard: &Guard) {
+        let (t, j) = new_pair("keep", 1);
+        store.create_texture_with_job(&t, &j).await.unwrap();
+        // Another pool: migrations are not re-applied, the rows are there.
+        let again = guard.connect().await;
+        assert_eq!(again.texture(t.id).await.unwrap().unwrap().source_sha256, "keep");
+        assert!(again.ping().await.is_ok());
+        again.close().await;
+    }
+
+    on_both_backends!(
+        texture_and_job_rows_round_trip_and_dedupe,
+        claim_complete_and_the_claim_guard,
+        release_and_recovery_requeue_or_abandon,
+        listing_pages_newest_first_and_delete_removes_jobs,
+        jobs_list_by_state_in_pages_and_textures_by_hash,
+        the_queue_is_fifo_by_created_time_not_by_insertion,
+        a_late_attempt_cannot_commit_after_its_job_was_requeued,
+        racing_claimants_take_each_job_once,
+        a_reopened_database_keeps_its_rows,
+    );
+
     #[tokio::test]
-    async fn a_reopened_database_keeps_its_rows() {
+    async fn a_reopened_sqlite_file_keeps_its_rows() {
         let dir = tempfile::tempdir().unwrap();
         let url = sqlite_url(&dir.path().join("relume.db"));
         let (t, j) = new_pair("keep", 1);

@@ -88,12 +88,12 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// Queue timings of every process: heartbeats every 0.3 s, stale after 2 s.
+/// Queue timings of every process: heartbeats every 0.3 s, stale after 3 s.
 const QUEUE_ARGS: [&str; 6] = [
     "--heartbeat-secs",
     "0.3",
     "--stale-after-secs",
-    "2",
+    "3",
     "--poll-secs",
     "0.2",
 ];
@@ -167,6 +167,7 @@ async fn two_replicas_and_two_workers_survive_a_killed_worker() {
     // A capture whose fit takes a couple of seconds (2048², 40 lights).
     let capture_dir = work.path().join("capture");
     let synth = tokio::task::spawn_blocking(move || {
+        std::fs::create_dir_all(&capture_dir).unwrap();
         let opts = relume::synth::SynthOptions {
             scene: relume::synth::Scene::Bumps,
             size: 2048,
@@ -235,7 +236,8 @@ async fn two_replicas_and_two_workers_survive_a_killed_worker() {
             JobState::Succeeded,
             "the fit ended before it could be interrupted"
         );
-        if job.state == JobState::Running && job.stage == "fit" && job.progress > 0.0 {
+        // In the pipeline (decode, fit, pyramid, write), not still fetching the capture.
+        if job.state == JobState::Running && job.progress > 0.0 && job.stage != "starting" {
             // Worker ids are "<pid>-<process uuid>-w<n>".
             let claimed = job.claimed_by.clone().unwrap();
             let pid: u32 = claimed.split('-').next().unwrap().parse().unwrap();

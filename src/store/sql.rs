@@ -1012,9 +1012,7 @@ mod tests {
                 let rival = tokio::spawn(async move {
                     b.recover_jobs(i64::MAX, 1000, 200).await.unwrap();
                     // Whatever is queued now: it may be another race's job.
-                    let Some(next) = b.claim_job("rival", 201).await.unwrap() else {
-                        return None;
-                    };
+                    let next = b.claim_job("rival", 201).await.unwrap()?;
                     let key = format!("textures/{}-{}", next.id, next.attempts);
                     let won = b
                         .complete_job(&Claim::of(&next, "rival"), next.texture_id, &key, 2, "{}", 202)

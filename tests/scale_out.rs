@@ -25,10 +25,6 @@ struct Procs {
 }
 
 impl Procs {
-    fn pid(&self, name: &str) -> u32 {
-        self.children.iter().find(|c| c.0 == name).unwrap().1.id()
-    }
-
     fn by_pid(&self, pid: u32) -> Option<String> {
         self.children
             .iter()
@@ -340,7 +336,6 @@ async fn two_replicas_and_two_workers_survive_a_killed_worker() {
 
     // Graceful stops: the surviving worker and both replicas exit 0 on SIGTERM.
     for name in [survivor, "replica-a", "replica-b"] {
-        let _ = procs.pid(name);
         let status = procs.terminate(name);
         assert!(status.success(), "{name} exited with {status}");
     }

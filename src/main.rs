@@ -296,6 +296,25 @@ enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Settings against accuracy on ground truth: fit, storage, mip, serving and
+    /// stability; writes results.csv, results.md and plots (issue 5's benchmark).
+    Sweep {
+        /// The small sweep (256², fewer light counts): under 2 minutes.
+        #[arg(long)]
+        quick: bool,
+        /// Folder for results.csv, results.md and the PNG plots.
+        #[arg(long)]
+        out: PathBuf,
+        /// Side of the full sweep's large fits (0: none).
+        #[arg(long, default_value_t = 2048)]
+        large: u32,
+        /// Folder for the synthetic captures (reused between runs).
+        #[arg(long, default_value = "target/bench/sweep")]
+        work: PathBuf,
+        /// A tiny sweep at this side instead (for tests and smoke runs).
+        #[arg(long, hide = true)]
+        size: Option<u32>,
+    },
 }
 
 #[derive(Copy, Clone, ValueEnum)]
@@ -708,6 +727,24 @@ fn bench(b: BenchArgs) -> Result<()> {
                     .with_context(|| format!("writing {}", path.display()))?;
             }
             println!("{}", relume::bench::serve::markdown(&report));
+            Ok(())
+        }
+        BenchCommand::Sweep {
+            quick,
+            out,
+            large,
+            work,
+            size,
+        } => {
+            use relume::bench::sweep::{self, SweepOptions};
+            let opts = match (size, quick) {
+                (Some(size), _) => SweepOptions::tiny(size, work, out),
+                (None, true) => SweepOptions::quick(work, out),
+                (None, false) => SweepOptions::full(work, out, (large > 0).then_some(large)),
+            };
+            let report = sweep::run(&opts, &|line| eprintln!("{line}"))?;
+            println!("{}", sweep::markdown(&report));
+            eprintln!("wrote results.csv, results.md and plots to {}", opts.out.display());
             Ok(())
         }
     }

@@ -3,7 +3,10 @@
 //! drives them; results are printed as Markdown and written as CSV/JSON.
 
 pub mod fit;
+pub mod pareto;
+pub mod plot;
 pub mod serve;
+pub mod sweep;
 
 use std::time::Duration;
 

@@ -84,14 +84,14 @@ pub struct SweepOptions {
 }
 
 impl SweepOptions {
-    /// `--quick`: 256², light counts 12 and 40, zstd 1/3/9/19; under 2 minutes
+    /// `--quick`: 256², light counts 12, 40 and 80, zstd 1/3/9/19; under 2 minutes
     /// on 2 cores.
     pub fn quick(work: PathBuf, out: PathBuf) -> SweepOptions {
         SweepOptions {
             fit: vec![FitGrid {
                 size: 256,
                 scenes: vec![Scene::Slippery, Scene::Bumps, Scene::Lambert],
-                lights: vec![12, 40],
+                lights: vec![12, 40, 80],
             }],
             reference_lights: 40,
             zstd_levels: vec![1, 3, 9, 19],
@@ -495,38 +495,26 @@ fn fit_section(o: &SweepOptions, rows: &mut Vec<Row>, refs: &mut Vec<Reference>,
                 let path = capture_for(&o.work, scene, grid.size, n)?;
                 let cap = Capture::open(&path, &Limits::default())?;
                 let held = held_out_lights(o.held, SEED, &spread_lights(n));
-                let truths: Vec<Vec<f32>> = held.iter().map(|l| truth_scene.render(l)).collect();
-                let truth = |l: &LightDir| {
-                    let i = held.iter().position(|h| h == l).expect("a held light");
-                    truths[i].clone()
-                };
-                // Reps interleave floor and fits, so both see the same machine state.
-                let mut floor = Vec::new();
-                let mut fit_times = vec![Vec::new(); modes.len() * spaces.len()];
-                let mut results = Vec::new();
-                for rep in 0..o.reps.max(1) {
-                    floor.push(super::fit::decode_only(&path)?);
-                    for (c, (&mode, &space)) in modes
-                        .iter()
-                        .flat_map(|m| spaces.iter().map(move |s| (m, s)))
-                        .enumerate()
-                    {
-                        let opts = FitOptions {
-                            color: mode,
-                            space,
-                            ..FitOptions::default()
-                        };
+                // Rendered when needed, not kept: at 2048² each truth image is 50 MB.
+                let truth = |l: &LightDir| truth_scene.render(l);
+                for (&mode, &space) in modes.iter().flat_map(|m| spaces.iter().map(move |s| (m, s))) {
+                    let opts = FitOptions {
+                        color: mode,
+                        space,
+                        ..FitOptions::default()
+                    };
+                    // Each rep measures the floor right before the fit, so both
+                    // see the same machine state.
+                    let (mut floor, mut fit_times, mut last) = (Vec::new(), Vec::new(), None);
+                    for _ in 0..o.reps.max(1) {
+                        floor.push(super::fit::decode_only(&path)?);
                         let start = Instant::now();
                         let r = pipeline::fit_maps(&cap, &opts, &NoProgress)?;
-                        fit_times[c].push(start.elapsed());
-                        if rep + 1 == o.reps.max(1) {
-                            results.push((mode, space, r));
-                        }
+                        fit_times.push(start.elapsed());
+                        last = Some(r);
                     }
-                }
-                let floor = median(floor);
-                for (c, (mode, space, r)) in results.into_iter().enumerate() {
-                    let fit_time = median(std::mem::take(&mut fit_times[c]));
+                    let r = last.expect("at least one rep");
+                    let (fit_time, floor) = (median(fit_times), median(floor));
                     for bits in [Bits::B8, Bits::B16] {
                         let q = r.maps.quantise(bits);
                         let e = held_out_error(&q, space, truth, &held);
@@ -626,9 +614,19 @@ fn storage_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row>) -> Resu
 fn mip_section(o: &SweepOptions, refs: &[Reference], rows: &mut Vec<Row>) -> Result<()> {
     let held = held_out_lights(o.held, SEED, &spread_lights(o.reference_lights));
     for r in refs {
-        let (naive_t, naive) = timed(o.reps, || Ok(pyramid::build(&r.maps, &r.residual, MipFilter::Naive)))?;
-        let (refactor_t, refactor) =
-            timed(o.reps, || Ok(pyramid::build(&r.maps, &r.residual, MipFilter::Refactor)))?;
+        // Interleaved, so neither filter alone pays for a cold cache or allocator.
+        let (mut naive_t, mut refactor_t) = (Vec::new(), Vec::new());
+        let (mut naive, mut refactor) = (None, None);
+        for _ in 0..o.reps.max(1) {
+            let (t, p) = timed(1, || Ok(pyramid::build(&r.maps, &r.residual, MipFilter::Naive)))?;
+            naive_t.push(t);
+            naive = Some(p);
+            let (t, p) = timed(1, || Ok(pyramid::build(&r.maps, &r.residual, MipFilter::Refactor)))?;
+            refactor_t.push(t);
+            refactor = Some(p);
+        }
+        let (naive_t, refactor_t) = (median(naive_t), median(refactor_t));
+        let (naive, refactor) = (naive.expect("a rep"), refactor.expect("a rep"));
         for (filter, t, pyr) in [
             (MipFilter::Refactor, refactor_t, &refactor),
             (MipFilter::Naive, naive_t, &naive),

@@ -744,7 +744,10 @@ fn bench(b: BenchArgs) -> Result<()> {
             };
             let report = sweep::run(&opts, &|line| eprintln!("{line}"))?;
             println!("{}", sweep::markdown(&report));
-            eprintln!("wrote results.csv, results.md and plots to {}", opts.out.display());
+            eprintln!(
+                "wrote results.csv, results.md and plots to {}",
+                opts.out.display()
+            );
             Ok(())
         }
     }

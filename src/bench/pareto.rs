@@ -53,7 +53,10 @@ mod tests {
         assert_eq!(front(&[(1.0, 2.0), (1.0, 3.0)]), vec![true, false]);
         assert_eq!(front(&[(2.0, 1.0), (1.0, 1.0)]), vec![false, true]);
         // Duplicates stay together on the front.
-        assert_eq!(front(&[(1.0, 1.0), (1.0, 1.0), (2.0, 2.0)]), vec![true, true, false]);
+        assert_eq!(
+            front(&[(1.0, 1.0), (1.0, 1.0), (2.0, 2.0)]),
+            vec![true, true, false]
+        );
         assert_eq!(front(&[(7.0, 7.0)]), vec![true]);
         assert!(front(&[]).is_empty());
     }

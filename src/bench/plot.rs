@@ -64,8 +64,30 @@ fn log_range(v: impl Iterator<Item = f64>) -> (f64, f64) {
     if !lo.is_finite() {
         return (0.1, 10.0);
     }
-    let (lo, hi) = if hi / lo < 1.5 { (lo / 1.5, hi * 1.5) } else { (lo, hi) };
+    let (lo, hi) = if hi / lo < 1.5 {
+        (lo / 1.5, hi * 1.5)
+    } else {
+        (lo, hi)
+    };
     (lo / 1.2, hi * 1.2)
+}
+
+/// An axis label: three significant digits at most, no float noise
+/// (0.30000000000000004 is "0.3").
+fn tick(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    if v.abs() < 0.01 || v.abs() >= 1e5 {
+        return format!("{v:.1e}");
+    }
+    let digits = (2 - v.abs().log10().floor() as i32).clamp(0, 4) as usize;
+    let s = format!("{v:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
 }
 
 /// Writes a log-log scatter plot of `series` to `path` (PNG, 900×600): every
@@ -97,6 +119,8 @@ pub fn scatter(path: &Path, title: &str, x_desc: &str, y_desc: &str, series: &[S
             .x_desc(x_desc)
             .y_desc(y_desc)
             .label_style(("sans-serif", 14))
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v))
             .draw()
             .map_err(|e| draw_err(&e))?;
     } else {
@@ -156,6 +180,15 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
         scatter(&path, "t", "x", "y", &[]).unwrap();
+    }
+
+    #[test]
+    fn ticks_have_no_float_noise() {
+        assert_eq!(tick(0.30000000000000004), "0.3");
+        assert_eq!(tick(20.0), "20");
+        assert_eq!(tick(1.25), "1.25");
+        assert_eq!(tick(0.001), "1.0e-3");
+        assert_eq!(tick(0.0), "0");
     }
 
     #[test]

@@ -46,7 +46,9 @@ use crate::model::{
 };
 use crate::pipeline::{self, FitOptions, NoProgress};
 use crate::pyramid::{self, MipFilter};
-use crate::synth::{self, held_out_lights, spread_lights, ImageFormat, LightFamily, Scene, SceneData, SynthOptions};
+use crate::synth::{
+    self, held_out_lights, spread_lights, ImageFormat, LightFamily, Scene, SceneData, SynthOptions,
+};
 
 /// Seed of every synthetic scene and held-out light set of the sweep.
 const SEED: u64 = 1;
@@ -312,7 +314,13 @@ pub fn f64_reference_relight(
     rcond: f64,
 ) -> Vec<Vec<f32>> {
     let n = lights.len();
-    let a = DMatrix::from_fn(n.max(TERMS), TERMS, |i, j| if i < n { lights[i].basis()[j] } else { 0.0 });
+    let a = DMatrix::from_fn(n.max(TERMS), TERMS, |i, j| {
+        if i < n {
+            lights[i].basis()[j]
+        } else {
+            0.0
+        }
+    });
     let svd = a.svd(true, true);
     let sigma_max = svd.singular_values.max();
     let texels = images.first().map_or(0, |i| i.len() / 3);
@@ -485,7 +493,12 @@ fn timed<T>(reps: usize, mut f: impl FnMut() -> Result<T>) -> Result<(Duration, 
     Ok((median(times), last.expect("at least one run")))
 }
 
-fn fit_section(o: &SweepOptions, rows: &mut Vec<Row>, refs: &mut Vec<Reference>, log: &dyn Fn(&str)) -> Result<()> {
+fn fit_section(
+    o: &SweepOptions,
+    rows: &mut Vec<Row>,
+    refs: &mut Vec<Reference>,
+    log: &dyn Fn(&str),
+) -> Result<()> {
     let modes = [ColorMode::Fit, ColorMode::Ambient];
     let spaces = [ValueSpace::Encoded, ValueSpace::Linear];
     for (g, grid) in o.fit.iter().enumerate() {
@@ -537,7 +550,11 @@ fn fit_section(o: &SweepOptions, rows: &mut Vec<Row>, refs: &mut Vec<Reference>,
                         row.rank = r.report.conditioning.rank as f64;
                         rows.push(row);
                     }
-                    if g == 0 && n == o.reference_lights && mode == ColorMode::Fit && space == ValueSpace::Encoded {
+                    if g == 0
+                        && n == o.reference_lights
+                        && mode == ColorMode::Fit
+                        && space == ValueSpace::Encoded
+                    {
                         refs.push(Reference {
                             scene,
                             maps: r.maps,
@@ -621,7 +638,9 @@ fn mip_section(o: &SweepOptions, refs: &[Reference], rows: &mut Vec<Row>) -> Res
             let (t, p) = timed(1, || Ok(pyramid::build(&r.maps, &r.residual, MipFilter::Naive)))?;
             naive_t.push(t);
             naive = Some(p);
-            let (t, p) = timed(1, || Ok(pyramid::build(&r.maps, &r.residual, MipFilter::Refactor)))?;
+            let (t, p) = timed(1, || {
+                Ok(pyramid::build(&r.maps, &r.residual, MipFilter::Refactor))
+            })?;
             refactor_t.push(t);
             refactor = Some(p);
         }
@@ -706,7 +725,12 @@ fn serve_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row>) -> Result
 
 /// The light sets of the stability section: name and lights.
 pub fn stability_sets() -> Vec<(String, Vec<LightDir>)> {
-    let family = |f: LightFamily, n: usize| (format!("{} {n}", f.name()), f.lights(n, SEED).expect("valid count"));
+    let family = |f: LightFamily, n: usize| {
+        (
+            format!("{} {n}", f.name()),
+            f.lights(n, SEED).expect("valid count"),
+        )
+    };
     vec![
         family(LightFamily::Uniform, 40),
         family(LightFamily::Ring, 40),
@@ -725,8 +749,18 @@ fn stability_section(o: &SweepOptions, rows: &mut Vec<Row>) -> Result<()> {
     for (name, lights) in stability_sets() {
         let held = held_out_lights(o.held, SEED, &lights);
         let rendered: Vec<Vec<f32>> = lights.iter().map(|l| scene.render(l)).collect();
-        let images: Vec<Image> = rendered.iter().map(|d| Image::rgb_f32(size, size, d.clone())).collect();
-        let fit = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Linear, DEFAULT_RCOND)?;
+        let images: Vec<Image> = rendered
+            .iter()
+            .map(|d| Image::rgb_f32(size, size, d.clone()))
+            .collect();
+        let fit = fit_images(
+            &lights,
+            &images,
+            None,
+            ColorMode::Fit,
+            ValueSpace::Linear,
+            DEFAULT_RCOND,
+        )?;
         let reference = f64_reference_relight(&lights, &rendered, &held, DEFAULT_RCOND);
         let (mut vs_ref, mut vs_truth) = (ErrorSum::default(), ErrorSum::default());
         for (l, r) in held.iter().zip(&reference) {
@@ -734,7 +768,14 @@ fn stability_section(o: &SweepOptions, rows: &mut Vec<Row>) -> Result<()> {
             vs_ref.add(&relit.rgb, r);
             vs_truth.add(&relit.rgb, &scene.render(l));
         }
-        let mut row = Row::new("stability", "lambert", size, lights.len(), format!("family={name}")).error(&vs_ref);
+        let mut row = Row::new(
+            "stability",
+            "lambert",
+            size,
+            lights.len(),
+            format!("family={name}"),
+        )
+        .error(&vs_ref);
         row.condition = fit.report.conditioning.condition_number;
         row.rank = fit.report.conditioning.rank as f64;
         row.truth_rmse = vs_truth.rmse();
@@ -789,7 +830,11 @@ pub fn run(o: &SweepOptions, log: &dyn Fn(&str)) -> Result<SweepReport> {
 
 fn write_plots(out: &Path, rows: &[Row]) -> Result<Vec<String>> {
     let mut written = Vec::new();
-    let mut sizes: Vec<u32> = rows.iter().filter(|r| r.section == "fit").map(|r| r.size).collect();
+    let mut sizes: Vec<u32> = rows
+        .iter()
+        .filter(|r| r.section == "fit")
+        .map(|r| r.size)
+        .collect();
     sizes.sort();
     sizes.dedup();
     for size in sizes {
@@ -823,7 +868,11 @@ fn write_plots(out: &Path, rows: &[Row]) -> Result<Vec<String>> {
     let section_series = |section: &str, x: fn(&Row) -> f64| -> Vec<Series> {
         vec![Series {
             name: section.to_string(),
-            points: rows.iter().filter(|r| r.section == section).map(|r| (x(r), r.rmse)).collect(),
+            points: rows
+                .iter()
+                .filter(|r| r.section == section)
+                .map(|r| (x(r), r.rmse))
+                .collect(),
         }]
     };
     let specs: [(&str, &str, &str, &str, fn(&Row) -> f64); 3] = [
@@ -853,7 +902,11 @@ fn write_plots(out: &Path, rows: &[Row]) -> Result<Vec<String>> {
         let mut series = section_series(section, x);
         let y_desc = if name == "storage_time_vs_bytes.png" {
             // Time against bytes: the trade the zstd level makes.
-            for (p, r) in series[0].points.iter_mut().zip(rows.iter().filter(|r| r.section == section)) {
+            for (p, r) in series[0]
+                .points
+                .iter_mut()
+                .zip(rows.iter().filter(|r| r.section == section))
+            {
                 p.1 = r.bytes_per_texel;
             }
             "bytes per texel"
@@ -898,7 +951,12 @@ fn star(r: &Row) -> &'static str {
 /// the Pareto front of each group.
 pub fn markdown(rep: &SweepReport) -> String {
     let rows = &rep.rows;
-    let reps = rows.iter().filter(|r| r.section == "fit").map(|r| r.reps).max().unwrap_or(0);
+    let reps = rows
+        .iter()
+        .filter(|r| r.section == "fit")
+        .map(|r| r.reps)
+        .max()
+        .unwrap_or(0);
     let mut s = format!(
         "Machine: {}. Sweep wall time {:.0} s. Times are medians of {reps} runs (serve: of {} runs); \
          every ratio is against the floor measured in the same run. Errors are RMSE in 8-bit units \
@@ -906,7 +964,11 @@ pub fn markdown(rep: &SweepReport) -> String {
          of its group (fit: per scene and size, on fit time; storage: on bytes; serve: on time).\n\n",
         rep.machine,
         rep.wall_s,
-        rows.iter().filter(|r| r.section == "serve").map(|r| r.reps).max().unwrap_or(0),
+        rows.iter()
+            .filter(|r| r.section == "serve")
+            .map(|r| r.reps)
+            .max()
+            .unwrap_or(0),
     );
     s += "### Fit\n\nHeld-out: lights not in the capture, relit from the quantised level 0 and compared \
           with the analytic render in the encoded output space. Training RMSE is the fit's own, in its \
@@ -995,7 +1057,11 @@ pub fn markdown(rep: &SweepReport) -> String {
             "| {} | {} | {} | {} | {} | {} | {} |",
             r.setting.trim_start_matches("family="),
             r.lights,
-            if r.condition.is_finite() { format!("{:.3e}", r.condition) } else { fmt_num(r.condition, 0) },
+            if r.condition.is_finite() {
+                format!("{:.3e}", r.condition)
+            } else {
+                fmt_num(r.condition, 0)
+            },
             fmt_num(r.rank, 0),
             format!("{:.2e}", r.rmse),
             fmt_num(r.truth_rmse, 3),
@@ -1041,13 +1107,27 @@ mod tests {
     fn a_capture_rendered_from_a_biquadratic_has_no_held_out_error() {
         let truth = biquadratic_maps(6, 5);
         let lights = spread_lights(24);
-        let images: Vec<Image> = lights.iter().map(|l| Image::rgb_f32(6, 5, render(&truth, l))).collect();
-        let fit = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Linear, DEFAULT_RCOND).unwrap();
+        let images: Vec<Image> = lights
+            .iter()
+            .map(|l| Image::rgb_f32(6, 5, render(&truth, l)))
+            .collect();
+        let fit = fit_images(
+            &lights,
+            &images,
+            None,
+            ColorMode::Fit,
+            ValueSpace::Linear,
+            DEFAULT_RCOND,
+        )
+        .unwrap();
         let held = held_out_lights(10, 3, &lights);
         let region = Region::full(6, 5);
         let mut e = ErrorSum::default();
         for l in &held {
-            e.add(&relight_float(&fit.maps, region, l, 1.0).unwrap().rgb, &render(&truth, l));
+            e.add(
+                &relight_float(&fit.maps, region, l, 1.0).unwrap().rgb,
+                &render(&truth, l),
+            );
         }
         assert!(e.rmse() < 1e-3, "{}", e.rmse());
         // Through 16-bit quantisation the error stays far below one 8-bit step.
@@ -1168,7 +1248,11 @@ mod tests {
         };
         assert!(storage("bits=16") < storage("bits=8"));
         // Stability: the f32 fit agrees with the f64 reference on the uniform set.
-        let uniform = rep.rows.iter().find(|r| r.setting == "family=uniform 40").unwrap();
+        let uniform = rep
+            .rows
+            .iter()
+            .find(|r| r.setting == "family=uniform 40")
+            .unwrap();
         assert!(uniform.rmse < 0.05, "{}", uniform.rmse);
         assert_eq!(uniform.rank, 6.0);
     }

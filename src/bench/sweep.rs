@@ -875,7 +875,15 @@ fn write_plots(out: &Path, rows: &[Row]) -> Result<Vec<String>> {
                 .collect(),
         }]
     };
-    let specs: [(&str, &str, &str, &str, fn(&Row) -> f64); 3] = [
+    // (file, section, title, x axis, x of a row)
+    type PlotSpec = (
+        &'static str,
+        &'static str,
+        &'static str,
+        &'static str,
+        fn(&Row) -> f64,
+    );
+    let specs: [PlotSpec; 3] = [
         (
             "storage_bytes_vs_error.png",
             "storage",
@@ -1054,7 +1062,7 @@ pub fn markdown(rep: &SweepReport) -> String {
     for r in rows.iter().filter(|r| r.section == "stability") {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {:.2e} | {} | {} |",
             r.setting.trim_start_matches("family="),
             r.lights,
             if r.condition.is_finite() {
@@ -1063,7 +1071,7 @@ pub fn markdown(rep: &SweepReport) -> String {
                 fmt_num(r.condition, 0)
             },
             fmt_num(r.rank, 0),
-            format!("{:.2e}", r.rmse),
+            r.rmse,
             fmt_num(r.truth_rmse, 3),
             fmt_num(r.train_rmse, 3)
         );

@@ -4,7 +4,10 @@
 
 pub mod archive;
 pub mod fit;
+pub mod pareto;
+pub mod plot;
 pub mod serve;
+pub mod sweep;
 
 use std::time::Duration;
 

@@ -21,24 +21,39 @@ pub struct LightDir {
 }
 
 impl LightDir {
-    /// Normalises (x, y, z); a zero, tiny or non-finite vector is an error.
+    /// Normalises (x, y, z) (any finite magnitude); a zero, tiny (length ≤
+    /// 1e-12) or non-finite vector is an error.
+    ///
+    /// Lights below the horizon (z < 0) are accepted and kept as given: the
+    /// model depends only on (lu, lv) = (x, y), so such a light relights like
+    /// its mirror image above the plane. The `.lp` reader and the query parser
+    /// (`light=X,Y,Z`) both go through this function, so they agree.
     pub fn new(x: f64, y: f64, z: f64) -> Result<Self, ModelError> {
         if !(x.is_finite() && y.is_finite() && z.is_finite()) {
             return Err(ModelError::BadLight(format!(
                 "light vector ({x}, {y}, {z}) is not finite"
             )));
         }
-        let n = (x * x + y * y + z * z).sqrt();
+        // Scale by the largest component first: x² + y² + z² overflows to
+        // infinity for components above ~1e154 (and the "normalised" vector
+        // became (0, 0, 0)), and underflows for tiny ones.
+        let m = x.abs().max(y.abs()).max(z.abs());
+        let (sx, sy, sz) = if m > 0.0 {
+            (x / m, y / m, z / m)
+        } else {
+            (0.0, 0.0, 0.0)
+        };
+        let ns = (sx * sx + sy * sy + sz * sz).sqrt();
         // Below this the direction is noise, not a measurement.
-        if n.is_nan() || n <= 1e-12 {
+        if m * ns <= 1e-12 {
             return Err(ModelError::BadLight(format!(
                 "light vector ({x}, {y}, {z}) has zero length"
             )));
         }
         Ok(LightDir {
-            x: x / n,
-            y: y / n,
-            z: z / n,
+            x: sx / ns,
+            y: sy / ns,
+            z: sz / ns,
         })
     }
 

@@ -17,6 +17,19 @@
 //! ([`QuantParams::f_error_bound`]), plus float round-off. A constant plane gets
 //! scale 1 (any finite value would do) and reproduces its value exactly up to
 //! f32 rounding. scale and bias are always finite.
+//!
+//! The float round-off matters when a plane's range is narrow next to its
+//! magnitude (say [10⁶, 10⁶ + 0.1]): bias is then about −10⁶ / scale, far
+//! beyond f32's 24-bit integers, and q − bias loses low bits. Per value the
+//! round trip is within ([`PlaneQuant::round_trip_bound`])
+//!
+//! ```text
+//! |decode(encode(v)) − v| ≤ scale / 2 + 4ε · (|v| + (|bias| + 2¹⁶) · scale),  ε = 2⁻²⁴
+//! ```
+//!
+//! i.e. half a step plus a few f32 ulps of the plane's magnitude, which no f32
+//! value of that magnitude can beat (tests/stability.rs checks it for every
+//! finite range, denormal and huge ones included).
 
 use serde::{Deserialize, Serialize};
 
@@ -86,7 +99,18 @@ impl PlaneQuant {
         if (top * scale as f64 + min) < max {
             scale = f32::from_bits(scale.to_bits() + 1);
         }
-        let bias = (-min / scale as f64) as f32;
+        let mut bias = (-min / scale as f64) as f32;
+        // A range reaching f32::MAX: the ulp of widening (or rounding of bias)
+        // can make the top (or bottom) code decode to infinity in f32. Narrow
+        // by ulps until both ends decode finite; encode clamps what is outside.
+        let top32 = top as f32;
+        for _ in 0..8 {
+            if ((top32 - bias) * scale).is_finite() && ((0.0 - bias) * scale).is_finite() {
+                break;
+            }
+            scale = f32::from_bits(scale.to_bits() - 1);
+            bias = (-min / scale as f64) as f32;
+        }
         if !(scale.is_finite() && bias.is_finite()) {
             return PlaneQuant {
                 scale: 1.0,
@@ -111,6 +135,15 @@ impl PlaneQuant {
     #[inline]
     pub fn decode(&self, q: u16) -> f32 {
         (q as f32 - self.bias) * self.scale
+    }
+
+    /// The largest |decode(encode(v)) − v| for a value v inside the plane's
+    /// range: half a step, plus the f32 round-off of encoding and decoding,
+    /// 4ε · (|v| + (|bias| + 2¹⁶) · scale) with ε = 2⁻²⁴ (see the module docs).
+    pub fn round_trip_bound(&self, value: f32) -> f32 {
+        let eps = f64::from(f32::EPSILON) / 2.0;
+        let (s, b) = (f64::from(self.scale), f64::from(self.bias));
+        (0.5 * s + 4.0 * eps * (f64::from(value).abs() + (b.abs() + 65536.0) * s)) as f32
     }
 }
 

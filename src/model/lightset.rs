@@ -1,6 +1,6 @@
 //! The light matrix of one light set and its pseudo-inverse, computed once.
 //!
-//! A is N×6, row i = basis(l_i). Its SVD (f64, nalgebra) gives the pseudo-inverse
+//! A is N×6, row i = basis(l_i). Its SVD (f64, one-sided Jacobi) gives the pseudo-inverse
 //! P = V Σ⁺ Uᵀ and the Gram pseudo-inverse G⁺ = V Σ⁻² Vᵀ, where singular values
 //! below `rcond · σ_max` are dropped. Dropping a singular value removes one
 //! direction of coefficient space; the fit then returns the minimum-norm solution
@@ -79,22 +79,17 @@ impl LightSolver {
         };
         let n = lights.len();
         let a = DMatrix::from_fn(n, TERMS, |i, j| lights[i].basis()[j]);
-        // For N < 6 the SVD of the N×6 matrix is thin; pad to 6 rows with zeros
-        // so that V is always 6×6 (zero rows change neither the Gram matrix nor
-        // the least-squares solution).
-        let padded = if n < TERMS {
-            let mut p = DMatrix::zeros(TERMS, TERMS);
-            p.view_mut((0, 0), (n, TERMS)).copy_from(&a);
-            p
-        } else {
-            a.clone()
-        };
-        let svd = padded.svd(false, true);
-        let v_t = svd.v_t.expect("requested V");
-        // nalgebra does not sort singular values; sort them with their vectors.
-        let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
-        order.sort_by(|&p, &q| svd.singular_values[q].total_cmp(&svd.singular_values[p]));
-        let sigma: Vec<f64> = order.iter().map(|&i| svd.singular_values[i]).collect();
+        // One-sided Jacobi, not nalgebra's bidiagonal SVD: for light sets with
+        // an exact degeneracy and a repeated singular value (any single ring
+        // of lights: a zero σ and a symmetric pair), nalgebra 0.33 returned
+        // vectors off by up to 1e-2, so the "least-squares" fit missed the
+        // normal equations by as much (tests/stability.rs found it). Jacobi is
+        // accurate to round-off in every singular vector and works for N < 6
+        // too (the missing rows are zero columns of the rotated matrix).
+        let (sv, v) = jacobi_svd(&a);
+        let mut order: Vec<usize> = (0..TERMS).collect();
+        order.sort_by(|&p, &q| sv[q].total_cmp(&sv[p]));
+        let sigma: Vec<f64> = order.iter().map(|&i| sv[i]).collect();
         let sigma_max = sigma.first().copied().unwrap_or(0.0);
         let threshold = rcond * sigma_max;
 
@@ -104,7 +99,7 @@ impl LightSolver {
         let mut rank = 0;
         for (pos, &i) in order.iter().enumerate() {
             let s = sigma[pos];
-            let v: SVector<f64, TERMS> = SVector::from_fn(|j, _| v_t[(i, j)]);
+            let v: SVector<f64, TERMS> = SVector::from_fn(|j, _| v[(j, i)]);
             if s > threshold && s > 0.0 {
                 rank += 1;
                 kept_min = kept_min.min(s);
@@ -205,6 +200,53 @@ impl LightSolver {
     }
 }
 
+/// The singular values and right singular vectors (columns of V) of the N×6
+/// matrix `a`, by one-sided (Hestenes) Jacobi: rotate pairs of columns of a
+/// copy of `a` until all are orthogonal; the column norms are then the singular
+/// values and the accumulated rotations V. Unordered.
+fn jacobi_svd(a: &DMatrix<f64>) -> ([f64; TERMS], SMatrix<f64, TERMS, TERMS>) {
+    let mut u = a.clone();
+    let mut v = SMatrix::<f64, TERMS, TERMS>::identity();
+    let rows = u.nrows();
+    for _sweep in 0..60 {
+        let mut rotated = false;
+        for p in 0..TERMS {
+            for q in p + 1..TERMS {
+                let (mut alpha, mut beta, mut gamma) = (0f64, 0f64, 0f64);
+                for i in 0..rows {
+                    let (x, y) = (u[(i, p)], u[(i, q)]);
+                    alpha += x * x;
+                    beta += y * y;
+                    gamma += x * y;
+                }
+                if gamma == 0.0 || gamma.abs() <= f64::EPSILON * (alpha * beta).sqrt() {
+                    continue;
+                }
+                rotated = true;
+                let zeta = (beta - alpha) / (2.0 * gamma);
+                let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
+                let c = 1.0 / (1.0 + t * t).sqrt();
+                let s = c * t;
+                for i in 0..rows {
+                    let (x, y) = (u[(i, p)], u[(i, q)]);
+                    u[(i, p)] = c * x - s * y;
+                    u[(i, q)] = s * x + c * y;
+                }
+                for i in 0..TERMS {
+                    let (x, y) = (v[(i, p)], v[(i, q)]);
+                    v[(i, p)] = c * x - s * y;
+                    v[(i, q)] = s * x + c * y;
+                }
+            }
+        }
+        if !rotated {
+            break;
+        }
+    }
+    let sigma = std::array::from_fn(|j| u.column(j).norm());
+    (sigma, v)
+}
+
 /// The Gram matrix of the basis over the upper hemisphere, uniform in solid
 /// angle: the metric in which "error over all lights" is measured when no light
 /// set is given (mip filtering, imported textures). Closed form: for a unit
@@ -268,6 +310,26 @@ mod tests {
         let d = c.dropped[0].direction;
         let cos2 = 40f64.to_radians().cos().powi(2);
         assert!((d[0] - d[1]).abs() < 1e-9 && (d[5] / d[0] + cos2).abs() < 1e-9);
+    }
+
+    #[test]
+    fn rings_solve_the_normal_equations() {
+        // A single ring has a zero singular value and a repeated pair; the fit
+        // must still be least squares: Aᵀ(A P y − y) = 0.
+        for (n, el) in [(5, 38.13), (8, 69.4), (12, 27.0), (7, 39.0)] {
+            let lights = ring(n, el);
+            let s = LightSolver::new(&lights, DEFAULT_RCOND).unwrap();
+            assert_eq!(s.conditioning().rank, 5);
+            let a = DMatrix::from_fn(n, TERMS, |i, j| lights[i].basis()[j]);
+            let y = nalgebra::DVector::from_fn(n, |i, _| ((i as f64) * 0.37).sin().abs());
+            let k = s.pinv() * &y;
+            let normal = a.transpose() * (&a * &k - &y);
+            assert!(normal.amax() < 1e-12, "ring {n}@{el}: {normal}");
+            // and k has no component along the invisible direction
+            let d = s.conditioning().dropped[0].direction;
+            let along: f64 = (0..TERMS).map(|j| d[j] * k[j]).sum();
+            assert!(along.abs() < 1e-12);
+        }
     }
 
     #[test]

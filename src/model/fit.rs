@@ -24,6 +24,22 @@
 //! values are kept as they stream by (at most [`SAMPLE_VALUES`] numbers, so
 //! memory stays independent of N). The overall RMSE and the residual map are
 //! exact.
+//!
+//! # Accuracy
+//! The accumulation is f32; the pseudo-inverse, G and the rank-1 solve's
+//! Kᵀ G K are f64. For grey input (base = 1) the fitted coefficients of a texel
+//! with values y (one per light) agree with the f64 minimum-norm least-squares
+//! solution within, per coefficient,
+//!
+//! ```text
+//! |k_f32 − k_f64| ≤ 8 · (N + 6) · ε · |y|₂ / σ_min,   ε = 2⁻²⁴,
+//! ```
+//!
+//! σ_min the smallest kept singular value of A: the f32 round-off of the data
+//! amplified by the condition number κ = σ_max / σ_min (|y|₂ / σ_max is the
+//! size of the coefficients of a well-conditioned fit). tests/stability.rs
+//! checks it for random, near-degenerate and rank-deficient light sets and for
+//! zero, saturated, noisy and HDR (1e-6..1e6) data.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -261,7 +277,10 @@ impl Accumulator {
         let (width, height) = (self.width, self.height);
         let texels = width as usize * height as usize;
         let band_texels = BAND_ROWS * width as usize;
-        let g = solver.gram_f32();
+        // f64: with a near-degenerate light set K is large and Kᵀ G K cancels
+        // (see solve_lanes), so G must not be rounded to f32.
+        let g: [[f64; TERMS]; TERMS] =
+            std::array::from_fn(|r| std::array::from_fn(|c| solver.gram()[(r, c)]));
         let values_per_texel = (3 * self.lights) as f64;
 
         let mut maps = FloatMaps::zeros(width, height);
@@ -429,30 +448,43 @@ struct LaneSolution {
 fn solve_lanes(
     k: &[[Lanes; TERMS]; 3],
     yy: &Lanes,
-    g: &[[f32; TERMS]; TERMS],
+    g: &[[f64; TERMS]; TERMS],
     ambient: Option<&[Lanes; 3]>,
 ) -> LaneSolution {
     // Written as plain loops over the lanes so that LLVM vectorises them.
-    // G k_c
-    let mut gk = [[[0f32; LANES]; TERMS]; 3];
+    // G k_c and S = Kᵀ G K in f64: for a near-degenerate light set (condition
+    // number κ) the coefficients are ~κ times the data and Kᵀ G K ≈ |A K|²
+    // cancels by ~κ², which in f32 left nothing of S beyond κ ≈ 10³ (a black
+    // texel, found by tests/stability.rs). In f64 the error of S is that of K
+    // itself, ~κ ε₃₂ |y|².
+    let mut gk = [[[0f64; LANES]; TERMS]; 3];
     for c in 0..3 {
         for r in 0..TERMS {
             for m in 0..TERMS {
                 let gv = g[r][m];
                 for l in 0..LANES {
-                    gk[c][r][l] += gv * k[c][m][l];
+                    gk[c][r][l] += gv * k[c][m][l] as f64;
                 }
             }
         }
     }
     // S = Kᵀ G K, symmetric, packed (00, 11, 22, 01, 02, 12)
     const PAIRS: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)];
-    let mut s = [[0f32; LANES]; 6];
+    let mut s64 = [[0f64; LANES]; 6];
     for (p, &(c, d)) in PAIRS.iter().enumerate() {
         for j in 0..TERMS {
             for l in 0..LANES {
-                s[p][l] += 0.5 * (k[c][j][l] * gk[d][j][l] + k[d][j][l] * gk[c][j][l]);
+                s64[p][l] += 0.5 * (k[c][j][l] as f64 * gk[d][j][l] + k[d][j][l] as f64 * gk[c][j][l]);
             }
+        }
+    }
+    // the eigenvector only needs S's direction: scale by its trace into f32 range
+    let mut s = [[0f32; LANES]; 6];
+    for l in 0..LANES {
+        let tr = s64[0][l] + s64[1][l] + s64[2][l];
+        let inv = if tr > 0.0 && tr.is_finite() { 1.0 / tr } else { 0.0 };
+        for p in 0..6 {
+            s[p][l] = (s64[p][l] * inv) as f32;
         }
     }
     let mut base = top_eigenvector_lanes(&s);
@@ -479,26 +511,28 @@ fn solve_lanes(
     }
     // k_f = K base / n2, and (Σ_c base_c G k_c) = n2 · G k_f
     let mut kf = [[0f32; LANES]; TERMS];
-    let mut gkf = [[0f32; LANES]; TERMS];
+    let mut kf64 = [[0f64; LANES]; TERMS];
+    let mut gkf = [[0f64; LANES]; TERMS];
     for j in 0..TERMS {
         for c in 0..3 {
             for l in 0..LANES {
-                kf[j][l] += base[c][l] * k[c][j][l];
-                gkf[j][l] += base[c][l] * gk[c][j][l];
+                kf64[j][l] += base[c][l] as f64 * k[c][j][l] as f64;
+                gkf[j][l] += base[c][l] as f64 * gk[c][j][l];
             }
         }
     }
-    let mut quad = [0f32; LANES];
+    let mut quad = [0f64; LANES];
     for j in 0..TERMS {
         for l in 0..LANES {
-            kf[j][l] *= inv[l];
-            quad[l] += kf[j][l] * gkf[j][l];
+            kf64[j][l] *= inv[l] as f64;
+            kf[j][l] = kf64[j][l] as f32;
+            quad[l] += kf64[j][l] * gkf[j][l];
         }
     }
     // RSS = Σy² − n2 · k_fᵀ G k_f = Σy² − k_f · (n2 G k_f)
     let mut rss = [0f32; LANES];
     for l in 0..LANES {
-        rss[l] = (yy[l] - quad[l]).max(0.0);
+        rss[l] = (yy[l] as f64 - quad[l]).max(0.0) as f32;
     }
     LaneSolution {
         base,
@@ -579,7 +613,8 @@ pub fn refactor_texel(k: &[[f32; TERMS]; 3], g: &[[f32; TERMS]; TERMS]) -> ([f32
             lanes_k[c][j][0] = k[c][j];
         }
     }
-    let s = solve_lanes(&lanes_k, &[0f32; LANES], g, None);
+    let g = g.map(|row| row.map(f64::from));
+    let s = solve_lanes(&lanes_k, &[0f32; LANES], &g, None);
     (
         std::array::from_fn(|c| s.base[c][0]),
         std::array::from_fn(|j| s.k[j][0]),
@@ -592,7 +627,8 @@ pub(crate) fn refactor_lanes(
     k: &[[Lanes; TERMS]; 3],
     g: &[[f32; TERMS]; TERMS],
 ) -> ([Lanes; 3], [Lanes; TERMS]) {
-    let s = solve_lanes(k, &[0f32; LANES], g, None);
+    let g = g.map(|row| row.map(f64::from));
+    let s = solve_lanes(k, &[0f32; LANES], &g, None);
     (s.base, s.k)
 }
 

@@ -301,6 +301,11 @@ fn list_zip(file: &File, file_len: u64, list: &mut Lister) -> Result<(), Capture
             .by_index_raw(i)
             .map_err(|e| corrupt(format!("zip entry {i}: {e}")))?;
         let name = f.name().to_string();
+        // The zip crate reads a name flagged UTF-8 lossily; CP437 (unflagged)
+        // never yields U+FFFD, so a U+FFFD over invalid raw bytes is a bad name.
+        if name.contains('\u{FFFD}') && std::str::from_utf8(f.name_raw()).is_err() {
+            return Err(CaptureError::NonUtf8Name { name });
+        }
         if f.is_symlink() {
             return Err(CaptureError::Symlink { name });
         }

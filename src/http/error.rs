@@ -200,9 +200,27 @@ pub fn pipeline_error(err: &PipelineError) -> ApiError {
     }
 }
 
+/// A database error that says the database cannot be reached right now (as
+/// opposed to a bad query): PostgreSQL connection exceptions (08…), shutdown
+/// or not accepting connections (57P01–57P03, 55000 at connect), too many
+/// connections (53300), the database dropped (3D000); SQLite cannot open the
+/// file (14) or it is locked (5, 6).
+fn database_gone(db: &dyn sqlx::error::DatabaseError) -> bool {
+    let code = db.code().unwrap_or_default();
+    code.starts_with("08")
+        || matches!(
+            &*code,
+            "57P01" | "57P02" | "57P03" | "53300" | "3D000" | "14" | "5" | "6"
+        )
+        || (code == "55000" && db.message().contains("accepting connections"))
+}
+
 pub fn store_error(err: &StoreError) -> ApiError {
     match err {
         StoreError::Database(sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_)) => {
+            e(UNAVAILABLE, "database_unavailable", err).with_retry(5)
+        }
+        StoreError::Database(sqlx::Error::Database(db)) if database_gone(db.as_ref()) => {
             e(UNAVAILABLE, "database_unavailable", err).with_retry(5)
         }
         StoreError::Database(_) | StoreError::Migrate(_) | StoreError::BadValue { .. } => {

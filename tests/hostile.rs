@@ -854,6 +854,18 @@ fn build_corpus() -> Vec<(String, Vec<u8>, Expected)> {
             "4 KB of noise",
         ),
     );
+    // regressions found by fuzz/capture_archive
+    add(
+        "fuzz_zip_eocd_9_bytes.bin",
+        b"PK\x05\x06PK\x07\x08\x1f".to_vec(),
+        e(
+            "CorruptArchive",
+            "open",
+            422,
+            "corrupt_archive",
+            "9 bytes starting with an end-of-central-directory signature (panicked the reader)",
+        ),
+    );
     add(
         "gzip_of_noise.gz",
         gzip(

@@ -349,6 +349,11 @@ fn list_zip(file: &File, file_len: u64, list: &mut Lister) -> Result<(), Capture
 fn zip_declared_entries(file: &File, file_len: u64) -> io::Result<Option<u64>> {
     const EOCD: &[u8] = b"PK\x05\x06";
     let tail_len = file_len.min(22 + 65_535);
+    if tail_len < 22 {
+        // shorter than an end record: no record (a 9-byte "PK\x05\x06…" body
+        // used to index past the end here; found by fuzz/capture_archive)
+        return Ok(None);
+    }
     let mut tail = vec![0; tail_len as usize];
     read_exact_at(file, &mut tail, file_len - tail_len)?;
     let Some(at) = (0..=tail.len().saturating_sub(22))

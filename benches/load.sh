@@ -30,9 +30,9 @@ server=$!
 for _ in $(seq 200); do curl -sf "$base/readyz" >/dev/null && break; sleep 0.05; done
 
 echo "synthesising captures..."
-"$relume" synth --scene bumps --size 1024 --held 0 --format jpeg -o "$work/big.zip" >/dev/null
+"$relume" synth --scene bumps --size 1024 --held 0 --format jpeg -o "$work/big.zip" >/dev/null 2>&1
 for s in $(seq 1 6); do
-  "$relume" synth --scene lambert --size 256 --lights 24 --held 0 --format jpeg --seed "$((s + 100))" -o "$work/up$s.zip" >/dev/null
+  "$relume" synth --scene lambert --size 256 --lights 24 --held 0 --format jpeg --seed "$((s + 100))" -o "$work/up$s.zip" >/dev/null 2>&1
 done
 ids=$(curl -sf -X POST -H 'Content-Type: application/zip' --data-binary "@$work/big.zip" "$base/v1/textures?name=load")
 tex=$(python3 -c 'import json,sys; print(json.loads(sys.argv[1])["texture_id"])' "$ids")

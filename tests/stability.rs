@@ -438,7 +438,7 @@ proptest! {
         let e = TexelEvaluator::new(&params, &light, k);
         let rgb = e.texel(&color, &coef);
         prop_assert!(rgb.iter().all(|v| v.is_finite() && *v >= 0.0), "{rgb:?}");
-        if !(k > 0.0) {
+        if k.is_nan() || k <= 0.0 {
             prop_assert_eq!(rgb, [0.0; 3]);
         }
     }

@@ -9,55 +9,25 @@
 
 #[path = "support/http1.rs"]
 mod http1;
+#[path = "support/child_server.rs"]
+mod child_server;
+
+use child_server::ChildServer;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-struct ChildServer {
-    child: Child,
-    base: String,
-}
-
-impl Drop for ChildServer {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl ChildServer {
-    fn start(data: &Path, database_url: Option<&str>) -> ChildServer {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_relume"));
-        cmd.args(["serve", "--bind", &format!("127.0.0.1:{port}"), "--data"])
-            .arg(data)
-            .env_remove("RELUME_DATABASE_URL")
-            .env_remove("RELUME_STORAGE_URL")
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null());
+fn start(data: &Path, database_url: Option<&str>) -> ChildServer {
+    ChildServer::start(data, |cmd| {
         if let Some(url) = database_url {
             cmd.args(["--database-url", url]);
         }
-        let s = ChildServer {
-            child: cmd.spawn().unwrap(),
-            base: format!("http://127.0.0.1:{port}"),
-        };
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while Instant::now() < deadline {
-            if http1::blocking_get(&format!("{}/readyz", s.base)).is_ok_and(|c| c == 200) {
-                return s;
-            }
-            std::thread::sleep(Duration::from_millis(25));
-        }
-        panic!("server did not become ready");
-    }
+    })
+}
 
+// inherent methods of the shared helper, for these tests only
+impl ChildServer {
     fn get(&self, path: &str) -> http1::Reply {
         http1::get(&format!("{}{path}", self.base)).unwrap()
     }
@@ -211,7 +181,7 @@ fn assert_job_settles(s: &ChildServer, job: &str) -> serde_json::Value {
 fn sigkill_during_upload_fit_and_write_leaves_a_consistent_store() {
     let root = tempfile::tempdir().unwrap();
     let data = root.path().join("data");
-    let mut s = ChildServer::start(&data, None);
+    let mut s = start(&data, None);
 
     // a texture stored before every fault
     let first = synth(root.path(), 1, 64);
@@ -244,7 +214,7 @@ fn sigkill_during_upload_fit_and_write_leaves_a_consistent_store() {
         assert!(!files_under(&spool).is_empty(), "no spool file during the upload");
         s.kill();
     }
-    s = ChildServer::start(&data, None);
+    s = start(&data, None);
     assert_consistent(&s, &data);
     let list = json(&s.get("/v1/textures").body);
     assert_eq!(list["textures"].as_array().unwrap().len(), 1, "{list}");
@@ -279,7 +249,7 @@ fn sigkill_during_upload_fit_and_write_leaves_a_consistent_store() {
         if hit {
             killed_in.push(phase);
         }
-        s = ChildServer::start(&data, None);
+        s = start(&data, None);
         // straight after the restart nothing half-done is visible
         let t = s.get(&format!("/v1/textures/{}", ids["texture_id"].as_str().unwrap()));
         assert!(
@@ -310,7 +280,7 @@ fn sigkill_during_upload_fit_and_write_leaves_a_consistent_store() {
 fn a_storage_write_error_fails_the_job_and_corrupts_nothing() {
     let root = tempfile::tempdir().unwrap();
     let data = root.path().join("data");
-    let s = ChildServer::start(&data, None);
+    let s = start(&data, None);
     let ids = s.upload(&synth(root.path(), 11, 64));
     let tex0 = ids["texture_id"].as_str().unwrap().to_string();
     assert_eq!(s.wait_job(ids["job_id"].as_str().unwrap())["state"], "succeeded");
@@ -376,7 +346,7 @@ fn an_unavailable_database_gives_503_and_recovers() {
     let _cleanup = Drop_(db.clone());
     let root = tempfile::tempdir().unwrap();
     let url = format!("postgres://postgres@127.0.0.1:5432/{db}");
-    let s = ChildServer::start(&root.path().join("data"), Some(&url));
+    let s = start(&root.path().join("data"), Some(&url));
     let ids = s.upload(&synth(root.path(), 21, 64));
     let job = ids["job_id"].as_str().unwrap().to_string();
     assert_eq!(s.wait_job(&job)["state"], "succeeded");

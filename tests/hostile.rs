@@ -16,7 +16,6 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use relume::capture::{Capture, CaptureError, Limits};
@@ -1011,56 +1010,18 @@ fn the_reader_refuses_every_file() {
 
 // ------------------------------------------------------------ the server
 
-struct ChildServer {
-    child: Child,
-    base: String,
-}
-
-impl Drop for ChildServer {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn start_server(data: &Path, cwd: &Path) -> ChildServer {
-    let port = free_port();
-    let child = Command::new(env!("CARGO_BIN_EXE_relume"))
-        .args(["serve", "--bind", &format!("127.0.0.1:{port}"), "--data"])
-        .arg(data)
-        .current_dir(cwd)
-        .env("RUST_LOG", "warn")
-        .env("TMPDIR", cwd.join("tmp"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let s = ChildServer {
-        child,
-        base: format!("http://127.0.0.1:{port}"),
-    };
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while Instant::now() < deadline {
-        if let Ok(r) = reqwest::blocking_get(&format!("{}/readyz", s.base)) {
-            if r == 200 {
-                return s;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    panic!("server did not become ready");
+    ChildServer::start(data, |cmd| {
+        cmd.current_dir(cwd).env("TMPDIR", cwd.join("tmp"));
+    })
 }
 
 #[path = "support/http1.rs"]
-mod reqwest;
+mod http1;
+#[path = "support/child_server.rs"]
+mod child_server;
+
+use child_server::ChildServer;
 
 fn json(body: &[u8]) -> serde_json::Value {
     serde_json::from_slice(body)
@@ -1070,7 +1031,7 @@ fn json(body: &[u8]) -> serde_json::Value {
 fn wait_job(base: &str, job: &str) -> serde_json::Value {
     let deadline = Instant::now() + Duration::from_secs(60);
     while Instant::now() < deadline {
-        let r = reqwest::get(&format!("{base}/v1/jobs/{job}")).unwrap();
+        let r = http1::get(&format!("{base}/v1/jobs/{job}")).unwrap();
         let v = json(&r.body);
         if v["state"] == "succeeded" || v["state"] == "failed" {
             return v;
@@ -1120,7 +1081,7 @@ fn the_server_refuses_every_file_and_stays_healthy() {
 
     // a texture stored before the corpus
     let good = zip(&good_png_files());
-    let r = reqwest::request(
+    let r = http1::request(
         &format!("{base}/v1/textures?tile=16"),
         "POST",
         "application/zip",
@@ -1132,9 +1093,9 @@ fn the_server_refuses_every_file_and_stays_healthy() {
     let tex = ids["texture_id"].as_str().unwrap().to_string();
     let job = wait_job(&base, ids["job_id"].as_str().unwrap());
     assert_eq!(job["state"], "succeeded", "{job}");
-    let manifest_before = reqwest::get(&format!("{base}/v1/textures/{tex}")).unwrap();
+    let manifest_before = http1::get(&format!("{base}/v1/textures/{tex}")).unwrap();
     assert_eq!(manifest_before.status, 200);
-    let tile_before = reqwest::get(&format!("{base}/v1/textures/{tex}/tiles/0/0/0")).unwrap();
+    let tile_before = http1::get(&format!("{base}/v1/textures/{tex}/tiles/0/0/0")).unwrap();
     assert_eq!(tile_before.status, 200);
     let data_files_before: Vec<PathBuf> = tree(&data).into_iter().filter(|p| p.is_file()).collect();
 
@@ -1230,7 +1191,7 @@ fn the_server_refuses_every_file_and_stays_healthy() {
 
     for (name, bytes, exp) in &cases {
         let ct = exp.content_type.as_deref().unwrap_or("application/zip");
-        let r = reqwest::request(&format!("{base}/v1/textures"), "POST", ct, bytes).unwrap();
+        let r = http1::request(&format!("{base}/v1/textures"), "POST", ct, bytes).unwrap();
         let (status, code) = if exp.stage == "decode" {
             if r.status != 202 {
                 (
@@ -1243,7 +1204,7 @@ fn the_server_refuses_every_file_and_stays_healthy() {
                 let code = j["error"]["code"].as_str().unwrap_or("").to_string();
                 let ok = j["state"] == "failed";
                 // the failed texture is not visible as ready
-                let t = reqwest::get(&format!(
+                let t = http1::get(&format!(
                     "{base}/v1/textures/{}",
                     ids["texture_id"].as_str().unwrap()
                 ))
@@ -1270,12 +1231,12 @@ fn the_server_refuses_every_file_and_stays_healthy() {
     }
 
     // healthy, the old texture untouched, nothing outside the data folder
-    assert_eq!(reqwest::get(&format!("{base}/healthz")).unwrap().status, 200);
-    assert_eq!(reqwest::get(&format!("{base}/readyz")).unwrap().status, 200);
-    let manifest_after = reqwest::get(&format!("{base}/v1/textures/{tex}")).unwrap();
+    assert_eq!(http1::get(&format!("{base}/healthz")).unwrap().status, 200);
+    assert_eq!(http1::get(&format!("{base}/readyz")).unwrap().status, 200);
+    let manifest_after = http1::get(&format!("{base}/v1/textures/{tex}")).unwrap();
     assert_eq!(manifest_after.status, 200);
     assert_eq!(manifest_after.body, manifest_before.body, "manifest changed");
-    let tile_after = reqwest::get(&format!("{base}/v1/textures/{tex}/tiles/0/0/0")).unwrap();
+    let tile_after = http1::get(&format!("{base}/v1/textures/{tex}/tiles/0/0/0")).unwrap();
     assert_eq!(tile_after.body, tile_before.body, "tile changed");
     let hwm = vm_hwm_kb(server.child.id());
     drop(server);

@@ -603,32 +603,14 @@ fn top_eigenvector_lanes(s: &[Lanes; 6]) -> [Lanes; 3] {
     out
 }
 
-/// Best rank-1 colour × luminance factor of one texel's per-channel model K
-/// (channel-major, K[c][j]) in the metric `g`: (base with max channel 1, k_f).
-/// The same code as the fit; the pyramid and importers use it to re-factor.
-pub fn refactor_texel(k: &[[f32; TERMS]; 3], g: &[[f32; TERMS]; TERMS]) -> ([f32; 3], [f32; TERMS]) {
-    let mut lanes_k = [[[0f32; LANES]; TERMS]; 3];
-    for c in 0..3 {
-        for j in 0..TERMS {
-            lanes_k[c][j][0] = k[c][j];
-        }
-    }
-    let g = g.map(|row| row.map(f64::from));
-    let s = solve_lanes(&lanes_k, &[0f32; LANES], &g, None);
-    (
-        std::array::from_fn(|c| s.base[c][0]),
-        std::array::from_fn(|j| s.k[j][0]),
-    )
-}
-
-/// [`refactor_texel`] for [`LANES`] texels at once (lane-major), the form the
-/// pyramid uses so the 3 × 3 eigenproblems run as SIMD.
+/// The best rank-1 colour × luminance factor (base with max channel 1, k_f) of
+/// [`LANES`] texels' per-channel models K (lane-major) in the metric `g`: the
+/// fit's own solver, which the pyramid uses to re-factor averaged texels.
 pub(crate) fn refactor_lanes(
     k: &[[Lanes; TERMS]; 3],
-    g: &[[f32; TERMS]; TERMS],
+    g: &[[f64; TERMS]; TERMS],
 ) -> ([Lanes; 3], [Lanes; TERMS]) {
-    let g = g.map(|row| row.map(f64::from));
-    let s = solve_lanes(k, &[0f32; LANES], &g, None);
+    let s = solve_lanes(k, &[0f32; LANES], g, None);
     (s.base, s.k)
 }
 

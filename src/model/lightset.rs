@@ -181,11 +181,6 @@ impl LightSolver {
         std::array::from_fn(|r| std::array::from_fn(|c| self.gram_pinv[(r, c)] as f32))
     }
 
-    /// G in f32, row-major.
-    pub fn gram_f32(&self) -> [[f32; TERMS]; TERMS] {
-        std::array::from_fn(|r| std::array::from_fn(|c| self.gram[(r, c)] as f32))
-    }
-
     pub fn conditioning(&self) -> &Conditioning {
         &self.conditioning
     }

@@ -78,7 +78,7 @@ fn reduce_refactor(child: &FloatMaps) -> FloatMaps {
     let mut parent = FloatMaps::zeros(child.width.div_ceil(2), child.height.div_ceil(2));
     let pw = parent.width as usize;
     let gm = hemisphere_gram();
-    let g: [[f32; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| gm[(r, c)] as f32));
+    let g: [[f64; TERMS]; TERMS] = std::array::from_fn(|r| std::array::from_fn(|c| gm[(r, c)]));
     parent
         .color
         .par_chunks_mut(pw * 3)

@@ -11,6 +11,9 @@
 //! other reasonable reader (here: the textbook formula in f64) stays within
 //! ±1 code. It prints how many codes differ.
 
+// The loops index j = 0 … 5 as the formulas of FORMAT.md §7 do.
+#![allow(clippy::needless_range_loop)]
+
 use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::Path;

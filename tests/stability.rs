@@ -11,7 +11,7 @@
 //!   supported terms (normal equations hold, no component along a dropped
 //!   direction) and the report names the dropped terms;
 //! - the f32 fit agrees with an f64 reference within the bound stated in
-//!   `src/model/fit.rs` (module docs, "Accuracy"): per coefficient
+//!   `src/model/fit/mod.rs` (module docs, "Accuracy"): per coefficient
 //!   |k₃₂ − k₆₄| ≤ 8·(N + 6)·ε₃₂·|y|₂ / σ_min, ε₃₂ = 2⁻²⁴ — that is, the f32
 //!   round-off of the data, amplified by the condition number κ = σ_max/σ_min;
 //! - quantisation: constant planes, huge ranges, denormals: finite scale and

@@ -1,0 +1,260 @@
+//! Reading: random-access byte sources, opening an archive's index, and
+//! reading (checked) tiles, regions and whole levels.
+
+use super::*;
+
+/// Random-access byte source (local file, in-memory bytes). A range past the
+/// end is an `UnexpectedEof` error (which `open` and `read_tile` report as a
+/// corrupt archive).
+pub trait RangeRead {
+    fn read_range(&self, range: Range<u64>) -> std::io::Result<Vec<u8>>;
+
+    /// Total size in bytes, when known cheaply: lets `open` check every range
+    /// against the end of the file before reading it.
+    fn size(&self) -> Option<u64> {
+        None
+    }
+}
+
+pub(super) fn out_of_bounds(range: &Range<u64>, size: u64) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::UnexpectedEof,
+        format!(
+            "bytes {}..{} are beyond the end ({size} bytes)",
+            range.start, range.end
+        ),
+    )
+}
+
+impl RangeRead for [u8] {
+    fn read_range(&self, range: Range<u64>) -> std::io::Result<Vec<u8>> {
+        if range.start > range.end || range.end > self.len() as u64 {
+            return Err(out_of_bounds(&range, self.len() as u64));
+        }
+        Ok(self[range.start as usize..range.end as usize].to_vec())
+    }
+    fn size(&self) -> Option<u64> {
+        Some(self.len() as u64)
+    }
+}
+
+impl RangeRead for Vec<u8> {
+    fn read_range(&self, range: Range<u64>) -> std::io::Result<Vec<u8>> {
+        self.as_slice().read_range(range)
+    }
+    fn size(&self) -> Option<u64> {
+        Some(self.len() as u64)
+    }
+}
+
+impl<T: RangeRead + ?Sized> RangeRead for &T {
+    fn read_range(&self, range: Range<u64>) -> std::io::Result<Vec<u8>> {
+        (**self).read_range(range)
+    }
+    fn size(&self) -> Option<u64> {
+        (**self).size()
+    }
+}
+
+impl RangeRead for std::fs::File {
+    /// Positioned read (no shared cursor), checked against the file's length
+    /// before the buffer is allocated.
+    fn read_range(&self, range: Range<u64>) -> std::io::Result<Vec<u8>> {
+        use std::os::unix::fs::FileExt;
+        let size = self.metadata()?.len();
+        if range.start > range.end || range.end > size {
+            return Err(out_of_bounds(&range, size));
+        }
+        let mut buf = vec![0u8; (range.end - range.start) as usize];
+        self.read_exact_at(&mut buf, range.start)?;
+        Ok(buf)
+    }
+    fn size(&self) -> Option<u64> {
+        self.metadata().ok().map(|m| m.len())
+    }
+}
+
+/// Reads `range`, naming `what` when it lies past the end of the source.
+pub(super) fn fetch(src: &dyn RangeRead, range: Range<u64>, what: &str) -> Result<Vec<u8>, ArchiveError> {
+    let want = range.end - range.start;
+    let bytes = src.read_range(range.clone()).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            ArchiveError::Corrupt(format!(
+                "{what} at bytes {}..{} lies beyond the end of the file",
+                range.start, range.end
+            ))
+        } else {
+            ArchiveError::Io(e)
+        }
+    })?;
+    if bytes.len() as u64 != want {
+        return Err(ArchiveError::Corrupt(format!(
+            "{what}: read {} bytes of {want}",
+            bytes.len()
+        )));
+    }
+    Ok(bytes)
+}
+
+/// Opens an archive from any range source: header, index ranges, index.
+pub fn open(src: &dyn RangeRead) -> Result<ArchiveIndex, ArchiveError> {
+    let size = src.size();
+    if let Some(size) = size {
+        if size < Header::LEN {
+            return Err(ArchiveError::NotAnArchive(format!(
+                "{size} bytes is shorter than a PMTiles header"
+            )));
+        }
+    }
+    let head = src.read_range(0..Header::LEN).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            ArchiveError::NotAnArchive("shorter than a PMTiles header".into())
+        } else {
+            ArchiveError::Io(e)
+        }
+    })?;
+    let header = Header::parse(&head)?;
+    let [root, metadata, leaves] = header.index_ranges();
+    if let Some(size) = size {
+        for (what, r) in [
+            ("root directory", &root),
+            ("metadata", &metadata),
+            ("leaf directories", &leaves),
+            ("tile data", &header.data),
+        ] {
+            if r.end > size {
+                return Err(ArchiveError::Corrupt(format!(
+                    "{what} at bytes {}..{} lies beyond the end of the {size}-byte file",
+                    r.start, r.end
+                )));
+            }
+        }
+    }
+    let root = fetch(src, root, "root directory")?;
+    let metadata = fetch(src, metadata, "metadata")?;
+    let leaves = if leaves.is_empty() {
+        Vec::new()
+    } else {
+        fetch(src, leaves, "leaf directories")?
+    };
+    ArchiveIndex::from_parts(&header, &root, &metadata, &leaves)
+}
+
+/// The raw payload of tile (level, x, y) (see [`crate::codec::tile`]).
+pub fn read_tile(
+    index: &ArchiveIndex,
+    src: &dyn RangeRead,
+    level: u32,
+    x: u32,
+    y: u32,
+) -> Result<Vec<u8>, ArchiveError> {
+    let range = index.tile_range(level, x, y)?.ok_or_else(|| {
+        ArchiveError::Corrupt(format!("the directory has no entry for tile {level}/{x}/{y}"))
+    })?;
+    fetch(src, range, &format!("tile {level}/{x}/{y}"))
+}
+
+/// Decodes tile (level, x, y) and checks that it is the tile the manifest
+/// says: bit depth and geometry.
+pub(super) fn decode_checked(
+    index: &ArchiveIndex,
+    payload: &[u8],
+    level: u32,
+    x: u32,
+    y: u32,
+    groups: GroupSet,
+) -> Result<(TileGeometry, tile::DecodedTile), ArchiveError> {
+    let m = &index.manifest;
+    let info = &m.levels[level as usize];
+    let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
+    let decoded = tile::decode_tile_groups(payload, m.max_tile_texels(), groups, true)
+        .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
+    if decoded.bits != index.quant.bits
+        || decoded.core_width != geom.core_width
+        || decoded.core_height != geom.core_height
+        || decoded.border != geom.border
+    {
+        return Err(ArchiveError::Corrupt(format!(
+            "tile {level}/{x}/{y} is a {}×{} core with borders {:?} at {} bits, expected {}×{} with {:?} at {}",
+            decoded.core_width,
+            decoded.core_height,
+            decoded.border,
+            decoded.bits.count(),
+            geom.core_width,
+            geom.core_height,
+            geom.border,
+            index.quant.bits.count()
+        )));
+    }
+    Ok((geom, decoded))
+}
+
+/// Reads the quantised maps of a region of one level, touching only the tiles
+/// under it. `region` is in texels of that level.
+pub fn read_region(
+    index: &ArchiveIndex,
+    src: &dyn RangeRead,
+    level: u32,
+    region: crate::model::Region,
+) -> Result<QuantMaps, ArchiveError> {
+    let m = &index.manifest;
+    let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
+    region
+        .check_inside(info.width, info.height)
+        .map_err(|e| ArchiveError::BadRegion(format!("level {level}: {e}")))?;
+    let t = m.tile_size;
+    let n = region.texels();
+    let mut out = QuantMaps {
+        width: region.w,
+        height: region.h,
+        params: index.quant,
+        color: vec![0; n * 3],
+        coef: vec![0; n * TERMS],
+    };
+    let (x_end, y_end) = (region.x + region.w, region.y + region.h);
+    let tiles_x = region.x / t..=(x_end - 1) / t;
+    for ty in region.y / t..=(y_end - 1) / t {
+        // one row of tiles at a time: fetch in order, decode in parallel
+        let payloads = tiles_x
+            .clone()
+            .map(|tx| read_tile(index, src, level, tx, ty).map(|p| (tx, p)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let decoded = payloads
+            .into_par_iter()
+            .map(|(tx, p)| decode_checked(index, &p, level, tx, ty, GroupSet::RELIGHT))
+            .collect::<Result<Vec<_>, _>>()?;
+        for (geom, tile) in decoded {
+            let (color, coef) = (tile.color.as_deref(), tile.coef.as_deref());
+            let (color, coef) = color.zip(coef).expect("decode_checked requires both groups");
+            let (sx0, sy0) = geom.stored_origin();
+            let (sw, plane) = (tile.width as usize, tile.texels());
+            let xs = geom.x.max(region.x)..(geom.x + geom.core_width).min(x_end);
+            let ys = geom.y.max(region.y)..(geom.y + geom.core_height).min(y_end);
+            for y in ys {
+                let src_row = (y - sy0) as usize * sw;
+                let dst_row = (y - region.y) as usize * region.w as usize;
+                for x in xs.clone() {
+                    let s = src_row + (x - sx0) as usize;
+                    let d = dst_row + (x - region.x) as usize;
+                    for c in 0..3 {
+                        out.color[d * 3 + c] = color[c * plane + s];
+                    }
+                    for j in 0..TERMS {
+                        out.coef[d * TERMS + j] = coef[j * plane + s];
+                    }
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Reads a whole level's quantised maps.
+pub fn read_level(index: &ArchiveIndex, src: &dyn RangeRead, level: u32) -> Result<QuantMaps, ArchiveError> {
+    let info = index
+        .manifest
+        .level(level)
+        .ok_or(ArchiveError::NoSuchLevel(level))?;
+    read_region(index, src, level, Region::full(info.width, info.height))
+}

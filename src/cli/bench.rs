@@ -1,0 +1,181 @@
+//! `relume bench`: speed, memory and error measurements.
+
+use super::*;
+
+#[derive(clap::Args)]
+pub(super) struct BenchArgs {
+    #[command(subcommand)]
+    pub(super) which: BenchCommand,
+}
+
+#[derive(Subcommand)]
+pub(super) enum BenchCommand {
+    /// Fit wall time and peak RSS against decode-only (issue 2's benchmark).
+    Fit {
+        #[arg(long, default_value_t = 2048)]
+        size: u32,
+        /// Light counts to measure, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "40,160")]
+        lights: Vec<usize>,
+        #[arg(long, default_value_t = 95)]
+        quality: u8,
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Folder for synthetic captures (reused) and outputs.
+        #[arg(long, default_value = "target/bench")]
+        work: PathBuf,
+    },
+    /// Archive bytes per texel, encode/decode throughput and the mip error table (issue 3's benchmark).
+    Archive {
+        /// Side of the square synthetic scenes.
+        #[arg(long, default_value_t = 1024)]
+        size: u32,
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Held-out lights of the mip error.
+        #[arg(long, default_value_t = 24)]
+        held: usize,
+    },
+    /// Relit tiles and previews over loopback HTTP against their floors (issue 4's benchmark).
+    Serve {
+        /// Side of the texture whose relit tiles are timed.
+        #[arg(long, default_value_t = 2048)]
+        size: u32,
+        #[arg(long, default_value_t = 256)]
+        tile: u32,
+        /// Sides of the large and small textures of the preview comparison.
+        #[arg(long, default_value_t = 4096)]
+        preview_large: u32,
+        #[arg(long, default_value_t = 512)]
+        preview_small: u32,
+        #[arg(long, default_value_t = 512)]
+        preview_width: u32,
+        /// Lights of the synthetic captures.
+        #[arg(long, default_value_t = 8)]
+        lights: usize,
+        /// JPEG quality of relit tiles and previews.
+        #[arg(long, default_value_t = 90)]
+        quality: u8,
+        /// Seconds each phase runs.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Clients of the concurrent phase.
+        #[arg(long, default_value_t = 16)]
+        clients: usize,
+        /// Folder for synthetic captures (reused).
+        #[arg(long, default_value = "target/bench")]
+        work: PathBuf,
+        /// Also write the figures as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Settings against accuracy on ground truth: fit, storage, mip, serving and
+    /// stability; writes results.csv, results.md and plots (issue 5's benchmark).
+    Sweep {
+        /// The small sweep (256², fewer light counts): under 2 minutes.
+        #[arg(long)]
+        quick: bool,
+        /// Folder for results.csv, results.md and the PNG plots.
+        #[arg(long)]
+        out: PathBuf,
+        /// Side of the full sweep's large fits (0: none).
+        #[arg(long, default_value_t = 2048)]
+        large: u32,
+        /// Folder for the synthetic captures (reused between runs).
+        #[arg(long, default_value = "target/bench/sweep")]
+        work: PathBuf,
+        /// A tiny sweep at this side instead (for tests and smoke runs).
+        #[arg(long, hide = true)]
+        size: Option<u32>,
+    },
+}
+
+pub(super) fn bench(b: BenchArgs) -> Result<()> {
+    match b.which {
+        BenchCommand::Fit {
+            size,
+            lights,
+            quality,
+            runs,
+            work,
+        } => {
+            let machine = relume::bench::machine();
+            let rows = relume::bench::fit::run(&relume::bench::fit::FitBench {
+                size,
+                lights,
+                quality,
+                runs,
+                work,
+                exe: std::env::current_exe()?,
+            })?;
+            println!("{}", relume::bench::fit::markdown(&rows, &machine));
+            Ok(())
+        }
+        BenchCommand::Archive { size, runs, held } => {
+            let b = relume::bench::archive::ArchiveBench {
+                size,
+                runs,
+                held_lights: held,
+            };
+            let report = relume::bench::archive::run(&b)?;
+            println!(
+                "{}",
+                relume::bench::archive::markdown(&report, &b, &relume::bench::machine())
+            );
+            Ok(())
+        }
+        BenchCommand::Serve {
+            size,
+            tile,
+            preview_large,
+            preview_small,
+            preview_width,
+            lights,
+            quality,
+            seconds,
+            clients,
+            work,
+            json,
+        } => {
+            let report = relume::bench::serve::run(&relume::bench::serve::ServeBench {
+                size,
+                tile,
+                preview_large,
+                preview_small,
+                preview_width,
+                lights,
+                quality,
+                phase: std::time::Duration::from_secs_f64(seconds.max(0.0)),
+                clients,
+                work,
+            })?;
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_vec_pretty(&report)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            println!("{}", relume::bench::serve::markdown(&report));
+            Ok(())
+        }
+        BenchCommand::Sweep {
+            quick,
+            out,
+            large,
+            work,
+            size,
+        } => {
+            use relume::bench::sweep::{self, SweepOptions};
+            let opts = match (size, quick) {
+                (Some(size), _) => SweepOptions::tiny(size, work, out),
+                (None, true) => SweepOptions::quick(work, out),
+                (None, false) => SweepOptions::full(work, out, (large > 0).then_some(large)),
+            };
+            let report = sweep::run(&opts, &|line| eprintln!("{line}"))?;
+            println!("{}", sweep::markdown(&report));
+            eprintln!(
+                "wrote results.csv, results.md and plots to {}",
+                opts.out.display()
+            );
+            Ok(())
+        }
+    }
+}

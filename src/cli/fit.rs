@@ -1,0 +1,100 @@
+//! `relume fit`: fit a capture into a texture archive.
+
+use super::*;
+
+#[derive(clap::Args)]
+pub(super) struct FitArgs {
+    /// Capture directory or archive.
+    capture: PathBuf,
+    /// Texture archive to write.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Bits per stored value: 8 or 16.
+    #[arg(long, default_value_t = 8)]
+    bits: u32,
+    /// Colour map: auto (ambient if the capture has a photo), ambient, fit.
+    #[arg(long, default_value = "auto")]
+    color: ColorMode,
+    /// Decode sRGB to linear before fitting.
+    #[arg(long)]
+    linear: bool,
+    /// Print the fit report as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Tile size in texels.
+    #[arg(long, default_value_t = 256)]
+    tile: u32,
+    /// Tile border in texels.
+    #[arg(long, default_value_t = 1)]
+    border: u32,
+    /// Relative tolerance below which singular values of the light matrix are dropped.
+    #[arg(long, default_value_t = relume::model::DEFAULT_RCOND)]
+    rcond: f64,
+    /// Mip filter: refactor (colour × luminance re-fitted per level) or naive.
+    #[arg(long, default_value = "refactor")]
+    mip: MipFilter,
+    /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
+    #[arg(long, hide = true)]
+    stats: bool,
+}
+
+pub(super) fn fit(a: FitArgs) -> Result<()> {
+    let opts = FitOptions {
+        bits: Bits::from_u32(a.bits)?,
+        color: a.color,
+        space: if a.linear {
+            ValueSpace::Linear
+        } else {
+            ValueSpace::Encoded
+        },
+        tile_size: a.tile,
+        border: a.border,
+        rcond: a.rcond,
+        mip_filter: a.mip,
+        ..FitOptions::default()
+    };
+    if a.tile < 16 || a.tile > 4096 {
+        bail!("--tile {} is outside 16..4096", a.tile);
+    }
+    let started = std::time::Instant::now();
+    let progress = BarProgress::new();
+    let (_, report) = write_atomically(&a.output, |file| {
+        let mut out = std::io::BufWriter::new(file);
+        let r = pipeline::fit_to_archive(&a.capture, &opts, &progress, &mut out)
+            .with_context(|| format!("fitting {}", a.capture.display()))?;
+        use std::io::Write;
+        out.flush()?;
+        Ok(r)
+    })?;
+    drop(progress);
+    if a.stats {
+        let stats = serde_json::json!({
+            "wall_s": started.elapsed().as_secs_f64(),
+            "peak_rss_bytes": relume::bench::peak_rss_bytes(),
+        });
+        println!("{stats}");
+    } else if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        let c = &report.conditioning;
+        eprintln!(
+            "fitted {}×{} from {} lights: rank {}/6, condition {:.3e}, training RMSE {:.3} ({}), colour {:?}",
+            report.width,
+            report.height,
+            c.lights,
+            c.rank,
+            c.condition_number,
+            report.training_rmse,
+            if report.rmse_unit == 255.0 {
+                "8-bit units"
+            } else {
+                "linear units"
+            },
+            report.color_mode
+        );
+        for w in &report.warnings {
+            eprintln!("warning: {w}");
+        }
+    }
+    Ok(())
+}

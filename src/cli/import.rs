@@ -1,0 +1,47 @@
+//! `relume import`: an HP .ptm as a texture archive.
+
+use super::*;
+
+#[derive(clap::Args)]
+pub(super) struct ImportArgs {
+    /// An HP .ptm file.
+    input: PathBuf,
+    #[arg(short, long)]
+    output: PathBuf,
+    #[arg(long, default_value_t = 8)]
+    bits: u32,
+    #[arg(long, default_value_t = 256)]
+    tile: u32,
+}
+
+pub(super) fn import(a: ImportArgs) -> Result<()> {
+    let bytes = std::fs::read(&a.input).with_context(|| format!("cannot read {}", a.input.display()))?;
+    let maps =
+        relume::interchange::ptm::read(&bytes).with_context(|| format!("reading {}", a.input.display()))?;
+    let opts = FitOptions {
+        bits: Bits::from_u32(a.bits)?,
+        tile_size: a.tile,
+        ..FitOptions::default()
+    };
+    let residual = vec![0f32; maps.width as usize * maps.height as usize];
+    let pyr = relume::pyramid::build_from(maps, residual, opts.mip_filter);
+    let fitted = pipeline::quantise_pyramid(
+        pyr,
+        &opts,
+        pipeline::TextureInfo {
+            title: a.input.file_stem().map(|s| s.to_string_lossy().into_owned()),
+            lights: vec![],
+            value_space: ValueSpace::Encoded,
+            report: None,
+        },
+    )?;
+    write_atomically(&a.output, |f| {
+        let mut out = std::io::BufWriter::new(f);
+        pipeline::write_texture(&fitted, &opts, &mut out)?;
+        use std::io::Write;
+        out.flush()?;
+        Ok(())
+    })?;
+    eprintln!("wrote {}", a.output.display());
+    Ok(())
+}

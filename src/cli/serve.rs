@@ -1,0 +1,109 @@
+//! `relume serve` and `relume worker`: the HTTP service and the fit workers,
+//! with the store and queue settings they share.
+
+use super::*;
+
+/// Settings shared by `serve` and `worker`: stores and the job queue.
+#[derive(clap::Args)]
+pub(super) struct BackendArgs {
+    /// Data folder: the SQLite database and blobs by default, spool files always.
+    #[arg(long, default_value = "storage")]
+    data: PathBuf,
+    /// Metadata database: sqlite://PATH or postgres://USER[:PASSWORD]@HOST[:PORT]/DB
+    #[arg(long, env = "RELUME_DATABASE_URL", hide_env_values = true)]
+    database_url: Option<String>,
+    /// Blob store: file:///PATH or s3://BUCKET[/PREFIX] (credentials, region and
+    /// endpoint from AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION,
+    /// AWS_ENDPOINT_URL, AWS_ALLOW_HTTP).
+    #[arg(long, env = "RELUME_STORAGE_URL")]
+    storage_url: Option<String>,
+    /// Connections in this process's database pool.
+    #[arg(long, env = "RELUME_DATABASE_CONNECTIONS", default_value_t = 8)]
+    database_connections: u32,
+    /// Concurrent fit jobs in this process (default 1).
+    #[arg(long, env = "RELUME_WORKERS")]
+    workers: Option<usize>,
+    /// Seconds between heartbeats of a running job (default 5).
+    #[arg(long, env = "RELUME_HEARTBEAT_SECS", value_parser = secs)]
+    heartbeat_secs: Option<std::time::Duration>,
+    /// Seconds without a heartbeat after which a running job is re-queued
+    /// (default 60; at least twice the heartbeat).
+    #[arg(long, env = "RELUME_STALE_AFTER_SECS", value_parser = secs)]
+    stale_after_secs: Option<std::time::Duration>,
+    /// Seconds between looks at the queue of an idle worker (default 2; jobs
+    /// queued by another process are found this late at most).
+    #[arg(long, env = "RELUME_POLL_SECS", value_parser = secs)]
+    poll_secs: Option<std::time::Duration>,
+    /// Claims of a job before one whose worker keeps dying is failed (default 3).
+    #[arg(long, env = "RELUME_MAX_ATTEMPTS")]
+    max_attempts: Option<u32>,
+}
+
+pub(super) fn secs(s: &str) -> Result<std::time::Duration, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number of seconds"))?;
+    std::time::Duration::try_from_secs_f64(v)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| format!("{s} s is not a positive duration"))
+}
+
+impl BackendArgs {
+    fn config(self) -> relume::http::ServeConfig {
+        let mut config = relume::http::ServeConfig::with_data_dir(&self.data);
+        config.database_url = self.database_url;
+        config.storage_url = self.storage_url;
+        config.database_connections = self.database_connections;
+        let q = &mut config.queue;
+        if let Some(w) = self.workers {
+            q.concurrency = w;
+        }
+        if let Some(d) = self.heartbeat_secs {
+            q.heartbeat = d;
+        }
+        if let Some(d) = self.stale_after_secs {
+            q.stale_after = d;
+        }
+        if let Some(d) = self.poll_secs {
+            q.poll = d;
+        }
+        if let Some(n) = self.max_attempts {
+            q.max_attempts = n;
+        }
+        config.with_env()
+    }
+}
+
+#[derive(clap::Args)]
+pub(super) struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: std::net::SocketAddr,
+    #[command(flatten)]
+    backend: BackendArgs,
+    /// Serve the API only; run no fit workers (run `relume worker` elsewhere).
+    #[arg(long)]
+    no_worker: bool,
+    /// Allowed CORS origins (comma separated; `*` for any).
+    #[arg(long, value_delimiter = ',')]
+    cors: Vec<String>,
+}
+
+#[derive(clap::Args)]
+pub(super) struct WorkerArgs {
+    #[command(flatten)]
+    backend: BackendArgs,
+}
+
+pub(super) fn serve(a: ServeArgs) -> Result<()> {
+    let mut config = a.backend.config();
+    config.bind = a.bind;
+    config.no_worker = a.no_worker;
+    config.cors_origins = a.cors;
+    tokio::runtime::Runtime::new()?.block_on(relume::http::serve(config))
+}
+
+pub(super) fn worker(a: WorkerArgs) -> Result<()> {
+    tokio::runtime::Runtime::new()?.block_on(relume::http::work(a.backend.config()))
+}

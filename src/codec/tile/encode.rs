@@ -1,0 +1,191 @@
+//! Encoding a tile: gathering each group's planes, choosing its filter by
+//! measured size, compressing the blocks.
+
+use super::*;
+
+/// Serialises planar values: bytes for 8 bits, u16 little-endian for 16.
+pub(super) fn to_bytes(values: &[u16], bits: Bits, out: &mut Vec<u8>) {
+    out.clear();
+    match bits {
+        Bits::B8 => out.extend(values.iter().map(|&v| v as u8)),
+        Bits::B16 => {
+            out.reserve(values.len() * 2);
+            for v in values {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+    }
+}
+
+/// The planes of one group over the stored rectangle, planar.
+pub(super) fn gather(
+    maps: &QuantMaps,
+    residual: Option<&[u16]>,
+    group: Group,
+    geom: &TileGeometry,
+) -> Result<Vec<u16>, TileError> {
+    let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
+    let (x0, y0) = geom.stored_origin();
+    let (x0, y0, mw) = (x0 as usize, y0 as usize, maps.width as usize);
+    let planes = group.planes();
+    let mut out = vec![0u16; planes * sw * sh];
+    let (source, stride): (&[u16], usize) = match group {
+        Group::Color => (&maps.color, 3),
+        Group::Coef => (&maps.coef, TERMS),
+        Group::Residual => (
+            residual.ok_or(TileError::BadInput("no residual codes given".into()))?,
+            1,
+        ),
+    };
+    for p in 0..planes {
+        let plane = &mut out[p * sw * sh..(p + 1) * sw * sh];
+        for y in 0..sh {
+            let row = (y0 + y) * mw + x0;
+            for x in 0..sw {
+                plane[y * sw + x] = source[(row + x) * stride + p];
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A zstd compressor whose frames carry a checksum of their content (4 bytes),
+/// so a corrupted block fails to decode instead of yielding other values.
+pub(super) fn zstd_compressor(level: i32) -> Result<zstd::bulk::Compressor<'static>, TileError> {
+    let err = |e: std::io::Error| TileError::Compress(e.to_string());
+    let mut c = zstd::bulk::Compressor::new(level).map_err(err)?;
+    c.set_parameter(zstd::stream::raw::CParameter::ChecksumFlag(true))
+        .map_err(err)?;
+    Ok(c)
+}
+
+/// Encodes one tile of a level: colour and coefficient groups, plus the
+/// residual group when residual codes (one per texel of the level, quantised
+/// with the same bit depth) are given. `zstd_level` as in zstd (1..=22).
+pub fn encode_tile(
+    maps: &QuantMaps,
+    residual: Option<&[u16]>,
+    geom: &TileGeometry,
+    zstd_level: i32,
+) -> Result<Vec<u8>, TileError> {
+    encode_tile_with(maps, residual, geom, zstd_level, &Filter::ALL)
+}
+
+/// As [`encode_tile`], choosing each group's filter among `filters` only
+/// (e.g. one filter, to measure it or to favour fast decoding).
+pub fn encode_tile_with(
+    maps: &QuantMaps,
+    residual: Option<&[u16]>,
+    geom: &TileGeometry,
+    zstd_level: i32,
+    filters: &[Filter],
+) -> Result<Vec<u8>, TileError> {
+    if filters.is_empty() {
+        return Err(TileError::BadInput("no prediction filter to choose from".into()));
+    }
+    let n = maps.texels();
+    if maps.color.len() != n * 3 || maps.coef.len() != n * TERMS {
+        return Err(TileError::BadInput(format!(
+            "maps do not match their {}×{} size",
+            maps.width, maps.height
+        )));
+    }
+    if let Some(r) = residual {
+        if r.len() != n {
+            return Err(TileError::BadInput(format!(
+                "{} residual codes for {n} texels",
+                r.len()
+            )));
+        }
+    }
+    let b = geom.border;
+    let inside = |o: u32, core: u32, before: u32, after: u32, max: u32| {
+        before <= o && (o as u64 + core as u64 + after as u64) <= max as u64
+    };
+    if geom.core_width == 0
+        || geom.core_height == 0
+        || geom.core_width > MAX_TILE_SIZE
+        || geom.core_height > MAX_TILE_SIZE
+        || [b.left, b.top, b.right, b.bottom].iter().any(|&v| v > MAX_BORDER)
+        || !inside(geom.x, geom.core_width, b.left, b.right, maps.width)
+        || !inside(geom.y, geom.core_height, b.top, b.bottom, maps.height)
+    {
+        return Err(TileError::BadInput(format!(
+            "tile {geom:?} does not fit the {}×{} level",
+            maps.width, maps.height
+        )));
+    }
+    let bits = maps.params.bits;
+    let mask = bits.max_code() as u16;
+    let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
+    let mut groups = vec![Group::Color, Group::Coef];
+    if residual.is_some() {
+        groups.push(Group::Residual);
+    }
+    let mut blocks = Vec::with_capacity(groups.len());
+    let mut bytes = Vec::new();
+    let mut probe_zstd = zstd_compressor(PROBE_LEVEL)?;
+    let mut final_zstd = zstd_compressor(zstd_level)?;
+    for &group in &groups {
+        let original = gather(maps, residual, group, geom)?;
+        // Each candidate filter is judged by compressing a sample of its rows
+        // (every fourth band of PROBE_ROWS rows of every plane), and only the
+        // winner is compressed whole. (Compressing whole candidates took about
+        // 20% longer for archives at most 0.6% smaller on the synthetic scenes; a
+        // residual-magnitude or entropy estimate instead of zstd picked filters
+        // up to 7% worse on smooth 8-bit maps, where zstd's matches decide.)
+        let mut best: Option<(usize, Filter)> = None;
+        let mut values = vec![0u16; original.len()];
+        let mut sample = Vec::new();
+        for &filter in filters {
+            filter_group(&original, &mut values, sw * sh, sw, filter, mask);
+            sample.clear();
+            for plane in values.chunks_exact(sw * sh) {
+                for (r, rows) in plane.chunks(sw * PROBE_ROWS).enumerate() {
+                    if r % 4 == 0 || sh <= 2 * PROBE_ROWS {
+                        sample.extend_from_slice(rows);
+                    }
+                }
+            }
+            to_bytes(&sample, bits, &mut bytes);
+            let probe = probe_zstd
+                .compress(&bytes)
+                .map_err(|e| TileError::Compress(e.to_string()))?;
+            if best.is_none_or(|(b, _)| probe.len() < b) {
+                best = Some((probe.len(), filter));
+            }
+        }
+        let (_, filter) = best.expect("filters is not empty");
+        filter_group(&original, &mut values, sw * sh, sw, filter, mask);
+        to_bytes(&values, bits, &mut bytes);
+        let block = final_zstd
+            .compress(&bytes)
+            .map_err(|e| TileError::Compress(e.to_string()))?;
+        blocks.push((group, filter, block));
+    }
+    let mut header = TileHeader {
+        bits,
+        core_width: geom.core_width,
+        core_height: geom.core_height,
+        border: b,
+        groups: Vec::with_capacity(blocks.len()),
+    };
+    let mut offset = (FIXED_HEADER_LEN + GROUP_ENTRY_LEN * blocks.len()) as u64;
+    for (group, filter, block) in &blocks {
+        let length =
+            u32::try_from(block.len()).map_err(|_| TileError::Compress("block over 4 GiB".into()))?;
+        header.groups.push(GroupEntry {
+            group: *group,
+            filter: *filter,
+            offset: u32::try_from(offset).map_err(|_| TileError::Compress("tile over 4 GiB".into()))?,
+            length,
+        });
+        offset += length as u64;
+    }
+    let mut out = Vec::with_capacity(offset as usize);
+    header.write(&mut out);
+    for (_, _, block) in &blocks {
+        out.extend_from_slice(block);
+    }
+    Ok(out)
+}

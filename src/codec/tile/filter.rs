@@ -1,0 +1,162 @@
+//! The prediction filters of a group's planes and their exact inverses.
+
+/// The prediction filter of a group's planes. Values are predicted from the
+/// already-coded neighbours a = left, b = up, c = up-left of the same plane, and
+/// the stored value is (v − prediction) mod 2^bits. On row 0 every filter but
+/// `None` predicts from the left (0 at the very first texel), in column 0 from
+/// above.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Filter {
+    /// Prediction 0: the values themselves.
+    None = 0,
+    /// Prediction a.
+    Left = 1,
+    /// Prediction b.
+    Up = 2,
+    /// Prediction ⌊(a + b) / 2⌋.
+    Average = 3,
+    /// The LOCO-I median edge detector: min(a, b) if c ≥ max(a, b), max(a, b) if
+    /// c ≤ min(a, b), else a + b − c.
+    Gradient = 4,
+}
+
+impl Filter {
+    pub const ALL: [Filter; 5] = [
+        Filter::None,
+        Filter::Left,
+        Filter::Up,
+        Filter::Average,
+        Filter::Gradient,
+    ];
+
+    pub fn from_id(id: u8) -> Option<Filter> {
+        Filter::ALL.get(id as usize).copied()
+    }
+}
+
+/// The median edge detector, branch-free: a + b − c clamped to [min(a, b),
+/// max(a, b)] is min(a, b) when c ≥ max(a, b), max(a, b) when c ≤ min(a, b),
+/// else a + b − c.
+#[inline(always)]
+pub(super) fn gradient(a: u16, b: u16, c: u16) -> u16 {
+    let (a, b, c) = (a as i32, b as i32, c as i32);
+    (a + b - c).clamp(a.min(b), a.max(b)) as u16
+}
+
+#[inline(always)]
+pub(super) fn average(a: u16, b: u16) -> u16 {
+    ((a as u32 + b as u32) >> 1) as u16
+}
+
+/// Residuals of one w × h plane: dst = (src − prediction) mod 2^bits.
+pub(super) fn filter_plane(src: &[u16], dst: &mut [u16], w: usize, filter: Filter, mask: u16) {
+    #[inline(always)]
+    fn rows(src: &[u16], dst: &mut [u16], w: usize, mask: u16, pred: impl Fn(u16, u16, u16) -> u16) {
+        // row 0 predicts from the left, column 0 from above
+        dst[0] = src[0];
+        for x in 1..w {
+            dst[x] = src[x].wrapping_sub(src[x - 1]) & mask;
+        }
+        for (y, out) in dst.chunks_exact_mut(w).enumerate().skip(1) {
+            let (prev, cur) = (&src[(y - 1) * w..y * w], &src[y * w..(y + 1) * w]);
+            out[0] = cur[0].wrapping_sub(prev[0]) & mask;
+            for x in 1..w {
+                out[x] = cur[x].wrapping_sub(pred(cur[x - 1], prev[x], prev[x - 1])) & mask;
+            }
+        }
+    }
+    match filter {
+        Filter::None => dst.copy_from_slice(src),
+        Filter::Left => rows(src, dst, w, mask, |a, _, _| a),
+        Filter::Up => rows(src, dst, w, mask, |_, b, _| b),
+        Filter::Average => rows(src, dst, w, mask, |a, b, _| average(a, b)),
+        Filter::Gradient => rows(src, dst, w, mask, gradient),
+    }
+}
+
+/// Undoes [`filter_plane`] in place for every plane of a group (`n` values
+/// each), in raster order: q = (d + prediction) mod 2^bits, the prediction
+/// taken from already restored values. Two planes are walked in lockstep, and
+/// the left neighbour stays in a register, so the serial dependency of each
+/// plane's row does not set the pace alone.
+pub(super) fn unfilter_planes(buf: &mut [u16], n: usize, w: usize, filter: Filter, mask: u16) {
+    #[inline(always)]
+    fn rows<const K: usize>(
+        planes: [&mut [u16]; K],
+        w: usize,
+        mask: u16,
+        pred: impl Fn(u16, u16, u16) -> u16,
+    ) {
+        let h = planes[0].len() / w;
+        let mut planes = planes;
+        for p in planes.iter_mut() {
+            let mut left = p[0];
+            for v in p[1..w].iter_mut() {
+                left = v.wrapping_add(left) & mask;
+                *v = left;
+            }
+        }
+        for y in 1..h {
+            let mut split: [(&[u16], &mut [u16]); K] = {
+                let mut it = planes.iter_mut().map(|p| {
+                    let (done, rest) = p.split_at_mut(y * w);
+                    (&done[(y - 1) * w..], &mut rest[..w])
+                });
+                std::array::from_fn(|_| it.next().expect("K planes"))
+            };
+            let mut left = [0u16; K];
+            for k in 0..K {
+                let (prev, cur) = &mut split[k];
+                cur[0] = cur[0].wrapping_add(prev[0]) & mask;
+                left[k] = cur[0];
+            }
+            for x in 1..w {
+                for k in 0..K {
+                    let (prev, cur) = &mut split[k];
+                    let v = cur[x].wrapping_add(pred(left[k], prev[x], prev[x - 1])) & mask;
+                    cur[x] = v;
+                    left[k] = v;
+                }
+            }
+        }
+    }
+    #[inline(always)]
+    fn pairs(buf: &mut [u16], n: usize, w: usize, mask: u16, pred: impl Fn(u16, u16, u16) -> u16 + Copy) {
+        let mut chunks = buf.chunks_exact_mut(2 * n);
+        for pair in &mut chunks {
+            let (a, b) = pair.split_at_mut(n);
+            rows::<2>([a, b], w, mask, pred);
+        }
+        let rest = chunks.into_remainder();
+        if !rest.is_empty() {
+            rows::<1>([rest], w, mask, pred);
+        }
+    }
+    match filter {
+        Filter::None => {}
+        Filter::Left => pairs(buf, n, w, mask, |a, _, _| a),
+        Filter::Up => {
+            // no dependency along the row: a plain (vectorisable) add of the row above
+            for plane in buf.chunks_exact_mut(n) {
+                for x in 1..w {
+                    plane[x] = plane[x].wrapping_add(plane[x - 1]) & mask;
+                }
+                for y in 1..n / w {
+                    let (done, rest) = plane.split_at_mut(y * w);
+                    for (v, up) in rest[..w].iter_mut().zip(&done[(y - 1) * w..]) {
+                        *v = v.wrapping_add(*up) & mask;
+                    }
+                }
+            }
+        }
+        Filter::Average => pairs(buf, n, w, mask, |a, b, _| average(a, b)),
+        Filter::Gradient => pairs(buf, n, w, mask, gradient),
+    }
+}
+
+/// [`filter_plane`] over every plane (`n` values each) of a group.
+pub(super) fn filter_group(src: &[u16], dst: &mut [u16], n: usize, w: usize, filter: Filter, mask: u16) {
+    for (s, d) in src.chunks_exact(n).zip(dst.chunks_exact_mut(n)) {
+        filter_plane(s, d, w, filter, mask);
+    }
+}

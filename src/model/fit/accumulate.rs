@@ -1,0 +1,154 @@
+//! Adding images to the per-texel accumulators, a batch at a time.
+
+use super::*;
+
+impl Accumulator {
+    pub fn new(width: u32, height: u32, lights: usize, space: ValueSpace) -> Result<Self, ModelError> {
+        if width == 0 || height == 0 {
+            return Err(ModelError::EmptyImage);
+        }
+        let texels = width as usize * height as usize;
+        let band_texels = BAND_ROWS * width as usize;
+        // Zeroed by writing, not by calloc: calloc's pages start as the shared
+        // zero page, so the first accumulation (which reads before it writes)
+        // took a copy-on-write fault and a cross-core TLB shootdown per page —
+        // a third of a 2048² fit's time.
+        let bands = (0..texels.div_ceil(band_texels))
+            .into_par_iter()
+            .map(|b| {
+                let len = ACC * band_texels.min(texels - b * band_texels);
+                let mut band = Vec::with_capacity(len);
+                band.resize(len, 0f32);
+                band
+            })
+            .collect();
+        let per_light = (SAMPLE_VALUES / (3 * lights.max(1))).max(1);
+        let sample_stride = texels.div_ceil(per_light).max(1);
+        let n_samples = texels.div_ceil(sample_stride);
+        Ok(Accumulator {
+            width,
+            height,
+            lights,
+            bands,
+            map: ValueMap::new(space),
+            space,
+            added: vec![false; lights],
+            sample_stride,
+            samples: (0..lights).map(|_| vec![0f32; n_samples * 3]).collect(),
+        })
+    }
+
+    /// Adds a batch of images, each with its index in the light set, in one pass.
+    pub fn add_batch(&mut self, solver: &LightSolver, batch: &[(usize, &Image)]) -> Result<(), ModelError> {
+        if batch.len() > MAX_BATCH {
+            for part in batch.chunks(MAX_BATCH) {
+                self.add_batch(solver, part)?;
+            }
+            return Ok(());
+        }
+        for &(i, img) in batch {
+            if i >= self.lights {
+                return Err(ModelError::LightIndex(i));
+            }
+            if img.width != self.width || img.height != self.height {
+                return Err(ModelError::SizeMismatch {
+                    expected: (self.width, self.height),
+                    found: (img.width, img.height),
+                });
+            }
+            if self.added[i] || batch.iter().filter(|&&(j, _)| j == i).count() > 1 {
+                return Err(ModelError::DuplicateImage(i));
+            }
+        }
+        if batch.is_empty() {
+            return Ok(());
+        }
+        let band_texels = BAND_ROWS * self.width as usize;
+        let map = &self.map;
+        let rows: Vec<[f32; TERMS]> = batch.iter().map(|&(i, _)| *solver.pinv_col_f32(i)).collect();
+        // Each band is planar (ACC planes of its texels) so every update runs
+        // over contiguous floats, which the compiler vectorises. The band is
+        // walked in chunks of CHUNK texels so the planes' chunks and the batch's
+        // converted values stay in L1/L2 while every image of the batch is added:
+        // the band itself is then read from memory once per batch. The scratch is
+        // reused across bands (a fresh allocation per band and batch showed up
+        // as page faults and TLB shootdowns).
+        const CHUNK: usize = 1024;
+        let images = batch.len();
+        self.bands
+            .par_iter_mut()
+            .enumerate()
+            .for_each_init(Vec::new, |y, (b, band)| {
+                let start = b * band_texels;
+                let n = band.len() / ACC;
+                y.resize(images * 3 * CHUNK, 0f32);
+                for t0 in (0..n).step_by(CHUNK) {
+                    let m = CHUNK.min(n - t0);
+                    for (i, &(_, img)) in batch.iter().enumerate() {
+                        map.rgb_planes_into(img, start + t0, &mut y[i * 3 * CHUNK..i * 3 * CHUNK + 3 * m]);
+                    }
+                    for c in 0..3 {
+                        for j in 0..TERMS {
+                            let p = (c * TERMS + j) * n + t0;
+                            let coefs: [f32; MAX_BATCH] =
+                                std::array::from_fn(|i| rows.get(i).map_or(0.0, |a| a[j]));
+                            let ys: [&[f32]; MAX_BATCH] = std::array::from_fn(|i| {
+                                let o = (i % images) * 3 * CHUNK + c * m;
+                                &y[o..o + m]
+                            });
+                            add_products(&mut band[p..p + m], &coefs[..images], &ys[..images]);
+                        }
+                    }
+                    let p = (ACC - 1) * n + t0;
+                    let yy = &mut band[p..p + m];
+                    for i in 0..images {
+                        let yi = &y[i * 3 * CHUNK..i * 3 * CHUNK + 3 * m];
+                        let (yr, rest) = yi.split_at(m);
+                        let (yg, yb) = rest.split_at(m);
+                        for (d, ((r, g), b)) in yy.iter_mut().zip(yr.iter().zip(yg).zip(yb)) {
+                            *d += r * r + g * g + b * b;
+                        }
+                    }
+                }
+            });
+        let stride = self.sample_stride;
+        for &(i, img) in batch {
+            let samples = &mut self.samples[i];
+            let mut rgb = [0f32; 3];
+            for (s, out) in samples.chunks_exact_mut(3).enumerate() {
+                self.map.rgb_into(img, s * stride, &mut rgb);
+                out.copy_from_slice(&rgb);
+            }
+            self.added[i] = true;
+        }
+        Ok(())
+    }
+}
+
+/// Images a batch may hold ([`Accumulator::add_batch`] splits longer ones).
+pub(super) const MAX_BATCH: usize = 8;
+
+/// dst += Σᵢ aᵢ · xᵢ over up to [`MAX_BATCH`] images, in blocks of 16 floats
+/// kept in registers while every image is added: dst is loaded and stored once
+/// per batch rather than once per image (the kernel was store-bound).
+#[inline]
+pub(super) fn add_products(dst: &mut [f32], a: &[f32], x: &[&[f32]]) {
+    let blocks = dst.len() / 16;
+    for b in 0..blocks {
+        let d = &mut dst[b * 16..b * 16 + 16];
+        let mut r = [0f32; 16];
+        r.copy_from_slice(d);
+        for (&ai, xi) in a.iter().zip(x) {
+            let xs = &xi[b * 16..b * 16 + 16];
+            for l in 0..16 {
+                r[l] += ai * xs[l];
+            }
+        }
+        d.copy_from_slice(&r);
+    }
+    for t in blocks * 16..dst.len() {
+        for (&ai, xi) in a.iter().zip(x) {
+            dst[t] += ai * xi[t];
+        }
+    }
+}

@@ -1,0 +1,159 @@
+//! Solving every accumulated texel and measuring the fit: maps, residual map
+//! and report.
+
+use super::*;
+
+impl Accumulator {
+    /// Solves every texel. `ambient` is the ambient photo (same size) when the
+    /// mode is `ambient` (or `auto` with a photo).
+    pub fn finish(
+        self,
+        solver: &LightSolver,
+        mode: ColorMode,
+        ambient: Option<&Image>,
+        rmse_unit: f64,
+    ) -> Result<FitResult, ModelError> {
+        if let Some(missing) = self.added.iter().position(|a| !a) {
+            return Err(ModelError::MissingImage(missing));
+        }
+        let mode = match (mode, ambient) {
+            (ColorMode::Auto, Some(_)) | (ColorMode::Ambient, Some(_)) => ColorMode::Ambient,
+            (ColorMode::Ambient, None) => return Err(ModelError::NoAmbient),
+            (_, _) => ColorMode::Fit,
+        };
+        if let Some(a) = ambient {
+            if a.width != self.width || a.height != self.height {
+                return Err(ModelError::SizeMismatch {
+                    expected: (self.width, self.height),
+                    found: (a.width, a.height),
+                });
+            }
+        }
+        let (width, height) = (self.width, self.height);
+        let texels = width as usize * height as usize;
+        let band_texels = BAND_ROWS * width as usize;
+        // f64: with a near-degenerate light set K is large and Kᵀ G K cancels
+        // (see solve_lanes), so G must not be rounded to f32.
+        let g: [[f64; TERMS]; TERMS] =
+            std::array::from_fn(|r| std::array::from_fn(|c| solver.gram()[(r, c)]));
+        let values_per_texel = (3 * self.lights) as f64;
+
+        let mut maps = FloatMaps::zeros(width, height);
+        let mut residual = vec![0f32; texels];
+        let map = &self.map;
+        let ambient_mode = mode == ColorMode::Ambient;
+        let (fallback, rss_total): (u64, f64) = self
+            .bands
+            .into_par_iter()
+            .zip(maps.color.par_chunks_mut(band_texels * 3))
+            .zip(maps.coef.par_chunks_mut(band_texels * TERMS))
+            .zip(residual.par_chunks_mut(band_texels))
+            .enumerate()
+            .map(|(b, (((band, color), coef), res))| {
+                let mut fallback = 0u64;
+                let mut rss_sum = 0f64;
+                let n = band.len() / ACC;
+                let mut amb = vec![0f32; if ambient_mode { n * 3 } else { 0 }];
+                if let (true, Some(a)) = (ambient_mode, ambient) {
+                    map.rgb_planes_into(a, b * band_texels, &mut amb);
+                }
+                for t0 in (0..n).step_by(LANES) {
+                    let lanes = LANES.min(n - t0);
+                    let mut k = [[[0f32; LANES]; TERMS]; 3];
+                    let mut yy = [0f32; LANES];
+                    for l in 0..lanes {
+                        for c in 0..3 {
+                            for j in 0..TERMS {
+                                k[c][j][l] = band[(c * TERMS + j) * n + t0 + l];
+                            }
+                        }
+                        yy[l] = band[(ACC - 1) * n + t0 + l];
+                    }
+                    let amb_lanes = ambient_mode.then(|| {
+                        let mut a = [[0f32; LANES]; 3];
+                        for l in 0..lanes {
+                            for c in 0..3 {
+                                a[c][l] = amb[c * n + t0 + l];
+                            }
+                        }
+                        a
+                    });
+                    let s = solve_lanes(&k, &yy, &g, amb_lanes.as_ref());
+                    for l in 0..lanes {
+                        let t = t0 + l;
+                        for c in 0..3 {
+                            color[t * 3 + c] = s.base[c][l];
+                        }
+                        for j in 0..TERMS {
+                            coef[t * TERMS + j] = s.k[j][l];
+                        }
+                        res[t] = (s.rss[l] as f64 / values_per_texel).sqrt() as f32;
+                        rss_sum += s.rss[l] as f64;
+                        fallback += s.fell_back[l] as u64;
+                    }
+                }
+                (fallback, rss_sum)
+            })
+            .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+
+        // per-light RMSE on the sample, with the final model
+        let stride = self.sample_stride;
+        let n_samples = texels.div_ceil(stride);
+        let lights = solver.lights();
+        let per_light: Vec<f64> = (0..self.lights)
+            .into_par_iter()
+            .map(|i| {
+                let b = lights[i].basis_f32();
+                let mut sum = 0f64;
+                for s in 0..n_samples {
+                    let t = s * stride;
+                    let f = crate::model::basis::eval_f32(&maps.coef[t * TERMS..t * TERMS + TERMS], &b);
+                    for c in 0..3 {
+                        let d = self.samples[i][s * 3 + c] - maps.color[t * 3 + c] * f;
+                        sum += (d as f64).powi(2);
+                    }
+                }
+                (sum / (3 * n_samples) as f64).sqrt() * rmse_unit
+            })
+            .collect();
+
+        let mut warnings = Vec::new();
+        let cond = solver.conditioning().clone();
+        if cond.rank < TERMS {
+            warnings.push(format!(
+                "the light set supports rank {} of {TERMS}: terms {} are not separable and were fitted minimum-norm",
+                cond.rank,
+                cond.dropped_terms.join(", ")
+            ));
+        }
+        if self.lights < TERMS {
+            warnings.push(format!(
+                "{} lights: the full biquadratic needs at least {TERMS}; only the supported terms were fitted",
+                self.lights
+            ));
+        }
+        if fallback > 0 {
+            warnings.push(format!(
+                "{fallback} texels are black in the ambient photo; their colour was fitted from the captures"
+            ));
+        }
+        let report = FitReport {
+            width,
+            height,
+            color_mode: mode,
+            value_space: self.space,
+            conditioning: cond,
+            rmse_unit,
+            training_rmse: (rss_total.max(0.0) / (texels as f64 * values_per_texel)).sqrt() * rmse_unit,
+            training_rmse_per_light: per_light,
+            per_light_sample_texels: n_samples,
+            ambient_fallback_texels: fallback,
+            warnings,
+        };
+        Ok(FitResult {
+            maps,
+            residual,
+            report,
+        })
+    }
+}

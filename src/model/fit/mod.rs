@@ -1,0 +1,171 @@
+//! Streaming least-squares fit of colour × biquadratic luminance, per texel.
+//!
+//! Images arrive one batch at a time, in any order. For every texel the
+//! accumulator keeps the per-channel coefficients k_c = P y_c for c ∈ {R, G, B}
+//! (18 values; image i adds column i of the pseudo-inverse P times its value)
+//! and Σ y² (one value): 19 f32, 76 bytes per texel whatever N is. A batch of B
+//! images is added in one pass over the accumulator, band by band, so the band
+//! stays in cache. [`Accumulator::finish`] then solves, per texel:
+//!
+//! - `fit` colour mode: the best rank-1 factor K ≈ k_f · baseᵀ of K = [k_R k_G
+//!   k_B] in the metric of the light set's Gram matrix G = AᵀA, which is the
+//!   least-squares optimum of base · f over all lights and channels (the error
+//!   splits as ‖Y − AK‖² + ‖A(K − k_f baseᵀ)‖²): base ∝ the top eigenvector of
+//!   S = Kᵀ G K, found by repeated squaring of S (branch-free, so eight texels
+//!   are solved at once in SIMD lanes);
+//! - `ambient` colour mode: base = the ambient photo's chromaticity;
+//! - in both, k_f = K base / |base|², the least-squares luminance for that base,
+//!   and base is scaled so its largest channel is 1;
+//! - the residual: RSS = Σy² − |base|² k_fᵀ G k_f, exact in one pass (the
+//!   squared error over all N lights and channels of the final model).
+//!
+//! The per-light training RMSE needs each residual by light, which one pass
+//! cannot give exactly; it is measured on a regular sample of texels whose
+//! values are kept as they stream by (at most [`SAMPLE_VALUES`] numbers, so
+//! memory stays independent of N). The overall RMSE and the residual map are
+//! exact.
+//!
+//! # Accuracy
+//! The accumulation is f32; the pseudo-inverse, G and the rank-1 solve's
+//! Kᵀ G K are f64. For grey input (base = 1) the fitted coefficients of a texel
+//! with values y (one per light) agree with the f64 minimum-norm least-squares
+//! solution within, per coefficient,
+//!
+//! ```text
+//! |k_f32 − k_f64| ≤ 8 · (N + 6) · ε · |y|₂ / σ_min,   ε = 2⁻²⁴,
+//! ```
+//!
+//! σ_min the smallest kept singular value of A: the f32 round-off of the data
+//! amplified by the condition number κ = σ_max / σ_min (|y|₂ / σ_max is the
+//! size of the coefficients of a well-conditioned fit). tests/stability.rs
+//! checks it for random, near-degenerate and rank-deficient light sets and for
+//! zero, saturated, noisy and HDR (1e-6..1e6) data.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::basis::{LightDir, TERMS};
+use super::image::{Image, ValueMap, ValueSpace};
+use super::lightset::{Conditioning, LightSolver};
+use super::maps::FloatMaps;
+use super::ModelError;
+
+mod accumulate;
+mod finish;
+mod solve;
+
+use solve::solve_lanes;
+pub(crate) use solve::{refactor_lanes, top_eigenvector, LANES};
+
+const ACC: usize = 3 * TERMS + 1;
+/// Rows per accumulator band: the unit of parallel work and of freeing memory.
+const BAND_ROWS: usize = 8;
+/// At most this many sample values are kept for the per-light RMSE.
+pub const SAMPLE_VALUES: usize = 1 << 21;
+
+/// How the colour map is obtained (METHOD.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ColorMode {
+    /// `ambient` when the capture has an ambient photo, else `fit`.
+    #[default]
+    Auto,
+    /// The ambient photo gives base; f is fitted to it.
+    Ambient,
+    /// base and f jointly, least squares over all channels.
+    Fit,
+}
+
+impl std::str::FromStr for ColorMode {
+    type Err = ModelError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "auto" => Ok(ColorMode::Auto),
+            "ambient" => Ok(ColorMode::Ambient),
+            "fit" => Ok(ColorMode::Fit),
+            other => Err(ModelError::BadColorMode(other.to_string())),
+        }
+    }
+}
+
+/// The fit report kept with the texture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    pub width: u32,
+    pub height: u32,
+    /// The colour mode that was applied (`ambient` or `fit`).
+    pub color_mode: ColorMode,
+    pub value_space: ValueSpace,
+    pub conditioning: Conditioning,
+    /// The unit of the RMSE figures: 255 for [0,1] values (8-bit units), 1 for
+    /// float (EXR) input.
+    pub rmse_unit: f64,
+    /// Training RMSE over all texels, lights and channels (exact).
+    pub training_rmse: f64,
+    /// Training RMSE per light, in .lp order, on a sample of texels.
+    pub training_rmse_per_light: Vec<f64>,
+    pub per_light_sample_texels: usize,
+    /// Texels where `ambient` mode fell back to `fit` (black ambient photo).
+    pub ambient_fallback_texels: u64,
+    pub warnings: Vec<String>,
+}
+
+/// The result of a fit: float maps, the RMS-residual map, the report.
+#[derive(Clone, Debug)]
+pub struct FitResult {
+    pub maps: FloatMaps,
+    /// Per-texel RMS residual over lights and channels, in value units.
+    pub residual: Vec<f32>,
+    pub report: FitReport,
+}
+
+/// Per-texel accumulators for one capture, in bands of [`BAND_ROWS`] rows, each
+/// band planar: ACC planes (b_R0..5, b_G0..5, b_B0..5, Σy²) of its texels.
+pub struct Accumulator {
+    width: u32,
+    height: u32,
+    lights: usize,
+    bands: Vec<Vec<f32>>,
+    map: ValueMap,
+    space: ValueSpace,
+    added: Vec<bool>,
+    sample_stride: usize,
+    /// samples[light][s * 3 + c]
+    samples: Vec<Vec<f32>>,
+}
+
+/// Fits an in-memory capture in one call (synthetic data, tests, benchmarks).
+pub fn fit_images(
+    lights: &[LightDir],
+    images: &[Image],
+    ambient: Option<&Image>,
+    mode: ColorMode,
+    space: ValueSpace,
+    rcond: f64,
+) -> Result<FitResult, ModelError> {
+    let first = images.first().ok_or(ModelError::NoLights)?;
+    if images.len() != lights.len() {
+        return Err(ModelError::CountMismatch {
+            lights: lights.len(),
+            images: images.len(),
+        });
+    }
+    let solver = LightSolver::new(lights, rcond)?;
+    let mut acc = Accumulator::new(first.width, first.height, lights.len(), space)?;
+    let unit = match first.data {
+        super::image::PixelData::F32(_) => 1.0,
+        _ => 255.0,
+    };
+    for (start, chunk) in images.chunks(4).enumerate() {
+        let batch: Vec<(usize, &Image)> = chunk
+            .iter()
+            .enumerate()
+            .map(|(i, img)| (start * 4 + i, img))
+            .collect();
+        acc.add_batch(&solver, &batch)?;
+    }
+    acc.finish(&solver, mode, ambient, unit)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,6 +1,6 @@
 //! The biquadratic basis of the light direction and the light vector itself.
 //!
-//! Conventions (METHOD.md): x to the right, y up the image, z toward the camera;
+//! Conventions (docs/CONVENTIONS.md): x to the right, y up the image, z toward the camera;
 //! vectors are normalised on read; (lu, lv) = (lx, ly). Coefficient order is the
 //! HP PTM order a0..a5 = [lu², lv², lu·lv, lu, lv, 1].
 

@@ -1,4 +1,4 @@
-//! Per-plane quantisation of the coefficient and colour maps (METHOD.md).
+//! Per-plane quantisation of the coefficient and colour maps (docs/CONVENTIONS.md).
 //!
 //! Stored coefficient k = (q − bias) · scale, q an unsigned 8- or 16-bit integer
 //! rounded to nearest (the HP PTM convention, with a real-valued bias so the full

@@ -1,7 +1,7 @@
 //! Mip pyramids of the colour and coefficient maps, filtered in coefficient
 //! space, and of the RMS-residual map.
 //!
-//! Level maths (METHOD.md): level L of a W × H texture is
+//! Level maths (docs/CONVENTIONS.md): level L of a W × H texture is
 //! max(1, ⌈W / 2^L⌉) × max(1, ⌈H / 2^L⌉), down to 1 × 1. Because
 //! ⌈⌈n / 2⌉ / 2⌉ = ⌈n / 4⌉, each level is the 2 × 2 reduction of the one below.
 //!

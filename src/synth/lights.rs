@@ -3,7 +3,7 @@
 //! (single ring, zenith cluster, half plane) for stability studies.
 //!
 //! All sets are deterministic functions of their arguments and lie strictly
-//! above the horizon (z > 0). Frames as METHOD.md: x right, y up the image, z
+//! above the horizon (z > 0). Frames as docs/CONVENTIONS.md: x right, y up the image, z
 //! toward the camera.
 
 use std::f64::consts::PI;

@@ -3,9 +3,9 @@
 //! specular Phong dome, and `bumps`, a Phong bump field) plus a purely diffuse
 //! `lambert` scene; the light sets (the paper's icosahedral template, even
 //! spreads, held-out lights, families for stability studies); and a writer of
-//! capture archives in the format the capture reader takes (METHOD.md).
+//! capture archives in the format the capture reader takes (docs/CONVENTIONS.md).
 //!
-//! Frames follow METHOD.md: texel row 0 is the top; light vectors have x to the
+//! Frames follow docs/CONVENTIONS.md: texel row 0 is the top; light vectors have x to the
 //! right, y up the image, z toward the camera; the camera is orthographic and
 //! looks down −z, so the view vector is v = (0, 0, 1). No shadows and no
 //! interreflection: every value is a closed-form function of the texel's

@@ -1,4 +1,4 @@
-//! Writing synthetic captures as capture archives (METHOD.md): a zip holding
+//! Writing synthetic captures as capture archives (docs/CONVENTIONS.md): a zip holding
 //! `capture.json` (title, ambient image name), `lights.lp` (count, then
 //! `filename x y z` per light), the optional `ambient.<ext>` and one image per
 //! light; and, when held-out lights are asked for, their ground truth beside it

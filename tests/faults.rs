@@ -362,6 +362,14 @@ fn an_unavailable_database_gives_503_and_recovers() {
         assert_eq!(json(&r.body)["error"]["code"], "database_unavailable", "{path}");
     }
     assert_eq!(s.get("/healthz").status, 200, "the process itself is alive");
+    let m = s.get("/metrics");
+    let text = String::from_utf8_lossy(&m.body);
+    assert_eq!(m.status, 200, "{text}");
+    assert!(text.lines().any(|l| l == "relume_database_up 0"), "{text}");
+    assert!(
+        !text.contains("relume_jobs{"),
+        "no job counts without a database: {text}"
+    );
 
     // and comes back
     assert!(psql(&format!("alter database {db} with allow_connections true")));
@@ -372,4 +380,7 @@ fn an_unavailable_database_gives_503_and_recovers() {
     }
     assert_eq!(s.get(&format!("/v1/jobs/{job}")).status, 200);
     assert_eq!(s.get("/v1/textures").status, 200);
+    let text = String::from_utf8_lossy(&s.get("/metrics").body).into_owned();
+    assert!(text.lines().any(|l| l == "relume_database_up 1"), "{text}");
+    assert!(text.contains("relume_jobs{state=\"succeeded\"} 1"), "{text}");
 }

@@ -248,7 +248,7 @@ pub fn job_error(err: &JobError) -> ApiError {
         JobError::BadTileSize(_) => e(BAD, "bad_tile_size", err),
         JobError::Pipeline(p) => pipeline_error(p),
         JobError::QueueFull { .. } => e(UNAVAILABLE, "overloaded", err).with_retry(30),
-        JobError::BadStoredOptions { .. } => e(INTERNAL, "database_error", err),
+        JobError::BadStoredOptions { .. } | JobError::EncodeOptions(_) => e(INTERNAL, "database_error", err),
         JobError::Io { .. } => e(INTERNAL, "storage_error", err),
         JobError::Crashed(_) => e(INTERNAL, "internal", err),
     }

@@ -77,10 +77,11 @@ impl Metrics {
         h.sum += seconds;
     }
 
-    /// The exposition text.
+    /// The exposition text. `jobs` is `None` when the database could not
+    /// count them: then `relume_database_up` is 0 and no job gauge is written.
     pub fn render(
         &self,
-        jobs: &[(JobState, u64)],
+        jobs: Option<&[(JobState, u64)]>,
         caches: &[&dyn CacheStats],
         cpu: (usize, usize, u64),
     ) -> String {
@@ -124,10 +125,17 @@ impl Metrics {
             );
         }
         drop(inner);
-        out.push_str("# HELP relume_jobs Fit jobs by state.\n# TYPE relume_jobs gauge\n");
-        for state in JobState::ALL {
-            let n = jobs.iter().find(|(s, _)| *s == state).map_or(0, |(_, n)| *n);
-            let _ = writeln!(out, "relume_jobs{{state=\"{}\"}} {n}", state.as_str());
+        out.push_str(
+            "# HELP relume_database_up 1 if the metadata database answered this scrape, else 0.\n\
+             # TYPE relume_database_up gauge\n",
+        );
+        let _ = writeln!(out, "relume_database_up {}", u8::from(jobs.is_some()));
+        if let Some(jobs) = jobs {
+            out.push_str("# HELP relume_jobs Fit jobs by state.\n# TYPE relume_jobs gauge\n");
+            for state in JobState::ALL {
+                let n = jobs.iter().find(|(s, _)| *s == state).map_or(0, |(_, n)| *n);
+                let _ = writeln!(out, "relume_jobs{{state=\"{}\"}} {n}", state.as_str());
+            }
         }
         out.push_str("# HELP relume_cache_hits_total Cache hits.\n# TYPE relume_cache_hits_total counter\n");
         let stats: Vec<_> = caches.iter().map(|c| c.stats()).collect();
@@ -188,7 +196,7 @@ mod tests {
         cache.insert(1, 1, 10);
         cache.get(&1);
         cache.get(&2);
-        let text = m.render(&[(JobState::Running, 2)], &[&cache], (1, 3, 4));
+        let text = m.render(Some(&[(JobState::Running, 2)]), &[&cache], (1, 3, 4));
         let has = |line: &str| assert!(text.lines().any(|l| l == line), "missing {line}\n{text}");
         has("relume_http_requests_total{route=\"/v1/jobs/{id}\",method=\"GET\",status=\"200\"} 2");
         has("relume_http_requests_total{route=\"/v1/jobs/{id}\",method=\"GET\",status=\"404\"} 1");
@@ -206,5 +214,15 @@ mod tests {
         has("relume_cpu_tasks_running 1");
         has("relume_cpu_tasks_waiting 2");
         has("relume_overloaded_total 4");
+        has("relume_database_up 1");
+    }
+
+    #[test]
+    fn a_failed_job_count_says_so_instead_of_zero_jobs() {
+        let m = Metrics::default();
+        let text = m.render(None, &[], (0, 0, 0));
+        assert!(text.lines().any(|l| l == "relume_database_up 0"), "{text}");
+        assert!(!text.contains("relume_jobs"), "{text}");
+        assert!(text.lines().any(|l| l == "relume_overloaded_total 0"), "{text}");
     }
 }

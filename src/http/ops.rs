@@ -30,12 +30,20 @@ pub async fn readyz(State(state): State<Arc<AppState>>) -> Result<Response, ApiE
     }
 }
 
-/// `GET /metrics`: Prometheus text format.
+/// `GET /metrics`: Prometheus text format. When the database does not answer,
+/// the job gauges are left out and `relume_database_up` is 0 (the process's
+/// own metrics are still worth scraping), instead of reporting zero jobs.
 pub async fn metrics(State(state): State<Arc<AppState>>) -> Response {
-    let jobs = state.meta().count_jobs().await.unwrap_or_default();
+    let jobs = match state.meta().count_jobs().await {
+        Ok(counts) => Some(counts),
+        Err(e) => {
+            tracing::warn!(error = %e, "metrics: counting jobs failed");
+            None
+        }
+    };
     let c = &state.caches;
     let caches: [&dyn CacheStats; 4] = [&c.index, &c.tiles, &c.decoded, &c.relit];
-    let text = state.metrics.render(&jobs, &caches, state.cpu.stats());
+    let text = state.metrics.render(jobs.as_deref(), &caches, state.cpu.stats());
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
         text,

@@ -15,7 +15,7 @@ use super::error::{cpu_error, ApiError};
 use super::params::{parse_id, parse_paging, parse_sha256, QueryMap};
 use super::{AppState, OpenArchive};
 use crate::jobs::{self, FitParams, JobError, Part};
-use crate::store::{rfc3339, BlobSource, TextureRow, TextureState};
+use crate::store::{rfc3339, BlobSource, StoreError, TextureRow, TextureState};
 
 /// `POST /v1/textures`: a capture archive as the body, or a multipart form.
 pub async fn upload(
@@ -118,11 +118,42 @@ async fn receive_form(
     Ok(jobs::pack_parts(spool, parts).await?)
 }
 
+/// The stored manifest of a texture as JSON: `None` before the fit wrote it;
+/// a ready texture without one, or one that does not parse as a JSON object,
+/// is damaged stored data (an error, not a texture with empty fields).
+fn stored_manifest(row: &TextureRow) -> Result<Option<serde_json::Map<String, Value>>, StoreError> {
+    let bad = |value: String| StoreError::BadValue {
+        column: "textures.manifest",
+        value,
+    };
+    let Some(text) = row.manifest.as_deref() else {
+        return match row.state {
+            TextureState::Ready => Err(bad(format!("texture {} is ready without a manifest", row.id))),
+            _ => Ok(None),
+        };
+    };
+    match serde_json::from_str(text) {
+        Ok(Value::Object(m)) => Ok(Some(m)),
+        Ok(_) => Err(bad(format!(
+            "the manifest of texture {} is not a JSON object",
+            row.id
+        ))),
+        Err(e) => Err(bad(format!(
+            "the manifest of texture {} does not parse: {e}",
+            row.id
+        ))),
+    }
+}
+
 /// One line of the texture list.
-fn summary(row: &TextureRow) -> Value {
-    let manifest: Option<Value> = row.manifest.as_deref().and_then(|m| serde_json::from_str(m).ok());
-    let field = |name: &str| manifest.as_ref().map_or(Value::Null, |m| m[name].clone());
-    json!({
+fn summary(row: &TextureRow) -> Result<Value, StoreError> {
+    let manifest = stored_manifest(row)?;
+    let field = |name: &str| {
+        manifest
+            .as_ref()
+            .map_or(Value::Null, |m| m.get(name).cloned().unwrap_or(Value::Null))
+    };
+    Ok(json!({
         "id": row.id,
         "name": row.name,
         "state": row.state,
@@ -130,10 +161,10 @@ fn summary(row: &TextureRow) -> Value {
         "width": field("width"),
         "height": field("height"),
         "bits": field("bits"),
-        "levels": manifest.as_ref().and_then(|m| m["levels"].as_array().map(Vec::len)),
+        "levels": manifest.as_ref().and_then(|m| m.get("levels").and_then(Value::as_array).map(Vec::len)),
         "archive_bytes": row.archive_bytes,
         "source_sha256": row.source_sha256,
-    })
+    }))
 }
 
 /// `GET /v1/textures?limit=&cursor=`: newest first; `next_cursor` is the
@@ -154,7 +185,7 @@ pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -
     let next = (rows.len() as u32 == limit)
         .then(|| rows.last().map(|r| r.id))
         .flatten();
-    let items: Vec<Value> = rows.iter().map(summary).collect();
+    let items = rows.iter().map(summary).collect::<Result<Vec<Value>, _>>()?;
     Ok(Json(json!({"textures": items, "next_cursor": next})).into_response())
 }
 
@@ -176,7 +207,7 @@ async fn by_hash(state: &AppState, q: &QueryMap, hash: &str) -> Result<Response,
         .filter(|r| fit_key.as_ref().is_none_or(|k| *k == r.fit_key))
     {
         let job = state.meta().job_of_texture(row.id).await?;
-        let mut item = summary(row);
+        let mut item = summary(row)?;
         if let Some(obj) = item.as_object_mut() {
             obj.insert("job_id".into(), json!(job.map(|j| j.id)));
         }
@@ -227,18 +258,13 @@ pub async fn get_one(
     if row.state != TextureState::Ready {
         return Err(not_ready(&state, &row).await);
     }
-    let manifest = row.manifest.as_deref().unwrap_or("{}");
-    let mut body: Value =
-        serde_json::from_str(manifest).map_err(|e| ApiError::internal(format!("stored manifest: {e}")))?;
-    let Some(object) = body.as_object_mut() else {
-        return Err(ApiError::internal("stored manifest is not an object"));
-    };
+    let mut object = stored_manifest(&row)?.unwrap_or_default();
     object.insert("id".into(), json!(row.id));
     object.insert("name".into(), json!(row.name));
     object.insert("state".into(), json!(row.state));
     object.insert("created".into(), json!(rfc3339(row.created_at)));
     object.insert("archive_bytes".into(), json!(row.archive_bytes));
-    Ok(Json(body).into_response())
+    Ok(Json(Value::Object(object)).into_response())
 }
 
 /// `DELETE /v1/textures/{id}`: 204, or 404.
@@ -293,4 +319,62 @@ pub(crate) async fn ready_archive(state: &AppState, id: &str) -> Result<Arc<Open
     });
     state.caches.index.insert(uuid, open.clone(), estimate);
     Ok(open)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(state: TextureState, manifest: Option<&str>) -> TextureRow {
+        TextureRow {
+            id: uuid::Uuid::nil(),
+            name: Some("t".into()),
+            state,
+            source_sha256: "ab".into(),
+            fit_key: "k".into(),
+            archive_key: None,
+            archive_bytes: Some(7),
+            manifest: manifest.map(str::to_string),
+            created_at: 0,
+            updated_at: 0,
+        }
+    }
+
+    #[test]
+    fn a_summary_reads_the_manifest_fields() {
+        let ready = row(
+            TextureState::Ready,
+            Some(r#"{"width":5,"height":3,"bits":8,"levels":[{},{},{}]}"#),
+        );
+        let v = summary(&ready).unwrap();
+        assert_eq!(
+            (&v["width"], &v["height"], &v["bits"], &v["levels"]),
+            (&json!(5), &json!(3), &json!(8), &json!(3))
+        );
+        // Before the fit there is no manifest yet: empty fields are the truth.
+        let queued = summary(&row(TextureState::Pending, None)).unwrap();
+        assert_eq!(
+            (&queued["width"], &queued["levels"]),
+            (&Value::Null, &Value::Null)
+        );
+    }
+
+    #[test]
+    fn an_unreadable_stored_manifest_is_an_error_with_a_code() {
+        for bad in [
+            row(TextureState::Ready, Some("{not json")),
+            row(TextureState::Ready, Some("[1,2]")),
+            row(TextureState::Ready, None),
+        ] {
+            let err = ApiError::from(summary(&bad).unwrap_err());
+            assert_eq!(
+                (err.status, err.code),
+                (StatusCode::INTERNAL_SERVER_ERROR, "database_error"),
+                "{:?}",
+                bad.manifest
+            );
+            assert!(err.message.contains("textures.manifest"), "{}", err.message);
+            assert!(stored_manifest(&bad).is_err());
+        }
+    }
 }

@@ -222,7 +222,7 @@ pub async fn submit(
     let job = NewJob {
         id: Uuid::now_v7(),
         texture_id: texture.id,
-        fit_options: params.to_json(),
+        fit_options: params.to_json()?,
         capture_key: capture_key(texture.id),
         created_at: now,
     };

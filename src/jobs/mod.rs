@@ -67,6 +67,9 @@ pub enum JobError {
     /// A job row whose stored fit options do not parse.
     #[error("job {job} holds unreadable fit options: {reason}")]
     BadStoredOptions { job: uuid::Uuid, reason: String },
+    /// The fit options could not be written as JSON for the job row.
+    #[error("the fit options could not be stored: {0}")]
+    EncodeOptions(String),
     /// A local spool file could not be written or read.
     #[error("{path}: {source}")]
     Io {

@@ -78,8 +78,9 @@ impl FitParams {
         )
     }
 
-    pub fn to_json(&self) -> String {
-        serde_json::to_string(self).unwrap_or_default()
+    /// The JSON stored in the job row (read back by [`FitParams::from_json`]).
+    pub fn to_json(&self) -> Result<String, JobError> {
+        serde_json::to_string(self).map_err(|e| JobError::EncodeOptions(e.to_string()))
     }
 
     pub fn from_json(job: uuid::Uuid, text: &str) -> Result<FitParams, JobError> {
@@ -150,7 +151,13 @@ mod tests {
         let c = FitParams::parse(Some("16"), None, None).unwrap();
         assert_ne!(a.key(), c.key());
         let id = uuid::Uuid::nil();
-        assert_eq!(FitParams::from_json(id, &c.to_json()).unwrap(), c);
+        let stored = c.to_json().unwrap();
+        // The text of rows already in databases: a change here breaks them.
+        assert_eq!(
+            stored,
+            r#"{"bits":"16","color":"auto","space":"encoded","tile_size":256,"border":1}"#
+        );
+        assert_eq!(FitParams::from_json(id, &stored).unwrap(), c);
         assert!(matches!(
             FitParams::from_json(id, "{"),
             Err(JobError::BadStoredOptions { .. })

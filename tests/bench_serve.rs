@@ -1,6 +1,14 @@
 //! The serving benchmark's code path on a tiny texture with very short phases,
-//! so that it cannot rot. Timings are not asserted, only that every phase ran
-//! its requests without errors and the report names every target.
+//! so that it cannot rot. Only what the run measures is asserted: every phase
+//! ran requests without errors, every figure is a finite positive number, the
+//! report carries the settings it was given, and the Markdown shows each
+//! figure. Whether a target is met depends on the machine, so no verdict is
+//! asserted here (the verdict rule itself is tested on fixed reports in
+//! `src/bench/serve.rs`).
+
+fn positive(name: &str, v: f64) {
+    assert!(v.is_finite() && v > 0.0, "{name} = {v}");
+}
 
 #[test]
 fn the_serving_benchmark_runs_on_a_tiny_texture() {
@@ -25,22 +33,45 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
     ] {
         assert!(l.requests > 0, "{phase}: no requests");
         assert_eq!(l.errors, 0, "{phase}");
-        assert!(l.p50_ms > 0.0 && l.p99_ms >= l.p50_ms, "{phase}: {l:?}");
+        positive(&format!("{phase} p50"), l.p50_ms);
+        positive(&format!("{phase} per second"), l.per_second);
+        assert!(l.p99_ms.is_finite() && l.p99_ms >= l.p50_ms, "{phase}: {l:?}");
     }
-    assert!(r.floor_ms > 0.0 && r.evaluate_ms > 0.0);
-    assert!(r.preview_large_ms > 0.0 && r.preview_small_ms > 0.0);
-    assert_eq!((r.clients, r.size, r.tile), (3, 64, 32));
-    let targets = relume::bench::serve::targets(&r);
-    assert_eq!(targets.len(), 3);
-    let md = relume::bench::serve::markdown(&r);
-    for t in &targets {
-        assert!(md.contains(&t.name), "{md}");
+    for (name, v) in [
+        ("floor", r.floor_ms),
+        ("evaluate", r.evaluate_ms),
+        ("preview large", r.preview_large_ms),
+        ("preview small", r.preview_small_ms),
+        ("floor throughput", r.floor_throughput),
+    ] {
+        positive(name, v);
     }
     assert_eq!(
-        md.matches("**MET**").count() + md.matches("**MISSED**").count(),
-        3,
-        "{md}"
+        (r.clients, r.size, r.tile, r.quality, r.cores > 0),
+        (3, 64, 32, 90, true)
     );
+    assert_eq!((r.preview_large, r.preview_small, r.preview_width), (128, 32, 32));
+    assert!((r.phase_seconds - 0.3).abs() < 1e-9, "{}", r.phase_seconds);
+    // cores ÷ floor, as the report states
+    let expected = r.cores as f64 / (r.floor_ms / 1e3);
+    assert!((r.floor_throughput - expected).abs() <= 1e-9 * expected);
+
+    let md = relume::bench::serve::markdown(&r);
+    for l in [&r.cold, &r.warm, &r.concurrent] {
+        let row = format!(
+            "| {} | {} | {:.3} | {:.3} |",
+            l.requests, l.errors, l.p50_ms, l.p99_ms
+        );
+        assert!(md.contains(&row), "missing {row}\n{md}");
+    }
+    let targets = relume::bench::serve::targets(&r);
+    assert_eq!(targets.len(), 3);
+    for t in &targets {
+        assert!(
+            md.contains(&format!("| {} | {} | {} |", t.name, t.measured, t.limit)),
+            "{md}"
+        );
+    }
     // The captures were written to the work folder (reused by later runs).
     assert_eq!(std::fs::read_dir(work.path()).unwrap().count(), 3);
 }

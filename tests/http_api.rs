@@ -42,6 +42,53 @@ async fn operational_routes_answer() {
     s.stop().await;
 }
 
+/// Every path and method of `/openapi.json`, sent through the real router
+/// (middleware and fallbacks included), reaches a handler: none is answered
+/// by the "no such route" or "method not allowed" fallbacks. (The document
+/// holding every route the router serves is checked in `src/http/openapi.rs`
+/// against the route table the router is built from.)
+#[tokio::test]
+async fn every_documented_route_is_served() {
+    let s = TestServer::start(|c| c.no_worker = true).await;
+    let doc = s.get("/openapi.json").await.json();
+    let mut probed = 0;
+    for (path, ops) in doc["paths"].as_object().unwrap() {
+        let uri = path
+            .replace("{id}", UNKNOWN)
+            .replace("{level}", "0")
+            .replace("{x}", "0")
+            .replace("{y}", "0")
+            .replace("{file}", "relit.png");
+        for method in ops.as_object().unwrap().keys() {
+            let req = Request::builder()
+                .method(method.to_ascii_uppercase().as_str())
+                .uri(&uri)
+                .body(Body::empty())
+                .unwrap();
+            let r = s.call(req).await;
+            let fallback = r.status == StatusCode::METHOD_NOT_ALLOWED
+                || (r.status == StatusCode::NOT_FOUND && r.text().contains("no such route"));
+            assert!(!fallback, "{method} {path}: {} {}", r.status, r.text());
+            probed += 1;
+        }
+    }
+    assert_eq!(probed, relume::http::route_table().len());
+    // and the fallbacks do answer what is not a route
+    let r = s.get("/v1/nothing").await;
+    assert!(r.text().contains("no such route"), "{}", r.text());
+    let r = s
+        .call(
+            Request::builder()
+                .method("PUT")
+                .uri("/healthz")
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::METHOD_NOT_ALLOWED);
+    s.stop().await;
+}
+
 #[tokio::test]
 async fn unknown_things_are_404_with_error_bodies() {
     let s = TestServer::start(|c| c.no_worker = true).await;

@@ -15,9 +15,13 @@
 //!   |k₃₂ − k₆₄| ≤ 8·(N + 6)·ε₃₂·|y|₂ / σ_min, ε₃₂ = 2⁻²⁴ — that is, the f32
 //!   round-off of the data, amplified by the condition number κ = σ_max/σ_min;
 //! - quantisation: constant planes, huge ranges, denormals: finite scale and
-//!   bias, round trip within half a step (plus the stated f32 allowance);
+//!   bias, round trip within half a step (plus the stated f32 allowance), and
+//!   that allowance itself checked against a brute-force search of the worst
+//!   error over the codes (`quantisation_bound_is_the_brute_force_worst_case`);
 //! - relighting: grazing lights, lights on the horizon and below it, k = 0,
-//!   codes at both ends of the range: finite, non-negative output.
+//!   codes at both ends of the range: the relit value equals an f64 evaluation
+//!   of the same codes (written here from docs/FORMAT.md, not from the
+//!   evaluator) within the f32 round-off of the terms.
 
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
@@ -48,6 +52,61 @@ fn dir(v: (f64, f64, f64)) -> LightDir {
 
 fn az_el(az: f64, el: f64) -> LightDir {
     LightDir::from_azimuth_elevation(az, el).unwrap()
+}
+
+/// One texel relit in f64 from its codes, written from the format's definition
+/// (not from the evaluator): k_j = (q_j − bias_j)·scale_j, f = Σ k_j·b_j with
+/// b = [lu², lv², lu·lv, lu, lv, 1], C = k·(c / (2^bits − 1))·f, negative (and
+/// NaN k or k ≤ 0) giving 0, at most f32::MAX. Returns the value of each
+/// channel and how far an f32 evaluation may be from it: the evaluator's terms
+/// are rounded to f32 and summed in f32, so it may differ by a few units of
+/// f32 round-off of the sum of the terms' magnitudes (16 ε₃₂ · Σ|terms|,
+/// scaled by the colour gain), plus the round-off of the product itself.
+fn reference_texel(
+    params: &QuantParams,
+    l: &LightDir,
+    k: f32,
+    color: &[u16],
+    coef: &[u16],
+) -> [(f64, f64); 3] {
+    let (lu, lv) = (l.x, l.y);
+    let b = [lu * lu, lv * lv, lu * lv, lu, lv, 1.0];
+    let (mut f, mut magnitude) = (0f64, 0f64);
+    for j in 0..TERMS {
+        let (s, bias) = (params.coef[j].scale as f64, params.coef[j].bias as f64);
+        f += (coef[j] as f64 - bias) * s * b[j];
+        magnitude += (coef[j] as f64 * s * b[j]).abs() + (bias * s * b[j]).abs();
+    }
+    let k = if k.is_finite() && k > 0.0 { k as f64 } else { 0.0 };
+    let top = params.bits.max_code() as f64;
+    std::array::from_fn(|c| {
+        let gain = k * color[c] as f64 / top;
+        let value = (gain * f).clamp(0.0, f32::MAX as f64);
+        (value, gain * 16.0 * EPS32 * magnitude + 4.0 * EPS32 * value)
+    })
+}
+
+/// Asserts that the evaluator's relit texel is the f64 reference's within its
+/// round-off allowance.
+fn assert_relit_matches_reference(
+    got: &[f32],
+    params: &QuantParams,
+    l: &LightDir,
+    k: f32,
+    color: &[u16],
+    coef: &[u16],
+) -> Result<(), String> {
+    for (c, (want, allowed)) in reference_texel(params, l, k, color, coef).into_iter().enumerate() {
+        let d = (got[c] as f64 - want).abs();
+        if !(d <= allowed) {
+            return Err(format!(
+                "channel {c}: got {}, f64 reference {want:e}, diff {d:e} > {allowed:e} \
+                 (light {l:?}, k {k}, colour {color:?}, codes {coef:?}, {params:?})",
+                got[c]
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// A light set of one of the shapes the issue lists, from a seed.
@@ -243,7 +302,17 @@ fn fit_store_serve(lights: &[LightDir], imgs: &[Image]) -> relume::model::FitRes
         (az_el(45.0, 45.0), 0.0),
     ] {
         let relit = relight(&level0, Region::full(W, H), &l, k).unwrap();
-        assert!(relit.rgb.iter().all(|v| v.is_finite() && *v >= 0.0), "{l:?}");
+        for t in 0..(W * H) as usize {
+            assert_relit_matches_reference(
+                &relit.rgb[t * 3..t * 3 + 3],
+                &level0.params,
+                &l,
+                k,
+                &level0.color[t * 3..t * 3 + 3],
+                &level0.coef[t * TERMS..t * TERMS + TERMS],
+            )
+            .unwrap_or_else(|e| panic!("texel {t}: {e}"));
+        }
         if k == 0.0 {
             assert!(relit.rgb.iter().all(|&v| v == 0.0));
         }
@@ -412,12 +481,17 @@ proptest! {
     }
 
     /// Relighting with any finite quantisation, any codes (also the extremes),
-    /// any light (grazing, on and below the horizon) and any k ≥ 0 gives finite,
-    /// non-negative values; k = 0 gives black.
+    /// any light (grazing, on and below the horizon) and any k gives the f64
+    /// reference's value within the f32 round-off of the terms; k = 0, k < 0
+    /// and NaN k give black.
     #[test]
-    fn relighting_is_finite_and_clamped(
-        scales in prop::array::uniform6(prop_oneof![1e-30f32..1e30, Just(f32::MAX / 65535.0), Just(f32::MIN_POSITIVE)]),
-        biases in prop::array::uniform6(prop_oneof![-1e30f32..1e30, Just(0.0f32), Just(65535.0)]),
+    fn relighting_matches_an_f64_reference_at_any_codes(
+        scales in prop::array::uniform6(prop_oneof![
+            (-30.0f64..30.0).prop_map(|e| 10f64.powf(e) as f32),
+            Just(f32::MIN_POSITIVE),
+            Just(1.0 / 255.0),
+        ]),
+        biases in prop::array::uniform6(prop_oneof![-1e30f32..1e30, -1e5f32..1e5, Just(0.0f32), Just(65535.0)]),
         codes in prop::array::uniform6(prop_oneof![Just(0u16), Just(255), Just(65535), any::<u16>()]),
         color in prop::array::uniform3(prop_oneof![Just(0u16), Just(65535), any::<u16>()]),
         light in prop_oneof![
@@ -425,7 +499,7 @@ proptest! {
             (0.0f64..360.0).prop_map(|a| az_el(a, 0.0)),
             (0.0f64..360.0, 0.0f64..1e-6).prop_map(|(a, e)| az_el(a, e)),
         ],
-        k in prop_oneof![Just(0.0f32), 0.0f32..100.0, Just(f32::MAX), Just(f32::NAN), Just(-1.0f32)],
+        k in prop_oneof![Just(0.0f32), 0.0f32..100.0, Just(1.0f32), Just(f32::MAX), Just(f32::NAN), Just(-1.0f32)],
         bits in prop_oneof![Just(Bits::B8), Just(Bits::B16)],
     ) {
         let params = QuantParams {
@@ -437,9 +511,44 @@ proptest! {
         let color = color.map(|c| c.min(top));
         let e = TexelEvaluator::new(&params, &light, k);
         let rgb = e.texel(&color, &coef);
-        prop_assert!(rgb.iter().all(|v| v.is_finite() && *v >= 0.0), "{rgb:?}");
+        if let Err(msg) = assert_relit_matches_reference(&rgb, &params, &light, k, &color, &coef) {
+            prop_assert!(false, "{}", msg);
+        }
         if k.is_nan() || k <= 0.0 {
             prop_assert_eq!(rgb, [0.0; 3]);
+        }
+    }
+}
+
+/// Extreme codes of a texture quantised from ordinary coefficients: every
+/// corner of the code cube (each plane at 0 or at the top code), under lights
+/// at the zenith, grazing and below the horizon, against the f64 reference;
+/// here the allowance is small, so a wrong term, sign or rounding shows.
+#[test]
+fn extreme_codes_relight_as_the_f64_reference() {
+    for bits in [Bits::B8, Bits::B16] {
+        let coefs = [-0.7f32, -0.4, 0.3, 0.5, -0.2, 0.6, 0.2, 0.1, -0.3, -0.5, 0.4, 1.2];
+        let params = QuantParams::fit([coefs.as_slice()], bits);
+        let top = bits.max_code() as u16;
+        for corner in 0..64u32 {
+            let coef: [u16; TERMS] = std::array::from_fn(|j| if corner >> j & 1 == 1 { top } else { 0 });
+            for l in [
+                az_el(0.0, 90.0),
+                az_el(37.0, 0.0),
+                az_el(200.0, -40.0),
+                az_el(315.0, 12.0),
+            ] {
+                for k in [1.0f32, 2.5] {
+                    let color = [top, top / 2, 1];
+                    let rgb = TexelEvaluator::new(&params, &l, k).texel(&color, &coef);
+                    assert_relit_matches_reference(&rgb, &params, &l, k, &color, &coef).unwrap();
+                    let [(r, allowed), ..] = reference_texel(&params, &l, k, &color, &coef);
+                    assert!(
+                        allowed <= 1e-5 * (1.0 + r),
+                        "allowance {allowed:e} too loose to test anything"
+                    );
+                }
+            }
         }
     }
 }
@@ -555,5 +664,137 @@ fn quantisation_edge_planes() {
         let p = QuantParams::fit([coefs.as_slice()], bits);
         assert!(p.coef.iter().all(|c| c.scale.is_finite() && c.bias.is_finite()));
         assert!(p.f_error_bound().is_finite());
+    }
+}
+
+/// The round-trip allowance `PlaneQuant::round_trip_bound` checked against a
+/// brute-force search: over the codes, the values hardest to quantise (the
+/// midpoints between consecutive decoded values and their f32 neighbours,
+/// and the ends of the range) are encoded and decoded by the real path and
+/// their error measured in f64. The bound must hold at every one of them, the
+/// search must reach the half step (so it met the hard cases), and where the
+/// half step dominates the f32 round-off the bound must be within 5% of the
+/// worst error found (a loose bound would let a wrong encoder pass).
+#[test]
+fn quantisation_bound_is_the_brute_force_worst_case() {
+    let below = |v: f32| {
+        if v > 0.0 {
+            f32::from_bits(v.to_bits() - 1)
+        } else {
+            v - f32::MIN_POSITIVE
+        }
+    };
+    let above = |v: f32| {
+        if v >= 0.0 {
+            f32::from_bits(v.to_bits() + 1)
+        } else {
+            f32::from_bits(v.to_bits() - 1)
+        }
+    };
+    for bits in [Bits::B8, Bits::B16] {
+        let top = bits.max_code();
+        for (lo, hi) in [
+            (-2.0f32, 3.0f32),
+            (0.0, 1e-3),
+            (-1e-30, 5e-30),
+            (-3e38, 3e38),
+            (100.0, 100.5),
+            (-7.25, -7.0),
+        ] {
+            let q = PlaneQuant::for_range(lo, hi, bits);
+            let decoded = |c: u32| (c as f64 - q.bias as f64) * q.scale as f64;
+            let codes: Vec<u32> = (0..top)
+                .filter(|&c| top <= 255 || c < 3000 || c > top - 3000 || c % 97 == 0)
+                .collect();
+            let mut values = vec![lo, hi];
+            for &c in &codes {
+                let m = ((decoded(c) + decoded(c + 1)) / 2.0) as f32;
+                values.extend([below(m), m, above(m), decoded(c) as f32]);
+            }
+            let (mut worst, mut worst_bound, mut half_step) = (0f64, 0f64, 0f64);
+            for &c in &codes {
+                half_step = half_step.max((decoded(c + 1) - decoded(c)) / 2.0);
+            }
+            for v in values.into_iter().filter(|v| (lo..=hi).contains(v)) {
+                let back = q.decode(q.encode(v, bits));
+                let err = (back as f64 - v as f64).abs();
+                let bound = q.round_trip_bound(v) as f64;
+                assert!(
+                    err <= bound,
+                    "{bits:?} {lo}..{hi}: {v} -> {back}, error {err:e} > bound {bound:e} ({q:?})"
+                );
+                worst = worst.max(err);
+                worst_bound = worst_bound.max(bound);
+            }
+            // Where f32 values are as coarse as the codes (e.g. 16 bits over
+            // 100..100.5), every input is a code: nothing to reach.
+            let widest = lo.abs().max(hi.abs());
+            let ulp = (above(widest) - widest) as f64;
+            let fine = ulp * 16.0 < half_step;
+            assert!(
+                !fine || worst >= 0.99 * half_step,
+                "{bits:?} {lo}..{hi}: the search found at most {worst:e}, half a step is {half_step:e}"
+            );
+            // The f32 round-off of encoding and decoding (a few ε₃₂ of the
+            // value and of the largest code term), relative to half a step.
+            let (s, b) = (q.scale as f64, q.bias as f64);
+            let roundoff = 4.0 * EPS32 * (widest as f64 + (b.abs() + 65536.0) * s) / (0.5 * s);
+            if fine && roundoff < 0.04 {
+                assert!(
+                    worst_bound <= 1.05 * worst,
+                    "{bits:?} {lo}..{hi}: bound {worst_bound:e} is loose: worst error found {worst:e}"
+                );
+            }
+        }
+    }
+}
+
+/// The f error bound `QuantParams::f_error_bound` (quantisation error of the
+/// six coefficients, at most half a step each, carried to f for any unit
+/// light) checked against a brute-force maximum of Σ_j (scale_j / 2)·|b_j| over
+/// a dense grid of the unit disk of (lu, lv): it must not be below it, and for
+/// equal scales (where the closed form is exact) it must equal it.
+#[test]
+fn f_error_bound_is_the_brute_force_maximum() {
+    let cases: [[f32; TERMS]; 4] = [
+        [1.0; TERMS],
+        [0.004, 0.004, 0.004, 0.004, 0.004, 0.004],
+        [3.0, 0.5, 1.0, 0.25, 2.0, 0.1],
+        [0.01, 0.2, 0.05, 0.3, 0.01, 1.0],
+    ];
+    for scales in cases {
+        let params = QuantParams {
+            bits: Bits::B8,
+            coef: std::array::from_fn(|j| PlaneQuant {
+                scale: scales[j],
+                bias: 0.0,
+            }),
+        };
+        let n = 800;
+        let mut worst = 0f64;
+        for i in 0..=n {
+            for j in 0..=n {
+                let (lu, lv) = (2.0 * i as f64 / n as f64 - 1.0, 2.0 * j as f64 / n as f64 - 1.0);
+                if lu * lu + lv * lv > 1.0 {
+                    continue;
+                }
+                let b = [lu * lu, lv * lv, lu * lv, lu, lv, 1.0];
+                let e: f64 = (0..TERMS).map(|t| scales[t] as f64 / 2.0 * b[t].abs()).sum();
+                worst = worst.max(e);
+            }
+        }
+        // the grid misses the true maximum by at most its spacing times the slope
+        let grid_slack = worst * 4.0 / n as f64;
+        let bound = params.f_error_bound() as f64;
+        assert!(
+            bound >= worst * (1.0 - 1e-6),
+            "{scales:?}: bound {bound} < brute-force maximum {worst}"
+        );
+        if scales.iter().all(|&s| s == scales[0]) {
+            assert!(
+                bound <= (worst + grid_slack) * (1.0 + 1e-6),
+                "{scales:?}: bound {bound} vs brute-force maximum {worst}"
+            );
+        }
     }
 }

@@ -513,6 +513,63 @@ mod tests {
         assert_eq!(percentile_ms(&[], 0.5), 0.0);
     }
 
+    fn report(
+        floor_ms: f64,
+        cold_p50_ms: f64,
+        per_second: f64,
+        errors: usize,
+        previews: (f64, f64),
+    ) -> ServeBenchReport {
+        let phase = |p50_ms: f64| Latencies {
+            requests: 10,
+            errors,
+            p50_ms,
+            p99_ms: p50_ms * 2.0,
+            per_second,
+        };
+        ServeBenchReport {
+            machine: "test".into(),
+            cores: 2,
+            encoder: JPEG_ENCODER.into(),
+            size: 64,
+            tile: 32,
+            quality: 90,
+            phase_seconds: 1.0,
+            floor_ms,
+            evaluate_ms: 0.1,
+            cold: phase(cold_p50_ms),
+            warm: phase(0.05),
+            clients: 4,
+            concurrent: phase(cold_p50_ms),
+            floor_throughput: 2.0 / (floor_ms / 1e3),
+            preview_large: 128,
+            preview_small: 32,
+            preview_width: 32,
+            preview_large_ms: previews.0,
+            preview_small_ms: previews.1,
+        }
+    }
+
+    /// The verdicts on fixed reports, at and just beyond each limit.
+    #[test]
+    fn targets_are_met_up_to_their_limits() {
+        let met = |r: &ServeBenchReport| targets(r).iter().map(|t| t.met).collect::<Vec<_>>();
+        // floor 1 ms: cold limit 2.2 ms; throughput limit 0.4 · 2000 = 800 /s; ratio 1.5
+        assert_eq!(met(&report(1.0, 2.2, 800.0, 0, (3.0, 2.0))), [true, true, true]);
+        assert_eq!(
+            met(&report(1.0, 2.21, 799.0, 0, (3.01, 2.0))),
+            [false, false, false]
+        );
+        // errors fail the throughput target whatever the rate
+        assert_eq!(met(&report(1.0, 1.0, 5000.0, 1, (1.0, 1.0)))[1], false);
+        let md = markdown(&report(1.0, 2.21, 800.0, 0, (1.0, 1.0)));
+        assert_eq!(
+            (md.matches("**MISSED**").count(), md.matches("**MET**").count()),
+            (1, 2),
+            "{md}"
+        );
+    }
+
     #[test]
     fn numbered_lights_are_distinct_valid_directions() {
         let keys: std::collections::HashSet<_> = (0..10_000u64)

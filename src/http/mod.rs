@@ -31,7 +31,7 @@ use axum::extract::{MatchedPath, Request, State};
 use axum::http::{header, HeaderName, HeaderValue, Method};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
+use axum::routing::{delete, get, post, MethodRouter};
 use axum::Router;
 use tokio_util::sync::CancellationToken;
 use tower_http::cors::{AllowOrigin, CorsLayer};
@@ -362,27 +362,50 @@ const X_REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
 pub(crate) const X_RELUME_LIGHT: HeaderName = HeaderName::from_static("x-relume-light");
 pub(crate) const X_RELUME_LEVEL: HeaderName = HeaderName::from_static("x-relume-level");
 
+/// Every route of the API: path, method and handler. [`router`] registers
+/// exactly these, and [`route_table`] (checked against `/openapi.json` by the
+/// tests) lists them, so a route cannot be added without being documented.
+fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
+    vec![
+        ("/v1/textures", Method::GET, get(textures::list)),
+        ("/v1/textures", Method::POST, post(textures::upload)),
+        ("/v1/textures/{id}", Method::GET, get(textures::get_one)),
+        ("/v1/textures/{id}", Method::DELETE, delete(textures::delete)),
+        ("/v1/textures/{id}/relight", Method::GET, get(relight::relight)),
+        (
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}",
+            Method::GET,
+            get(tiles::tile),
+        ),
+        (
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}",
+            Method::GET,
+            get(tiles::relit_tile),
+        ),
+        ("/v1/jobs", Method::GET, get(jobs_api::list)),
+        ("/v1/jobs/{id}", Method::GET, get(jobs_api::get_one)),
+        ("/v1/jobs/{id}/events", Method::GET, get(jobs_api::events)),
+        ("/healthz", Method::GET, get(ops::healthz)),
+        ("/readyz", Method::GET, get(ops::readyz)),
+        ("/metrics", Method::GET, get(ops::metrics)),
+        ("/openapi.json", Method::GET, get(ops::openapi)),
+    ]
+}
+
+/// The (path, method) pairs the router serves (HEAD aside, which axum adds to
+/// every GET).
+pub fn route_table() -> Vec<(&'static str, Method)> {
+    routes()
+        .into_iter()
+        .map(|(path, method, _)| (path, method))
+        .collect()
+}
+
 /// All routes with their middleware.
 pub fn router(state: Arc<AppState>) -> Router {
-    let api = Router::new()
-        .route("/v1/textures", get(textures::list).post(textures::upload))
-        .route(
-            "/v1/textures/{id}",
-            get(textures::get_one).delete(textures::delete),
-        )
-        .route("/v1/textures/{id}/relight", get(relight::relight))
-        .route("/v1/textures/{id}/tiles/{level}/{x}/{y}", get(tiles::tile))
-        .route(
-            "/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}",
-            get(tiles::relit_tile),
-        )
-        .route("/v1/jobs", get(jobs_api::list))
-        .route("/v1/jobs/{id}", get(jobs_api::get_one))
-        .route("/v1/jobs/{id}/events", get(jobs_api::events))
-        .route("/healthz", get(ops::healthz))
-        .route("/readyz", get(ops::readyz))
-        .route("/metrics", get(ops::metrics))
-        .route("/openapi.json", get(ops::openapi))
+    let api = routes()
+        .into_iter()
+        .fold(Router::new(), |r, (path, _, handler)| r.route(path, handler))
         .route_layer(middleware::from_fn_with_state(state.clone(), track))
         .fallback(|| async { ApiError::not_found("no such route") })
         .method_not_allowed_fallback(|| async { ApiError::method_not_allowed() })

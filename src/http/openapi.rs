@@ -273,29 +273,43 @@ pub fn document() -> Value {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeSet;
+
+    /// The document against the router's own route table (`http::routes`,
+    /// the list the router is built from): the same paths and methods, no
+    /// more and no fewer.
     #[test]
-    fn documents_every_route_and_method() {
+    fn documents_exactly_the_routes_the_router_serves() {
         let doc = super::document();
-        let expected = [
-            ("/v1/textures", "post"),
-            ("/v1/textures", "get"),
-            ("/v1/textures/{id}", "get"),
-            ("/v1/textures/{id}", "delete"),
-            ("/v1/textures/{id}/relight", "get"),
-            ("/v1/textures/{id}/tiles/{level}/{x}/{y}", "get"),
-            ("/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}", "get"),
-            ("/v1/jobs", "get"),
-            ("/v1/jobs/{id}", "get"),
-            ("/v1/jobs/{id}/events", "get"),
-            ("/healthz", "get"),
-            ("/readyz", "get"),
-            ("/metrics", "get"),
-            ("/openapi.json", "get"),
-        ];
-        for (p, m) in expected {
-            assert!(doc["paths"][p][m].is_object(), "{m} {p} missing");
+        let documented: BTreeSet<(String, String)> = doc["paths"]
+            .as_object()
+            .unwrap()
+            .iter()
+            .flat_map(|(path, ops)| {
+                ops.as_object()
+                    .unwrap()
+                    .keys()
+                    .map(move |m| (path.clone(), m.to_ascii_lowercase()))
+            })
+            .collect();
+        let served: BTreeSet<(String, String)> = crate::http::route_table()
+            .into_iter()
+            .map(|(path, method)| (path.to_string(), method.as_str().to_ascii_lowercase()))
+            .collect();
+        assert_eq!(
+            documented.difference(&served).collect::<Vec<_>>(),
+            Vec::<&(String, String)>::new(),
+            "documented but not served"
+        );
+        assert_eq!(
+            served.difference(&documented).collect::<Vec<_>>(),
+            Vec::<&(String, String)>::new(),
+            "served but not documented"
+        );
+        for (path, method) in &documented {
+            let op = &doc["paths"][path][method];
+            assert!(op["responses"].is_object(), "{method} {path} has no responses");
         }
-        assert_eq!(doc["paths"].as_object().unwrap().len(), 12);
         assert_eq!(doc["openapi"], "3.1.0");
     }
 }

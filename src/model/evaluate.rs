@@ -157,18 +157,45 @@ mod tests {
         m
     }
 
+    /// The quantised path against the float path, within the error that the
+    /// quantisation of this texel's own coefficients and colour carries to
+    /// the output (measured per texel by encoding and decoding, then
+    /// propagated through C = base·f by hand), not within a bound taken
+    /// from the code under test.
     #[test]
     fn quantised_path_matches_float_within_bound() {
         let m = maps();
         for bits in [Bits::B8, Bits::B16] {
             let q = m.quantise(bits);
-            let bound = q.params.f_error_bound() + 0.5 / bits.max_code() as f32;
             for l in ["0,0,1", "0.7,0.1,0.3", "-1,0,0", "0,-1,0.001"] {
                 let light = LightDir::parse(l).unwrap();
+                let (lu, lv) = (light.x, light.y);
+                let b = [lu * lu, lv * lv, lu * lv, lu, lv, 1.0];
                 let a = relight(&q, Region::full(4, 3), &light, 1.0).unwrap();
-                let b = relight_float(&m, Region::full(4, 3), &light, 1.0).unwrap();
-                for (x, y) in a.rgb.iter().zip(&b.rgb) {
-                    assert!((x - y).abs() <= bound * 1.5 + 1e-6, "{bits:?} {l}: {x} vs {y}");
+                let r = relight_float(&m, Region::full(4, 3), &light, 1.0).unwrap();
+                for t in 0..12 {
+                    let k = &m.coef[t * 6..t * 6 + 6];
+                    let f: f64 = (0..6).map(|j| k[j] as f64 * b[j]).sum();
+                    // |f_q − f| ≤ Σ |δ_j|·|b_j|, δ_j the round-trip error of k_j
+                    let df: f64 = (0..6)
+                        .map(|j| {
+                            let p = &q.params.coef[j];
+                            let delta = (p.decode(q.coef[t * 6 + j]) as f64 - k[j] as f64).abs();
+                            assert!(delta <= 0.5 * p.scale as f64 * 1.05, "{bits:?} k{j}: {delta}");
+                            delta * b[j].abs()
+                        })
+                        .sum();
+                    for c in 0..3 {
+                        let base = m.color[t * 3 + c] as f64;
+                        let base_q = crate::model::quantise::decode_color(q.color[t * 3 + c], bits) as f64;
+                        // |b_q f_q − b f| ≤ |b_q − b|·|f| + b_q·|f_q − f|, plus f32 round-off
+                        let bound = (base_q - base).abs() * f.abs() + base_q * df + 1e-6;
+                        let (x, y) = (a.rgb[t * 3 + c], r.rgb[t * 3 + c]);
+                        assert!(
+                            (x - y).abs() as f64 <= bound,
+                            "{bits:?} {l} texel {t}: {x} vs {y} (bound {bound:e})"
+                        );
+                    }
                 }
             }
         }

@@ -98,7 +98,7 @@ fn assert_relit_matches_reference(
 ) -> Result<(), String> {
     for (c, (want, allowed)) in reference_texel(params, l, k, color, coef).into_iter().enumerate() {
         let d = (got[c] as f64 - want).abs();
-        if !(d <= allowed) {
+        if d.is_nan() || d > allowed {
             return Err(format!(
                 "channel {c}: got {}, f64 reference {want:e}, diff {d:e} > {allowed:e} \
                  (light {l:?}, k {k}, colour {color:?}, codes {coef:?}, {params:?})",

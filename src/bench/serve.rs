@@ -561,7 +561,7 @@ mod tests {
             [false, false, false]
         );
         // errors fail the throughput target whatever the rate
-        assert_eq!(met(&report(1.0, 1.0, 5000.0, 1, (1.0, 1.0)))[1], false);
+        assert!(!met(&report(1.0, 1.0, 5000.0, 1, (1.0, 1.0)))[1]);
         let md = markdown(&report(1.0, 2.21, 800.0, 0, (1.0, 1.0)));
         assert_eq!(
             (md.matches("**MISSED**").count(), md.matches("**MET**").count()),

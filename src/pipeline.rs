@@ -39,7 +39,9 @@ pub enum PipelineError {
     Cancelled,
 }
 
-/// Settings of one fit.
+/// Settings of one fit. What a client chooses at upload (bits, colour mode,
+/// value space, tile size, border) is stored with the job and names the
+/// texture (`jobs::params`); the rest is the caller's (CLI flags, server defaults).
 #[derive(Clone, Debug)]
 pub struct FitOptions {
     pub bits: Bits,

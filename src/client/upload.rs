@@ -21,7 +21,6 @@ use super::discover::{discover, CaptureSource, SourceKind};
 use super::pack::{self, BodyStream, Digest, PackEntry};
 use super::progress::{CaptureBar, Reporter};
 use super::ClientError;
-use crate::jobs::FitParams;
 use crate::model::ColorMode;
 
 /// What `relume upload` was asked.
@@ -132,7 +131,7 @@ impl CaptureResult {
 fn fit_query(opts: &UploadOptions) -> Result<String, ClientError> {
     let bits = opts.bits.map(|b| b.to_string());
     let tile = opts.tile.map(|t| t.to_string());
-    let p = FitParams::parse(bits.as_deref(), opts.color.as_deref(), tile.as_deref())
+    let p = crate::jobs::params::parse(bits.as_deref(), opts.color.as_deref(), tile.as_deref())
         .map_err(|e| ClientError::Protocol(format!("fit options: {e}")))?;
     let color = match p.color {
         ColorMode::Auto => "auto",

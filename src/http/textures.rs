@@ -14,7 +14,7 @@ use serde_json::{json, Value};
 use super::error::{cpu_error, ApiError};
 use super::params::{parse_id, parse_paging, parse_sha256, QueryMap};
 use super::{AppState, OpenArchive};
-use crate::jobs::{self, FitParams, JobError, Part};
+use crate::jobs::{self, JobError, Part};
 use crate::store::{rfc3339, BlobSource, StoreError, TextureRow, TextureState};
 
 /// `POST /v1/textures`: a capture archive as the body, or a multipart form.
@@ -24,7 +24,7 @@ pub async fn upload(
     req: Request,
 ) -> Result<Response, ApiError> {
     let q = QueryMap::parse(raw.as_deref());
-    let params = FitParams::parse(q.get("bits"), q.get("color"), q.get("tile"))?;
+    let options = jobs::params::parse(q.get("bits"), q.get("color"), q.get("tile"))?;
     let name = q.get("name").map(str::to_string).filter(|n| !n.is_empty());
     let limit = state.config.limits.upload_bytes;
     let declared = req
@@ -45,7 +45,7 @@ pub async fn upload(
         let body = req.into_body().into_data_stream();
         jobs::spool_stream(&spool, body, limit).await?
     };
-    let submitted = jobs::submit(&state.jobs, upload, &params, name).await?;
+    let submitted = jobs::submit(&state.jobs, upload, &options, name).await?;
     let status = if submitted.created {
         StatusCode::ACCEPTED
     } else {
@@ -196,7 +196,7 @@ async fn by_hash(state: &AppState, q: &QueryMap, hash: &str) -> Result<Response,
     let sha256 = parse_sha256(hash)?;
     let (bits, color, tile) = (q.get("bits"), q.get("color"), q.get("tile"));
     let fit_key = if bits.is_some() || color.is_some() || tile.is_some() {
-        Some(FitParams::parse(bits, color, tile)?.key())
+        Some(jobs::params::key(&jobs::params::parse(bits, color, tile)?))
     } else {
         None
     };

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use super::Limits;
 
-pub use crate::capture::CaptureError;
+use crate::capture::CaptureError;
 
 impl Limits {
     /// The capture reader's limits for these upload limits (the reader's own

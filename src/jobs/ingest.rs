@@ -14,7 +14,8 @@ use sha2::{Digest, Sha256};
 use tokio::io::AsyncWriteExt;
 use uuid::Uuid;
 
-use super::{capture_check, capture_key, FitParams, JobContext, JobError};
+use super::{capture_check, capture_key, params, JobContext, JobError};
+use crate::pipeline::FitOptions;
 use crate::store::{now_ms, JobState, NewJob, NewTexture, StoreError, TextureState};
 
 /// A local file holding an upload, with its hash and size; removed on drop
@@ -182,10 +183,10 @@ pub struct Submitted {
 pub async fn submit(
     ctx: &JobContext,
     upload: Spooled,
-    params: &FitParams,
+    options: &FitOptions,
     name: Option<String>,
 ) -> Result<Submitted, JobError> {
-    let fit_key = params.key();
+    let fit_key = params::key(options);
     if let Some(existing) = existing(ctx, &upload.sha256, &fit_key).await? {
         return Ok(existing);
     }
@@ -222,7 +223,7 @@ pub async fn submit(
     let job = NewJob {
         id: Uuid::now_v7(),
         texture_id: texture.id,
-        fit_options: params.to_json()?,
+        fit_options: params::to_json(options)?,
         capture_key: capture_key(texture.id),
         created_at: now,
     };

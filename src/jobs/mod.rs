@@ -20,7 +20,6 @@ pub use capture_check::{check_capture, CaptureSummary};
 pub use cleanup::{collect_garbage, recover, remove_texture, GcReport};
 pub use events::JobEvents;
 pub use ingest::{pack_parts, spool_stream, submit, Part, Spooled, Submitted};
-pub use params::FitParams;
 pub use worker::Workers;
 
 use crate::store::{BlobStore, MetaStore, StoreError};
@@ -48,7 +47,7 @@ pub enum JobError {
     TooManyParts { limit: u64 },
     /// The capture was refused by its checks (archive, .lp, image headers, limits).
     #[error(transparent)]
-    Capture(#[from] capture_check::CaptureError),
+    Capture(#[from] crate::capture::CaptureError),
     /// A fit option that is not valid (bits, colour mode).
     #[error(transparent)]
     Model(#[from] crate::model::ModelError),

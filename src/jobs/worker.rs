@@ -18,7 +18,7 @@ use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 use uuid::Uuid;
 
-use super::{archive_key, FitParams, JobContext, JobError};
+use super::{archive_key, params, JobContext, JobError};
 use crate::pipeline::{self, PipelineError, Progress};
 use crate::store::{now_ms, Claim, JobRow};
 
@@ -175,12 +175,13 @@ async fn fit(
     job: &JobRow,
     progress: Arc<JobProgress>,
 ) -> Result<(String, u64, String), JobError> {
-    let params = FitParams::from_json(job.id, &job.fit_options)?;
+    let mut options = params::from_json(job.id, &job.fit_options)?;
     let texture = ctx.meta.texture(job.texture_id).await?;
     let Some(texture) = texture else {
         return Err(JobError::Pipeline(PipelineError::Cancelled));
     };
-    let options = params.fit_options(texture.name.clone(), Some(texture.source_sha256.clone()));
+    options.title = texture.name.clone();
+    options.source_sha256 = Some(texture.source_sha256.clone());
     let capture = ctx.blobs.local_copy(&job.capture_key, &ctx.spool).await?;
     tokio::fs::create_dir_all(&ctx.spool)
         .await

@@ -98,7 +98,7 @@ pub struct TextureRow {
     pub name: Option<String>,
     pub state: TextureState,
     pub source_sha256: String,
-    /// Canonical text of the fit options (part of the identity, see `jobs::FitParams::key`).
+    /// Canonical text of the fit options (part of the identity, see `jobs::params::key`).
     pub fit_key: String,
     /// Blob key of the texture archive, once ready.
     pub archive_key: Option<String>,
@@ -119,7 +119,7 @@ pub struct JobRow {
     pub stage: String,
     pub error_code: Option<String>,
     pub error_message: Option<String>,
-    /// The fit options as JSON (`jobs::FitParams`).
+    /// The fit options a client chose, as JSON (`jobs::params::to_json`).
     pub fit_options: String,
     /// Blob key of the uploaded capture.
     pub capture_key: String,

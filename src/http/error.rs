@@ -20,9 +20,9 @@ use super::cpu::CpuError;
 use super::params::RequestError;
 use super::render::RenderError;
 use crate::archive::ArchiveError;
+use crate::capture::CaptureError;
 use crate::codec::image_out::ImageOutError;
 use crate::codec::tile::TileError;
-use crate::jobs::capture_check::CaptureError;
 use crate::jobs::JobError;
 use crate::model::ModelError;
 use crate::pipeline::PipelineError;
@@ -248,7 +248,7 @@ pub fn job_error(err: &JobError) -> ApiError {
         JobError::BadTileSize(_) => e(BAD, "bad_tile_size", err),
         JobError::Pipeline(p) => pipeline_error(p),
         JobError::QueueFull { .. } => e(UNAVAILABLE, "overloaded", err).with_retry(30),
-        JobError::BadStoredOptions { .. } => e(INTERNAL, "database_error", err),
+        JobError::BadStoredOptions { .. } | JobError::EncodeOptions(_) => e(INTERNAL, "database_error", err),
         JobError::Io { .. } => e(INTERNAL, "storage_error", err),
         JobError::Crashed(_) => e(INTERNAL, "internal", err),
     }

@@ -626,7 +626,6 @@ fn linear_16bit_ambient_texture_reads_and_relights_as_relume_does() {
 }
 
 #[test]
-#[ignore = "relume's archive reader counts leaf pointers against the tile-entry budget and refuses this archive (fixed in the next commit)"]
 fn texture_with_leaf_directories_reads_and_relights_as_relume_does() {
     // 2048² in 16-texel tiles: 21 849 tiles, so the writer puts the entries in
     // leaf directories (PMTiles writers do from 16 384 entries on)

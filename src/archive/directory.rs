@@ -216,7 +216,14 @@ pub(crate) struct Budget {
 
 /// Resolves the root directory and every leaf it reaches into one list of tile
 /// runs, sorted by tile id and without overlaps. `leaves` is the whole leaf
-/// section, `data_len` the length of the tile data section.
+/// section, `data_len` the length of the tile data section, `max_entries` the
+/// most tile entries the texture can have (one per tile of its grid).
+///
+/// Leaf pointers cost entries of the budget too, and a writer's leaves each
+/// hold at least one entry, so a valid index has at most as many leaf pointers
+/// as tile entries: the budget is twice `max_entries`, and the tile entries
+/// alone are held to `max_entries` at the end. (A budget of `max_entries` for
+/// both refused every archive with leaf directories, i.e. from 16 384 tiles.)
 pub(crate) fn resolve(
     root: &[u8],
     leaves: &[u8],
@@ -225,7 +232,7 @@ pub(crate) fn resolve(
     max_entries: usize,
 ) -> Result<Vec<TileRun>, ArchiveError> {
     let mut budget = Budget {
-        entries: max_entries.min(MAX_ENTRIES),
+        entries: max_entries.saturating_mul(2).min(MAX_ENTRIES),
         bytes: MAX_INDEX_BYTES,
     };
     let mut runs = Vec::new();
@@ -239,6 +246,12 @@ pub(crate) fn resolve(
         &mut budget,
         &mut runs,
     )?;
+    if runs.len() > max_entries {
+        return Err(corrupt(format!(
+            "{} tile entries for a texture of {max_entries} tiles",
+            runs.len()
+        )));
+    }
     if runs.windows(2).any(|w| w[0].tile_id > w[1].tile_id) {
         runs.sort_by_key(|r| r.tile_id);
     }
@@ -341,6 +354,24 @@ mod tests {
         assert_eq!(varint(&mut over), None);
         let mut long: &[u8] = &[0x80; 11];
         assert_eq!(varint(&mut long), None);
+    }
+
+    #[test]
+    fn leaf_pointers_do_not_count_against_the_tile_entries() {
+        // a root of two leaves (ids 0 and 1, 5 bytes each), each holding one
+        // tile of 10 bytes: 2 tile entries for a grid of 2 tiles
+        let root = [2u8, 0, 1, 0, 0, 5, 5, 1, 0];
+        let leaves = [1u8, 0, 1, 10, 1, 1, 1, 1, 10, 11];
+        let runs = resolve(&root, &leaves, Internal::None, 20, 2).unwrap();
+        assert_eq!(
+            runs.iter().map(|r| (r.tile_id, r.offset)).collect::<Vec<_>>(),
+            [(0, 0), (1, 10)]
+        );
+        // more tile entries than the grid has tiles is still refused
+        assert!(matches!(
+            resolve(&root, &leaves, Internal::None, 20, 1),
+            Err(ArchiveError::Corrupt(_))
+        ));
     }
 
     #[test]

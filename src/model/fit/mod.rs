@@ -63,7 +63,7 @@ const BAND_ROWS: usize = 8;
 /// At most this many sample values are kept for the per-light RMSE.
 pub const SAMPLE_VALUES: usize = 1 << 21;
 
-/// How the colour map is obtained (METHOD.md).
+/// How the colour map is obtained (docs/CONVENTIONS.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ColorMode {

@@ -1,4 +1,6 @@
-//! Byte formats: the tile payload (`tile`) and relit-image output (`image_out`).
+//! Byte formats: the tile payload (`tile`), its raw GPU form (`raw_tile`) and
+//! relit-image output (`image_out`).
 
 pub mod image_out;
+pub mod raw_tile;
 pub mod tile;

@@ -18,9 +18,11 @@ pub mod render;
 
 mod jobs_api;
 mod ops;
+mod raw_tiles;
 mod relight;
 mod textures;
 mod tiles;
+mod web;
 
 use std::future::{Future, IntoFuture};
 use std::sync::Arc;
@@ -376,6 +378,11 @@ pub fn router(state: Arc<AppState>) -> Router {
             "/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}",
             get(tiles::relit_tile),
         )
+        // a static last segment wins over `{file}` above
+        .route(
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}/raw",
+            get(raw_tiles::raw_tile),
+        )
         .route("/v1/jobs", get(jobs_api::list))
         .route("/v1/jobs/{id}", get(jobs_api::get_one))
         .route("/v1/jobs/{id}/events", get(jobs_api::events))
@@ -383,6 +390,9 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/readyz", get(ops::readyz))
         .route("/metrics", get(ops::metrics))
         .route("/openapi.json", get(ops::openapi))
+        .route("/", get(web::home))
+        .route("/view/{id}", get(web::viewer))
+        .route("/web/{file}", get(web::file))
         .route_layer(middleware::from_fn_with_state(state.clone(), track))
         .fallback(|| async { ApiError::not_found("no such route") })
         .method_not_allowed_fallback(|| async { ApiError::method_not_allowed() })

@@ -1,0 +1,239 @@
+// gl.js: the WebGL2 renderer. Each tile is one integer 2D texture array (a
+// layer per plane, uploaded from the raw tile form as it arrives), drawn as
+// a quad over its core; the fragment shader relights the texels with the
+// quantised evaluator of src/model/evaluate.rs and filters the relit colours
+// bilinearly, reading across tile seams from the tile's stored border.
+
+const VERTEX = `#version 300 es
+precision highp float;
+uniform vec4 u_rect;          // the tile's core, level texels: x0, y0, x1, y1
+uniform vec2 u_origin;        // level texel at the canvas' top-left corner
+uniform float u_texelsPerPixel;
+uniform vec2 u_canvas;        // canvas size in device pixels
+void main() {
+  vec2 corner = vec2(float(gl_VertexID & 1), float(gl_VertexID >> 1));
+  vec2 t = mix(u_rect.xy, u_rect.zw, corner);
+  vec2 p = (t - u_origin) / u_texelsPerPixel;
+  gl_Position = vec4(p.x / u_canvas.x * 2.0 - 1.0, 1.0 - p.y / u_canvas.y * 2.0, 0.0, 1.0);
+}`;
+
+const FRAGMENT = `#version 300 es
+precision highp float;
+precision highp int;
+precision highp usampler2DArray;
+uniform usampler2DArray u_planes;
+uniform ivec2 u_stored;        // stored rectangle (core + borders), texels
+uniform vec2 u_storedOrigin;   // its top-left, level texels
+uniform vec2 u_origin;
+uniform float u_texelsPerPixel;
+uniform vec2 u_canvas;
+// TexelEvaluator::new: w_j = scale_j·b_j(l), w0 = −Σ bias_j·scale_j·b_j
+// (computed in f64 and rounded to f32 by the caller, as in Rust), and
+// color_gain = k / (2^bits − 1)
+uniform float u_w[6];
+uniform float u_w0;
+uniform float u_colorGain;
+uniform float u_maxCode;
+uniform int u_mode;            // 0 relit, 1 colour map, 2 residual, 3 + j plane k_j
+uniform int u_coefLayer;
+uniform int u_residualLayer;
+uniform bool u_linear;         // value space linear: sRGB-encode for display
+out vec4 outColor;
+
+float code(ivec2 p, int layer) {
+  return float(texelFetch(u_planes, ivec3(p, layer), 0).r);
+}
+
+// The value one texel contributes in the current mode.
+vec3 texel(ivec2 p) {
+  if (u_mode == 0) {
+    // TexelEvaluator::texel, term by term in the same order
+    float f = u_w0
+      + code(p, u_coefLayer + 0) * u_w[0]
+      + code(p, u_coefLayer + 1) * u_w[1]
+      + code(p, u_coefLayer + 2) * u_w[2]
+      + code(p, u_coefLayer + 3) * u_w[3]
+      + code(p, u_coefLayer + 4) * u_w[4]
+      + code(p, u_coefLayer + 5) * u_w[5];
+    float g = u_colorGain * f;
+    // clamp_value: negative (and NaN) to 0
+    return max(vec3(code(p, 0), code(p, 1), code(p, 2)) * g, vec3(0.0));
+  }
+  if (u_mode == 1) {
+    return vec3(code(p, 0), code(p, 1), code(p, 2)) / u_maxCode;
+  }
+  float q = u_mode == 2 ? code(p, u_residualLayer) : code(p, u_coefLayer + u_mode - 3);
+  return vec3(q / u_maxCode);
+}
+
+// Turbo colour map (polynomial fit by A. Mikhailov, Google, 2019), for planes in false colour.
+vec3 turbo(float t) {
+  t = clamp(t, 0.0, 1.0);
+  const vec4 r4 = vec4(0.13572138, 4.61539260, -42.66032258, 132.13108234);
+  const vec4 g4 = vec4(0.09140261, 2.19418839, 4.84296658, -14.18503333);
+  const vec4 b4 = vec4(0.10667330, 12.64194608, -60.58204836, 110.36276771);
+  const vec2 r2 = vec2(-152.94239396, 59.28637943);
+  const vec2 g2 = vec2(4.27729857, 2.82956604);
+  const vec2 b2 = vec2(-89.90310912, 27.34824973);
+  vec4 v4 = vec4(1.0, t, t * t, t * t * t);
+  vec2 v2 = v4.zw * v4.z;
+  return vec3(dot(v4, r4) + dot(v2, r2), dot(v4, g4) + dot(v2, g2), dot(v4, b4) + dot(v2, b2));
+}
+
+// model::image::linear_to_srgb
+vec3 linearToSrgb(vec3 v) {
+  return mix(1.055 * pow(v, vec3(1.0 / 2.4)) - 0.055, v * 12.92, lessThanEqual(v, vec3(0.0031308)));
+}
+
+void main() {
+  vec2 p = vec2(gl_FragCoord.x, u_canvas.y - gl_FragCoord.y);   // canvas pixel, top-left origin
+  vec2 s = u_origin + p * u_texelsPerPixel - 0.5 - u_storedOrigin; // stored texel index space
+  vec2 i0 = floor(s);
+  vec2 f = s - i0;
+  ivec2 hi = u_stored - 1;
+  ivec2 a = clamp(ivec2(i0), ivec2(0), hi);
+  ivec2 b = clamp(ivec2(i0) + 1, ivec2(0), hi);
+  // bilinear filtering of the relit values (not of the codes: relighting is
+  // not linear in them); at a texel centre the weights are exactly 1 and 0
+  vec3 c = mix(mix(texel(a), texel(ivec2(b.x, a.y)), f.x), mix(texel(ivec2(a.x, b.y)), texel(b), f.x), f.y);
+  if (u_mode >= 2) {
+    c = turbo(c.r);
+  } else {
+    c = clamp(c, 0.0, 1.0);
+    if (u_linear) c = clamp(linearToSrgb(c), 0.0, 1.0);
+  }
+  // codec::image_out::to_u8: round(v · 255), half up
+  outColor = vec4(floor(c * 255.0 + 0.5) / 255.0, 1.0);
+}`;
+
+function compile(gl, type, source) {
+  const s = gl.createShader(type);
+  gl.shaderSource(s, source);
+  gl.compileShader(s);
+  if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) {
+    throw new Error(`shader: ${gl.getShaderInfoLog(s)}`);
+  }
+  return s;
+}
+
+/** The per-light uniforms, as TexelEvaluator::new computes them (f64, then f32). */
+export function evaluatorUniforms(coefParams, basisRow, k, maxCode) {
+  const w = [];
+  let w0 = 0;
+  for (let j = 0; j < 6; j += 1) {
+    const s = coefParams[j].scale; // already an f32 value
+    w.push(Math.fround(s * basisRow[j]));
+    w0 -= coefParams[j].bias * s * basisRow[j];
+  }
+  const kk = Number.isFinite(k) ? Math.max(0, Math.fround(k)) : 0;
+  return { w, w0: Math.fround(w0), colorGain: Math.fround(kk / Math.fround(maxCode)) };
+}
+
+export class Renderer {
+  /** Throws when WebGL2 is unavailable. */
+  constructor(canvas) {
+    const gl = canvas.getContext("webgl2", {
+      alpha: false,
+      antialias: false,
+      depth: false,
+      premultipliedAlpha: false,
+      preserveDrawingBuffer: true,
+    });
+    if (!gl) throw new Error("WebGL2 is not available");
+    this.gl = gl;
+    this.canvas = canvas;
+    const program = gl.createProgram();
+    gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, VERTEX));
+    gl.attachShader(program, compile(gl, gl.FRAGMENT_SHADER, FRAGMENT));
+    gl.linkProgram(program);
+    if (!gl.getProgramParameter(program, gl.LINK_STATUS)) {
+      throw new Error(`shader link: ${gl.getProgramInfoLog(program)}`);
+    }
+    this.program = program;
+    this.loc = {};
+    const n = gl.getProgramParameter(program, gl.ACTIVE_UNIFORMS);
+    for (let i = 0; i < n; i += 1) {
+      const name = gl.getActiveUniform(program, i).name.replace(/\[0\]$/, "");
+      this.loc[name] = gl.getUniformLocation(program, name);
+    }
+    this.vao = gl.createVertexArray();
+  }
+
+  /** Uploads a parsed raw tile; returns its GPU handle and size in bytes. */
+  upload(raw) {
+    const gl = this.gl;
+    const tex = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D_ARRAY, tex);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    const sixteen = raw.bits === 16;
+    gl.texImage3D(
+      gl.TEXTURE_2D_ARRAY,
+      0,
+      sixteen ? gl.R16UI : gl.R8UI,
+      raw.width,
+      raw.height,
+      raw.planes,
+      0,
+      gl.RED_INTEGER,
+      sixteen ? gl.UNSIGNED_SHORT : gl.UNSIGNED_BYTE,
+      raw.data,
+    );
+    // integer textures are never filtered: the shader fetches texels
+    for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D_ARRAY, p, gl.NEAREST);
+    gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+    gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+    return { texture: tex, bytes: raw.data.byteLength };
+  }
+
+  release(gpu) {
+    this.gl.deleteTexture(gpu.texture);
+  }
+
+  /**
+   * Draws a frame. `frame`: canvas size, background, common uniforms
+   * (evaluator, mode, maxCode, linear) and `draws`: [{tile, origin,
+   * texelsPerPixel}] in painting order (coarse placeholders first).
+   */
+  draw(frame) {
+    const gl = this.gl;
+    const L = this.loc;
+    gl.viewport(0, 0, frame.width, frame.height);
+    gl.clearColor(0.08, 0.09, 0.1, 1);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    gl.useProgram(this.program);
+    gl.bindVertexArray(this.vao);
+    gl.uniform2f(L.u_canvas, frame.width, frame.height);
+    gl.uniform1fv(L.u_w, frame.eval.w);
+    gl.uniform1f(L.u_w0, frame.eval.w0);
+    gl.uniform1f(L.u_colorGain, frame.eval.colorGain);
+    gl.uniform1f(L.u_maxCode, frame.maxCode);
+    gl.uniform1i(L.u_mode, frame.mode);
+    gl.uniform1i(L.u_linear, frame.linear ? 1 : 0);
+    gl.uniform1i(L.u_planes, 0);
+    gl.activeTexture(gl.TEXTURE0);
+    for (const d of frame.draws) {
+      const t = d.tile;
+      gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.gpu.texture);
+      gl.uniform4f(L.u_rect, t.coreX, t.coreY, t.coreX + t.coreW, t.coreY + t.coreH);
+      gl.uniform2f(L.u_origin, d.origin[0], d.origin[1]);
+      gl.uniform1f(L.u_texelsPerPixel, d.texelsPerPixel);
+      gl.uniform2i(L.u_stored, t.width, t.height);
+      gl.uniform2f(L.u_storedOrigin, t.coreX - t.border.left, t.coreY - t.border.top);
+      gl.uniform1i(L.u_coefLayer, t.coefLayer);
+      gl.uniform1i(L.u_residualLayer, t.residualLayer);
+      gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
+    }
+  }
+
+  /** The canvas's RGBA bytes, row 0 at the top. */
+  readPixels() {
+    const gl = this.gl;
+    const { width, height } = this.canvas;
+    const bottomUp = new Uint8Array(width * height * 4);
+    gl.readPixels(0, 0, width, height, gl.RGBA, gl.UNSIGNED_BYTE, bottomUp);
+    const out = new Uint8Array(bottomUp.length);
+    const row = width * 4;
+    for (let y = 0; y < height; y += 1) out.set(bottomUp.subarray((height - 1 - y) * row, (height - y) * row), y * row);
+    return out;
+  }
+}

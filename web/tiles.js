@@ -1,0 +1,196 @@
+// tiles.js: which tiles a view needs and getting them: the mip level for a
+// zoom (never more than twice the texels the screen shows), the tiles of that
+// level under the canvas, the raw tile form (docs/FORMAT.md §7) fetched and
+// parsed, and a bounded LRU cache of uploaded tiles (a limit in bytes).
+
+/** The level for `deviceZoom` device pixels per level-0 texel: the nearest in log2, so a level-L texel spans 1/√2 … √2 pixels (at most 2 texels per pixel) when the level exists. */
+export function chooseLevel(levels, deviceZoom) {
+  const l = Math.floor(Math.log2(1 / deviceZoom) + 0.5);
+  return Math.min(levels - 1, Math.max(0, l));
+}
+
+/** The level-L texel at the canvas' top-left corner and the level texels per device pixel. */
+export function levelMapping(view, level, width, height, dpr) {
+  const zd = view.zoom * dpr;
+  const scale = 2 ** level;
+  return {
+    origin: [(view.x - width / (2 * zd)) / scale, (view.y - height / (2 * zd)) / scale],
+    texelsPerPixel: 1 / (zd * scale),
+  };
+}
+
+/** Tiles [{level, x, y}] of `level` under a canvas of width × height device pixels, centre first. */
+export function visibleTiles(manifest, level, view, width, height, dpr) {
+  const info = manifest.levels[level];
+  const T = manifest.tile_size;
+  const { origin, texelsPerPixel } = levelMapping(view, level, width, height, dpr);
+  const u0 = Math.max(0, origin[0]);
+  const v0 = Math.max(0, origin[1]);
+  const u1 = Math.min(info.width, origin[0] + width * texelsPerPixel);
+  const v1 = Math.min(info.height, origin[1] + height * texelsPerPixel);
+  if (u1 <= u0 || v1 <= v0) return [];
+  const eps = 1e-7;
+  const tiles = [];
+  for (let y = Math.floor(v0 / T); y <= Math.floor((v1 - eps) / T); y += 1) {
+    for (let x = Math.floor(u0 / T); x <= Math.floor((u1 - eps) / T); x += 1) tiles.push({ level, x, y });
+  }
+  const cx = (u0 + u1) / 2 / T - 0.5;
+  const cy = (v0 + v1) / 2 / T - 0.5;
+  tiles.sort((a, b) => Math.hypot(a.x - cx, a.y - cy) - Math.hypot(b.x - cx, b.y - cy));
+  return tiles;
+}
+
+const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
+
+/** Parses a raw tile (codec::raw_tile): header fields and the planes as one typed array. */
+export function parseRaw(buffer) {
+  const b = new Uint8Array(buffer);
+  if (b.length < 16 || String.fromCharCode(b[0], b[1], b[2], b[3]) !== "RLRW") throw new Error("not a raw tile");
+  if (b[4] !== 1) throw new Error(`raw tile version ${b[4]} is not supported`);
+  const bits = b[5];
+  const planes = b[6];
+  const groups = b[7];
+  const width = b[8] | (b[9] << 8);
+  const height = b[10] | (b[11] << 8);
+  const border = { left: b[12], top: b[13], right: b[14], bottom: b[15] };
+  if (bits !== 8 && bits !== 16) throw new Error(`raw tile with ${bits} bits`);
+  const n = width * height * planes;
+  if (b.length !== 16 + n * (bits / 8)) throw new Error(`raw tile of ${b.length} bytes, expected ${16 + n * (bits / 8)}`);
+  let data;
+  if (bits === 8) data = new Uint8Array(buffer, 16, n);
+  else if (LITTLE_ENDIAN) data = new Uint16Array(buffer, 16, n);
+  else {
+    data = new Uint16Array(n);
+    for (let i = 0; i < n; i += 1) data[i] = b[16 + 2 * i] | (b[17 + 2 * i] << 8);
+  }
+  // layers: colour (3) if present, then coefficients (6), then the residual
+  let layer = 0;
+  const at = {};
+  for (const [bit, name, count] of [[1, "color", 3], [2, "coef", 6], [4, "residual", 1]]) {
+    at[name] = groups & bit ? layer : -1;
+    if (groups & bit) layer += count;
+  }
+  return { bits, planes, groups, width, height, border, data, colorLayer: at.color, coefLayer: at.coef, residualLayer: at.residual };
+}
+
+/**
+ * Uploaded tiles by "level/x/y", least recently used first (a Map keeps
+ * insertion order; a use re-inserts). `want(tiles)` fetches the missing ones,
+ * at most `concurrency` at once, nearest the centre first; tiles no longer
+ * wanted that have not started are dropped from the queue.
+ */
+export class TileCache {
+  constructor({ textureId, tileSize, upload, release, limitBytes, concurrency = 6, onChange }) {
+    this.base = `/v1/textures/${encodeURIComponent(textureId)}/tiles`;
+    this.tileSize = tileSize;
+    this.upload = upload;
+    this.release = release;
+    this.limitBytes = limitBytes;
+    this.concurrency = concurrency;
+    this.onChange = onChange;
+    this.tiles = new Map();
+    this.loading = new Map();
+    this.queue = [];
+    this.wanted = new Set();
+    this.bytes = 0;
+    this.requests = 0;
+    this.errors = [];
+  }
+
+  static key(t) {
+    return `${t.level}/${t.x}/${t.y}`;
+  }
+
+  /** The uploaded tile, if any (marks it used). */
+  get(t) {
+    const k = TileCache.key(t);
+    const e = this.tiles.get(k);
+    if (e) {
+      this.tiles.delete(k);
+      this.tiles.set(k, e);
+    }
+    return e;
+  }
+
+  /** Every uploaded tile of `level`. */
+  ofLevel(level) {
+    return [...this.tiles.values()].filter((e) => e.level === level);
+  }
+
+  get inFlight() {
+    return this.loading.size + this.queue.length;
+  }
+
+  want(tiles) {
+    this.wanted = new Set(tiles.map(TileCache.key));
+    this.queue = tiles.filter((t) => {
+      const k = TileCache.key(t);
+      return !this.tiles.has(k) && !this.loading.has(k) && !this.errors.some((e) => e.key === k);
+    });
+    this.pump();
+  }
+
+  pump() {
+    while (this.loading.size < this.concurrency && this.queue.length > 0) {
+      const t = this.queue.shift();
+      const k = TileCache.key(t);
+      this.loading.set(k, this.fetchTile(t, k));
+    }
+  }
+
+  async fetchTile(t, k) {
+    this.requests += 1;
+    try {
+      const r = await fetch(`${this.base}/${t.level}/${t.x}/${t.y}/raw`);
+      if (!r.ok) {
+        let message = `${r.status}`;
+        try {
+          message = (await r.json()).error.message;
+        } catch (_) {
+          // not JSON
+        }
+        throw new Error(`tile ${k}: ${message}`);
+      }
+      const raw = parseRaw(await r.arrayBuffer());
+      const gpu = this.upload(raw);
+      const T = this.tileSize;
+      const entry = {
+        key: k,
+        level: t.level,
+        x: t.x,
+        y: t.y,
+        gpu,
+        bytes: gpu.bytes,
+        width: raw.width,
+        height: raw.height,
+        border: raw.border,
+        coreX: t.x * T,
+        coreY: t.y * T,
+        coreW: raw.width - raw.border.left - raw.border.right,
+        coreH: raw.height - raw.border.top - raw.border.bottom,
+        coefLayer: raw.coefLayer,
+        residualLayer: raw.residualLayer,
+      };
+      this.tiles.set(k, entry);
+      this.bytes += entry.bytes;
+      this.evict();
+    } catch (e) {
+      this.errors.push({ key: k, message: e.message });
+    } finally {
+      this.loading.delete(k);
+      this.pump();
+      this.onChange();
+    }
+  }
+
+  /** Drops least recently used tiles not in the current view while over the limit. */
+  evict() {
+    for (const [k, e] of this.tiles) {
+      if (this.bytes <= this.limitBytes) break;
+      if (this.wanted.has(k)) continue;
+      this.tiles.delete(k);
+      this.bytes -= e.bytes;
+      this.release(e.gpu);
+    }
+  }
+}

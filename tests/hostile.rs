@@ -1016,10 +1016,10 @@ fn start_server(data: &Path, cwd: &Path) -> ChildServer {
     })
 }
 
-#[path = "support/child_server.rs"]
-mod child_server;
 #[path = "support/http1.rs"]
 mod http1;
+#[path = "support/child_server.rs"]
+mod child_server;
 
 use child_server::ChildServer;
 

@@ -435,6 +435,14 @@ fn home_page_uploads_lists_and_the_viewer_shows_pictures_and_errors() {
         v["hash"].as_str().unwrap().starts_with("#light=0,0,1&k=1&zoom="),
         "{v}"
     );
+    // without WebGL2 the server relights the tiles, and the page says so
+    let f = &seen["fallback"];
+    assert_eq!(f["renderer"], "server", "{f}");
+    assert!(f["notice"].as_str().unwrap().contains("server relights"), "{f}");
+    assert!(
+        f["images"].as_u64().unwrap() >= 1 && f["images"] == f["tiles"],
+        "{f}"
+    );
     // shift-drag moved the light toward the upper right, and the address followed
     let after: Vec<f64> = serde_json::from_value(seen["lightDrag"]["after"].clone()).unwrap();
     assert!(after[0] > 0.2 && after[1] > 0.2 && after[2] > 0.0, "{seen}");

@@ -1,8 +1,10 @@
-// gl.js: the WebGL2 renderer. Each tile is one integer 2D texture array (a
-// layer per plane, uploaded from the raw tile form as it arrives), drawn as
-// a quad over its core; the fragment shader relights the texels with the
-// quantised evaluator of src/model/evaluate.rs and filters the relit colours
-// bilinearly, reading across tile seams from the tile's stored border.
+// gl.js: the WebGL2 renderer. Each tile is one integer RGBA 2D texture
+// array, its planes packed four to a layer (layer 0: R, G, B, k0; layer 1:
+// k1 … k4; layer 2: k5, residual), so relighting a texel takes three
+// fetches; it is drawn as a quad over its core, and the fragment shader
+// relights texels with the quantised evaluator of src/model/evaluate.rs and
+// filters the relit colours bilinearly, reading across tile seams from the
+// tile's stored border.
 
 const VERTEX = `#version 300 es
 precision highp float;
@@ -35,34 +37,29 @@ uniform float u_w0;
 uniform float u_colorGain;
 uniform float u_maxCode;
 uniform int u_mode;            // 0 relit, 1 colour map, 2 residual, 3 + j plane k_j
-uniform int u_coefLayer;
-uniform int u_residualLayer;
 uniform bool u_linear;         // value space linear: sRGB-encode for display
 out vec4 outColor;
 
-float code(ivec2 p, int layer) {
-  return float(texelFetch(u_planes, ivec3(p, layer), 0).r);
-}
-
 // The value one texel contributes in the current mode.
 vec3 texel(ivec2 p) {
+  vec4 a = vec4(texelFetch(u_planes, ivec3(p, 0), 0));   // R, G, B, k0 codes
+  if (u_mode == 1) return a.rgb / u_maxCode;
+  vec4 b = vec4(texelFetch(u_planes, ivec3(p, 1), 0));   // k1, k2, k3, k4
+  vec4 c = vec4(texelFetch(u_planes, ivec3(p, 2), 0));   // k5, residual
   if (u_mode == 0) {
     // TexelEvaluator::texel, term by term in the same order
     float f = u_w0
-      + code(p, u_coefLayer + 0) * u_w[0]
-      + code(p, u_coefLayer + 1) * u_w[1]
-      + code(p, u_coefLayer + 2) * u_w[2]
-      + code(p, u_coefLayer + 3) * u_w[3]
-      + code(p, u_coefLayer + 4) * u_w[4]
-      + code(p, u_coefLayer + 5) * u_w[5];
+      + a.a * u_w[0]
+      + b.r * u_w[1]
+      + b.g * u_w[2]
+      + b.b * u_w[3]
+      + b.a * u_w[4]
+      + c.r * u_w[5];
     float g = u_colorGain * f;
     // clamp_value: negative (and NaN) to 0
-    return max(vec3(code(p, 0), code(p, 1), code(p, 2)) * g, vec3(0.0));
+    return max(a.rgb * g, vec3(0.0));
   }
-  if (u_mode == 1) {
-    return vec3(code(p, 0), code(p, 1), code(p, 2)) / u_maxCode;
-  }
-  float q = u_mode == 2 ? code(p, u_residualLayer) : code(p, u_coefLayer + u_mode - 3);
+  float q = u_mode == 2 ? c.g : u_mode == 3 ? a.a : u_mode == 8 ? c.r : b[u_mode - 4];
   return vec3(q / u_maxCode);
 }
 
@@ -159,30 +156,39 @@ export class Renderer {
     this.vao = gl.createVertexArray();
   }
 
-  /** Uploads a parsed raw tile; returns its GPU handle and size in bytes. */
+  /** Uploads a parsed raw tile (colour and coefficients, residual optional); returns its GPU handle and size in bytes. */
   upload(raw) {
+    if (raw.colorLayer !== 0 || raw.coefLayer !== 3) throw new Error("a raw tile without its colour and coefficient planes");
     const gl = this.gl;
+    const n = raw.width * raw.height;
+    const sixteen = raw.bits === 16;
+    // planes 0…P−1 to layer p >> 2, channel p & 3
+    const packed = sixteen ? new Uint16Array(n * 12) : new Uint8Array(n * 12);
+    for (let p = 0; p < raw.planes; p += 1) {
+      const plane = raw.data.subarray(p * n, (p + 1) * n);
+      const base = (p >> 2) * n * 4 + (p & 3);
+      for (let i = 0; i < n; i += 1) packed[base + 4 * i] = plane[i];
+    }
     const tex = gl.createTexture();
     gl.bindTexture(gl.TEXTURE_2D_ARRAY, tex);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-    const sixteen = raw.bits === 16;
     gl.texImage3D(
       gl.TEXTURE_2D_ARRAY,
       0,
-      sixteen ? gl.R16UI : gl.R8UI,
+      sixteen ? gl.RGBA16UI : gl.RGBA8UI,
       raw.width,
       raw.height,
-      raw.planes,
+      3,
       0,
-      gl.RED_INTEGER,
+      gl.RGBA_INTEGER,
       sixteen ? gl.UNSIGNED_SHORT : gl.UNSIGNED_BYTE,
-      raw.data,
+      packed,
     );
     // integer textures are never filtered: the shader fetches texels
     for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D_ARRAY, p, gl.NEAREST);
     gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
     gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
-    return { texture: tex, bytes: raw.data.byteLength };
+    return { texture: tex, bytes: packed.byteLength };
   }
 
   release(gpu) {
@@ -219,8 +225,6 @@ export class Renderer {
       gl.uniform1f(L.u_texelsPerPixel, d.texelsPerPixel);
       gl.uniform2i(L.u_stored, t.width, t.height);
       gl.uniform2f(L.u_storedOrigin, t.coreX - t.border.left, t.coreY - t.border.top);
-      gl.uniform1i(L.u_coefLayer, t.coefLayer);
-      gl.uniform1i(L.u_residualLayer, t.residualLayer);
       gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
     }
   }

@@ -1,6 +1,6 @@
 // tiles.js: which tiles a view needs and getting them: the mip level for a
 // zoom (never more than twice the texels the screen shows), the tiles of that
-// level under the canvas, the raw tile form (docs/FORMAT.md §7) fetched and
+// level under the canvas, the raw tile form (docs/FORMAT.md §8) fetched and
 // parsed, and a bounded LRU cache of uploaded tiles (a limit in bytes).
 
 /** The level for `deviceZoom` device pixels per level-0 texel: the nearest in log2, so a level-L texel spans 1/√2 … √2 pixels (at most 2 texels per pixel) when the level exists. */

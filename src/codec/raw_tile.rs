@@ -3,7 +3,7 @@
 //! (the web viewer puts the planes in the layers of an integer 2D texture
 //! array). Compression is left to HTTP `Content-Encoding`, which browsers
 //! undo natively, so a client needs no codec at all. The byte layout is
-//! specified in docs/FORMAT.md §7; this module is its reference
+//! specified in docs/FORMAT.md §8; this module is its reference
 //! implementation.
 
 use super::tile::{Borders, DecodedTile, Group};

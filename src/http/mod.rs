@@ -334,7 +334,8 @@ pub async fn serve(config: ServeConfig) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(bind)
         .await
         .with_context(|| format!("listening on {bind}"))?;
-    tracing::info!(addr = %listener.local_addr()?, "relume serve listening");
+    let addr = listener.local_addr()?;
+    tracing::info!(%addr, "relume serve listening: open http://{addr}/ in a browser");
     server.run(listener, shutdown_signal()).await
 }
 

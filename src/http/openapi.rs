@@ -91,6 +91,17 @@ pub fn document() -> Value {
         "Comma-separated plane groups to keep (color, coef, residual); default the payload as stored.",
         json!({"type": "string", "example": "color,coef"}),
     ));
+    let mut raw_params = tile_params();
+    raw_params.push(query(
+        "planes",
+        "Comma-separated plane groups to send (color, coef, residual); default every group stored. \
+         A group the texture does not store is 404 no_such_planes.",
+        json!({"type": "string", "example": "color,coef"}),
+    ));
+    let page = |what: &str| {
+        json!({"200": {"description": what, "content": {"text/html": {"schema": {"type": "string"}}}},
+               "304": {"description": "If-None-Match matched (strong ETag, Cache-Control: no-cache)."}})
+    };
     let bearer = json!([{"bearer": []}]);
     json!({
         "openapi": "3.1.0",
@@ -232,6 +243,32 @@ pub fn document() -> Value {
                     }
                 }
             },
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}/raw": {
+                "get": {
+                    "summary": "A tile's codes for GPUs: the raw tile form (docs/FORMAT.md §8)",
+                    "description": "16-byte header (RLRW, version, bits, planes, groups, stored size, borders), then the \
+                        planes unfiltered, 8-bit or u16 little-endian. Content-Encoding zstd or gzip as Accept-Encoding \
+                        allows; strong ETag per coding, Vary: Accept-Encoding, Cache-Control immutable.",
+                    "parameters": raw_params,
+                    "responses": {
+                        "200": {"description": "The raw tile.", "content": {"application/vnd.relume.raw-tile": {"schema": {"type": "string", "format": "binary"}}}},
+                        "304": {"description": "If-None-Match matched."},
+                        "400": error("bad_level, bad_planes"), "404": error("not_found, no_such_tile, no_such_planes"),
+                        "409": error("not_ready"), "503": error("overloaded")
+                    }
+                }
+            },
+            "/": {"get": {"summary": "Home page: the textures, newest first, and an upload drop zone", "responses": page("The page (embedded in the binary).")}},
+            "/view/{id}": {"get": {
+                "summary": "The WebGL2 viewer of a texture (its errors shown on the page)",
+                "parameters": [id()],
+                "responses": page("The viewer page; the view lives in the fragment: #light=X,Y,Z&k=K&zoom=Z&x=X&y=Y[&mode=M].")
+            }},
+            "/web/{file}": {"get": {
+                "summary": "The pages' scripts and style (embedded in the binary)",
+                "parameters": [path("file", "File name, e.g. viewer.js.", json!({"type": "string"}))],
+                "responses": {"200": {"description": "The file (strong ETag, Cache-Control: no-cache)."}, "304": {"description": "If-None-Match matched."}, "404": error("not_found")}
+            }},
             "/v1/jobs": {
                 "get": {
                     "summary": "List jobs, newest first",
@@ -284,6 +321,10 @@ mod tests {
             ("/v1/textures/{id}/relight", "get"),
             ("/v1/textures/{id}/tiles/{level}/{x}/{y}", "get"),
             ("/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}", "get"),
+            ("/v1/textures/{id}/tiles/{level}/{x}/{y}/raw", "get"),
+            ("/", "get"),
+            ("/view/{id}", "get"),
+            ("/web/{file}", "get"),
             ("/v1/jobs", "get"),
             ("/v1/jobs/{id}", "get"),
             ("/v1/jobs/{id}/events", "get"),
@@ -295,7 +336,7 @@ mod tests {
         for (p, m) in expected {
             assert!(doc["paths"][p][m].is_object(), "{m} {p} missing");
         }
-        assert_eq!(doc["paths"].as_object().unwrap().len(), 12);
+        assert_eq!(doc["paths"].as_object().unwrap().len(), 16);
         assert_eq!(doc["openapi"], "3.1.0");
     }
 }

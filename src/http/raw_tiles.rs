@@ -1,6 +1,6 @@
 //! The raw tile route, the GPU form of a tile:
 //! `GET /v1/textures/{id}/tiles/{level}/{x}/{y}/raw[?planes=color,coef,residual]`
-//! answers the tile's codes unfiltered (docs/FORMAT.md §7,
+//! answers the tile's codes unfiltered (docs/FORMAT.md §8,
 //! [`crate::codec::raw_tile`]), compressed for the wire with the best
 //! `Content-Encoding` the client accepts (zstd, then gzip), so a browser or an
 //! engine gets planes it can upload as they are, with no codec of its own.

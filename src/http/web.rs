@@ -4,7 +4,8 @@
 //! `relume serve` needs nothing beside it. Each answer carries a strong ETag
 //! (a hash of its bytes, computed once) and `Cache-Control: no-cache`: the
 //! browser keeps the files and revalidates them, getting a 304 until the
-//! binary changes.
+//! binary changes. For work on the pages, `RELUME_WEB_DIR=web relume serve`
+//! reads the same files from that folder at each request instead.
 
 use std::sync::OnceLock;
 
@@ -60,11 +61,22 @@ fn serve(name: &str, headers: &HeaderMap) -> Response {
     let Some(i) = ASSETS.iter().position(|a| a.name == name) else {
         return ApiError::not_found(format!("no web file '{name}'")).into_response();
     };
-    let (asset, etag) = (&ASSETS[i], &etags()[i]);
+    let asset = &ASSETS[i];
+    // only names of the table are read from the folder, so no other file is reachable
+    let from_dir = std::env::var_os("RELUME_WEB_DIR")
+        .and_then(|d| std::fs::read(std::path::Path::new(&d).join(asset.name)).ok());
+    let etag = match &from_dir {
+        Some(bytes) => etag_of(bytes),
+        None => etags()[i].clone(),
+    };
+    let etag = &etag;
     let mut response = if not_modified(headers, etag) {
         StatusCode::NOT_MODIFIED.into_response()
     } else {
-        let mut r = asset.bytes.into_response();
+        let mut r = match from_dir {
+            Some(bytes) => bytes.into_response(),
+            None => asset.bytes.into_response(),
+        };
         r.headers_mut()
             .insert(header::CONTENT_TYPE, HeaderValue::from_static(asset.content_type));
         r

@@ -101,6 +101,18 @@ try {
   await page.waitForTimeout(300); // the address follows the view after a pause
   seen.lightDrag = { before, after, hash: await page.evaluate(() => location.hash) };
   await page.screenshot({ path: `${out}/viewer-dragged.png` });
+
+  // without WebGL2 (forced here with ?renderer=server): server-relit tiles and a notice
+  const relit = countTiles(page);
+  await page.goto(`${base}/view/${id}?renderer=server#light=0.3,0.2,0.9&k=1&zoom=1&x=64&y=64`);
+  await waitReady(page);
+  seen.fallback = {
+    renderer: await page.evaluate(() => window.relumeViewer.stats().renderer),
+    notice: await page.textContent("#notice"),
+    images: await page.$$eval("#fallback img", (imgs) => imgs.filter((i) => i.complete && i.naturalWidth > 0).length),
+    tiles: relit.filter((u) => u.endsWith("/relit.jpg")).length,
+  };
+  await page.screenshot({ path: `${out}/fallback.png` });
   seen.errors = errors;
   await context.close();
 } finally {

@@ -18,9 +18,11 @@ pub mod render;
 
 mod jobs_api;
 mod ops;
+mod raw_tiles;
 mod relight;
 mod textures;
 mod tiles;
+mod web;
 
 use std::future::{Future, IntoFuture};
 use std::sync::Arc;
@@ -332,7 +334,8 @@ pub async fn serve(config: ServeConfig) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(bind)
         .await
         .with_context(|| format!("listening on {bind}"))?;
-    tracing::info!(addr = %listener.local_addr()?, "relume serve listening");
+    let addr = listener.local_addr()?;
+    tracing::info!(%addr, "relume serve listening: open http://{addr}/ in a browser");
     server.run(listener, shutdown_signal()).await
 }
 
@@ -382,6 +385,12 @@ fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
             Method::GET,
             get(tiles::relit_tile),
         ),
+        // a static last segment wins over `{file}` above
+        (
+            "/v1/textures/{id}/tiles/{level}/{x}/{y}/raw",
+            Method::GET,
+            get(raw_tiles::raw_tile),
+        ),
         ("/v1/jobs", Method::GET, get(jobs_api::list)),
         ("/v1/jobs/{id}", Method::GET, get(jobs_api::get_one)),
         ("/v1/jobs/{id}/events", Method::GET, get(jobs_api::events)),
@@ -389,6 +398,9 @@ fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
         ("/readyz", Method::GET, get(ops::readyz)),
         ("/metrics", Method::GET, get(ops::metrics)),
         ("/openapi.json", Method::GET, get(ops::openapi)),
+        ("/", Method::GET, get(web::home)),
+        ("/view/{id}", Method::GET, get(web::viewer)),
+        ("/web/{file}", Method::GET, get(web::file)),
     ]
 }
 

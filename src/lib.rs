@@ -3,7 +3,9 @@
 //! Layers, bottom up: `model` (the math: basis, fit, evaluate, quantise) and the
 //! data formats (`pyramid`, `codec`, `archive`, `interchange`) are pure and
 //! synchronous; `capture` reads capture archives; `synth` renders synthetic
-//! captures; `pipeline` ties capture → fit → pyramid → archive; the service
+//! captures; `pipeline` ties capture → fit → pyramid → archive; `relit` turns
+//! stored tiles into relit pixels (the server's and `relume relight`'s one
+//! path); the service
 //! layers (`store`, `jobs`, `http`) sit on top, `client` talks to a server
 //! over HTTP (`relume upload`, `relume status`), and `main.rs` only parses the
 //! command line.
@@ -22,5 +24,6 @@ pub mod jobs;
 pub mod model;
 pub mod pipeline;
 pub mod pyramid;
+pub mod relit;
 pub mod store;
 pub mod synth;

@@ -18,6 +18,7 @@ use crate::model::{
     RelitImage, ValueSpace,
 };
 use crate::pyramid::{self, MipFilter};
+use crate::relit::{RelightLimits, RelightPlan, RelitError, SizeRequest};
 
 /// Errors of the pipeline: each wraps the module that failed.
 #[derive(Debug, thiserror::Error)]
@@ -31,9 +32,6 @@ pub enum PipelineError {
     /// The texture archive could not be written or read.
     #[error(transparent)]
     Archive(#[from] ArchiveError),
-    /// A relight request asked for a size or level the texture does not have.
-    #[error("{0}")]
-    BadRequest(String),
     /// The job was cancelled through its progress sink.
     #[error("cancelled")]
     Cancelled,
@@ -311,22 +309,7 @@ fn empty_report(level0: &QuantMaps, space: ValueSpace) -> FitReport {
     }
 }
 
-/// The output size for a requested width and/or height of a level-0 region: a
-/// missing side keeps the region's aspect ratio (rounded, at least 1). None when
-/// neither is given (the level's own size). The server plans the same way.
-pub fn output_size(region0: Region, width: Option<u32>, height: Option<u32>) -> Option<(u32, u32)> {
-    let other = |given: u32, num: u32, den: u32| -> u32 {
-        (given as f64 * num as f64 / den.max(1) as f64)
-            .round()
-            .clamp(1.0, u32::MAX as f64) as u32
-    };
-    match (width, height) {
-        (Some(w), Some(h)) => Some((w, h)),
-        (Some(w), None) => Some((w, other(w, region0.h, region0.w))),
-        (None, Some(h)) => Some((other(h, region0.w, region0.h), h)),
-        (None, None) => None,
-    }
-}
+pub use crate::relit::{output_size, resample};
 
 /// What part of which level a relight request reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -336,161 +319,46 @@ pub struct LevelPick {
     pub region: Region,
 }
 
-/// Maps a level-0 region to level `level`: the texels that cover it (outward
-/// rounding, clamped to the level).
-pub fn region_at_level(manifest: &Manifest, region0: Region, level: u32) -> Result<Region, PipelineError> {
-    let info = manifest.levels.get(level as usize).ok_or_else(|| {
-        PipelineError::BadRequest(format!("level {level} is outside 0..{}", manifest.levels.len()))
-    })?;
-    let s = 1u64 << level;
-    let x0 = (region0.x as u64 / s) as u32;
-    let y0 = (region0.y as u64 / s) as u32;
-    let x1 = ((region0.x as u64 + region0.w as u64).div_ceil(s) as u32).min(info.width);
-    let y1 = ((region0.y as u64 + region0.h as u64).div_ceil(s) as u32).min(info.height);
-    Ok(Region {
-        x: x0,
-        y: y0,
-        w: (x1 - x0).max(1),
-        h: (y1 - y0).max(1),
-    })
-}
-
-/// Picks the level for a request: an explicit `level`, else the coarsest level
-/// whose copy of the region is at least `width` × `height` texels (either may be
-/// absent), else level 0.
+/// Picks the level for `relume relight`'s options with the one planner
+/// ([`crate::relit::plan`]): an explicit `level`, else the coarsest level
+/// whose copy of the region is at least `width` × `height` texels (a missing
+/// side keeps the region's aspect), else level 0.
 pub fn pick_level(
     manifest: &Manifest,
     region0: Option<Region>,
     level: Option<u32>,
     width: Option<u32>,
     height: Option<u32>,
-) -> Result<LevelPick, PipelineError> {
-    let region0 = region0.unwrap_or(Region::full(manifest.width, manifest.height));
-    region0
-        .check_inside(manifest.width, manifest.height)
-        .map_err(PipelineError::Model)?;
-    if let Some(level) = level {
-        if width.is_some() || height.is_some() {
-            return Err(PipelineError::BadRequest(
-                "give either level or width/height, not both".into(),
-            ));
-        }
-        let region = region_at_level(manifest, region0, level)?;
-        return Ok(LevelPick { level, region });
-    }
-    let mut pick = LevelPick {
-        level: 0,
-        region: region0,
-    };
-    let Some((width, height)) = output_size(region0, width, height) else {
-        return Ok(pick);
-    };
-    for l in 1..manifest.levels.len() as u32 {
-        let r = region_at_level(manifest, region0, l)?;
-        let wide_enough = r.w >= width;
-        let tall_enough = r.h >= height;
-        if wide_enough && tall_enough {
-            pick = LevelPick { level: l, region: r };
-        } else {
-            break;
-        }
-    }
-    Ok(pick)
+) -> Result<LevelPick, RelitError> {
+    let size = SizeRequest::from_options(level, width, height)?;
+    let plan = crate::relit::plan(manifest, region0, size, &RelightLimits::none())?;
+    Ok(LevelPick {
+        level: plan.level,
+        region: plan.source,
+    })
 }
 
 /// Relights a region of an archive from a range source: reads only the tiles
-/// under the region of the picked level, evaluates with the reference relighter.
+/// under the region of the picked level, at that region's size.
 pub fn relight_archive(
     index: &ArchiveIndex,
-    src: &dyn RangeRead,
+    src: &(dyn RangeRead + Sync),
     pick: LevelPick,
     light: &crate::model::LightDir,
     k: f32,
-) -> Result<RelitImage, PipelineError> {
-    let maps = archive::read_region(index, src, pick.level, pick.region)?;
-    let full = Region::full(maps.width, maps.height);
-    Ok(crate::model::relight(&maps, full, light, k)?)
-}
-
-/// Resamples a relit image to exactly `width` × `height` by area averaging
-/// (each output pixel averages the source area it covers, with fractional
-/// weights at its edges). Identity when the size already matches.
-pub fn resample(img: &RelitImage, width: u32, height: u32) -> RelitImage {
-    if img.width == width && img.height == height {
-        return img.clone();
-    }
-    let (sw, sh) = (img.width as usize, img.height as usize);
-    let (dw, dh) = (width.max(1) as usize, height.max(1) as usize);
-    // Separable: horizontal pass, then vertical, each an exact box integral.
-    let weights = |src: usize, dst: usize| -> Vec<Vec<(usize, f32)>> {
-        let scale = src as f64 / dst as f64;
-        (0..dst)
-            .map(|o| {
-                let (a, b) = (o as f64 * scale, (o + 1) as f64 * scale);
-                let mut w = Vec::new();
-                let mut i = a.floor() as usize;
-                while (i as f64) < b && i < src {
-                    let lo = a.max(i as f64);
-                    let hi = b.min((i + 1) as f64);
-                    if hi > lo {
-                        w.push((i, ((hi - lo) / scale) as f32));
-                    }
-                    i += 1;
-                }
-                w
-            })
-            .collect()
+) -> Result<RelitImage, RelitError> {
+    let plan = RelightPlan {
+        level: pick.level,
+        source: pick.region,
+        width: pick.region.w,
+        height: pick.region.h,
     };
-    let wx = weights(sw, dw);
-    let wy = weights(sh, dh);
-    let mut tmp = vec![0f32; dw * sh * 3];
-    for y in 0..sh {
-        for (o, ws) in wx.iter().enumerate() {
-            for &(i, w) in ws {
-                for c in 0..3 {
-                    tmp[(y * dw + o) * 3 + c] += w * img.rgb[(y * sw + i) * 3 + c];
-                }
-            }
-        }
-    }
-    let mut rgb = vec![0f32; dw * dh * 3];
-    for (o, ws) in wy.iter().enumerate() {
-        for &(i, w) in ws {
-            for x in 0..dw {
-                for c in 0..3 {
-                    rgb[(o * dw + x) * 3 + c] += w * tmp[(i * dw + x) * 3 + c];
-                }
-            }
-        }
-    }
-    RelitImage {
-        width: dw as u32,
-        height: dh as u32,
-        rgb,
-    }
+    crate::relit::render(index, src, &plan, light, k)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn resample_averages_blocks_exactly() {
-        let img = RelitImage {
-            width: 4,
-            height: 2,
-            rgb: (0..24).map(|v| v as f32).collect(),
-        };
-        let half = resample(&img, 2, 1);
-        // output (0,0) averages texels (0,0),(1,0),(0,1),(1,1)
-        let want: f32 = [0.0, 3.0, 12.0, 15.0].iter().sum::<f32>() / 4.0;
-        assert!((half.rgb[0] - want).abs() < 1e-5);
-        assert_eq!(resample(&img, 4, 2), img);
-        // non-integer ratio preserves the mean
-        let odd = resample(&img, 3, 2);
-        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
-        assert!((mean(&odd.rgb) - mean(&img.rgb)).abs() < 1e-4);
-    }
 
     fn manifest(w: u32, h: u32) -> Manifest {
         let maps = crate::model::FloatMaps::zeros(w, h);

@@ -88,7 +88,7 @@ pub enum ImageOutError {
 }
 
 /// An output image format.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum OutputFormat {
     /// 8-bit RGB PNG.
     Png8,
@@ -175,11 +175,25 @@ impl FromStr for OutputFormat {
 /// `round(clamp(v, 0, 1) · 255)` of the value, sRGB-encoded first when `space`
 /// is `Linear`. NaN maps to 0.
 pub fn to_u8(img: &RelitImage, space: ValueSpace) -> Vec<u8> {
+    let mut out = vec![0u8; img.rgb.len()];
+    to_u8_into(&img.rgb, space, &mut out);
+    out
+}
+
+/// [`to_u8`] of a run of values into `out` (of the same length), for
+/// producers that write 8-bit samples without a float image.
+pub fn to_u8_into(values: &[f32], space: ValueSpace, out: &mut [u8]) {
     match space {
-        ValueSpace::Encoded => img.rgb.iter().map(|&v| quantise_u8(v)).collect(),
+        ValueSpace::Encoded => {
+            for (o, &v) in out.iter_mut().zip(values) {
+                *o = quantise_u8(v);
+            }
+        }
         ValueSpace::Linear => {
             let table = srgb_u8_table();
-            img.rgb.iter().map(|&v| linear_to_srgb_u8(v, table)).collect()
+            for (o, &v) in out.iter_mut().zip(values) {
+                *o = linear_to_srgb_u8(v, table);
+            }
         }
     }
 }
@@ -204,6 +218,44 @@ pub fn to_u16(img: &RelitImage, space: ValueSpace) -> Vec<u16> {
 pub fn encode(img: &RelitImage, space: ValueSpace, format: OutputFormat) -> Result<Vec<u8>, ImageOutError> {
     check_image(img)?;
     let (w, h) = (img.width, img.height);
+    match format {
+        OutputFormat::Png16 => {
+            // PngEncoder takes 16-bit samples in native byte order.
+            let bytes: Vec<u8> = to_u16(img, space).iter().flat_map(|q| q.to_ne_bytes()).collect();
+            let mut out = Vec::new();
+            let enc = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive);
+            enc.write_image(&bytes, w, h, ExtendedColorType::Rgb16)
+                .map_err(|source| ImageOutError::Encode {
+                    format: format.name(),
+                    source,
+                })?;
+            Ok(out)
+        }
+        OutputFormat::Exr => encode_exr(img),
+        OutputFormat::Png8 | OutputFormat::Jpeg { .. } | OutputFormat::Webp => {
+            encode_rgb8(&to_u8(img, space), w, h, format)
+        }
+    }
+}
+
+/// Encodes 8-bit RGB samples (interleaved, row 0 at the top; what [`to_u8`]
+/// gives) as a PNG, JPEG or WebP file; the 16-bit and float formats need the
+/// values ([`encode`]).
+pub fn encode_rgb8(rgb: &[u8], w: u32, h: u32, format: OutputFormat) -> Result<Vec<u8>, ImageOutError> {
+    if w == 0 || h == 0 {
+        return Err(ImageOutError::EmptyImage { width: w, height: h });
+    }
+    let expected = (w as usize)
+        .checked_mul(h as usize)
+        .and_then(|n| n.checked_mul(3));
+    if expected != Some(rgb.len()) {
+        return Err(ImageOutError::SizeMismatch {
+            width: w,
+            height: h,
+            values: rgb.len(),
+            expected: expected.unwrap_or(usize::MAX),
+        });
+    }
     let mut out = Vec::new();
     let image_err = |source| ImageOutError::Encode {
         format: format.name(),
@@ -212,14 +264,7 @@ pub fn encode(img: &RelitImage, space: ValueSpace, format: OutputFormat) -> Resu
     match format {
         OutputFormat::Png8 => {
             let enc = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive);
-            enc.write_image(&to_u8(img, space), w, h, ExtendedColorType::Rgb8)
-                .map_err(image_err)?;
-        }
-        OutputFormat::Png16 => {
-            // PngEncoder takes 16-bit samples in native byte order.
-            let bytes: Vec<u8> = to_u16(img, space).iter().flat_map(|q| q.to_ne_bytes()).collect();
-            let enc = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive);
-            enc.write_image(&bytes, w, h, ExtendedColorType::Rgb16)
+            enc.write_image(rgb, w, h, ExtendedColorType::Rgb8)
                 .map_err(image_err)?;
         }
         OutputFormat::Jpeg { quality } => {
@@ -241,13 +286,8 @@ pub fn encode(img: &RelitImage, space: ValueSpace, format: OutputFormat) -> Resu
             } else {
                 jpeg_encoder::SamplingFactor::F_2_2
             });
-            enc.encode(
-                &to_u8(img, space),
-                w as u16,
-                h as u16,
-                jpeg_encoder::ColorType::Rgb,
-            )
-            .map_err(ImageOutError::Jpeg)?;
+            enc.encode(rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+                .map_err(ImageOutError::Jpeg)?;
         }
         OutputFormat::Webp => {
             if w > 16383 || h > 16383 {
@@ -258,10 +298,15 @@ pub fn encode(img: &RelitImage, space: ValueSpace, format: OutputFormat) -> Resu
                 });
             }
             let enc = WebPEncoder::new_lossless(&mut out);
-            enc.encode(&to_u8(img, space), w, h, ExtendedColorType::Rgb8)
+            enc.encode(rgb, w, h, ExtendedColorType::Rgb8)
                 .map_err(image_err)?;
         }
-        OutputFormat::Exr => out = encode_exr(img)?,
+        OutputFormat::Png16 | OutputFormat::Exr => {
+            return Err(ImageOutError::UnknownFormat(format!(
+                "{} from 8-bit samples",
+                format.name()
+            )))
+        }
     }
     Ok(out)
 }

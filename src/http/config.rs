@@ -9,23 +9,7 @@ use std::time::Duration;
 
 use crate::jobs::{Limits, QueueSettings};
 
-/// Limits on relight requests (memory per request is bounded by these).
-#[derive(Clone, Debug, PartialEq)]
-pub struct RelightLimits {
-    /// Pixels of one relit image (width × height of the output).
-    pub max_output_pixels: u64,
-    /// Texels read from the archive for one relit image (the region at the chosen level).
-    pub max_source_texels: u64,
-}
-
-impl Default for RelightLimits {
-    fn default() -> Self {
-        RelightLimits {
-            max_output_pixels: 4096 * 4096,
-            max_source_texels: 4096 * 4096,
-        }
-    }
-}
+pub use crate::relit::RelightLimits;
 
 /// Byte budgets of the in-memory caches.
 #[derive(Clone, Debug, PartialEq)]
@@ -34,7 +18,7 @@ pub struct CacheSizes {
     pub index_bytes: u64,
     /// Compressed tile payloads served by the tile route.
     pub tile_bytes: u64,
-    /// Decoded tiles (quantised maps) used by relit tiles.
+    /// Decoded tile cores (8-bit planes kept as 8-bit) used by every relit response.
     pub decoded_bytes: u64,
     /// Encoded relit responses.
     pub relit_bytes: u64,

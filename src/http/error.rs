@@ -18,7 +18,6 @@ use serde_json::json;
 
 use super::cpu::CpuError;
 use super::params::RequestError;
-use super::render::RenderError;
 use crate::archive::ArchiveError;
 use crate::codec::image_out::ImageOutError;
 use crate::codec::tile::TileError;
@@ -26,6 +25,7 @@ use crate::jobs::capture_check::CaptureError;
 use crate::jobs::JobError;
 use crate::model::ModelError;
 use crate::pipeline::PipelineError;
+use crate::relit::RelitError;
 use crate::store::StoreError;
 
 /// An error response.
@@ -195,7 +195,6 @@ pub fn pipeline_error(err: &PipelineError) -> ApiError {
         // The worker's fit re-reads the capture; upload-time checks map the
         // capture reader's errors one by one (capture_error).
         PipelineError::Capture(c) => capture_error(c),
-        PipelineError::BadRequest(_) => e(BAD, "bad_request", err),
         PipelineError::Cancelled => e(UNAVAILABLE, "cancelled", err),
     }
 }
@@ -259,14 +258,15 @@ pub fn job_error_code(err: &JobError) -> &'static str {
     job_error(err).code
 }
 
-pub fn render_error(err: &RenderError) -> ApiError {
+/// Relit images: a level outside the pyramid is the archive's `NoSuchLevel`
+/// (mapped once, in [`archive_error`]).
+pub fn relit_error(err: &RelitError) -> ApiError {
     match err {
-        RenderError::BadLevel { .. } => e(BAD, "bad_level", err),
-        RenderError::BadSize(_) => e(BAD, "bad_size", err),
-        RenderError::TooLarge { .. } => e(BAD, "too_large", err),
-        RenderError::Model(m) => model_error(m),
-        RenderError::Archive(a) => archive_error(a),
-        RenderError::Encode(i) => image_out_error(i),
+        RelitError::BadSize(_) => e(BAD, "bad_size", err),
+        RelitError::TooLarge { .. } => e(BAD, "too_large", err),
+        RelitError::Model(m) => model_error(m),
+        RelitError::Archive(a) => archive_error(a),
+        RelitError::Encode(i) => image_out_error(i),
     }
 }
 
@@ -332,7 +332,7 @@ from_ref!(
     PipelineError => pipeline_error,
     StoreError => store_error,
     JobError => job_error,
-    RenderError => render_error,
+    RelitError => relit_error,
     RequestError => request_error,
     ImageOutError => image_out_error,
     TileError => tile_error,
@@ -347,7 +347,10 @@ mod tests {
         let cases: Vec<(ApiError, &str)> = vec![
             (ModelError::BadLight("x".into()).into(), "bad_light"),
             (ModelError::BadRegion("x".into()).into(), "bad_region"),
-            (RenderError::BadLevel { level: 9, levels: 3 }.into(), "bad_level"),
+            (
+                RelitError::Archive(ArchiveError::NoSuchLevel(9)).into(),
+                "bad_level",
+            ),
             (RequestError::BadLevel("x".into()).into(), "bad_level"),
             (RequestError::BadSize("x".into()).into(), "bad_size"),
             (RequestError::BadFormat("gif".into()).into(), "bad_format"),

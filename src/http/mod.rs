@@ -8,6 +8,7 @@
 //! router and run separated, for tests).
 
 pub mod cache;
+mod caching;
 pub mod config;
 pub mod cpu;
 pub mod error;
@@ -15,6 +16,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod params;
 pub mod render;
+pub mod source;
 
 mod jobs_api;
 mod ops;
@@ -43,14 +45,16 @@ pub use config::{CacheSizes, RelightLimits, ServeConfig};
 pub use error::ApiError;
 
 use crate::archive::ArchiveIndex;
+use crate::codec::image_out::OutputFormat;
 use crate::codec::tile::GroupSet;
 use crate::jobs::{self, JobContext, Workers};
-use crate::model::QuantMaps;
+use crate::relit::{RelightPlan, TileCore};
 use crate::store::{BlobSource, BlobStore, MetaStore, ObjectBlobStore, SqlMetaStore};
 use cache::ByteLru;
 use cpu::CpuPool;
 use metrics::Metrics;
-use render::{ImageFormat, LightKey, RelightPlan};
+use render::LightKey;
+use source::{Loading, StoredTile};
 
 /// An opened texture archive: its index and a reader on its blob.
 pub struct OpenArchive {
@@ -86,7 +90,7 @@ pub struct RelitKey {
     pub light: LightKey,
     /// `k.to_bits()`.
     pub k: u32,
-    pub format: ImageFormat,
+    pub format: OutputFormat,
 }
 
 /// A response body with its strong ETag.
@@ -95,12 +99,16 @@ pub struct CachedBody {
     pub etag: String,
 }
 
-/// The server's caches.
+/// The server's caches (`source` loads the tiles of the middle two).
 pub struct Caches {
     pub index: ByteLru<Uuid, Arc<OpenArchive>>,
-    pub tiles: ByteLru<TileKey, Arc<CachedBody>>,
-    pub decoded: ByteLru<DecodedKey, Arc<QuantMaps>>,
+    /// Tile payloads: as stored (every group) and as served with some dropped.
+    pub tiles: ByteLru<TileKey, Arc<StoredTile>>,
+    /// Decoded tile cores, as the evaluator reads them.
+    pub decoded: ByteLru<DecodedKey, Arc<TileCore>>,
     pub relit: ByteLru<RelitKey, Arc<CachedBody>>,
+    /// Tile decodes in flight (single flight).
+    pub loading: Loading,
 }
 
 impl Caches {
@@ -110,6 +118,7 @@ impl Caches {
             tiles: ByteLru::new("tiles", sizes.tile_bytes),
             decoded: ByteLru::new("decoded", sizes.decoded_bytes),
             relit: ByteLru::new("relit", sizes.relit_bytes),
+            loading: Loading::default(),
         }
     }
 

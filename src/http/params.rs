@@ -4,9 +4,10 @@
 
 use uuid::Uuid;
 
-use super::render::{ImageFormat, SizeRequest};
+use crate::codec::image_out::OutputFormat;
 use crate::codec::tile::GroupSet;
 use crate::model::{LightDir, ModelError, Region};
+use crate::relit::SizeRequest;
 
 /// A path or query value that is not valid.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -131,15 +132,23 @@ pub fn parse_size(
     }
 }
 
-pub fn parse_format(format: Option<&str>, quality: Option<&str>) -> Result<ImageFormat, RequestError> {
+/// `format` (png (8-bit, the default), png16, jpeg/jpg, webp, exr, any case)
+/// and `quality` (1..=100, JPEG only; default 90).
+pub fn parse_format(format: Option<&str>, quality: Option<&str>) -> Result<OutputFormat, RequestError> {
     let quality = quality
         .map(|q| match q.trim().parse::<u8>() {
             Ok(v) if (1..=100).contains(&v) => Ok(v),
             _ => Err(RequestError::BadQuality(q.chars().take(32).collect())),
         })
         .transpose()?;
-    ImageFormat::parse(format, quality)
-        .ok_or_else(|| RequestError::BadFormat(format.unwrap_or("").to_string()))
+    let name = format.unwrap_or("png");
+    match name.parse::<OutputFormat>() {
+        Ok(OutputFormat::Jpeg { quality: default }) => Ok(OutputFormat::Jpeg {
+            quality: quality.unwrap_or(default),
+        }),
+        Ok(other) => Ok(other),
+        Err(_) => Err(RequestError::BadFormat(name.to_string())),
+    }
 }
 
 pub fn parse_k(text: Option<&str>) -> Result<f32, RequestError> {
@@ -291,7 +300,7 @@ mod tests {
     fn formats_k_planes_paging() {
         assert_eq!(
             parse_format(Some("jpeg"), Some("50")),
-            Ok(ImageFormat::Jpeg { quality: 50 })
+            Ok(OutputFormat::Jpeg { quality: 50 })
         );
         assert!(matches!(
             parse_format(Some("jpeg"), Some("0")),

@@ -73,6 +73,69 @@ impl TexelEvaluator {
     }
 }
 
+/// A stored code: 8-bit planes are read as 8-bit, 16-bit as 16-bit.
+pub trait Code: Copy + Send + Sync + 'static {
+    fn value(self) -> f32;
+}
+
+impl Code for u8 {
+    #[inline(always)]
+    fn value(self) -> f32 {
+        self as f32
+    }
+}
+
+impl Code for u16 {
+    #[inline(always)]
+    fn value(self) -> f32 {
+        self as f32
+    }
+}
+
+/// Texels per run of [`TexelEvaluator::planar`] that keeps its intermediate
+/// values on the stack (and in L1).
+pub const PLANAR_RUN: usize = 256;
+
+impl TexelEvaluator {
+    /// Relit RGB (interleaved) of `rgb.len() / 3` texels from planar codes:
+    /// `color[c][i]` and `coef[j][i]` are the codes of texel i. Bit for bit
+    /// the values of [`TexelEvaluator::texel`] (the same f32 operations in the
+    /// same order, one texel per SIMD lane), as plain loops LLVM vectorises.
+    pub fn planar<T: Code>(&self, color: [&[T]; 3], coef: [&[T]; TERMS], rgb: &mut [f32]) {
+        let n = rgb.len() / 3;
+        let mut start = 0;
+        while start < n {
+            let len = PLANAR_RUN.min(n - start);
+            let end = start + len;
+            let mut g = [0f32; PLANAR_RUN];
+            let g = &mut g[..len];
+            let c: [&[T]; TERMS] = std::array::from_fn(|j| &coef[j][start..end]);
+            for i in 0..len {
+                let f = self.w0
+                    + c[0][i].value() * self.w[0]
+                    + c[1][i].value() * self.w[1]
+                    + c[2][i].value() * self.w[2]
+                    + c[3][i].value() * self.w[3]
+                    + c[4][i].value() * self.w[4]
+                    + c[5][i].value() * self.w[5];
+                g[i] = self.color_gain * f;
+            }
+            let (r, gr, b) = (
+                &color[0][start..end],
+                &color[1][start..end],
+                &color[2][start..end],
+            );
+            let out = &mut rgb[start * 3..end * 3];
+            for (i, px) in out.chunks_exact_mut(3).enumerate() {
+                px[0] = clamp_value(r[i].value() * g[i]);
+                px[1] = clamp_value(gr[i].value() * g[i]);
+                px[2] = clamp_value(b[i].value() * g[i]);
+            }
+            start = end;
+        }
+    }
+}
+
 /// Clamps to [0, f32::MAX]; NaN becomes 0.
 #[inline]
 pub fn clamp_value(v: f32) -> f32 {

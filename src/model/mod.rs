@@ -14,7 +14,7 @@ pub mod maps;
 pub mod quantise;
 
 pub use basis::{LightDir, TERMS, TERM_NAMES};
-pub use evaluate::{relight, relight_float, RelitImage, TexelEvaluator};
+pub use evaluate::{relight, relight_float, Code, RelitImage, TexelEvaluator};
 pub use fit::{fit_images, Accumulator, ColorMode, FitReport, FitResult};
 pub use image::{Image, PixelData, ValueSpace};
 pub use lightset::{Conditioning, LightSolver, DEFAULT_RCOND};

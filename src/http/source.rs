@@ -1,0 +1,246 @@
+//! The server's tile source: the stored payloads and the decoded cores of
+//! tiles, each in its byte-bounded cache, and single-flight loading: however
+//! many requests want an uncached tile at once, it is read and decoded once.
+//! Every relit response (`/relight`, relit tiles) reads its tiles here, and
+//! the raw-tile route shares the cache of stored payloads.
+//!
+//! A request first *claims* its tiles ([`claim`]): cached cores are taken,
+//! tiles no one is loading are led by this request (registered as in flight),
+//! tiles another request is loading are waited for — without holding a CPU
+//! slot. A request that leads some tiles never waits for others' flights (two
+//! such requests could wait for each other): it decodes those too, so a
+//! decode is shared by every request that finds it in flight, and duplicated
+//! only between two multi-tile requests that overlap while both cold. The
+//! leader decodes in its one CPU task ([`Claimed::decode`]), then publishes
+//! the cores to the cache and to the waiting requests. A leader that fails or
+//! is dropped (its client went away) publishes nothing; its followers then
+//! load the tile themselves.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use bytes::Bytes;
+use tokio::sync::watch;
+
+use super::caching::etag_of;
+use super::error::ApiError;
+use super::{AppState, DecodedKey, OpenArchive, TileKey};
+use crate::archive::{ArchiveError, ArchiveIndex};
+use crate::codec::tile::GroupSet;
+use crate::relit::{decode_core, TileCore};
+
+/// A tile payload as stored (or with some groups dropped), its ETag computed
+/// when a response first needs it (relighting never does).
+pub struct StoredTile {
+    pub bytes: Bytes,
+    etag: OnceLock<String>,
+}
+
+impl StoredTile {
+    pub fn new(bytes: Bytes) -> StoredTile {
+        StoredTile {
+            bytes,
+            etag: OnceLock::new(),
+        }
+    }
+
+    pub fn etag(&self) -> &str {
+        self.etag.get_or_init(|| etag_of(&self.bytes))
+    }
+}
+
+type Flight = watch::Receiver<Option<Arc<TileCore>>>;
+
+/// Tiles being decoded now, and how many decodes there have been.
+#[derive(Default)]
+pub struct Loading {
+    flights: Mutex<HashMap<DecodedKey, Flight>>,
+    decodes: AtomicU64,
+}
+
+impl Loading {
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<DecodedKey, Flight>> {
+        self.flights.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Tile decodes since start (a metric; the single-flight test counts them).
+    pub fn decodes(&self) -> u64 {
+        self.decodes.load(Ordering::Relaxed)
+    }
+
+    /// Tiles in flight now.
+    pub fn in_flight(&self) -> usize {
+        self.lock().len()
+    }
+}
+
+/// The stored payload of tile (level, x, y) with every group: from the
+/// cache, else one ranged read of the blob.
+pub async fn stored(
+    state: &AppState,
+    open: &OpenArchive,
+    level: u32,
+    x: u32,
+    y: u32,
+) -> Result<Arc<StoredTile>, ApiError> {
+    let key = TileKey {
+        texture: open.texture,
+        level,
+        x,
+        y,
+        groups: GroupSet::ALL,
+    };
+    if let Some(tile) = state.caches.tiles.get(&key) {
+        return Ok(tile);
+    }
+    let range = open
+        .index
+        .tile_range(level, x, y)?
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
+    let tile = Arc::new(StoredTile::new(open.source.read_range_async(range).await?));
+    state
+        .caches
+        .tiles
+        .insert(key, tile.clone(), tile.bytes.len() as u64 + 128);
+    Ok(tile)
+}
+
+/// One tile this request decodes. Dropped unpublished (an error, a cancelled
+/// request), it leaves the flight map, and its followers load the tile themselves.
+pub struct Lead {
+    state: Arc<AppState>,
+    key: DecodedKey,
+    /// Set when the tile is registered as in flight by this request.
+    publish: Option<watch::Sender<Option<Arc<TileCore>>>>,
+    payload: Option<Arc<StoredTile>>,
+}
+
+impl Drop for Lead {
+    fn drop(&mut self) {
+        if self.publish.is_some() {
+            self.state.caches.loading.lock().remove(&self.key);
+        }
+    }
+}
+
+/// The tiles of one request: the cores at hand and the ones it decodes.
+pub struct Claimed {
+    pub ready: Vec<Arc<TileCore>>,
+    leads: Vec<Lead>,
+}
+
+/// Claims tiles `tiles` of `level` (see the module documentation); the
+/// payloads of the tiles this request leads are fetched before it returns.
+pub async fn claim(
+    state: &Arc<AppState>,
+    open: &OpenArchive,
+    level: u32,
+    tiles: &[(u32, u32)],
+) -> Result<Claimed, ApiError> {
+    let key = |(x, y): (u32, u32)| DecodedKey {
+        texture: open.texture,
+        level,
+        x,
+        y,
+    };
+    let loading = &state.caches.loading;
+    let (mut ready, mut leads) = (Vec::new(), Vec::new());
+    let mut pending = tiles.to_vec();
+    // A second round for the tiles whose leader published nothing: this
+    // request leads them (registered unless someone else already is).
+    for round in 0..2 {
+        let mut follows = Vec::new();
+        {
+            let mut flights = loading.lock();
+            for &tile in &pending {
+                let key = key(tile);
+                if let Some(core) = state.caches.decoded.get(&key) {
+                    ready.push(core);
+                    continue;
+                }
+                let publish = match flights.get(&key) {
+                    Some(flight) if round == 0 => {
+                        follows.push((tile, flight.clone()));
+                        continue;
+                    }
+                    Some(_) => None,
+                    None => {
+                        let (tx, rx) = watch::channel(None);
+                        flights.insert(key, rx);
+                        Some(tx)
+                    }
+                };
+                leads.push(Lead {
+                    state: state.clone(),
+                    key,
+                    publish,
+                    payload: None,
+                });
+            }
+        }
+        if !leads.is_empty() {
+            for (tile, _) in follows.drain(..) {
+                leads.push(Lead {
+                    state: state.clone(),
+                    key: key(tile),
+                    publish: None,
+                    payload: None,
+                });
+            }
+        }
+        pending.clear();
+        for (tile, mut flight) in follows {
+            match flight.wait_for(|core| core.is_some()).await {
+                Ok(core) => ready.push(core.clone().expect("waited for a core")),
+                Err(_) => pending.push(tile),
+            }
+        }
+        if pending.is_empty() {
+            break;
+        }
+    }
+    let payloads = futures::future::try_join_all(
+        leads
+            .iter()
+            .map(|lead| stored(state, open, level, lead.key.x, lead.key.y)),
+    )
+    .await?;
+    for (lead, payload) in leads.iter_mut().zip(payloads) {
+        lead.payload = Some(payload);
+    }
+    Ok(Claimed { ready, leads })
+}
+
+impl Claimed {
+    /// Decodes the led tiles (in parallel when there are several), puts them
+    /// in the cache, publishes them to the requests waiting for them, and
+    /// returns every core of the request. Runs on a CPU thread.
+    pub fn decode(self, index: &ArchiveIndex) -> Result<Vec<Arc<TileCore>>, ArchiveError> {
+        use rayon::prelude::*;
+        let Claimed { mut ready, leads } = self;
+        let decode_one = |lead: Lead| -> Result<Arc<TileCore>, ArchiveError> {
+            let payload = lead.payload.as_ref().expect("claim fetched every lead's payload");
+            let (level, x, y) = (lead.key.level, lead.key.x, lead.key.y);
+            let core = Arc::new(decode_core(index, &payload.bytes, level, x, y)?);
+            let caches = &lead.state.caches;
+            caches.loading.decodes.fetch_add(1, Ordering::Relaxed);
+            // Cache first, then publish: a request arriving in between finds
+            // the flight already answered, one arriving after finds the cache.
+            caches
+                .decoded
+                .insert(lead.key, core.clone(), core.bytes() as u64 + 256);
+            if let Some(publish) = &lead.publish {
+                publish.send_replace(Some(core.clone()));
+            }
+            Ok(core)
+        };
+        let decoded: Vec<Arc<TileCore>> = if leads.len() > 1 {
+            leads.into_par_iter().map(decode_one).collect::<Result<_, _>>()?
+        } else {
+            leads.into_iter().map(decode_one).collect::<Result<_, _>>()?
+        };
+        ready.extend(decoded);
+        Ok(ready)
+    }
+}

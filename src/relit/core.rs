@@ -1,0 +1,172 @@
+//! Decoded tile cores: the planes of one tile without its border, in the
+//! layout the evaluator reads (planar: 3 colour planes, then k0..k5, each
+//! row-major), 8-bit textures kept as 8-bit. The server's decoded-tile cache
+//! holds these; relighting reads them through [`crate::model::TexelEvaluator::planar`].
+
+use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
+use crate::codec::image_out::to_u8_into;
+use crate::codec::tile::{self, DecodedTile, GroupSet, TileGeometry};
+use crate::model::{Bits, Code, Region, TexelEvaluator, ValueSpace, TERMS};
+
+/// Planes of a core: 3 colour planes then 6 coefficient planes of
+/// width × height codes each.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum CorePlanes {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+/// The decoded core of one tile.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TileCore {
+    /// Where the core lies in its level.
+    pub region: Region,
+    pub planes: CorePlanes,
+}
+
+/// Planes of a core: colour then coefficients.
+pub const CORE_PLANES: usize = 3 + TERMS;
+
+impl TileCore {
+    /// Bytes held (for cache budgets).
+    pub fn bytes(&self) -> usize {
+        match &self.planes {
+            CorePlanes::U8(v) => v.len(),
+            CorePlanes::U16(v) => v.len() * 2,
+        }
+    }
+
+    /// The core of a decoded tile (both relight groups decoded) at `geom`.
+    pub fn from_decoded(tile: &DecodedTile, geom: &TileGeometry) -> Option<TileCore> {
+        let (color, coef) = (tile.color.as_deref()?, tile.coef.as_deref()?);
+        let (cw, ch) = (geom.core_width as usize, geom.core_height as usize);
+        let (sw, plane) = (tile.width as usize, tile.texels());
+        let (bx, by) = (geom.border.left as usize, geom.border.top as usize);
+        let n = cw * ch;
+        let mut planes16 = Vec::with_capacity(n * CORE_PLANES);
+        for p in 0..CORE_PLANES {
+            let src = if p < 3 {
+                &color[p * plane..(p + 1) * plane]
+            } else {
+                &coef[(p - 3) * plane..(p - 2) * plane]
+            };
+            for y in 0..ch {
+                let row = (y + by) * sw + bx;
+                planes16.extend_from_slice(&src[row..row + cw]);
+            }
+        }
+        let planes = match tile.bits {
+            Bits::B8 => CorePlanes::U8(planes16.iter().map(|&v| v as u8).collect()),
+            Bits::B16 => CorePlanes::U16(planes16),
+        };
+        Some(TileCore {
+            region: Region {
+                x: geom.x,
+                y: geom.y,
+                w: geom.core_width,
+                h: geom.core_height,
+            },
+            planes,
+        })
+    }
+
+    /// Relights the part `part` (texels of the level, inside this core) into
+    /// `out`, the image of `target` (texels of the level, containing `part`).
+    pub fn relight_into(&self, eval: &TexelEvaluator, part: Region, target: Region, out: &mut Output<'_>) {
+        match &self.planes {
+            CorePlanes::U8(p) => self.relight_planes(p, eval, part, target, out),
+            CorePlanes::U16(p) => self.relight_planes(p, eval, part, target, out),
+        }
+    }
+
+    fn relight_planes<T: Code>(
+        &self,
+        p: &[T],
+        eval: &TexelEvaluator,
+        part: Region,
+        target: Region,
+        out: &mut Output<'_>,
+    ) {
+        let n = self.region.texels();
+        let cw = self.region.w as usize;
+        let planes: [&[T]; CORE_PLANES] = std::array::from_fn(|i| &p[i * n..(i + 1) * n]);
+        let (px, w) = ((part.x - self.region.x) as usize, part.w as usize);
+        let mut scratch = Vec::new();
+        for y in part.y..part.y + part.h {
+            let row = (y - self.region.y) as usize * cw + px;
+            let run = |i: usize| &planes[i][row..row + w];
+            let color = [run(0), run(1), run(2)];
+            let coef = std::array::from_fn(|j| run(3 + j));
+            let dst = ((y - target.y) as usize * target.w as usize + (part.x - target.x) as usize) * 3;
+            match out {
+                Output::Values(values) => eval.planar(color, coef, &mut values[dst..dst + w * 3]),
+                Output::Rgb8 { rgb, space } => {
+                    // One row at a time through L1: the values never reach memory.
+                    scratch.resize(w * 3, 0.0);
+                    eval.planar(color, coef, &mut scratch);
+                    to_u8_into(&scratch, *space, &mut rgb[dst..dst + w * 3]);
+                }
+            }
+        }
+    }
+}
+
+/// Where relit texels go: the values (a [`crate::model::RelitImage`]'s), or
+/// the 8-bit samples an encoder takes ([`crate::codec::image_out::to_u8`] of
+/// those values, produced row by row without a float image).
+pub enum Output<'a> {
+    Values(&'a mut [f32]),
+    Rgb8 { rgb: &'a mut [u8], space: ValueSpace },
+}
+
+/// Decodes tile (level, x, y) of an archive's payload into its core, checking
+/// that it is the tile the manifest says (bit depth and geometry).
+pub fn decode_core(
+    index: &ArchiveIndex,
+    payload: &[u8],
+    level: u32,
+    x: u32,
+    y: u32,
+) -> Result<TileCore, ArchiveError> {
+    let m = &index.manifest;
+    let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
+    let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
+    let decoded = tile::decode_tile_groups(payload, m.max_tile_texels(), GroupSet::RELIGHT, true)
+        .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
+    let bits = index.quant_params().bits;
+    if decoded.bits != bits
+        || decoded.core_width != geom.core_width
+        || decoded.core_height != geom.core_height
+        || decoded.border != geom.border
+    {
+        return Err(ArchiveError::Corrupt(format!(
+            "tile {level}/{x}/{y} is a {}×{} core with borders {:?} at {} bits, expected {}×{} with {:?} at {}",
+            decoded.core_width,
+            decoded.core_height,
+            decoded.border,
+            decoded.bits.count(),
+            geom.core_width,
+            geom.core_height,
+            geom.border,
+            bits.count()
+        )));
+    }
+    TileCore::from_decoded(&decoded, &geom).ok_or_else(|| {
+        ArchiveError::Corrupt(format!(
+            "tile {level}/{x}/{y} lacks its colour or coefficient planes"
+        ))
+    })
+}
+
+/// Reads and decodes the core of tile (level, x, y) from a range source.
+pub fn read_core(
+    index: &ArchiveIndex,
+    src: &dyn RangeRead,
+    level: u32,
+    x: u32,
+    y: u32,
+) -> Result<TileCore, ArchiveError> {
+    let payload = crate::archive::read_tile(index, src, level, x, y)?;
+    decode_core(index, &payload, level, x, y)
+}

@@ -17,7 +17,7 @@ pub mod core;
 pub mod plan;
 mod resample;
 
-pub use self::core::{decode_core, read_core, CorePlanes, Output, TileCore};
+pub use self::core::{decode_core, read_core, CorePlanes, Output, TileCore, CORE_PLANES};
 pub use plan::{
     level_region, output_size, plan, tile_core, tiles_under, RelightLimits, RelightPlan, SizeRequest,
 };
@@ -168,4 +168,196 @@ pub fn read_cores(
         .into_par_iter()
         .map(|(x, y, p)| decode_core(index, &p, plan.level, x, y))
         .collect::<Result<Vec<_>, _>>()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Bits, PlaneQuant, TERMS};
+    use rand::{Rng, SeedableRng};
+
+    /// The f64 reference of one 8-bit sample, written from the model's
+    /// definition: codes dequantised in f64, f = Σ k_j b_j with the basis
+    /// [lu², lv², lu lv, lu, lv, 1], C = k · base · f, clamped to [0, 1] and
+    /// rounded to nearest.
+    fn reference(codes: &[u32; 9], params: &QuantParams, light: &LightDir, k: f64) -> [u8; 3] {
+        let max = params.bits.max_code() as f64;
+        let (lu, lv) = (light.x, light.y);
+        let basis = [lu * lu, lv * lv, lu * lv, lu, lv, 1.0];
+        let f: f64 = (0..TERMS)
+            .map(|j| {
+                (codes[3 + j] as f64 - params.coef[j].bias as f64) * params.coef[j].scale as f64 * basis[j]
+            })
+            .sum();
+        std::array::from_fn(|c| {
+            let v = (k * (codes[c] as f64 / max) * f).clamp(0.0, 1.0);
+            (v * 255.0).round() as u8
+        })
+    }
+
+    fn random_params(rng: &mut impl Rng, bits: Bits) -> QuantParams {
+        let max = bits.max_code() as f32;
+        QuantParams {
+            bits,
+            coef: std::array::from_fn(|_| {
+                let (lo, hi) = (rng.gen_range(-3.0f32..0.0), rng.gen_range(0.01f32..3.0));
+                let scale = (hi - lo) / max;
+                PlaneQuant {
+                    scale,
+                    bias: -lo / scale,
+                }
+            }),
+        }
+    }
+
+    /// A core of w × h texels at (x, y) whose codes are `code(plane, texel)`.
+    fn core(region: Region, bits: Bits, code: impl Fn(usize, usize) -> u32) -> TileCore {
+        let n = region.texels();
+        let codes: Vec<u32> = (0..CORE_PLANES * n).map(|i| code(i / n, i % n)).collect();
+        let planes = match bits {
+            Bits::B8 => CorePlanes::U8(codes.iter().map(|&c| c as u8).collect()),
+            Bits::B16 => CorePlanes::U16(codes.iter().map(|&c| c as u16).collect()),
+        };
+        TileCore { region, planes }
+    }
+
+    fn codes_of(core: &TileCore, t: usize) -> [u32; 9] {
+        let n = core.region.texels();
+        std::array::from_fn(|p| match &core.planes {
+            CorePlanes::U8(v) => v[p * n + t] as u32,
+            CorePlanes::U16(v) => v[p * n + t] as u32,
+        })
+    }
+
+    fn random_light(rng: &mut impl Rng) -> LightDir {
+        loop {
+            let (x, y) = (rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0));
+            let z: f64 = rng.gen_range(0.0..1.0);
+            if let Ok(l) = LightDir::new(x, y, z) {
+                return l;
+            }
+        }
+    }
+
+    /// Relights `cores` over `region` to 8-bit samples and checks every sample
+    /// against the f64 reference (within 1) and the values against
+    /// `model::relight`'s arithmetic (`TexelEvaluator::texel`, bit for bit).
+    fn check(cores: &[TileCore], region: Region, params: &QuantParams, light: &LightDir, k: f32) {
+        let refs: Vec<&TileCore> = cores.iter().collect();
+        let mut rgb = vec![0u8; region.texels() * 3];
+        let space = ValueSpace::Encoded;
+        relight_cores(
+            &refs,
+            region,
+            params,
+            light,
+            k,
+            &mut Output::Rgb8 { rgb: &mut rgb, space },
+        );
+        let mut values = vec![0f32; region.texels() * 3];
+        relight_cores(&refs, region, params, light, k, &mut Output::Values(&mut values));
+        let eval = TexelEvaluator::new(params, light, k);
+        for y in region.y..region.y + region.h {
+            for x in region.x..region.x + region.w {
+                let core = cores
+                    .iter()
+                    .find(|c| overlap(c.region, Region { x, y, w: 1, h: 1 }).is_some())
+                    .unwrap();
+                let t = ((y - core.region.y) * core.region.w + (x - core.region.x)) as usize;
+                let codes = codes_of(core, t);
+                let o = ((y - region.y) * region.w + (x - region.x)) as usize * 3;
+                let want = reference(&codes, params, light, k as f64);
+                for c in 0..3 {
+                    let got = rgb[o + c];
+                    assert!(
+                        got.abs_diff(want[c]) <= 1,
+                        "texel ({x}, {y}) channel {c}: {got} vs f64 {} (codes {codes:?}, {light:?}, k {k})",
+                        want[c]
+                    );
+                }
+                let c16: Vec<u16> = codes.iter().map(|&c| c as u16).collect();
+                let texel = eval.texel(&c16[..3], &c16[3..]);
+                assert_eq!(&values[o..o + 3], &texel[..], "texel ({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn relit_samples_equal_the_f64_reference_within_one() {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(15);
+        for bits in [Bits::B8, Bits::B16] {
+            let max = bits.max_code();
+            for round in 0..12 {
+                let params = random_params(&mut rng, bits);
+                // Two cores side by side (odd sizes: runs that are not a
+                // multiple of any vector width), a region across both.
+                let a = Region {
+                    x: 0,
+                    y: 0,
+                    w: 37,
+                    h: 9,
+                };
+                let b = Region {
+                    x: 37,
+                    y: 0,
+                    w: 300,
+                    h: 9,
+                };
+                let cores: Vec<TileCore> = [a, b]
+                    .iter()
+                    .map(|&r| {
+                        let codes: Vec<u32> = (0..CORE_PLANES * r.texels())
+                            .map(|_| rng.gen_range(0..=max))
+                            .collect();
+                        core(r, bits, |p, t| codes[p * r.texels() + t])
+                    })
+                    .collect();
+                let region = Region {
+                    x: 5,
+                    y: 1,
+                    w: 320,
+                    h: 7,
+                };
+                let k = if round % 3 == 0 {
+                    1.0
+                } else {
+                    rng.gen_range(0.0..2.0)
+                };
+                check(&cores, region, &params, &random_light(&mut rng), k);
+            }
+        }
+    }
+
+    #[test]
+    fn relit_samples_at_extreme_codes_equal_the_f64_reference() {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(21);
+        for bits in [Bits::B8, Bits::B16] {
+            let max = bits.max_code();
+            let region = Region {
+                x: 0,
+                y: 0,
+                w: 64,
+                h: 4,
+            };
+            // Every code 0, every code max, a constant plane, alternating
+            // extremes, full colour with zero coefficient codes.
+            let patterns: [Box<dyn Fn(usize, usize) -> u32>; 5] = [
+                Box::new(|_, _| 0),
+                Box::new(move |_, _| max),
+                Box::new(move |_, _| max / 3),
+                Box::new(move |p, t| if (p + t) % 2 == 0 { 0 } else { max }),
+                Box::new(move |p, _| if p < 3 { max } else { 0 }),
+            ];
+            for code in patterns {
+                let cores = [core(region, bits, code)];
+                for light in ["0,0,1", "1,0,0", "0,-1,0", "-0.70710678,0.70710678,0.001"] {
+                    for k in [0.0, 1.0, 1.7] {
+                        let params = random_params(&mut rng, bits);
+                        let l = LightDir::parse(light).unwrap();
+                        check(&cores, region, &params, &l, k);
+                    }
+                }
+            }
+        }
+    }
 }

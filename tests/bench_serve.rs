@@ -19,6 +19,7 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
     };
     let r = relume::bench::serve::run(&bench).unwrap();
     for (phase, l) in [
+        ("cold tile", &r.cold_tile),
         ("cold", &r.cold),
         ("warm", &r.warm),
         ("concurrent", &r.concurrent),
@@ -29,16 +30,20 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
     }
     assert!(r.floor_ms > 0.0 && r.evaluate_ms > 0.0);
     assert!(r.preview_large_ms > 0.0 && r.preview_small_ms > 0.0);
+    // The server runs in this process: its resident memory is measured.
+    if cfg!(target_os = "linux") {
+        assert!(r.rss_mib > 0.0 && r.peak_rss_mib >= r.rss_mib, "{r:?}");
+    }
     assert_eq!((r.clients, r.size, r.tile), (3, 64, 32));
     let targets = relume::bench::serve::targets(&r);
-    assert_eq!(targets.len(), 3);
+    assert_eq!(targets.len(), 4);
     let md = relume::bench::serve::markdown(&r);
     for t in &targets {
         assert!(md.contains(&t.name), "{md}");
     }
     assert_eq!(
         md.matches("**MET**").count() + md.matches("**MISSED**").count(),
-        3,
+        4,
         "{md}"
     );
     // The captures were written to the work folder (reused by later runs).

@@ -3,9 +3,12 @@
 //! real upload route, then timed with a real HTTP client (reqwest, HTTP/1.1
 //! keep-alive) over loopback, each phase bounded in time:
 //!
-//! - **cold**: one client, relit 256×256 JPEG tiles (`relit.jpg`), every request
-//!   a new light, so no relit response is cached (the decoded tiles are: one
-//!   warm-up pass over the tiles first, as for a viewer that has the tiles);
+//! - **cold tile**: one client, relit 256×256 JPEG tiles (`relit.jpg`) of tiles
+//!   never requested before (each request a new tile and a new light: read,
+//!   decode, relight, encode);
+//! - **cold**: one client, every request a new light on a tile already decoded,
+//!   so no relit response is cached (the decoded tiles are: one warm-up pass
+//!   over the tiles first, as for a viewer that has the tiles);
 //! - **warm**: the same with a few repeated lights (relit-cache hits);
 //! - **floor**: in the same run, JPEG-encoding the same relit 256×256 tile alone
 //!   with the same encoder (`codec::image_out`, the `jpeg-encoder` crate,
@@ -80,6 +83,9 @@ pub struct ServeBenchReport {
     pub floor_ms: f64,
     /// Median time to relight the decoded tile alone (`model::relight`).
     pub evaluate_ms: f64,
+    /// Tiles never requested before, new light each.
+    pub cold_tile: Latencies,
+    /// Decoded tiles, new light each.
     pub cold: Latencies,
     pub warm: Latencies,
     pub clients: usize,
@@ -91,6 +97,23 @@ pub struct ServeBenchReport {
     pub preview_width: u32,
     pub preview_large_ms: f64,
     pub preview_small_ms: f64,
+    /// Resident memory of the process (server and clients) after the
+    /// concurrent phase, and its peak, in MiB (Linux; 0 elsewhere).
+    pub rss_mib: f64,
+    pub peak_rss_mib: f64,
+}
+
+/// (VmRSS, VmHWM) of this process in MiB, from /proc/self/status.
+fn rss_mib() -> (f64, f64) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |name: &str| -> f64 {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+            .map_or(0.0, |kb| kb / 1024.0)
+    };
+    (field("VmRSS:"), field("VmHWM:"))
 }
 
 /// The encoder the floor and the server use for JPEG.
@@ -313,6 +336,22 @@ async fn measure(
         }
     };
 
+    // Tiles never requested before, each with a new light (at most every tile once).
+    let cold_tile = {
+        let started = Instant::now();
+        let (mut times, mut errors) = (Vec::new(), 0);
+        for i in 0..tiles.len() as u64 {
+            if started.elapsed() >= b.phase {
+                break;
+            }
+            match timed_get(&client, &tile_url(i, &light_number(500_000 + i))).await {
+                Ok(t) => times.push(t),
+                Err(_) => errors += 1,
+            }
+        }
+        latencies(times, errors, started.elapsed())
+    };
+
     // Warm-up: every tile decoded once (the decoded-tile cache), connections open.
     let warm_lights: Vec<String> = (0..4).map(|i| light_number(1_000_000 + i)).collect();
     for i in 0..tiles.len() as u64 * warm_lights.len() as u64 {
@@ -358,6 +397,7 @@ async fn measure(
         errors += e;
     }
     let concurrent = latencies(times, errors, started.elapsed());
+    let (rss_mib, peak_rss_mib) = rss_mib();
 
     // Previews: the same output size from a large and a small texture.
     let pw = b.preview_width;
@@ -395,6 +435,7 @@ async fn measure(
         phase_seconds: b.phase.as_secs_f64(),
         floor_ms,
         evaluate_ms: evaluate.as_secs_f64() * 1e3,
+        cold_tile,
         cold,
         warm,
         clients: b.clients.max(1),
@@ -405,6 +446,8 @@ async fn measure(
         preview_width: pw,
         preview_large_ms: preview_ms[0],
         preview_small_ms: preview_ms[1],
+        rss_mib,
+        peak_rss_mib,
     })
 }
 
@@ -418,14 +461,21 @@ pub struct Target {
 
 pub fn targets(r: &ServeBenchReport) -> Vec<Target> {
     let cold_limit = 2.0 * r.floor_ms + 0.2;
+    let warm_limit = r.floor_ms + 0.15;
     let throughput_limit = 0.4 * r.floor_throughput;
     let ratio = r.preview_large_ms / r.preview_small_ms.max(1e-9);
     vec![
         Target {
-            name: "p50 of a cold relit tile, 1 client".into(),
-            measured: format!("{:.3} ms", r.cold.p50_ms),
+            name: "p50 of a relit tile never requested before, 1 client".into(),
+            measured: format!("{:.3} ms", r.cold_tile.p50_ms),
             limit: format!("≤ 2 × floor + 0.2 ms = {cold_limit:.3} ms"),
-            met: r.cold.requests > r.cold.errors && r.cold.p50_ms <= cold_limit,
+            met: r.cold_tile.requests > r.cold_tile.errors && r.cold_tile.p50_ms <= cold_limit,
+        },
+        Target {
+            name: "p50 of a decoded tile with a new light, 1 client".into(),
+            measured: format!("{:.3} ms", r.cold.p50_ms),
+            limit: format!("≤ floor + 0.15 ms = {warm_limit:.3} ms"),
+            met: r.cold.requests > r.cold.errors && r.cold.p50_ms <= warm_limit,
         },
         Target {
             name: format!("throughput, {} clients, cold lights, 0 errors", r.clients),
@@ -464,7 +514,11 @@ pub fn markdown(r: &ServeBenchReport) -> String {
         n = r.size
     );
     for (name, l) in [
-        ("cold lights, 1 client".to_string(), &r.cold),
+        (
+            "tiles never requested before, new lights, 1 client".to_string(),
+            &r.cold_tile,
+        ),
+        ("decoded tiles, new lights, 1 client".to_string(), &r.cold),
         ("repeated lights (cache hits), 1 client".to_string(), &r.warm),
         (format!("cold lights, {} clients", r.clients), &r.concurrent),
     ] {
@@ -477,7 +531,9 @@ pub fn markdown(r: &ServeBenchReport) -> String {
         "\nFloor (same run, same tile): JPEG encode alone {:.3} ms (median); evaluator alone \
          (`model::relight`) {:.3} ms; cores ÷ floor = {:.0} /s.\n\n\
          Preview {pw}×{pw} JPEG (cold lights, median): of a {}² texture {:.3} ms, of a {}² \
-         texture {:.3} ms.\n\n| target | measured | limit | |\n|---|---|---|---|\n",
+         texture {:.3} ms.\n\nProcess RSS (server and clients) after the concurrent phase {:.0} MiB, \
+         peak {:.0} MiB (caches: the defaults of `src/http/README.md`).\n\n\
+         | target | measured | limit | |\n|---|---|---|---|\n",
         r.floor_ms,
         r.evaluate_ms,
         r.floor_throughput,
@@ -485,6 +541,8 @@ pub fn markdown(r: &ServeBenchReport) -> String {
         r.preview_large_ms,
         r.preview_small,
         r.preview_small_ms,
+        r.rss_mib,
+        r.peak_rss_mib,
         pw = r.preview_width,
     );
     for t in targets(r) {

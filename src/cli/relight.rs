@@ -43,12 +43,15 @@ pub(super) fn relight(a: RelightArgs) -> Result<()> {
         other => other,
     };
     let (index, file) = open_texture(&a.texture)?;
-    let pick = pipeline::pick_level(&index.manifest, region, a.level, a.width, a.height)?;
-    let mut img = pipeline::relight_archive(&index, &file, pick, &light, a.k)?;
-    let region0 = region.unwrap_or(Region::full(index.manifest.width, index.manifest.height));
-    if let Some((w, h)) = pipeline::output_size(region0, a.width, a.height) {
-        img = pipeline::resample(&img, w, h);
-    }
+    // The server's planner and relit path (`relit`), without its limits.
+    let size = relume::relit::SizeRequest::from_options(a.level, a.width, a.height)?;
+    let plan = relume::relit::plan(
+        &index.manifest,
+        region,
+        size,
+        &relume::relit::RelightLimits::none(),
+    )?;
+    let img = relume::relit::render(&index, &file, &plan, &light, a.k)?;
     let space = index.manifest.value_space;
     write_atomically(&a.output, |file| {
         use std::io::Write;
@@ -60,7 +63,7 @@ pub(super) fn relight(a: RelightArgs) -> Result<()> {
         a.output.display(),
         img.width,
         img.height,
-        pick.level
+        plan.level
     );
     Ok(())
 }

@@ -27,6 +27,7 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
     };
     let r = relume::bench::serve::run(&bench).unwrap();
     for (phase, l) in [
+        ("cold tile", &r.cold_tile),
         ("cold", &r.cold),
         ("warm", &r.warm),
         ("concurrent", &r.concurrent),
@@ -45,6 +46,10 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
         ("floor throughput", r.floor_throughput),
     ] {
         positive(name, v);
+    }
+    // The server runs in this process: its resident memory is measured.
+    if cfg!(target_os = "linux") {
+        assert!(r.rss_mib > 0.0 && r.peak_rss_mib >= r.rss_mib, "{r:?}");
     }
     assert_eq!(
         (r.clients, r.size, r.tile, r.quality, r.cores > 0),
@@ -65,7 +70,7 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
         assert!(md.contains(&row), "missing {row}\n{md}");
     }
     let targets = relume::bench::serve::targets(&r);
-    assert_eq!(targets.len(), 3);
+    assert_eq!(targets.len(), 4);
     for t in &targets {
         assert!(
             md.contains(&format!("| {} | {} | {} |", t.name, t.measured, t.limit)),

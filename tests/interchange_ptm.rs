@@ -316,8 +316,8 @@ fn header_errors_name_the_problem() {
     assert!(matches!(h(""), Err(PtmError::NotPtm { .. })));
     assert!(matches!(h("\u{89}PNG\r\n"), Err(PtmError::NotPtm { .. })));
     assert_eq!(
-        h("PTM_1.2\nPTM_FORMAT_JPEG_LRGB\n2\n2\n"),
-        Err(PtmError::UnsupportedFormat("PTM_FORMAT_JPEG_LRGB".to_string()))
+        h("PTM_1.2\nPTM_FORMAT_JPEGLS_LRGB\n2\n2\n"),
+        Err(PtmError::UnsupportedFormat("PTM_FORMAT_JPEGLS_LRGB".to_string()))
     );
     assert_eq!(
         h("PTM_1.2\nPTM_FORMAT_LRGB\n2\n2\n1 1 1"),

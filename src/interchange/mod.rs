@@ -12,6 +12,7 @@ use std::path::Path;
 pub mod exr_maps;
 pub mod png_maps;
 pub mod ptm;
+pub mod ptm_jpeg;
 
 pub use exr_maps::{decode_exr_maps, encode_exr_maps, read_exr_maps, write_exr};
 pub use png_maps::{read_png_maps, write_png_maps, write_png_maps_float, PngMapsManifest};

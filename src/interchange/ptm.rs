@@ -1,5 +1,7 @@
 //! HP Polynomial Texture Maps (`.ptm`, version `PTM_1.2`): export as
-//! `PTM_FORMAT_LRGB`, import of `PTM_FORMAT_LRGB` and `PTM_FORMAT_RGB`.
+//! `PTM_FORMAT_LRGB`, import of `PTM_FORMAT_LRGB`, `PTM_FORMAT_RGB`,
+//! `PTM_FORMAT_LUM` and the JPEG-compressed `PTM_FORMAT_JPEG_LRGB` and
+//! `PTM_FORMAT_JPEG_RGB` (their tables and streams: [`super::ptm_jpeg`]).
 //!
 //! # File layout
 //! An ASCII header of whitespace-separated tokens (on one line or several):
@@ -10,7 +12,12 @@
 //! - `PTM_FORMAT_LRGB`: w·h·6 coefficient bytes (a0..a5 per pixel), then w·h·3
 //!   RGB bytes;
 //! - `PTM_FORMAT_RGB`: three blocks of w·h·6 coefficient bytes, for R, then G,
-//!   then B (the layout RTIViewer and the PTM 1.2 format document use).
+//!   then B (the layout RTIViewer and the PTM 1.2 format document use);
+//! - `PTM_FORMAT_LUM`: w·h·6 coefficient bytes, luminance only (imported with
+//!   a white colour map);
+//! - `PTM_FORMAT_JPEG_LRGB` / `PTM_FORMAT_JPEG_RGB`: more header tables, then
+//!   one grayscale JPEG stream per plane (see [`super::ptm_jpeg`]); decoded,
+//!   they give exactly the LRGB / RGB body above.
 //!
 //! In every block **rows are stored bottom row first**: the first row in the
 //! file is relume's row h − 1, the last row is relume's row 0 (the top).
@@ -75,11 +82,27 @@ pub const PTM_VERSION: &str = "PTM_1.2";
 /// Errors of PTM parsing and writing (the caller adds the file name).
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PtmError {
+    /// A JPEG PTM's per-plane tables that contradict each other or the size.
+    #[error("the PTM's JPEG plane {plane} {problem}")]
+    StreamTable { plane: String, problem: String },
+    /// A JPEG plane that uses motion compensation (transform 2 or a motion vector).
+    #[error("the PTM's JPEG plane {plane} uses motion compensation, which relume does not support (no public reader defines it)")]
+    MotionCompensation { plane: String },
+    /// A JPEG stream that does not decode, or not to one w×h grayscale plane.
+    #[error("the PTM's JPEG stream for plane {plane} is not usable: {problem}")]
+    Jpeg { plane: String, problem: String },
+    /// A side-information record pointing outside the plane.
+    #[error(
+        "the PTM's side information of JPEG plane {plane} names texel {index}, but the plane has {texels}"
+    )]
+    SideInformation { plane: String, index: u64, texels: u64 },
     /// The data does not start with the `PTM_1.2` token.
     #[error("not a PTM_1.2 file (it starts with '{found}')")]
     NotPtm { found: String },
-    /// A PTM format other than PTM_FORMAT_LRGB and PTM_FORMAT_RGB (e.g. LUM or JPEG).
-    #[error("PTM format '{0}' is not supported (only PTM_FORMAT_LRGB and PTM_FORMAT_RGB)")]
+    /// A PTM format other than LRGB, RGB, LUM, JPEG_LRGB and JPEG_RGB (e.g. JPEGLS or LUT).
+    #[error(
+        "PTM format '{0}' is not supported (only PTM_FORMAT_LRGB, _RGB, _LUM, _JPEG_LRGB and _JPEG_RGB)"
+    )]
     UnsupportedFormat(String),
     /// The header ends before the named field.
     #[error("the PTM header ends before the {field}")]
@@ -131,6 +154,12 @@ pub enum PtmFormat {
     Lrgb,
     /// Six coefficients per pixel for each of R, G, B.
     Rgb,
+    /// Six luminance coefficients per pixel, no colour.
+    Lum,
+    /// LRGB as nine grayscale JPEG planes.
+    JpegLrgb,
+    /// RGB as eighteen grayscale JPEG planes.
+    JpegRgb,
 }
 
 impl PtmFormat {
@@ -138,14 +167,18 @@ impl PtmFormat {
         match self {
             PtmFormat::Lrgb => "PTM_FORMAT_LRGB",
             PtmFormat::Rgb => "PTM_FORMAT_RGB",
+            PtmFormat::Lum => "PTM_FORMAT_LUM",
+            PtmFormat::JpegLrgb => "PTM_FORMAT_JPEG_LRGB",
+            PtmFormat::JpegRgb => "PTM_FORMAT_JPEG_RGB",
         }
     }
 
-    /// Body bytes per texel.
+    /// Body bytes per texel of the uncompressed layout.
     fn bytes_per_texel(self) -> u64 {
         match self {
-            PtmFormat::Lrgb => 9,
-            PtmFormat::Rgb => 18,
+            PtmFormat::Lrgb | PtmFormat::JpegLrgb => 9,
+            PtmFormat::Rgb | PtmFormat::JpegRgb => 18,
+            PtmFormat::Lum => 6,
         }
     }
 }
@@ -159,6 +192,8 @@ pub struct PtmHeader {
     /// scale_j of a_j = (raw_j − bias_j) · scale_j.
     pub scale: [f32; TERMS],
     pub bias: [i32; TERMS],
+    /// The JPEG formats' per-plane tables (None for the uncompressed ones).
+    pub jpeg: Option<super::ptm_jpeg::JpegTables>,
     /// Byte offset of the body (just after the header's final line break).
     pub data_offset: usize,
 }
@@ -170,7 +205,10 @@ impl PtmHeader {
 
     /// Length of the body the header announces.
     pub fn body_len(&self) -> u64 {
-        self.texels() * self.format.bytes_per_texel()
+        match &self.jpeg {
+            Some(tables) => tables.body_len(),
+            None => self.texels() * self.format.bytes_per_texel(),
+        }
     }
 
     /// Total file length the header announces.
@@ -218,6 +256,9 @@ fn parse_header(bytes: &[u8]) -> Result<PtmHeader, PtmError> {
     let format = match name {
         b"PTM_FORMAT_LRGB" => PtmFormat::Lrgb,
         b"PTM_FORMAT_RGB" => PtmFormat::Rgb,
+        b"PTM_FORMAT_LUM" => PtmFormat::Lum,
+        b"PTM_FORMAT_JPEG_LRGB" => PtmFormat::JpegLrgb,
+        b"PTM_FORMAT_JPEG_RGB" => PtmFormat::JpegRgb,
         other => {
             return Err(PtmError::UnsupportedFormat(
                 String::from_utf8_lossy(other).into_owned(),
@@ -264,7 +305,15 @@ fn parse_header(bytes: &[u8]) -> Result<PtmHeader, PtmError> {
             });
         }
     }
-    // The header ends at the line break after the last bias.
+    let jpeg = match super::ptm_jpeg::plane_count(format) {
+        0 => None,
+        n => {
+            let tables = jpeg_tables(&mut tokens, format, n)?;
+            tables.validate(format, width as u64 * height as u64)?;
+            Some(tables)
+        }
+    };
+    // The header ends at the line break after the last bias (or JPEG table).
     let mut p = tokens.pos;
     while p < bytes.len() && (bytes[p] == b' ' || bytes[p] == b'\t') {
         p += 1;
@@ -280,11 +329,54 @@ fn parse_header(bytes: &[u8]) -> Result<PtmHeader, PtmError> {
         height,
         scale,
         bias,
+        jpeg,
         data_offset,
     })
 }
 
-/// Reads a whole PTM (LRGB or RGB) into relume's maps (row 0 at the top).
+/// The JPEG formats' tables after the biases (layout: [`super::ptm_jpeg`]).
+fn jpeg_tables(
+    tokens: &mut Tokens,
+    format: PtmFormat,
+    n: usize,
+) -> Result<super::ptm_jpeg::JpegTables, PtmError> {
+    use super::ptm_jpeg::MAX_STREAM_BYTES;
+    let quality: i32 = tokens.number("compression parameter", "an integer")?;
+    let mut ints = |field: &'static str| -> Result<Vec<i32>, PtmError> {
+        (0..n).map(|_| tokens.number(field, "an integer")).collect()
+    };
+    let transforms = ints("transform")?;
+    let mx = ints("motion vector x")?;
+    let my = ints("motion vector y")?;
+    let order = ints("order")?;
+    let reference = ints("reference plane")?;
+    let sizes = ints("compressed size")?;
+    let side = ints("side information size")?;
+    let range = |field: &'static str, v: &[i32], lo: i64, hi: i64| -> Result<(), PtmError> {
+        match v.iter().position(|&x| (x as i64) < lo || x as i64 > hi) {
+            Some(i) => Err(PtmError::StreamTable {
+                plane: super::ptm_jpeg::plane_name(format, i),
+                problem: format!("has {field} {}, outside {lo}..={hi}", v[i]),
+            }),
+            None => Ok(()),
+        }
+    };
+    range("order", &order, 0, n as i64 - 1)?;
+    range("reference plane", &reference, -1, n as i64 - 1)?;
+    range("compressed size", &sizes, 0, MAX_STREAM_BYTES as i64)?;
+    range("side information size", &side, 0, MAX_STREAM_BYTES as i64)?;
+    Ok(super::ptm_jpeg::JpegTables {
+        quality,
+        transforms,
+        motion: mx.into_iter().zip(my).collect(),
+        order: order.into_iter().map(|o| o as usize).collect(),
+        reference: reference.into_iter().map(|r| usize::try_from(r).ok()).collect(),
+        sizes: sizes.into_iter().map(|s| s as u64).collect(),
+        side_sizes: side.into_iter().map(|s| s as u64).collect(),
+    })
+}
+
+/// Reads a whole PTM (any supported format) into relume's maps (row 0 at the top).
 pub fn read(bytes: &[u8]) -> Result<FloatMaps, PtmError> {
     let header = read_header(bytes)?;
     let found = (bytes.len() - header.data_offset) as u64;
@@ -298,10 +390,36 @@ pub fn read(bytes: &[u8]) -> Result<FloatMaps, PtmError> {
         });
     }
     let body = &bytes[header.data_offset..];
+    let decoded;
+    let body = match &header.jpeg {
+        Some(tables) => {
+            decoded = super::ptm_jpeg::decode_body(header.format, header.width, header.height, tables, body)?;
+            &decoded[..]
+        }
+        None => body,
+    };
     Ok(match header.format {
-        PtmFormat::Lrgb => decode_lrgb(&header, body),
-        PtmFormat::Rgb => decode_rgb(&header, body),
+        PtmFormat::Lrgb | PtmFormat::JpegLrgb => decode_lrgb(&header, body),
+        PtmFormat::Rgb | PtmFormat::JpegRgb => decode_rgb(&header, body),
+        PtmFormat::Lum => decode_lum(&header, body),
     })
+}
+
+/// Luminance only: a white colour map (max channel 1) and k = a / 255.
+fn decode_lum(header: &PtmHeader, body: &[u8]) -> FloatMaps {
+    let (w, h) = (header.width as usize, header.height as usize);
+    let mut maps = FloatMaps::zeros(header.width, header.height);
+    maps.color.fill(1.0);
+    for r in 0..h {
+        for x in 0..w {
+            let t = texel_of_file_row(header, r, x);
+            let raw = &body[(r * w + x) * TERMS..(r * w + x + 1) * TERMS];
+            for j in 0..TERMS {
+                maps.coef[t * TERMS + j] = (header.decode(j, raw[j]) / 255.0) as f32;
+            }
+        }
+    }
+    maps
 }
 
 /// The texel index in relume's frame of pixel x of the r-th row in the file.

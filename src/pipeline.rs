@@ -31,6 +31,9 @@ pub enum PipelineError {
     /// The texture archive could not be written or read.
     #[error(transparent)]
     Archive(#[from] ArchiveError),
+    /// An uploaded `.ptm` that cannot be read (header, sizes, JPEG streams).
+    #[error("the uploaded PTM: {0}")]
+    Ptm(#[from] crate::interchange::PtmError),
     /// A relight request asked for a size or level the texture does not have.
     #[error("{0}")]
     BadRequest(String),
@@ -121,6 +124,81 @@ pub fn fit_to_archive(
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "archive written");
     progress.report("done", 1.0);
     Ok((fitted.manifest, fitted.report))
+}
+
+/// Whether a file starts like an HP PTM (`PTM_1.2`), the one upload that is
+/// not a capture archive.
+pub fn is_ptm_file(path: &Path) -> std::io::Result<bool> {
+    use std::io::Read;
+    let mut head = [0u8; 7];
+    let mut file = std::fs::File::open(path)?;
+    let mut got = 0;
+    while got < head.len() {
+        match file.read(&mut head[got..])? {
+            0 => break,
+            n => got += n,
+        }
+    }
+    Ok(&head[..got] == crate::interchange::ptm::PTM_VERSION.as_bytes())
+}
+
+/// What the service does with an upload: a capture archive is fitted
+/// ([`fit_to_archive`]); a `.ptm` is imported without a fit ([`ptm_to_archive`]).
+pub fn upload_to_archive(
+    upload: &Path,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+    out: &mut dyn Write,
+) -> Result<Manifest, PipelineError> {
+    if is_ptm_file(upload).map_err(ArchiveError::Io)? {
+        ptm_to_archive(upload, opts, progress, out)
+    } else {
+        Ok(fit_to_archive(upload, opts, progress, out)?.0)
+    }
+}
+
+/// Imports an HP PTM (any format [`crate::interchange::ptm`] reads) as a
+/// texture: its maps become level 0, the pyramid is built from them; no fit,
+/// no capture lights, a zero residual.
+pub fn ptm_to_archive(
+    ptm: &Path,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+    out: &mut dyn Write,
+) -> Result<Manifest, PipelineError> {
+    let bytes = std::fs::read(ptm).map_err(ArchiveError::Io)?;
+    if !progress.report("decode", 0.1) {
+        return Err(PipelineError::Cancelled);
+    }
+    let maps = crate::interchange::ptm::read(&bytes)?;
+    drop(bytes);
+    let fitted = maps_to_texture(
+        maps,
+        opts,
+        TextureInfo {
+            title: opts.title.clone(),
+            lights: vec![],
+            value_space: ValueSpace::Encoded,
+            report: None,
+        },
+    )?;
+    if !progress.report("write", 0.8) {
+        return Err(PipelineError::Cancelled);
+    }
+    write_texture(&fitted, opts, out)?;
+    progress.report("done", 1.0);
+    Ok(fitted.manifest)
+}
+
+/// Imported maps (level 0, no residual) as a texture ready to write.
+pub fn maps_to_texture(
+    maps: crate::model::FloatMaps,
+    opts: &FitOptions,
+    info: TextureInfo,
+) -> Result<FittedTexture, PipelineError> {
+    let residual = vec![0f32; maps.width as usize * maps.height as usize];
+    let pyr = pyramid::build_from(maps, residual, opts.mip_filter);
+    quantise_pyramid(pyr, opts, info)
 }
 
 /// Writes a fitted texture as an archive.

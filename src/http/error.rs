@@ -23,6 +23,7 @@ use crate::archive::ArchiveError;
 use crate::capture::CaptureError;
 use crate::codec::image_out::ImageOutError;
 use crate::codec::tile::TileError;
+use crate::interchange::PtmError;
 use crate::jobs::JobError;
 use crate::model::ModelError;
 use crate::pipeline::PipelineError;
@@ -195,8 +196,24 @@ pub fn pipeline_error(err: &PipelineError) -> ApiError {
         // The worker's fit re-reads the capture; upload-time checks map the
         // capture reader's errors one by one (capture_error).
         PipelineError::Capture(c) => capture_error(c),
+        PipelineError::Ptm(p) => ptm_error(p, err),
         PipelineError::BadRequest(_) => e(BAD, "bad_request", err),
         PipelineError::Cancelled => e(UNAVAILABLE, "cancelled", err),
+    }
+}
+
+/// An uploaded `.ptm`: formats and features relume does not read are
+/// `unsupported_ptm`, sizes beyond the limits `too_large`, the rest `bad_ptm`.
+fn ptm_error(p: &PtmError, err: &PipelineError) -> ApiError {
+    match p {
+        PtmError::UnsupportedFormat(_) | PtmError::MotionCompensation { .. } => {
+            e(BAD, "unsupported_ptm", err)
+        }
+        PtmError::TooLarge { .. } | PtmError::TooManyTexels { .. } => {
+            e(StatusCode::PAYLOAD_TOO_LARGE, "too_large", err)
+        }
+        PtmError::BadMaps(_) => e(INTERNAL, "internal", err),
+        _ => e(BAD, "bad_ptm", err),
     }
 }
 

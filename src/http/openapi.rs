@@ -134,7 +134,8 @@ pub fn document() -> Value {
             "/v1/textures": {
                 "post": {
                     "summary": "Upload a capture and queue its fit",
-                    "description": "Body: a capture archive (zip or tar, recognised by content) or multipart/form-data with the images, the .lp and optionally a part named `ambient`. \
+                    "description": "Body: a capture archive (zip or tar, recognised by content) or multipart/form-data with the images, the .lp and optionally a part named `ambient`; \
+                                    or an HP `.ptm` (application/x-ptm, or recognised by its PTM_1.2 magic; LRGB, RGB, LUM, JPEG_LRGB, JPEG_RGB), imported as a texture without a fit. \
                                     The same archive with the same fit options answers 200 with the existing ids.",
                     "security": bearer,
                     "parameters": [
@@ -146,13 +147,14 @@ pub fn document() -> Value {
                     "requestBody": {"required": true, "content": {
                         "application/zip": {"schema": {"type": "string", "format": "binary"}},
                         "application/x-tar": {"schema": {"type": "string", "format": "binary"}},
+                        "application/x-ptm": {"schema": {"type": "string", "format": "binary"}},
                         "multipart/form-data": {"schema": {"type": "object"}}}},
                     "responses": {
                         "202": {"description": "Queued.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Submitted"}}}},
                         "200": {"description": "Already uploaded with these options.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Submitted"}}}},
-                        "400": error("Bad option, unsafe file name (unsafe_path), broken body."),
+                        "400": error("Bad option, unsafe file name (unsafe_path), broken body; a .ptm that cannot be read (bad_ptm) or uses a format or feature relume does not read (unsupported_ptm)."),
                         "401": error("Missing or wrong token (unauthorized)."),
-                        "413": error("Larger than the upload limit (payload_too_large)."),
+                        "413": error("Larger than the upload limit (payload_too_large); a .ptm with more texels than the per-image pixel limit (too_large)."),
                         "422": error("Not a usable capture (bad archive, .lp, image headers, limits)."),
                         "503": error("Too many queued jobs (overloaded), with Retry-After.")
                     }

@@ -42,8 +42,13 @@ pub async fn upload(
             .map_err(|e| ApiError::from(JobError::Body(e.body_text())))?;
         receive_form(&state, form).await?
     } else {
+        let declared_ptm = is_ptm_type(req.headers());
         let body = req.into_body().into_data_stream();
-        jobs::spool_stream(&spool, body, limit).await?
+        let spooled = jobs::spool_stream(&spool, body, limit).await?;
+        if declared_ptm {
+            refuse_unless_ptm(spooled.path()).await?;
+        }
+        spooled
     };
     let submitted = jobs::submit(&state.jobs, upload, &options, name).await?;
     let status = if submitted.created {
@@ -54,6 +59,40 @@ pub async fn upload(
     let body = json!({"texture_id": submitted.texture_id, "job_id": submitted.job_id});
     let location = format!("/v1/textures/{}", submitted.texture_id);
     Ok((status, [(header::LOCATION, location)], Json(body)).into_response())
+}
+
+/// `Content-Type: application/x-ptm`: the body must be a `.ptm` (one is also
+/// recognised by its magic without the header).
+fn is_ptm_type(headers: &HeaderMap) -> bool {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| {
+            v.trim_start()
+                .to_ascii_lowercase()
+                .starts_with("application/x-ptm")
+        })
+}
+
+/// A body declared as `.ptm` that does not start like one: refused as such.
+async fn refuse_unless_ptm(path: &std::path::Path) -> Result<(), ApiError> {
+    let mut head = vec![0u8; 16];
+    let got = {
+        use tokio::io::AsyncReadExt;
+        let mut f = tokio::fs::File::open(path)
+            .await
+            .map_err(|e| ApiError::from(JobError::io(path, e)))?;
+        f.read(&mut head)
+            .await
+            .map_err(|e| ApiError::from(JobError::io(path, e)))?
+    };
+    head.truncate(got);
+    match crate::interchange::ptm::read_header(&head) {
+        Err(e @ crate::interchange::PtmError::NotPtm { .. }) => {
+            Err(JobError::Pipeline(crate::pipeline::PipelineError::Ptm(e)).into())
+        }
+        _ => Ok(()),
+    }
 }
 
 fn is_multipart(headers: &HeaderMap) -> bool {

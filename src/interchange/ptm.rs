@@ -124,6 +124,9 @@ pub enum PtmError {
     /// More than [`MAX_TEXELS`] texels.
     #[error("the PTM is {width}×{height}, more than the {MAX_TEXELS} texels accepted")]
     TooLarge { width: u32, height: u32 },
+    /// More texels than the caller's limit (e.g. the service's pixels per image).
+    #[error("the PTM is {width}×{height}, more than the {limit} texels allowed here")]
+    TooManyTexels { width: u32, height: u32, limit: u64 },
     /// A scale/bias pair that decodes to coefficients beyond f32::MAX/4.
     #[error("PTM scale {scale} and bias {bias} of coefficient a{term} give out-of-range values")]
     CoefficientRange { term: usize, scale: f32, bias: i32 },

@@ -4,6 +4,9 @@
 //! is refused at once instead of failing later in a worker.
 //!
 //! The service's upload limits become the capture reader's limits here.
+//! An HP `.ptm` body (told by its `PTM_1.2` magic) is checked instead by its
+//! header: format, size within the per-image pixel limit, and a file length
+//! that matches the header (the JPEG streams are decoded by the worker).
 
 use std::path::Path;
 
@@ -46,4 +49,50 @@ pub fn check_capture(path: &Path, limits: &Limits) -> Result<CaptureSummary, Cap
         height: cap.height(),
         has_ambient: cap.ambient_name().is_some(),
     })
+}
+
+/// Checks an upload before it is queued: a `.ptm` by its header and length
+/// ([`check_ptm`]), anything else as a capture ([`check_capture`]).
+pub fn check_upload(path: &Path, limits: &Limits) -> Result<(), super::JobError> {
+    let is_ptm = crate::pipeline::is_ptm_file(path).map_err(|e| super::JobError::io(path, e))?;
+    if is_ptm {
+        check_ptm(path, limits)
+    } else {
+        check_capture(path, limits).map(|_| ()).map_err(Into::into)
+    }
+}
+
+/// A `.ptm` upload: a readable header, at most `pixels_per_image` texels, and
+/// exactly the bytes the header announces.
+pub fn check_ptm(path: &Path, limits: &Limits) -> Result<(), super::JobError> {
+    use crate::interchange::ptm::{read_header, PtmError, MAX_HEADER};
+    use crate::pipeline::PipelineError;
+    use std::io::Read;
+    let io = |e| super::JobError::io(path, e);
+    let bad = |e: PtmError| super::JobError::Pipeline(PipelineError::Ptm(e));
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    let mut head = Vec::new();
+    (&mut file)
+        .take(MAX_HEADER as u64 + 1)
+        .read_to_end(&mut head)
+        .map_err(io)?;
+    let header = read_header(&head).map_err(bad)?;
+    if header.texels() > limits.pixels_per_image {
+        return Err(bad(PtmError::TooManyTexels {
+            width: header.width,
+            height: header.height,
+            limit: limits.pixels_per_image,
+        }));
+    }
+    if len != header.file_len() {
+        return Err(bad(PtmError::BodyLength {
+            width: header.width,
+            height: header.height,
+            format: header.format.name(),
+            expected: header.body_len(),
+            found: len.saturating_sub(header.data_offset as u64),
+        }));
+    }
+    Ok(())
 }

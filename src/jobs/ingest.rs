@@ -208,7 +208,7 @@ pub async fn submit(
     // Headers, light file and limits, before anything is queued.
     let path = upload.path.clone();
     let limits = ctx.limits.clone();
-    tokio::task::spawn_blocking(move || capture_check::check_capture(&path, &limits))
+    tokio::task::spawn_blocking(move || capture_check::check_upload(&path, &limits))
         .await
         .map_err(|e| JobError::Crashed(e.to_string()))??;
 

@@ -1,5 +1,5 @@
 //! The worker pool: `concurrency` tasks that claim queued jobs and run
-//! `pipeline::fit_to_archive` on a blocking thread.
+//! `pipeline::upload_to_archive` (a fit, or a `.ptm` import) on a blocking thread.
 //!
 //! A running job reports progress through [`pipeline::Progress`] into shared
 //! state; a companion task writes it to the job row at most every
@@ -193,7 +193,7 @@ async fn fit(
     let fitted = tokio::task::spawn_blocking(move || -> Result<String, JobError> {
         let file = std::fs::File::create(&out_path).map_err(|e| JobError::io(&out_path, e))?;
         let mut out = std::io::BufWriter::new(file);
-        let (manifest, _report) = pipeline::fit_to_archive(&capture.path, &options, &*progress, &mut out)?;
+        let manifest = pipeline::upload_to_archive(&capture.path, &options, &*progress, &mut out)?;
         let file = out
             .into_inner()
             .map_err(|e| JobError::io(&out_path, e.into_error()))?;

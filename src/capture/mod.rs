@@ -35,9 +35,12 @@
 //!   Tar and directory names must be UTF-8; zip names without the UTF-8 flag are
 //!   read as CP437, as the zip format specifies.
 
+mod dome;
 mod images;
+pub mod layout;
 mod lp;
 mod source;
+pub mod sphere;
 
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
@@ -228,6 +231,39 @@ pub enum CaptureError {
     /// `decode` asked for an image index outside the light set.
     #[error("image index {index} is outside the capture's {count} images")]
     NoSuchImage { index: usize, count: usize },
+    /// A sphere circle that is unusable (outside the image, too small).
+    #[error("sphere {circle}: {reason}")]
+    BadSphere { circle: String, reason: String },
+    /// No light file, and no reflective sphere given or found in the photos.
+    #[error("the capture has no .lp or .dome light file and no reflective sphere was found in its {photos} photos (a dark, round region on a lighter background, showing a highlight in most photos); give the sphere as X,Y,R pixels (relume fit --sphere, the upload form's spheres field, or \"spheres\" in capture.json)")]
+    NoSphereFound { photos: usize },
+    /// The sphere region holds something else (much brighter) in some photos.
+    #[error("sphere {circle} is not in every photo: it is missing from {} ({} of {total})", names.join(", "), names.len())]
+    SphereNotInAllPhotos {
+        circle: String,
+        names: Vec<String>,
+        total: usize,
+    },
+    /// Too few photos had a clear highlight to fit.
+    #[error("a clear highlight was found in only {found} of {total} photos (at least {needed} needed); missing in: [{}]; ambiguous (two highlights of similar strength) in: [{}]", missing.join(", "), ambiguous.join(", "))]
+    TooFewHighlights {
+        found: usize,
+        total: usize,
+        needed: usize,
+        missing: Vec<String>,
+        ambiguous: Vec<String>,
+    },
+    /// A `.dome` light file that does not parse.
+    #[error("{file}: {reason}")]
+    DomeSyntax { file: String, reason: String },
+    /// JPEG photos whose EXIF orientations differ.
+    #[error("the photos' EXIF orientations disagree: '{first}' is {first_orientation}, '{other}' is {other_orientation}; rotate them alike before fitting")]
+    MixedOrientation {
+        first: String,
+        first_orientation: String,
+        other: String,
+        other_orientation: String,
+    },
     /// An I/O error while reading `name`.
     #[error("reading '{name}': {source}")]
     Io {
@@ -242,6 +278,49 @@ pub enum CaptureError {
 struct CaptureJson {
     ambient: Option<String>,
     title: Option<String>,
+    /// Highlight RTI: the spheres, each `{"x":…,"y":…,"r":…}`, `[x, y, r]` or `"x,y,r"`.
+    #[serde(default)]
+    spheres: Vec<CircleJson>,
+    /// Highlight RTI: the camera's horizontal field of view (degrees).
+    fov_deg: Option<f64>,
+    /// Highlight RTI: keep the spheres' pixels in the texture.
+    #[serde(default)]
+    keep_sphere_pixels: bool,
+}
+
+/// A sphere circle as capture.json may write it.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum CircleJson {
+    Object(sphere::Circle),
+    Array([f64; 3]),
+    Text(String),
+}
+
+impl CircleJson {
+    fn circle(&self) -> Result<sphere::Circle, CaptureError> {
+        let bad = |reason: String| CaptureError::BadCaptureJson { reason };
+        match self {
+            CircleJson::Object(c) => Ok(*c),
+            CircleJson::Array([x, y, r]) => Ok(sphere::Circle { x: *x, y: *y, r: *r }),
+            CircleJson::Text(t) => t.parse().map_err(bad),
+        }
+    }
+}
+
+/// Where a capture's lights come from.
+enum LightOrigin {
+    /// Its `.lp` file.
+    Lp,
+    /// Its `.dome` file, paired with the photos in name order.
+    Dome,
+    /// Reflective spheres in the photos; found by [`Capture::locate_lights`].
+    Spheres {
+        circles: Vec<sphere::Circle>,
+        camera: sphere::Camera,
+        keep_pixels: bool,
+        located: bool,
+    },
 }
 
 /// One image of the capture: where it is and what its header said.
@@ -252,6 +331,10 @@ struct ImageRef {
 
 /// An opened, checked capture. `Send + Sync`: decode from many threads at once.
 pub struct Capture {
+    origin: LightOrigin,
+    /// The entries that make up the capture (light file, capture.json, photos).
+    members: Vec<usize>,
+    detection: Option<crate::model::LightDetection>,
     source: Source,
     entries: Vec<Entry>,
     limits: Limits,
@@ -265,11 +348,28 @@ pub struct Capture {
 impl Capture {
     /// Opens a directory, zip, tar or tar.gz and checks it (see the module doc).
     pub fn open(path: &Path, limits: &Limits) -> Result<Capture, CaptureError> {
+        Capture::open_with(path, limits, &sphere::SphereOptions::default())
+    }
+
+    /// As [`Capture::open`], with sphere settings that override capture.json's
+    /// (used only by captures without a light file).
+    pub fn open_with(
+        path: &Path,
+        limits: &Limits,
+        spheres: &sphere::SphereOptions,
+    ) -> Result<Capture, CaptureError> {
         let (source, entries) = source::open(path, limits)?;
         let visible: Vec<usize> = (0..entries.len())
-            .filter(|&i| !is_hidden(&entries[i].name))
+            .filter(|&i| !is_hidden(&entries[i].name) && !layout::is_left_out(&entries[i].name))
             .collect();
-        let lp = &entries[find_lp(&entries, &visible)?];
+        let lp_index = match find_lp(&entries, &visible) {
+            Ok(i) => i,
+            Err(CaptureError::NoLpFile) => {
+                return open_photos(source, entries, &visible, limits, spheres);
+            }
+            Err(e) => return Err(e),
+        };
+        let lp = &entries[lp_index];
         let lp_text = lp::decode_text(&source.read_all(lp, limits.max_lp_bytes)?);
         let parsed = parse_lp(&lp_text, &lp.name)?;
         if parsed.len() > limits.max_images {
@@ -335,7 +435,13 @@ impl Capture {
         }
 
         let (images, ambient) = read_headers(&source, &entries, &light_entries, ambient_entry, limits)?;
+        let mut members: Vec<usize> = std::iter::once(lp_index).chain(json_entry).collect();
+        members.extend(images.iter().map(|r| r.entry));
+        members.extend(ambient.as_ref().map(|a| a.entry));
         Ok(Capture {
+            origin: LightOrigin::Lp,
+            members,
+            detection: None,
             names: images.iter().map(|r| entries[r.entry].name.clone()).collect(),
             lights: parsed.into_iter().map(|(_, l)| l).collect(),
             images,
@@ -345,6 +451,77 @@ impl Capture {
             entries,
             limits: limits.clone(),
         })
+    }
+
+    /// The names of the files that make up the capture: the light file (if
+    /// any), capture.json (if any), the photos and the ambient photo. What an
+    /// upload needs to send; nothing else in the folder is read.
+    pub fn member_names(&self) -> Vec<&str> {
+        self.members
+            .iter()
+            .map(|&i| self.entries[i].name.as_str())
+            .collect()
+    }
+
+    /// True while the lights are still to be found from spheres
+    /// ([`Capture::locate_lights`]); [`Capture::lights`] is empty until then.
+    pub fn needs_lights(&self) -> bool {
+        matches!(self.origin, LightOrigin::Spheres { located: false, .. })
+    }
+
+    /// How the lights were obtained, when the capture had no `.lp`.
+    pub fn light_detection(&self) -> Option<&crate::model::LightDetection> {
+        self.detection.as_ref()
+    }
+
+    /// For a capture without a light file: finds every photo's light from the
+    /// spheres (decoding each photo once, twice when the spheres are to be
+    /// found), keeps the photos with a clear highlight (the others are named
+    /// in the detection's warnings) and masks the spheres out of later
+    /// decodes unless asked to keep them. Does nothing for other captures.
+    pub fn locate_lights(&mut self) -> Result<(), CaptureError> {
+        let LightOrigin::Spheres { circles, camera, .. } = &self.origin else {
+            return Ok(());
+        };
+        if !self.needs_lights() {
+            return Ok(());
+        }
+        let (circles, camera) = (circles.clone(), *camera);
+        let decode = |i: usize| -> Result<sphere::Luma, CaptureError> {
+            let image = self.decode_ref(&self.images[i], None, false)?;
+            Ok(sphere::Luma::from_image(&image))
+        };
+        let found = sphere::locate(
+            &self.names,
+            self.width(),
+            self.height(),
+            &circles,
+            camera,
+            &decode,
+        )?;
+        let keep: HashSet<usize> = found.kept.iter().copied().collect();
+        let dropped: HashSet<usize> = (0..self.images.len())
+            .filter(|i| !keep.contains(i))
+            .map(|i| self.images[i].entry)
+            .collect();
+        let mut index = 0;
+        self.images.retain(|_| {
+            index += 1;
+            keep.contains(&(index - 1))
+        });
+        self.names = self
+            .images
+            .iter()
+            .map(|r| self.entries[r.entry].name.clone())
+            .collect();
+        self.members.retain(|e| !dropped.contains(e));
+        self.lights = found.lights;
+        self.detection = Some(found.report);
+        if let LightOrigin::Spheres { circles, located, .. } = &mut self.origin {
+            *circles = found.circles;
+            *located = true;
+        }
+        Ok(())
     }
 
     /// Light directions in `.lp` order, normalised.
@@ -392,27 +569,46 @@ impl Capture {
             index: i,
             count: self.images.len(),
         })?;
-        self.decode_ref(image, reuse)
+        self.decode_ref(image, reuse, true)
     }
 
     /// Decodes the ambient photo, if the capture has one.
     pub fn decode_ambient(&self) -> Result<Option<Image>, CaptureError> {
         self.ambient
             .as_ref()
-            .map(|a| self.decode_ref(a, None))
+            .map(|a| self.decode_ref(a, None, true))
             .transpose()
     }
 
-    fn decode_ref(&self, image: &ImageRef, reuse: Option<Image>) -> Result<Image, CaptureError> {
+    /// Decodes one image; with `masked`, located spheres are blacked out
+    /// (unless the capture keeps their pixels).
+    fn decode_ref(
+        &self,
+        image: &ImageRef,
+        reuse: Option<Image>,
+        masked: bool,
+    ) -> Result<Image, CaptureError> {
         let entry = &self.entries[image.entry];
         let bytes = self.source.read_all(entry, self.limits.max_entry_bytes)?;
-        images::decode(
+        let mut decoded = images::decode(
             &entry.name,
             &bytes,
             &image.header,
             &self.limits,
             reuse.map(|r| r.data),
-        )
+        )?;
+        if let LightOrigin::Spheres {
+            circles,
+            keep_pixels: false,
+            located: true,
+            ..
+        } = &self.origin
+        {
+            if masked {
+                circles.iter().for_each(|c| sphere::mask(&mut decoded, c));
+            }
+        }
+        Ok(decoded)
     }
 }
 
@@ -426,6 +622,149 @@ impl std::fmt::Debug for Capture {
             .field("title", &self.title)
             .finish_non_exhaustive()
     }
+}
+
+/// A capture without `.lp`: its photos are every visible image but the ambient
+/// one, in name order; their lights come from a `.dome` file (paired in that
+/// order) or from reflective spheres, found later by [`Capture::locate_lights`].
+fn open_photos(
+    source: Source,
+    entries: Vec<Entry>,
+    visible: &[usize],
+    limits: &Limits,
+    options: &sphere::SphereOptions,
+) -> Result<Capture, CaptureError> {
+    let photos: Vec<usize> = visible
+        .iter()
+        .copied()
+        .filter(|&i| images::has_image_extension(&entries[i].name))
+        .collect();
+    if photos.is_empty() {
+        return Err(CaptureError::NoLpFile);
+    }
+    // capture.json: the one nearest the root.
+    let json_entry = visible
+        .iter()
+        .copied()
+        .filter(|&i| {
+            split_name(&entries[i].name)
+                .1
+                .eq_ignore_ascii_case("capture.json")
+        })
+        .min_by_key(|&i| (entries[i].name.matches('/').count(), entries[i].name.clone()));
+    let json = match json_entry {
+        Some(i) => {
+            let bytes = source.read_all(&entries[i], limits.max_lp_bytes)?;
+            serde_json::from_slice::<CaptureJson>(&bytes).map_err(|e| CaptureError::BadCaptureJson {
+                reason: e.to_string(),
+            })?
+        }
+        None => CaptureJson::default(),
+    };
+    let resolver = Resolver::new(&entries, visible);
+    let json_dir = json_entry.map_or("", |i| split_name(&entries[i].name).0);
+    let ambient_entry = match (&json.ambient, json_entry) {
+        (Some(name), Some(j)) => Some(resolver.resolve(json_dir, name, &entries[j].name)?),
+        _ => {
+            let stems: Vec<usize> = photos
+                .iter()
+                .copied()
+                .filter(|&i| {
+                    let base = split_name(&entries[i].name).1;
+                    base.rsplit_once('.')
+                        .is_some_and(|(stem, _)| stem.eq_ignore_ascii_case("ambient"))
+                })
+                .collect();
+            match stems[..] {
+                [] => None,
+                [one] => Some(one),
+                _ => {
+                    return Err(CaptureError::AmbiguousAmbient {
+                        names: stems.iter().map(|&i| entries[i].name.clone()).collect(),
+                    })
+                }
+            }
+        }
+    };
+    let mut lights_entries: Vec<usize> = photos.into_iter().filter(|&i| Some(i) != ambient_entry).collect();
+    lights_entries.sort_by(|&a, &b| entries[a].name.cmp(&entries[b].name));
+    if lights_entries.is_empty() {
+        return Err(CaptureError::NoLpFile);
+    }
+    if lights_entries.len() > limits.max_images {
+        return Err(CaptureError::TooManyImages {
+            count: lights_entries.len(),
+            limit: limits.max_images,
+        });
+    }
+    let dome_files: Vec<usize> = visible
+        .iter()
+        .copied()
+        .filter(|&i| extension(&entries[i].name).eq_ignore_ascii_case("dome"))
+        .collect();
+    if dome_files.len() > 1 {
+        return Err(CaptureError::MultipleLpFiles {
+            names: dome_files.iter().map(|&i| entries[i].name.clone()).collect(),
+        });
+    }
+    let (images, ambient) = read_headers(&source, &entries, &lights_entries, ambient_entry, limits)?;
+    let (width, height) = (images[0].header.width, images[0].header.height);
+    let names: Vec<String> = images.iter().map(|r| entries[r.entry].name.clone()).collect();
+    let mut members: Vec<usize> = dome_files.iter().copied().chain(json_entry).collect();
+    members.extend(images.iter().map(|r| r.entry));
+    members.extend(ambient.as_ref().map(|a| a.entry));
+    let (origin, lights, detection) = match dome_files.first() {
+        Some(&d) => {
+            let text = lp::decode_text(&source.read_all(&entries[d], limits.max_lp_bytes)?);
+            let lights = dome::parse_dome(&text, &entries[d].name)?;
+            if lights.len() != names.len() {
+                return Err(CaptureError::DomeSyntax {
+                    file: entries[d].name.clone(),
+                    reason: format!(
+                        "it lists {} lights but the capture has {} photos (paired in name order)",
+                        lights.len(),
+                        names.len()
+                    ),
+                });
+            }
+            let report = dome::report(&names, &lights);
+            (LightOrigin::Dome, lights, Some(report))
+        }
+        None => {
+            let given: Vec<sphere::Circle> = if options.circles.is_empty() {
+                json.spheres
+                    .iter()
+                    .map(CircleJson::circle)
+                    .collect::<Result<_, _>>()?
+            } else {
+                options.circles.clone()
+            };
+            for c in &given {
+                c.check_inside(width, height)?;
+            }
+            let camera = sphere::Camera::from_fov(options.fov_deg.or(json.fov_deg))?;
+            let origin = LightOrigin::Spheres {
+                circles: given,
+                camera,
+                keep_pixels: options.keep_pixels || json.keep_sphere_pixels,
+                located: false,
+            };
+            (origin, Vec::new(), None)
+        }
+    };
+    Ok(Capture {
+        origin,
+        members,
+        detection,
+        names,
+        lights,
+        images,
+        ambient,
+        title: json.title,
+        source,
+        entries,
+        limits: limits.clone(),
+    })
 }
 
 /// The single visible `*.lp` entry.

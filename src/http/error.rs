@@ -171,6 +171,12 @@ pub fn capture_error(err: &CaptureError) -> ApiError {
         C::CorruptImage { .. } => (UNPROCESSABLE, "corrupt_image"),
         C::NonFiniteSample { .. } => (UNPROCESSABLE, "non_finite_sample"),
         C::BadCaptureJson { .. } => (UNPROCESSABLE, "bad_capture_json"),
+        C::BadSphere { .. } => (UNPROCESSABLE, "bad_sphere"),
+        C::NoSphereFound { .. } => (UNPROCESSABLE, "no_sphere_found"),
+        C::SphereNotInAllPhotos { .. } => (UNPROCESSABLE, "sphere_not_in_all_photos"),
+        C::TooFewHighlights { .. } => (UNPROCESSABLE, "too_few_highlights"),
+        C::DomeSyntax { .. } => (UNPROCESSABLE, "bad_dome"),
+        C::MixedOrientation { .. } => (UNPROCESSABLE, "mixed_orientation"),
     };
     e(status, code, err)
 }

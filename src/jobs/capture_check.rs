@@ -41,7 +41,7 @@ pub struct CaptureSummary {
 pub fn check_capture(path: &Path, limits: &Limits) -> Result<CaptureSummary, CaptureError> {
     let cap = crate::capture::Capture::open(path, &limits.capture_limits())?;
     Ok(CaptureSummary {
-        lights: cap.lights().len(),
+        lights: cap.image_names().len(),
         width: cap.width(),
         height: cap.height(),
         has_ambient: cap.ambient_name().is_some(),

@@ -6,6 +6,7 @@
 //! benchmark.
 
 pub mod basis;
+pub mod detection;
 pub mod evaluate;
 pub mod fit;
 pub mod image;
@@ -14,6 +15,7 @@ pub mod maps;
 pub mod quantise;
 
 pub use basis::{LightDir, TERMS, TERM_NAMES};
+pub use detection::{LightDetection, PhotoLight};
 pub use evaluate::{relight, relight_float, RelitImage, TexelEvaluator};
 pub use fit::{fit_images, Accumulator, ColorMode, FitReport, FitResult};
 pub use image::{Image, PixelData, ValueSpace};

@@ -14,6 +14,7 @@
 mod lights;
 mod rng;
 mod scene;
+mod sphere;
 mod write;
 
 pub use lights::{
@@ -21,8 +22,10 @@ pub use lights::{
     HELD_MIN_ELEVATION_DEG, HELD_MIN_SEPARATION_DEG, SPREAD_MIN_ELEVATION_DEG,
 };
 pub use scene::{Material, Scene, SceneData, AMBIENT_GAIN, SLIPPERY_BASE_ALBEDO};
+pub use sphere::{SynthSphere, SHADOW_BELOW_DEG, SPHERE_KD, SPHERE_SHININESS};
 pub use write::{
-    held_path_for, quantise16, quantise8, write_capture, ImageFormat, SynthOptions, SynthOutput,
+    held_path_for, quantise16, quantise8, write_capture, write_capture_with, ImageFormat, SphereCapture,
+    SynthOptions, SynthOutput,
 };
 
 pub use crate::model::LightDir;

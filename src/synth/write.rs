@@ -27,6 +27,7 @@ use zip::{CompressionMethod, DateTime, ZipWriter};
 
 use super::lights::{default_lights, held_out_lights, spread_lights};
 use super::scene::{Scene, SceneData};
+use super::sphere::SynthSphere;
 use super::{LightDir, SynthError, MAX_LIGHTS, MAX_SIZE};
 
 /// Name of the light file inside both archives.
@@ -115,6 +116,26 @@ pub struct SynthOptions {
     pub format: ImageFormat,
 }
 
+/// What [`write_capture_with`] adds to a synthetic capture: highlight-RTI
+/// spheres, and whether the `.lp` is written at all.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SphereCapture {
+    /// Glossy spheres painted into every photo (held-out ones too).
+    pub spheres: Vec<SynthSphere>,
+    /// Whether to write `lights.lp` (without it, lights must be found from
+    /// the spheres; the held-out archive always has its `.lp`).
+    pub lp: bool,
+}
+
+impl Default for SphereCapture {
+    fn default() -> Self {
+        SphereCapture {
+            spheres: Vec::new(),
+            lp: true,
+        }
+    }
+}
+
 impl Default for SynthOptions {
     fn default() -> Self {
         SynthOptions {
@@ -173,6 +194,15 @@ pub fn held_path_for(capture: &Path) -> PathBuf {
 /// Options are validated before anything is allocated or written; on any error
 /// no output file is left behind. An existing file at either path is replaced.
 pub fn write_capture(opts: &SynthOptions, out: &Path) -> Result<SynthOutput, SynthError> {
+    write_capture_with(opts, &SphereCapture::default(), out)
+}
+
+/// [`write_capture`] with spheres painted in (and optionally no `.lp`).
+pub fn write_capture_with(
+    opts: &SynthOptions,
+    extra: &SphereCapture,
+    out: &Path,
+) -> Result<SynthOutput, SynthError> {
     if opts.size == 0 || opts.size > MAX_SIZE {
         return Err(SynthError::BadSize {
             width: opts.size,
@@ -220,6 +250,8 @@ pub fn write_capture(opts: &SynthOptions, out: &Path) -> Result<SynthOutput, Syn
         prefix: "light",
         lights: &train_lights,
         ambient: opts.ambient,
+        spheres: &extra.spheres,
+        lp: extra.lp,
     };
     let train_file = write_archive_to_temp(&scene, &train, opts.format, &folder, out)?;
     let held = if held_lights.is_empty() {
@@ -234,6 +266,8 @@ pub fn write_capture(opts: &SynthOptions, out: &Path) -> Result<SynthOutput, Syn
             prefix: "held",
             lights: &held_lights,
             ambient: false,
+            spheres: &extra.spheres,
+            lp: true,
         };
         Some((
             write_archive_to_temp(&scene, &spec, opts.format, &folder, &held_path)?,
@@ -275,6 +309,8 @@ struct ArchiveSpec<'a> {
     prefix: &'static str,
     lights: &'a [LightDir],
     ambient: bool,
+    spheres: &'a [SynthSphere],
+    lp: bool,
 }
 
 /// Writes the archive `spec` describes into a new temporary file in `folder`;
@@ -327,6 +363,9 @@ fn write_archive_to_temp(
             .compression_method(CompressionMethod::Deflated)
             .last_modified_time(DateTime::default());
         for (name, body) in [(JSON_NAME, &json), (LP_NAME, &lp)] {
+            if name == LP_NAME && !spec.lp {
+                continue;
+            }
             zip.start_file(name, text).map_err(zip_error)?;
             zip.write_all(body.as_bytes()).map_err(io_error)?;
         }
@@ -339,26 +378,28 @@ fn write_archive_to_temp(
             zip.write_all(bytes).map_err(io_error)
         };
         if spec.ambient {
-            let bytes = encode_image(
-                &scene.render_ambient(),
-                scene.width,
-                scene.height,
-                format,
-                &ambient_name,
-            )?;
+            let mut rgb = scene.render_ambient();
+            for sphere in spec.spheres {
+                sphere.paint(&mut rgb, scene.width, scene.height, None, None);
+            }
+            let bytes = encode_image(&rgb, scene.width, scene.height, format, &ambient_name)?;
             put_image(&mut zip, &ambient_name, &bytes)?;
         }
         // One image per rayon thread in flight: parallel, but bounded memory.
         let batch = rayon::current_num_threads().max(1);
-        let jobs: Vec<(&String, &LightDir)> = names.iter().zip(spec.lights).collect();
+        let jobs: Vec<(usize, (&String, &LightDir))> = names.iter().zip(spec.lights).enumerate().collect();
         for chunk in jobs.chunks(batch) {
             let encoded: Vec<Result<Vec<u8>, SynthError>> = chunk
                 .par_iter()
-                .map(|(name, light)| {
-                    encode_image(&scene.render(light), scene.width, scene.height, format, name)
+                .map(|(index, (name, light))| {
+                    let mut rgb = scene.render(light);
+                    for sphere in spec.spheres {
+                        sphere.paint(&mut rgb, scene.width, scene.height, Some(light), Some(*index));
+                    }
+                    encode_image(&rgb, scene.width, scene.height, format, name)
                 })
                 .collect();
-            for ((name, _), bytes) in chunk.iter().zip(encoded) {
+            for ((_, (name, _)), bytes) in chunk.iter().zip(encoded) {
                 put_image(&mut zip, name, &bytes?)?;
             }
         }

@@ -11,6 +11,7 @@ use std::io::Write;
 use std::path::Path;
 
 use crate::archive::{self, ArchiveError, ArchiveIndex, Manifest, RangeRead};
+use crate::capture::sphere::SphereOptions;
 use crate::capture::{Capture, CaptureError, Limits};
 use crate::model::image::SampleKind;
 use crate::model::{
@@ -58,6 +59,9 @@ pub struct FitOptions {
     /// Images decoded per accumulation pass (memory: one batch is alive; each
     /// pass reads and writes the whole accumulator once).
     pub batch: usize,
+    /// Spheres, camera and masking for captures without a light file
+    /// (override capture.json; docs/CAPTURES.md).
+    pub spheres: SphereOptions,
 }
 
 impl Default for FitOptions {
@@ -75,6 +79,7 @@ impl Default for FitOptions {
             source_sha256: None,
             limits: Limits::default(),
             batch: 4,
+            spheres: SphereOptions::default(),
         }
     }
 }
@@ -109,7 +114,13 @@ pub fn fit_to_archive(
     progress: &dyn Progress,
     out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport), PipelineError> {
-    let cap = Capture::open(capture, &opts.limits)?;
+    let mut cap = Capture::open_with(capture, &opts.limits, &opts.spheres)?;
+    if cap.needs_lights() {
+        if !progress.report("lights", 0.0) {
+            return Err(PipelineError::Cancelled);
+        }
+        cap.locate_lights()?;
+    }
     let fitted = fit_capture(&cap, opts, progress)?;
     if !progress.report("write", 0.95) {
         return Err(PipelineError::Cancelled);
@@ -214,7 +225,11 @@ pub fn fit_capture(
     if !progress.report("pyramid", 0.88) {
         return Err(PipelineError::Cancelled);
     }
-    let report = result.report;
+    let mut report = result.report;
+    if let Some(d) = cap.light_detection() {
+        report.warnings.extend(d.warnings.iter().cloned());
+        report.light_detection = Some(d.clone());
+    }
     let pyr = pyramid::build_from(result.maps, result.residual, opts.mip_filter);
     let fitted = quantise_pyramid(
         pyr,
@@ -308,6 +323,7 @@ fn empty_report(level0: &QuantMaps, space: ValueSpace) -> FitReport {
         per_light_sample_texels: 0,
         ambient_fallback_texels: 0,
         warnings: vec!["imported texture: no fit report".into()],
+        light_detection: None,
     }
 }
 

@@ -812,7 +812,13 @@ fn build_corpus() -> Vec<(String, Vec<u8>, Expected)> {
     add(
         "no_lp.zip",
         zip(&good[..6]),
-        e("NoLpFile", "open", 422, "no_lp_file", "images and no .lp"),
+        e(
+            "NoSphereFound",
+            "decode",
+            422,
+            "no_sphere_found",
+            "images, no .lp and no sphere in them (highlight RTI finds none)",
+        ),
     );
     let mut json = good.clone();
     json.push(("capture.json".into(), b"{\"ambient\": 7, ".to_vec()));
@@ -919,7 +925,12 @@ fn variant(e: &CaptureError) -> String {
 fn reader_error(path: &Path) -> Option<String> {
     match Capture::open(path, &Limits::default()) {
         Err(e) => Some(format!("open:{}", variant(&e))),
-        Ok(cap) => {
+        Ok(mut cap) => {
+            // A capture without a light file: its lights are found from
+            // spheres in the photos, which decodes them.
+            if let Err(e) = cap.locate_lights() {
+                return Some(format!("decode:{}", variant(&e)));
+            }
             for i in 0..cap.lights().len() {
                 if let Err(e) = cap.decode(i) {
                     return Some(format!("decode:{}", variant(&e)));

@@ -121,3 +121,151 @@ fn found_sphere_clipped_and_shadowed() {
         assert!(mean < 0.5 && max < 1.5, "{name}: mean {mean} max {max}");
     }
 }
+
+/// Held-out RMSE (8-bit units) of the fitted texture against the held-out
+/// ground truth, outside the sphere (grown by 2 pixels).
+fn heldout_rmse(capture: &Path, held: &Path, sphere: &SynthSphere) -> f64 {
+    use relume::pipeline::{self, FitOptions, NoProgress};
+    let mut bytes = Vec::new();
+    pipeline::fit_to_archive(capture, &FitOptions::default(), &NoProgress, &mut bytes).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let tex = dir.path().join("t.relume");
+    std::fs::write(&tex, &bytes).unwrap();
+    let file = std::fs::File::open(&tex).unwrap();
+    let index = relume::archive::open(&file).unwrap();
+    let truth = Capture::open(held, &Limits::default()).unwrap();
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (i, l) in truth.lights().iter().enumerate() {
+        let pick = pipeline::pick_level(&index.manifest, None, Some(0), None, None).unwrap();
+        let relit = pipeline::relight_archive(&index, &file, pick, l, 1.0).unwrap();
+        let ours = relume::codec::image_out::to_u8(&relit, index.manifest.value_space);
+        let relume::model::PixelData::U8(want) = truth.decode(i).unwrap().data else {
+            panic!("held-out images are 8-bit");
+        };
+        for (p, (a, b)) in ours.chunks(3).zip(want.chunks(3)).enumerate() {
+            let (x, y) = ((p as u32 % SIZE) as f64 + 0.5, (p as u32 / SIZE) as f64 + 0.5);
+            if (x - sphere.x).powi(2) + (y - sphere.y).powi(2) <= (sphere.r + 2.0).powi(2) {
+                continue;
+            }
+            for c in 0..3 {
+                sum += (f64::from(a[c]) - f64::from(b[c])).powi(2);
+                n += 1;
+            }
+        }
+    }
+    (sum / n as f64).sqrt()
+}
+
+#[test]
+fn fit_from_found_lights_matches_the_fit_from_the_true_lp() {
+    let dir = tempfile::tempdir().unwrap();
+    let sphere = SynthSphere::default_for(SIZE);
+    let opts = SynthOptions {
+        scene: Scene::Bumps,
+        size: SIZE,
+        lights: None,
+        held: 8,
+        ambient: false,
+        seed: 5,
+        format: ImageFormat::Png8,
+    };
+    let mut rmse = Vec::new();
+    for lp in [false, true] {
+        let out = dir.path().join(format!("lp_{lp}.zip"));
+        let extra = SphereCapture {
+            spheres: vec![sphere],
+            lp,
+        };
+        let written = write_capture_with(&opts, &extra, &out).unwrap();
+        rmse.push(heldout_rmse(&written.capture, &written.held.unwrap(), &sphere));
+    }
+    eprintln!(
+        "held-out RMSE: found lights {:.4}, true .lp {:.4}",
+        rmse[0], rmse[1]
+    );
+    assert!((rmse[0] - rmse[1]).abs() <= 0.1, "{rmse:?}");
+}
+
+/// Fitting `path` fails with the error `check` accepts, and writes nothing.
+fn refused(path: &Path, spheres: SphereOptions, check: impl Fn(&CaptureError) -> bool) {
+    use relume::pipeline::{self, FitOptions, NoProgress, PipelineError};
+    let mut out = Vec::new();
+    let opts = FitOptions {
+        spheres,
+        ..FitOptions::default()
+    };
+    match pipeline::fit_to_archive(path, &opts, &NoProgress, &mut out) {
+        Err(PipelineError::Capture(e)) => assert!(check(&e), "{e}"),
+        Err(e) => panic!("{}: other error {e}", path.display()),
+        Ok(_) => panic!("{}: fitted", path.display()),
+    }
+    assert!(out.is_empty(), "{}: bytes written", path.display());
+}
+
+#[test]
+fn bad_sphere_captures_are_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = SynthSphere::default_for(SIZE);
+    let given = |s: &SynthSphere| SphereOptions {
+        circles: vec![circle_of(s)],
+        ..SphereOptions::default()
+    };
+    // No sphere in the frame (and no .lp).
+    let opts = SynthOptions {
+        scene: Scene::Slippery,
+        size: SIZE,
+        lights: None,
+        held: 0,
+        ambient: false,
+        seed: 3,
+        format: ImageFormat::Png8,
+    };
+    let none = dir.path().join("none.zip");
+    write_capture_with(
+        &opts,
+        &SphereCapture {
+            spheres: vec![],
+            lp: false,
+        },
+        &none,
+    )
+    .unwrap();
+    refused(&none, SphereOptions::default(), |e| {
+        matches!(e, CaptureError::NoSphereFound { photos: 40 }) && e.to_string().contains("--sphere")
+    });
+    // A circle outside the image.
+    let (path, _) = synth(dir.path(), "outside.zip", ImageFormat::Png8, base, false);
+    let outside = SphereOptions {
+        circles: vec![Circle {
+            x: f64::from(SIZE) - 10.0,
+            y: 100.0,
+            r: 30.0,
+        }],
+        ..SphereOptions::default()
+    };
+    refused(&path, outside, |e| {
+        matches!(e, CaptureError::BadSphere { .. }) && e.to_string().contains("not inside the 384×384 image")
+    });
+    // The sphere in only the first 20 photos.
+    let some = SynthSphere {
+        only_first: Some(20),
+        ..base
+    };
+    let (path, _) = synth(dir.path(), "some.zip", ImageFormat::Png8, some, false);
+    refused(&path, given(&some), |e| match e {
+        CaptureError::SphereNotInAllPhotos { names, total, .. } => {
+            *total == 40 && names.len() == 20 && names[0] == "light_020.png"
+        }
+        _ => false,
+    });
+    // Two highlights of equal strength in every photo.
+    let twin = SynthSphere {
+        twin_highlight: true,
+        ..base
+    };
+    let (path, _) = synth(dir.path(), "twin.zip", ImageFormat::Png8, twin, false);
+    refused(&path, given(&twin), |e| match e {
+        CaptureError::TooFewHighlights { ambiguous, total, .. } => *total == 40 && ambiguous.len() > 20,
+        _ => false,
+    });
+}

@@ -49,6 +49,7 @@ use serde::Deserialize;
 
 use crate::model::image::SampleKind;
 use crate::model::{Image, LightDir};
+pub(crate) use images::has_image_extension;
 use images::Header;
 pub use lp::parse_lp;
 pub use source::{sniff, ArchiveKind};
@@ -256,14 +257,6 @@ pub enum CaptureError {
     /// A `.dome` light file that does not parse.
     #[error("{file}: {reason}")]
     DomeSyntax { file: String, reason: String },
-    /// JPEG photos whose EXIF orientations differ.
-    #[error("the photos' EXIF orientations disagree: '{first}' is {first_orientation}, '{other}' is {other_orientation}; rotate them alike before fitting")]
-    MixedOrientation {
-        first: String,
-        first_orientation: String,
-        other: String,
-        other_orientation: String,
-    },
     /// An I/O error while reading `name`.
     #[error("reading '{name}': {source}")]
     Io {

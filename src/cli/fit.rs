@@ -33,6 +33,17 @@ pub(super) struct FitArgs {
     /// Mip filter: refactor (colour × luminance re-fitted per level) or naive.
     #[arg(long, default_value = "refactor")]
     mip: MipFilter,
+    /// Highlight RTI (a capture without .lp): a sphere in the frame as X,Y,R
+    /// pixels; repeat for more spheres. Without it the spheres are found.
+    #[arg(long)]
+    sphere: Vec<relume::capture::sphere::Circle>,
+    /// Highlight RTI: the camera's horizontal field of view in degrees
+    /// (default: an orthographic camera, docs/CAPTURES.md).
+    #[arg(long)]
+    fov: Option<f64>,
+    /// Highlight RTI: keep the spheres' pixels in the texture (default: black).
+    #[arg(long)]
+    keep_sphere: bool,
     /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
     #[arg(long, hide = true)]
     stats: bool,
@@ -51,6 +62,11 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
         border: a.border,
         rcond: a.rcond,
         mip_filter: a.mip,
+        spheres: relume::capture::sphere::SphereOptions {
+            circles: a.sphere.clone(),
+            fov_deg: a.fov,
+            keep_pixels: a.keep_sphere,
+        },
         ..FitOptions::default()
     };
     if a.tile < 16 || a.tile > 4096 {
@@ -94,6 +110,15 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
         );
         for w in &report.warnings {
             eprintln!("warning: {w}");
+        }
+        if let Some(d) = &report.light_detection {
+            eprintln!(
+                "lights from {}: {} of {} photos fitted (camera {})",
+                d.source,
+                d.photos.iter().filter(|p| p.light.is_some()).count(),
+                d.photos.len(),
+                d.camera
+            );
         }
     }
     Ok(())

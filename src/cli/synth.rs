@@ -43,6 +43,17 @@ pub(super) struct SynthArgs {
     quality: u8,
     #[arg(short, long)]
     output: PathBuf,
+    /// Paint a glossy black sphere (highlight RTI) into every photo and write
+    /// no .lp: `--sphere` alone places it in the bottom-right corner, or give
+    /// X,Y,R in pixels. Repeat for more spheres.
+    #[arg(long, num_args = 0..=1, default_missing_value = "default")]
+    sphere: Vec<String>,
+    /// With --sphere: highlight strength (above 1 the highlight clips).
+    #[arg(long, default_value_t = 1.0)]
+    sphere_gloss: f32,
+    /// With --sphere: write the true lights.lp anyway.
+    #[arg(long)]
+    keep_lp: bool,
 }
 
 pub(super) fn synth(a: SynthArgs) -> Result<()> {
@@ -65,7 +76,21 @@ pub(super) fn synth(a: SynthArgs) -> Result<()> {
             SynthFormat::Exr => ImageFormat::Exr,
         },
     };
-    let out = relume::synth::write_capture(&opts, &a.output)
+    let mut spheres = Vec::new();
+    for s in &a.sphere {
+        let mut sphere = relume::synth::SynthSphere::default_for(a.size);
+        if s != "default" {
+            let c: relume::capture::sphere::Circle = s.parse().map_err(|e: String| anyhow::anyhow!(e))?;
+            (sphere.x, sphere.y, sphere.r) = (c.x, c.y, c.r);
+        }
+        sphere.gloss = a.sphere_gloss;
+        spheres.push(sphere);
+    }
+    let extra = relume::synth::SphereCapture {
+        lp: spheres.is_empty() || a.keep_lp,
+        spheres,
+    };
+    let out = relume::synth::write_capture_with(&opts, &extra, &a.output)
         .with_context(|| format!("writing synthetic capture {}", a.output.display()))?;
     eprintln!(
         "wrote {} ({} lights){}",

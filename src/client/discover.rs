@@ -2,8 +2,11 @@
 //!
 //! - a file is one capture archive (zip, tar, tar.gz; the server recognises it
 //!   by content and refuses what it is not);
-//! - a folder holding an `.lp` file is one capture;
-//! - any other folder is a batch: each folder in it holding an `.lp`, and each
+//! - a capture folder is one capture: one holding a light file (`.lp`,
+//!   `.dome`) directly or in `assembly-files/` (an RTIBuilder project, rooted
+//!   at the project), or holding photos and no light file (highlight RTI);
+//!   the rule is [`crate::capture::layout::is_capture_root`], the reader's;
+//! - any other folder is a batch: each capture folder in it, and each
 //!   file in it that is an archive by name (`.zip`, `.tar`, `.tar.gz`, `.tgz`)
 //!   or by content, is one capture; other entries and hidden names are left
 //!   out. One level deep only.
@@ -58,20 +61,33 @@ fn is_hidden(path: &Path) -> bool {
         .is_some_and(|n| n.starts_with('.'))
 }
 
-/// True when the folder directly holds a (visible) `.lp` file.
-pub fn holds_lp(dir: &Path) -> Result<bool, ClientError> {
+/// True when the folder is a capture, by the one rule `relume fit` and the
+/// server also follow ([`crate::capture::layout::is_capture_root`]): a light
+/// file in it or in its `assembly-files/` (an RTIBuilder project), or photos
+/// in it and no light file.
+pub fn is_capture_folder(dir: &Path) -> Result<bool, ClientError> {
+    let mut names = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(|e| ClientError::io(dir, e))? {
         let entry = entry.map_err(|e| ClientError::io(dir, e))?;
         let path = entry.path();
-        let is_lp = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| e.eq_ignore_ascii_case("lp"));
-        if is_lp && !is_hidden(&path) && path.is_file() {
-            return Ok(true);
+        let Some(name) = entry.file_name().to_str().map(str::to_string) else {
+            continue;
+        };
+        if path.is_dir() {
+            // One level down: enough to see assembly-files/NAME.lp and light
+            // files of sub-captures (which make this folder a batch).
+            if let Ok(inner) = std::fs::read_dir(&path) {
+                for e in inner.flatten() {
+                    if let Some(n) = e.file_name().to_str() {
+                        names.push(format!("{name}/{n}"));
+                    }
+                }
+            }
+        } else if path.is_file() {
+            names.push(name);
         }
     }
-    Ok(false)
+    Ok(crate::capture::layout::is_capture_root(&names))
 }
 
 /// An archive by name or by its first bytes.
@@ -118,7 +134,7 @@ pub fn discover(paths: &[PathBuf]) -> Result<Vec<CaptureSource>, ClientError> {
             });
             continue;
         }
-        if holds_lp(path)? {
+        if is_capture_folder(path)? {
             out.push(CaptureSource {
                 path: path.clone(),
                 kind: SourceKind::Folder,
@@ -133,7 +149,7 @@ pub fn discover(paths: &[PathBuf]) -> Result<Vec<CaptureSource>, ClientError> {
         let before = out.len();
         for child in children.into_iter().filter(|c| !is_hidden(c)) {
             if child.is_dir() {
-                if holds_lp(&child)? {
+                if is_capture_folder(&child)? {
                     out.push(CaptureSource {
                         path: child,
                         kind: SourceKind::Folder,

@@ -90,6 +90,32 @@ pub fn list_folder(root: &Path) -> Result<Vec<PackEntry>, ClientError> {
     Ok(out)
 }
 
+/// The files of a capture folder that make up the capture, sorted by name:
+/// what [`crate::capture::Capture::open`] reads from it (the light file,
+/// capture.json, the photos the `.lp` names, the ambient photo), the same
+/// rule `relume fit` and the server apply (docs/CAPTURES.md). A folder the
+/// reader refuses is sent as its light files, capture.json and photos, so
+/// the server names the problem; camera originals (RAW) and RTIBuilder's
+/// `original-captures/` and `finished-files/` are never sent.
+pub fn capture_files(root: &Path) -> Result<Vec<PackEntry>, ClientError> {
+    use crate::capture::{layout, Capture, Limits};
+    let mut all = list_folder(root)?;
+    match Capture::open(root, &Limits::default()) {
+        Ok(cap) => {
+            let members: std::collections::HashSet<&str> = cap.member_names().into_iter().collect();
+            all.retain(|e| members.contains(e.name.as_str()));
+        }
+        Err(_) => all.retain(|e| {
+            let base = e.name.rsplit('/').next().unwrap_or(&e.name);
+            !layout::is_left_out(&e.name)
+                && (layout::is_light_file(&e.name)
+                    || base.eq_ignore_ascii_case("capture.json")
+                    || crate::capture::has_image_extension(&e.name))
+        }),
+    }
+    Ok(all)
+}
+
 /// Reads exactly `size` bytes of a file: a file that shrank while being sent
 /// is an error (a tar with a short entry would be corrupt), bytes beyond
 /// `size` are left out.

@@ -208,7 +208,7 @@ async fn prepare(src: &CaptureSource, bar: &CaptureBar) -> Result<(Payload, Dige
         }
         SourceKind::Folder => {
             let root = src.path.clone();
-            let entries = blocking(move || pack::list_folder(&root)).await?;
+            let entries = blocking(move || pack::capture_files(&root)).await?;
             bar.bytes_phase("hashing", entries.iter().map(|e| e.size).sum());
             let inc = bar.incrementer();
             let (entries, digest) = blocking(move || {

@@ -176,7 +176,6 @@ pub fn capture_error(err: &CaptureError) -> ApiError {
         C::SphereNotInAllPhotos { .. } => (UNPROCESSABLE, "sphere_not_in_all_photos"),
         C::TooFewHighlights { .. } => (UNPROCESSABLE, "too_few_highlights"),
         C::DomeSyntax { .. } => (UNPROCESSABLE, "bad_dome"),
-        C::MixedOrientation { .. } => (UNPROCESSABLE, "mixed_orientation"),
     };
     e(status, code, err)
 }

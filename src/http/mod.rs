@@ -371,6 +371,7 @@ pub fn router(state: Arc<AppState>) -> Router {
             get(textures::get_one).delete(textures::delete),
         )
         .route("/v1/textures/{id}/relight", get(relight::relight))
+        .route("/v1/textures/{id}/lights.lp", get(textures::lights_lp))
         .route("/v1/textures/{id}/tiles/{level}/{x}/{y}", get(tiles::tile))
         .route(
             "/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}",

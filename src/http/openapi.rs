@@ -209,6 +209,16 @@ pub fn document() -> Value {
                     }
                 }
             },
+            "/v1/textures/{id}/lights.lp": {
+                "get": {
+                    "summary": "The .lp found for a capture without one (spheres or .dome; docs/CAPTURES.md)",
+                    "parameters": [id()],
+                    "responses": {
+                        "200": {"description": "The detected .lp (text/plain).", "content": {"text/plain": {}}},
+                        "404": error("not_found (also when the capture had its own .lp)"), "409": error("not_ready")
+                    }
+                }
+            },
             "/v1/textures/{id}/tiles/{level}/{x}/{y}": {
                 "get": {
                     "summary": "A compressed tile payload as stored",
@@ -282,6 +292,7 @@ mod tests {
             ("/v1/textures/{id}", "get"),
             ("/v1/textures/{id}", "delete"),
             ("/v1/textures/{id}/relight", "get"),
+            ("/v1/textures/{id}/lights.lp", "get"),
             ("/v1/textures/{id}/tiles/{level}/{x}/{y}", "get"),
             ("/v1/textures/{id}/tiles/{level}/{x}/{y}/{file}", "get"),
             ("/v1/jobs", "get"),
@@ -295,7 +306,7 @@ mod tests {
         for (p, m) in expected {
             assert!(doc["paths"][p][m].is_object(), "{m} {p} missing");
         }
-        assert_eq!(doc["paths"].as_object().unwrap().len(), 12);
+        assert_eq!(doc["paths"].as_object().unwrap().len(), 13);
         assert_eq!(doc["openapi"], "3.1.0");
     }
 }

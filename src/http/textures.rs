@@ -77,13 +77,22 @@ async fn receive_form(
     let spool = &state.jobs.spool;
     let mut parts = Vec::new();
     let mut used = 0u64;
+    let mut spheres: Option<String> = None;
     while let Some(field) = form
         .next_field()
         .await
         .map_err(|e| ApiError::from(JobError::Body(e.body_text())))?
     {
         let Some(file_name) = field.file_name().map(str::to_string) else {
-            continue; // a plain form value, not a file
+            // A plain form value; `spheres` (highlight RTI, docs/CAPTURES.md).
+            if field.name() == Some("spheres") {
+                let text = field
+                    .text()
+                    .await
+                    .map_err(|e| ApiError::from(JobError::Body(e.body_text())))?;
+                spheres = Some(text);
+            }
+            continue;
         };
         let name = if field.name() == Some("ambient") {
             let ext = std::path::Path::new(&file_name)
@@ -114,6 +123,37 @@ async fn receive_form(
         };
         used += file.bytes;
         parts.push(Part { name, file });
+    }
+    if let Some(text) = spheres {
+        // The circles travel as the capture's own capture.json, so the capture
+        // reader (and the texture's hash) see them like any other capture's.
+        let circles: Vec<String> = text
+            .split(';')
+            .map(str::trim)
+            .filter(|c| !c.is_empty())
+            .map(|c| {
+                c.parse::<crate::capture::sphere::Circle>()
+                    .map(|c| c.to_string())
+                    .map_err(|_| JobError::BadOption {
+                        name: "spheres",
+                        value: text.clone(),
+                    })
+            })
+            .collect::<Result<_, _>>()?;
+        if parts.iter().any(|p| p.name.eq_ignore_ascii_case("capture.json")) {
+            return Err(ApiError::from(JobError::BadOption {
+                name: "spheres",
+                value: "give the spheres in the form or in capture.json, not both".into(),
+            }));
+        }
+        let json = serde_json::json!({ "spheres": circles }).to_string();
+        let body = futures::stream::once(async move { Ok::<_, String>(bytes::Bytes::from(json)) });
+        let file =
+            jobs::spool_stream(spool, Box::pin(body), limits.upload_bytes.saturating_sub(used)).await?;
+        parts.push(Part {
+            name: "capture.json".into(),
+            file,
+        });
     }
     Ok(jobs::pack_parts(spool, parts).await?)
 }
@@ -239,6 +279,32 @@ pub async fn get_one(
     object.insert("created".into(), json!(rfc3339(row.created_at)));
     object.insert("archive_bytes".into(), json!(row.archive_bytes));
     Ok(Json(body).into_response())
+}
+
+/// `GET /v1/textures/{id}/lights.lp`: the `.lp` found for a capture that had
+/// none (from its spheres or `.dome`), as kept in the fit report; 404 when the
+/// capture came with its own `.lp`.
+pub async fn lights_lp(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let row = row(&state, &id).await?;
+    if row.state != TextureState::Ready {
+        return Err(not_ready(&state, &row).await);
+    }
+    let manifest: Value = serde_json::from_str(row.manifest.as_deref().unwrap_or("{}"))
+        .map_err(|e| ApiError::internal(format!("stored manifest: {e}")))?;
+    match manifest["fit"]["light_detection"]["lp"].as_str() {
+        Some(lp) => Ok((
+            [(axum::http::header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+            lp.to_string(),
+        )
+            .into_response()),
+        None => Err(ApiError::not_found(format!(
+            "texture {} was fitted from its own .lp: no lights were detected",
+            row.id
+        ))),
+    }
 }
 
 /// `DELETE /v1/textures/{id}`: 204, or 404.

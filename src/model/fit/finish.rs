@@ -149,6 +149,7 @@ impl Accumulator {
             per_light_sample_texels: n_samples,
             ambient_fallback_texels: fallback,
             warnings,
+            light_detection: None,
         };
         Ok(FitResult {
             maps,

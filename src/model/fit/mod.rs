@@ -108,6 +108,10 @@ pub struct FitReport {
     /// Texels where `ambient` mode fell back to `fit` (black ambient photo).
     pub ambient_fallback_texels: u64,
     pub warnings: Vec<String>,
+    /// How the lights were obtained when the capture had no `.lp` (spheres or
+    /// a `.dome` file): the detected `.lp`, per-photo confidences, warnings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub light_detection: Option<crate::model::LightDetection>,
 }
 
 /// The result of a fit: float maps, the RMS-residual map, the report.

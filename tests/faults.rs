@@ -7,10 +7,10 @@
 //! corrupts nothing visible; an unavailable database gives 503
 //! `database_unavailable`, and the server recovers when it returns.
 
-#[path = "support/http1.rs"]
-mod http1;
 #[path = "support/child_server.rs"]
 mod child_server;
+#[path = "support/http1.rs"]
+mod http1;
 
 use child_server::ChildServer;
 

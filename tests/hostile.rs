@@ -1027,10 +1027,10 @@ fn start_server(data: &Path, cwd: &Path) -> ChildServer {
     })
 }
 
-#[path = "support/http1.rs"]
-mod http1;
 #[path = "support/child_server.rs"]
 mod child_server;
+#[path = "support/http1.rs"]
+mod http1;
 
 use child_server::ChildServer;
 

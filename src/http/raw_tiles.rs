@@ -14,10 +14,10 @@ use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, HeaderMap, HeaderValue};
 use axum::response::Response;
 
+use super::caching::{cached_response, etag_of};
 use super::error::{cpu_error, ApiError};
 use super::params::{parse_level, parse_planes, parse_tile_coordinate, QueryMap};
 use super::textures::ready_archive;
-use super::tiles::{cached_response, etag_of};
 use super::{AppState, CachedBody};
 use crate::archive::ArchiveError;
 use crate::codec::raw_tile::encode_raw;

@@ -13,8 +13,8 @@ use axum::extract::Path;
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
+use super::caching::{etag_of, not_modified};
 use super::error::ApiError;
-use super::tiles::{etag_of, not_modified};
 
 /// One embedded file: its name under `/web/`, media type and bytes.
 struct Asset {

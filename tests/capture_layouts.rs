@@ -49,7 +49,7 @@ fn a_folder_of_rtibuilder_projects_sends_each_project_once_without_raw_files() {
     let raw = 200_000;
     project(&batch.join("coin"), 8, raw);
     project(&batch.join("tablet"), 7, raw);
-    let found = discover(&[batch.clone()]).unwrap();
+    let found = discover(std::slice::from_ref(&batch)).unwrap();
     let roots: Vec<(String, SourceKind)> = found
         .iter()
         .map(|c| (c.path.file_name().unwrap().to_string_lossy().into_owned(), c.kind))

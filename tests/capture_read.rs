@@ -529,8 +529,14 @@ fn lp_problems_give_their_variants() {
         ),
         "{e}"
     );
-    let e = err_of(open(Kind::Zip, &good().without("cap/lights.lp")));
-    assert!(matches!(e, CaptureError::NoLpFile), "{e}");
+    // Without a light file the capture opens as a highlight-RTI capture whose
+    // lights come from spheres (docs/CAPTURES.md); with no sphere in these
+    // photos, locating them is refused by name.
+    let (_dir, opened) = open(Kind::Zip, &good().without("cap/lights.lp"));
+    let mut capture = opened.expect("a capture without .lp opens");
+    assert!(capture.needs_lights());
+    let e = capture.locate_lights().unwrap_err();
+    assert!(matches!(e, CaptureError::NoSphereFound { .. }), "{e}");
     let e = err_of(open(Kind::Zip, &good().with("cap/copy.LP", lp_text(""))));
     assert!(
         matches!(&e, CaptureError::MultipleLpFiles { names } if names.len() == 2),

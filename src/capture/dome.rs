@@ -50,7 +50,7 @@ pub fn parse_dome(text: &str, file: &str) -> Result<Vec<LightDir>, CaptureError>
         serde_json::from_str(text).map_err(|e| bad(format!("not a dome JSON object: {e}")))?;
     let radius = dome.diameter.map(|d| d / 2.0);
     if let Some(r) = radius {
-        if !(r.is_finite() && r > 0.0) || !dome.vertical_offset.is_finite() {
+        if !(r.is_finite() && r > 0.0 && dome.vertical_offset.is_finite()) {
             return Err(bad("the diameter must be a positive number".into()));
         }
     }

@@ -385,6 +385,11 @@ fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
         ("/v1/textures/{id}", Method::DELETE, delete(textures::delete)),
         ("/v1/textures/{id}/relight", Method::GET, get(relight::relight)),
         (
+            "/v1/textures/{id}/lights.lp",
+            Method::GET,
+            get(textures::lights_lp),
+        ),
+        (
             "/v1/textures/{id}/tiles/{level}/{x}/{y}",
             Method::GET,
             get(tiles::tile),

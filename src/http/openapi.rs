@@ -222,6 +222,16 @@ pub fn document() -> Value {
                     }
                 }
             },
+            "/v1/textures/{id}/lights.lp": {
+                "get": {
+                    "summary": "The .lp found for a capture without one (spheres or .dome; docs/CAPTURES.md)",
+                    "parameters": [id()],
+                    "responses": {
+                        "200": {"description": "The detected .lp (text/plain).", "content": {"text/plain": {}}},
+                        "404": error("not_found (also when the capture had its own .lp)"), "409": error("not_ready")
+                    }
+                }
+            },
             "/v1/textures/{id}/tiles/{level}/{x}/{y}": {
                 "get": {
                     "summary": "A compressed tile payload as stored",

@@ -36,7 +36,7 @@ pub use manifest::{
 use crate::codec::tile::{self, GroupSet, TileGeometry};
 use crate::model::{QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
-pub use read::{open, read_level, read_region, read_tile, RangeRead};
+pub use read::{decode_checked, open, read_level, read_region, read_tile, RangeRead};
 pub use write::{write, write_to_path, write_with_stats, WriteOptions, WriteStats};
 
 /// Errors reading or writing a texture archive.

@@ -156,7 +156,7 @@ pub fn read_tile(
 
 /// Decodes tile (level, x, y) and checks that it is the tile the manifest
 /// says: bit depth and geometry.
-pub(super) fn decode_checked(
+pub fn decode_checked(
     index: &ArchiveIndex,
     payload: &[u8],
     level: u32,
@@ -165,7 +165,7 @@ pub(super) fn decode_checked(
     groups: GroupSet,
 ) -> Result<(TileGeometry, tile::DecodedTile), ArchiveError> {
     let m = &index.manifest;
-    let info = &m.levels[level as usize];
+    let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
     let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
         .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
     let decoded = tile::decode_tile_groups(payload, m.max_tile_texels(), groups, true)

@@ -5,7 +5,7 @@
 
 use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
 use crate::codec::image_out::to_u8_into;
-use crate::codec::tile::{self, DecodedTile, GroupSet, TileGeometry};
+use crate::codec::tile::{DecodedTile, GroupSet, TileGeometry};
 use crate::model::{Bits, Code, Region, TexelEvaluator, ValueSpace, TERMS};
 
 /// Planes of a core: 3 colour planes then 6 coefficient planes of
@@ -128,30 +128,8 @@ pub fn decode_core(
     x: u32,
     y: u32,
 ) -> Result<TileCore, ArchiveError> {
-    let m = &index.manifest;
-    let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
-    let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
-        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
-    let decoded = tile::decode_tile_groups(payload, m.max_tile_texels(), GroupSet::RELIGHT, true)
-        .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
-    let bits = index.quant_params().bits;
-    if decoded.bits != bits
-        || decoded.core_width != geom.core_width
-        || decoded.core_height != geom.core_height
-        || decoded.border != geom.border
-    {
-        return Err(ArchiveError::Corrupt(format!(
-            "tile {level}/{x}/{y} is a {}×{} core with borders {:?} at {} bits, expected {}×{} with {:?} at {}",
-            decoded.core_width,
-            decoded.core_height,
-            decoded.border,
-            decoded.bits.count(),
-            geom.core_width,
-            geom.core_height,
-            geom.border,
-            bits.count()
-        )));
-    }
+    // the one bit-depth and geometry check, shared with the archive's readers
+    let (geom, decoded) = crate::archive::decode_checked(index, payload, level, x, y, GroupSet::RELIGHT)?;
     TileCore::from_decoded(&decoded, &geom).ok_or_else(|| {
         ArchiveError::Corrupt(format!(
             "tile {level}/{x}/{y} lacks its colour or coefficient planes"

@@ -8,6 +8,10 @@
 //!   region crossing tile borders, and an oblique light with k ≠ 1.
 //! - The tiles a view requests are exactly those of its level under the
 //!   screen, at a level with at most 2 texels per screen pixel.
+//! - OpenSeadragon (npm) opens a relume IIIF info.json with a light in the
+//!   identifier, loads its tiles with no failed request, and its canvas at a
+//!   texel-per-pixel zoom equals `/relight` of that view at that level within
+//!   max |diff| ≤ 2 and RMSE ≤ 0.5 (8-bit).
 //! - The home page lists a texture, its upload widget uploads a capture and
 //!   shows it ready; a missing texture's viewer shows its error; a viewer
 //!   screenshot is not blank; a shift-drag moves the light.
@@ -59,6 +63,14 @@ fn missing_prerequisite() -> Option<String> {
         .exists()
     {
         return Some("tests/browser/node_modules is missing (npm ci in tests/browser)".into());
+    }
+    if !browser_dir()
+        .join("node_modules/openseadragon/package.json")
+        .exists()
+    {
+        return Some(
+            "openseadragon is missing from tests/browser/node_modules (npm ci in tests/browser)".into(),
+        );
     }
     None
 }
@@ -458,4 +470,110 @@ fn home_page_uploads_lists_and_the_viewer_shows_pictures_and_errors() {
         in_hash.iter().zip(&after).all(|(a, b)| (a - b).abs() < 1e-6),
         "{hash} {after:?}"
     );
+}
+
+/// One OpenSeadragon view: the page size and the level-0 region it shows
+/// (filling the page, one texel of `level` per screen pixel).
+struct OsdView {
+    name: &'static str,
+    width: u32,
+    height: u32,
+    region: (u32, u32, u32, u32),
+    level: u32,
+}
+
+#[test]
+fn openseadragon_shows_a_relume_iiif_image_under_the_light_of_its_identifier() {
+    if !can_run() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let zip = synth_zip(dir.path(), "bumps.zip", relume::synth::Scene::Bumps, SIDE, 3);
+    let server = ChildServer::start(&dir.path().join("data"), |_| {});
+    let base = server.base.clone();
+    let id = upload_and_fit(&base, &zip, &format!("name=bumps&tile={TILE}"));
+    let light = "135:30";
+    let service = format!("{base}/iiif/3/{id};light={light}");
+    let views = [
+        // the whole texture at level 1 (160×160)
+        OsdView {
+            name: "whole",
+            width: 160,
+            height: 160,
+            region: (0, 0, SIDE, SIDE),
+            level: 1,
+        },
+        // level 0, crossing the tile borders at 64, 128, 192, 256
+        OsdView {
+            name: "zoomed",
+            width: 200,
+            height: 150,
+            region: (60, 85, 200, 150),
+            level: 0,
+        },
+    ];
+    let list = Value::Array(
+        views
+            .iter()
+            .map(|v| {
+                let (x, y, w, h) = v.region;
+                json!({"name": v.name, "width": v.width, "height": v.height, "x": x, "y": y, "w": w, "h": h})
+            })
+            .collect(),
+    );
+    let views_file = dir.path().join("osd.json");
+    std::fs::write(&views_file, list.to_string()).unwrap();
+    let out = dir.path().join("osd");
+    std::fs::create_dir_all(&out).unwrap();
+    let info_url = format!("{service}/info.json");
+    let seen = node(
+        "osd.mjs",
+        &[
+            &base,
+            &info_url,
+            views_file.to_str().unwrap(),
+            out.to_str().unwrap(),
+        ],
+    );
+    for (view, got) in views.iter().zip(seen.as_array().unwrap()) {
+        assert_eq!(got["name"], view.name);
+        assert_eq!(got["errors"], json!([]), "{got}");
+        assert_eq!(
+            (got["width"].as_u64(), got["height"].as_u64()),
+            (Some(view.width.into()), Some(view.height.into()))
+        );
+        // info.json, then only tiles of this light's service
+        let requests: Vec<&str> = got["requests"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|u| u.as_str().unwrap())
+            .collect();
+        assert_eq!(requests.first(), Some(&info_url.as_str()), "{got}");
+        assert!(requests.len() > 1, "{got}");
+        for r in &requests[1..] {
+            let rest = r
+                .strip_prefix(&format!("{service}/"))
+                .unwrap_or_else(|| panic!("{r}"));
+            assert!(rest.ends_with("/0/default.png"), "{r}");
+        }
+        let (x, y, w, h) = view.region;
+        let url = format!(
+            "{base}/v1/textures/{id}/relight?light={light}&level={}&region={x},{y},{w},{h}&format=png",
+            view.level
+        );
+        let r = http1::get(&url).unwrap();
+        assert_eq!(r.status, 200, "{url}: {}", String::from_utf8_lossy(&r.body));
+        let expected = image::load_from_memory(&r.body).unwrap().to_rgb8();
+        assert_eq!((expected.width(), expected.height()), (view.width, view.height));
+        let canvas = std::fs::read(out.join(format!("{}.rgba", view.name))).unwrap();
+        let (max, rmse) = compare(&canvas, expected.as_raw());
+        println!(
+            "openseadragon {}: level {}, {} requests, max |diff| {max}, RMSE {rmse:.4}",
+            view.name,
+            view.level,
+            requests.len()
+        );
+        assert!(max <= 2 && rmse <= 0.5, "{}: max {max}, RMSE {rmse}", view.name);
+    }
 }

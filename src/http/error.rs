@@ -9,14 +9,18 @@
 //! Statuses: 400 a bad request value; 401 missing/wrong token; 404 unknown
 //! resource; 409 texture not ready / fit failed; 413 upload too large; 422 a
 //! capture that is well-formed HTTP but not a usable capture; 500 our fault
-//! (storage, database, a corrupt stored archive); 503 overloaded or the
-//! database unreachable (with `Retry-After`).
+//! (storage, database, a corrupt stored archive); 501 a IIIF feature relume
+//! does not implement; 503 overloaded or the database unreachable (with
+//! `Retry-After`). The IIIF routes send the same status and code as plain
+//! text ([`plain_text`]).
 
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 
 use super::cpu::CpuError;
+use super::iiif::identifier::IdError;
+use super::iiif::IiifError;
 use super::params::RequestError;
 use crate::archive::ArchiveError;
 use crate::capture::CaptureError;
@@ -330,6 +334,53 @@ pub fn request_error(err: &RequestError) -> ApiError {
     }
 }
 
+/// IIIF image requests (Image API 3.0 §7.1): bad syntax or values are 400,
+/// valid IIIF that relume does not implement is 501.
+pub fn iiif_error(err: &IiifError) -> ApiError {
+    let not_implemented = StatusCode::NOT_IMPLEMENTED;
+    match err {
+        IiifError::BadIdentifier(_) => e(BAD, "bad_identifier", err),
+        IiifError::BadRegion(_) | IiifError::RegionOutside { .. } => e(BAD, "bad_region", err),
+        IiifError::BadSize(_) | IiifError::Upscale { .. } => e(BAD, "bad_size", err),
+        IiifError::AboveLimits { .. } => e(BAD, "too_large", err),
+        IiifError::BadRotation(_) => e(BAD, "bad_rotation", err),
+        IiifError::UnsupportedRotation(_) => e(not_implemented, "unsupported_rotation", err),
+        IiifError::BadQuality(_) => e(BAD, "bad_quality", err),
+        IiifError::UnsupportedQuality(_) => e(not_implemented, "unsupported_quality", err),
+        IiifError::BadFormat(_) => e(BAD, "bad_format", err),
+        IiifError::UnsupportedFormat(_) => e(not_implemented, "unsupported_format", err),
+    }
+}
+
+/// A IIIF identifier: its texture id and light as request values, the rest IIIF.
+pub fn id_error(err: &IdError) -> ApiError {
+    match err {
+        IdError::Request(r) => request_error(r),
+        IdError::Iiif(i) => iiif_error(i),
+    }
+}
+
+/// An error as the IIIF routes answer it: the same status and code, a
+/// plain-text body `code: message` (the spec's style) instead of JSON.
+pub fn plain_text(err: ApiError) -> Response {
+    if err.status.is_server_error() {
+        tracing::error!(code = err.code, message = %err.message, "request failed");
+    }
+    let body = format!("{}: {}\n", err.code, err.message);
+    let mut response = (
+        err.status,
+        [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+        body,
+    )
+        .into_response();
+    if let Some(secs) = err.retry_after {
+        if let Ok(v) = HeaderValue::from_str(&secs.to_string()) {
+            response.headers_mut().insert(header::RETRY_AFTER, v);
+        }
+    }
+    response
+}
+
 pub fn cpu_error(err: &CpuError, retry_after: u64) -> ApiError {
     match err {
         CpuError::Overloaded { .. } => e(UNAVAILABLE, "overloaded", err).with_retry(retry_after),
@@ -358,6 +409,8 @@ from_ref!(
     RequestError => request_error,
     ImageOutError => image_out_error,
     TileError => tile_error,
+    IiifError => iiif_error,
+    IdError => id_error,
 );
 
 #[cfg(test)]

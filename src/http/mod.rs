@@ -18,6 +18,7 @@ pub mod params;
 pub mod render;
 pub mod source;
 
+mod iiif;
 mod jobs_api;
 mod ops;
 mod raw_tiles;
@@ -412,6 +413,14 @@ fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
         ("/readyz", Method::GET, get(ops::readyz)),
         ("/metrics", Method::GET, get(ops::metrics)),
         ("/openapi.json", Method::GET, get(ops::openapi)),
+        ("/iiif/3/{id}", Method::GET, get(iiif::redirect)),
+        ("/iiif/3/{id}/info.json", Method::GET, get(iiif::info_json)),
+        ("/iiif/3/{id}/manifest.json", Method::GET, get(iiif::manifest)),
+        (
+            "/iiif/3/{id}/{region}/{size}/{rotation}/{file}",
+            Method::GET,
+            get(iiif::image),
+        ),
         ("/", Method::GET, get(web::home)),
         ("/view/{id}", Method::GET, get(web::viewer)),
         ("/web/{file}", Method::GET, get(web::file)),

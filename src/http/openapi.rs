@@ -15,8 +15,18 @@ fn error(description: &str) -> Value {
     json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
 }
 
-/// The document.
+/// The document (the IIIF routes' part from `iiif::openapi`).
 pub fn document() -> Value {
+    let mut doc = v1_document();
+    if let Some(paths) = doc["paths"].as_object_mut() {
+        for (path, item) in super::iiif::openapi::paths() {
+            paths.insert(path.to_string(), item);
+        }
+    }
+    doc
+}
+
+fn v1_document() -> Value {
     let id = || {
         path(
             "id",

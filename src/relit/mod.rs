@@ -107,8 +107,34 @@ pub fn relight_plan(
     resample(&image, plan.width, plan.height)
 }
 
-/// The encoded bytes of a plan: 8-bit formats of a native-size plan straight
-/// from the evaluator to samples, everything else through the values.
+/// The 8-bit samples of a plan (interleaved RGB, row 0 at the top): what
+/// every 8-bit encoder is given. A native-size plan goes straight from the
+/// evaluator to samples; a resampled one through the values and `to_u8`.
+pub fn rgb8_plan(
+    cores: &[&TileCore],
+    plan: &RelightPlan,
+    params: &QuantParams,
+    light: &LightDir,
+    k: f32,
+    space: ValueSpace,
+) -> Vec<u8> {
+    if plan.is_native() {
+        let mut rgb = vec![0u8; plan.source.texels() * 3];
+        relight_cores(
+            cores,
+            plan.source,
+            params,
+            light,
+            k,
+            &mut Output::Rgb8 { rgb: &mut rgb, space },
+        );
+        return rgb;
+    }
+    image_out::to_u8(&relight_plan(cores, plan, params, light, k), space)
+}
+
+/// The encoded bytes of a plan: 8-bit formats through [`rgb8_plan`],
+/// everything else through the values.
 pub fn encode_plan(
     cores: &[&TileCore],
     plan: &RelightPlan,
@@ -122,16 +148,8 @@ pub fn encode_plan(
         format,
         OutputFormat::Png8 | OutputFormat::Jpeg { .. } | OutputFormat::Webp
     );
-    if eight_bit && plan.is_native() {
-        let mut rgb = vec![0u8; plan.source.texels() * 3];
-        relight_cores(
-            cores,
-            plan.source,
-            params,
-            light,
-            k,
-            &mut Output::Rgb8 { rgb: &mut rgb, space },
-        );
+    if eight_bit {
+        let rgb = rgb8_plan(cores, plan, params, light, k, space);
         return Ok(image_out::encode_rgb8(&rgb, plan.width, plan.height, format)?);
     }
     let image = relight_plan(cores, plan, params, light, k);

@@ -523,7 +523,7 @@ fn openseadragon_shows_a_relume_iiif_image_under_the_light_of_its_identifier() {
     );
     let views_file = dir.path().join("osd.json");
     std::fs::write(&views_file, list.to_string()).unwrap();
-    let out = dir.path().join("osd");
+    let out = std::env::var_os("RELUME_BROWSER_SHOTS").map_or_else(|| dir.path().join("osd"), PathBuf::from);
     std::fs::create_dir_all(&out).unwrap();
     let info_url = format!("{service}/info.json");
     let seen = node(
@@ -538,6 +538,7 @@ fn openseadragon_shows_a_relume_iiif_image_under_the_light_of_its_identifier() {
     for (view, got) in views.iter().zip(seen.as_array().unwrap()) {
         assert_eq!(got["name"], view.name);
         assert_eq!(got["errors"], json!([]), "{got}");
+        assert_eq!(got["drawer"], "webgl", "{got}");
         assert_eq!(
             (got["width"].as_u64(), got["height"].as_u64()),
             (Some(view.width.into()), Some(view.height.into()))
@@ -564,6 +565,7 @@ fn openseadragon_shows_a_relume_iiif_image_under_the_light_of_its_identifier() {
         );
         let r = http1::get(&url).unwrap();
         assert_eq!(r.status, 200, "{url}: {}", String::from_utf8_lossy(&r.body));
+        std::fs::write(out.join(format!("{}.relight.png", view.name)), &r.body).unwrap();
         let expected = image::load_from_memory(&r.body).unwrap().to_rgb8();
         assert_eq!((expected.width(), expected.height()), (view.width, view.height));
         let canvas = std::fs::read(out.join(format!("{}.rgba", view.name))).unwrap();

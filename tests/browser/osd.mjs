@@ -1,9 +1,11 @@
 // osd.mjs: OpenSeadragon (from npm) opening a relume IIIF info.json in
 // headless chromium. For each view of a JSON list (a fresh context each:
 // empty cache) it builds a page of the view's size holding only
-// OpenSeadragon (canvas drawer, no animation, no smoothing), shows the
-// level-0 region {x, y, w, h} of the image filling the page, waits until
-// every tile is drawn and writes the canvas bytes to OUT/<name>.rgba.
+// OpenSeadragon (the WebGL drawer, which draws tiles at their size where
+// the canvas drawer stretches each by a pixel to hide seams; no animation,
+// no smoothing), shows the level-0 region {x, y, w, h} of the image filling
+// the page, waits until every tile is drawn and writes the canvas bytes to
+// OUT/<name>.rgba.
 // Prints one JSON list: per view its name, canvas size, the IIIF requests
 // made and everything that failed (failed requests, HTTP errors, tile-load
 // failures, page errors).
@@ -47,7 +49,7 @@ try {
           const viewer = OpenSeadragon({
             id: "osd",
             tileSources: infoUrl,
-            drawer: "canvas",
+            drawer: "webgl",
             crossOriginPolicy: "Anonymous",
             showNavigationControl: false,
             immediateRender: true,
@@ -89,7 +91,8 @@ try {
       return [c.width, c.height, btoa(s)];
     });
     writeFileSync(`${out}/${v.name}.rgba`, Buffer.from(b64[2], "base64"));
-    results.push({ name: v.name, width: b64[0], height: b64[1], requests, errors });
+    const drawer = await page.evaluate(() => window.osdViewer.drawer.getType());
+    results.push({ name: v.name, width: b64[0], height: b64[1], drawer, requests, errors });
     await context.close();
   }
 } finally {

@@ -259,10 +259,12 @@ pub fn parse_quality_format(text: &str) -> Result<(Quality, Format), IiifError> 
         "png" => Format::Png,
         "webp" => Format::Webp,
         "tif" | "gif" | "jp2" | "pdf" => return Err(IiifError::UnsupportedFormat(format.into())),
-        _ => return Err(IiifError::BadFormat(format!(
-            "format '{}' is not an image format of the IIIF Image API (jpg, png, webp, tif, gif, jp2, pdf)",
-            clip(format)
-        ))),
+        _ => {
+            let name = clip(format);
+            return Err(IiifError::BadFormat(format!(
+                "format '{name}' is not a IIIF format (jpg, png, webp, tif, gif, jp2, pdf)"
+            )));
+        }
     };
     Ok((quality, format))
 }

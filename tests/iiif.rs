@@ -63,8 +63,22 @@ async fn info_json_field_by_field() {
     assert_eq!(r.headers[header::CONTENT_TYPE], "application/json");
     assert_eq!(r.headers[header::ACCESS_CONTROL_ALLOW_ORIGIN], "*");
     assert_eq!(
-        r.headers[header::LINK],
-        "<http://iiif.io/api/image/3/level2.json>;rel=\"profile\""
+        r.headers[header::VARY],
+        "Accept, Host, X-Forwarded-Host, X-Forwarded-Proto"
+    );
+    let links: Vec<&str> = r
+        .headers
+        .get_all(header::LINK)
+        .iter()
+        .map(|v| v.to_str().unwrap())
+        .collect();
+    assert_eq!(
+        links,
+        vec![
+            "<http://iiif.io/api/image/3/level2.json>;rel=\"profile\"",
+            "<http://iiif.io/api/image/3/context.json>;rel=\"http://www.w3.org/ns/json-ld#context\";\
+             type=\"application/ld+json\"",
+        ]
     );
     let info = r.json();
     assert_eq!(info["@context"], "http://iiif.io/api/image/3/context.json");
@@ -123,6 +137,8 @@ async fn info_json_field_by_field() {
         "application/ld+json;profile=\"http://iiif.io/api/image/3/context.json\""
     );
     assert_eq!(ld.json(), info);
+    // JSON-LD carries its context in the body only
+    assert_eq!(ld.headers.get_all(header::LINK).iter().count(), 1);
 
     // a light in the identifier, ';' or '%3B', behind a TLS proxy
     for ident in [
@@ -278,6 +294,48 @@ async fn tiles_as_openseadragon_asks_equal_relight_pixel_for_pixel() {
     .await;
     assert_eq!(again.status, StatusCode::NOT_MODIFIED);
     assert!(again.body.is_empty());
+    s.stop().await;
+}
+
+/// A 65×33 texture: its level-0 corner tile (2, 1) is one texel, a region
+/// every coarser level also holds in one texel. OpenSeadragon asks for it at
+/// scale factor 1, so it is level 0's texel (the `/relight?width=1` rule, the
+/// coarsest level with enough texels, would answer the 1×1 top level).
+#[tokio::test]
+async fn a_one_texel_corner_tile_is_its_own_levels_texel() {
+    let s = TestServer::start(|_| {}).await;
+    let up = s
+        .upload(&format!("?tile={TILE}"), zip_of(&capture_files(65, 33, 12)))
+        .await;
+    assert_eq!(up.status, StatusCode::ACCEPTED, "{}", up.text());
+    let ids = up.json();
+    let job = s.wait_job(ids["job_id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let tid = ids["texture_id"].as_str().unwrap();
+    let light = "-0.6,0.5,0.62";
+    let iiif = get(
+        &s,
+        &format!("/iiif/3/{tid};light={light}/64,32,1,1/1,1/0/default.png"),
+    )
+    .await;
+    let level0 = get(
+        &s,
+        &format!("/v1/textures/{tid}/relight?light={light}&region=64,32,1,1&level=0&format=png"),
+    )
+    .await;
+    assert_eq!(iiif.headers["x-relume-level"], "0");
+    assert_eq!(pixels(&iiif, "corner"), pixels(&level0, "corner"));
+    let top = get(
+        &s,
+        &format!("/v1/textures/{tid}/relight?light={light}&region=64,32,1,1&width=1&height=1&format=png"),
+    )
+    .await;
+    assert_eq!(top.headers["x-relume-level"], "7");
+    assert_ne!(
+        pixels(&top, "top").0,
+        pixels(&level0, "corner").0,
+        "the two rules must differ here"
+    );
     s.stop().await;
 }
 

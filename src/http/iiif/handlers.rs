@@ -21,6 +21,10 @@ use crate::http::textures::ready_archive;
 use crate::http::{AppState, CachedBody, OpenArchive, X_RELUME_LEVEL, X_RELUME_LIGHT};
 use crate::relit::{self, RelightPlan, RelitError};
 
+/// The JSON-LD context of info.json as a Link header, sent with plain JSON.
+const CONTEXT_LINK: &str = "<http://iiif.io/api/image/3/context.json>;\
+    rel=\"http://www.w3.org/ns/json-ld#context\";type=\"application/ld+json\"";
+
 fn with_cors(mut response: Response) -> Response {
     response
         .headers_mut()
@@ -43,7 +47,12 @@ fn json_response(headers: &HeaderMap, doc: &serde_json::Value) -> Response {
     let mut response = doc.to_string().into_response();
     let h = response.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
-    h.insert(header::VARY, HeaderValue::from_static("Accept"));
+    // the id is built from these headers: a shared cache must not mix them
+    h.insert(
+        header::VARY,
+        HeaderValue::from_static("Accept, Host, X-Forwarded-Host, X-Forwarded-Proto"),
+    );
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
     response
 }
 
@@ -62,10 +71,16 @@ pub async fn info_json(
             let limits = OutputLimits::of(&state.config.relight);
             let doc = info::document(&open.index.manifest, &id, &base, &limits);
             let mut response = json_response(&headers, &doc);
-            response.headers_mut().insert(
+            let plain_json = response.headers()[header::CONTENT_TYPE] == "application/json";
+            let h = response.headers_mut();
+            h.insert(
                 header::LINK,
                 HeaderValue::from_static("<http://iiif.io/api/image/3/level2.json>;rel=\"profile\""),
             );
+            if plain_json {
+                // plain JSON names its JSON-LD context in a header (§5.1)
+                h.append(header::LINK, HeaderValue::from_static(CONTEXT_LINK));
+            }
             Ok::<_, ApiError>(response)
         }
         .await,

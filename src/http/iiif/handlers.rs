@@ -174,12 +174,7 @@ pub async fn image(
             );
             let plan = request::plan(m, region, out, &state.config.relight)?;
             let format = output_format(request.format);
-            let plain = request.rotation
-                == (request::Rotation {
-                    mirror: false,
-                    quarter_turns: 0,
-                })
-                && request.quality != Quality::Gray;
+            let plain = request.rotation.is_identity() && request.quality != Quality::Gray;
             let mut response = if plain {
                 // exactly the /relight response of this plan: same cache, same bytes
                 crate::http::render::relit(&state, open, plan, &id.light, id.k, format, &headers).await?

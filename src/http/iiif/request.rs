@@ -55,6 +55,13 @@ pub struct Rotation {
     pub quarter_turns: u8,
 }
 
+impl Rotation {
+    /// No mirror, no turn: the pixels as relit.
+    pub fn is_identity(self) -> bool {
+        !self.mirror && self.quarter_turns == 0
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Quality {
     Default,

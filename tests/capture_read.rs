@@ -988,3 +988,156 @@ fn non_utf8_names_are_reported() {
     let e = Capture::open(&root, &Limits::default()).unwrap_err();
     assert!(matches!(e, CaptureError::NonUtf8Name { .. }), "{e}");
 }
+
+/// An EXIF block (the TIFF structure of a JPEG APP1 / PNG eXIf) holding only
+/// the Orientation tag, little-endian.
+fn exif_orientation_block(value: u16) -> Vec<u8> {
+    let mut b = b"II*\0".to_vec();
+    b.extend(8u32.to_le_bytes());
+    b.extend(1u16.to_le_bytes());
+    b.extend(0x0112u16.to_le_bytes());
+    b.extend(3u16.to_le_bytes());
+    b.extend(1u32.to_le_bytes());
+    b.extend(value.to_le_bytes());
+    b.extend([0, 0]);
+    b.extend(0u32.to_le_bytes());
+    b
+}
+
+/// `img` encoded as PNG or JPEG with the EXIF orientation `value`.
+fn with_orientation(img: &ImageBuffer<Rgb<u8>, Vec<u8>>, format: ImageFormat, value: u16) -> Vec<u8> {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    let (w, h) = img.dimensions();
+    let exif = exif_orientation_block(value);
+    match format {
+        ImageFormat::Png => {
+            let mut enc = image::codecs::png::PngEncoder::new(&mut out);
+            enc.set_exif_metadata(exif).unwrap();
+            enc.write_image(img.as_raw(), w, h, image::ExtendedColorType::Rgb8)
+                .unwrap();
+        }
+        _ => {
+            let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 95);
+            enc.set_exif_metadata(exif).unwrap();
+            enc.write_image(img.as_raw(), w, h, image::ExtendedColorType::Rgb8)
+                .unwrap();
+        }
+    }
+    out
+}
+
+/// Photos shot with the camera on its side (EXIF orientation 6, "turn 90°
+/// clockwise to display") are fitted as displayed: the capture is H × W, each
+/// photo equals the `image` crate's own decode turned by its own
+/// `apply_orientation`, and the `.lp` lights (read in the stored frame) are
+/// turned with them: stored +x (right) becomes displayed −y (down).
+#[test]
+fn exif_orientation_turns_photos_and_lp_lights_upright() {
+    use image::metadata::Orientation;
+    for format in [ImageFormat::Png, ImageFormat::Jpeg] {
+        let ext = if format == ImageFormat::Png { "png" } else { "jpg" };
+        let lights = [[0.5, 0.25, 1.0], [-0.6, 0.3, 0.7], [0.1, -0.9, 0.4]];
+        let mut lp = "3\n".to_string();
+        let mut files = Files::default();
+        for (k, [x, y, z]) in lights.iter().enumerate() {
+            lp += &format!("p{k}.{ext} {x} {y} {z}\n");
+            files = files.with(
+                &format!("p{k}.{ext}"),
+                with_orientation(&rgb8(W, H, k as u32), format, 6),
+            );
+        }
+        files = files.with("l.lp", lp).with(
+            &format!("ambient.{ext}"),
+            with_orientation(&rgb8(W, H, 9), format, 6),
+        );
+        let (_dir, c) = open(Kind::Zip, &files);
+        let c = c.unwrap();
+        assert_eq!((c.width(), c.height()), (H, W), "{ext}");
+        for (k, &[x, y, z]) in lights.iter().enumerate() {
+            let bytes = &files
+                .0
+                .iter()
+                .find(|(n, _)| n == &format!("p{k}.{ext}"))
+                .unwrap()
+                .1;
+            let mut reference = image::load_from_memory(bytes).unwrap();
+            reference.apply_orientation(Orientation::Rotate90);
+            let got = c.decode(k).unwrap();
+            assert_eq!((got.width, got.height), (H, W));
+            assert_eq!(
+                got.data,
+                PixelData::U8(reference.into_rgb8().into_raw()),
+                "{ext} {k}"
+            );
+            let want = LightDir::new(y, -x, z).unwrap();
+            let l = c.lights()[k];
+            assert!(
+                (l.x - want.x).abs() < 1e-12 && (l.y - want.y).abs() < 1e-12 && (l.z - want.z).abs() < 1e-12,
+                "{ext} {k}: {l:?} vs {want:?}"
+            );
+        }
+        let ambient = c.decode_ambient().unwrap().unwrap();
+        assert_eq!((ambient.width, ambient.height), (H, W));
+    }
+}
+
+/// Orientation 1 written out is the same as no tag.
+#[test]
+fn exif_orientation_one_changes_nothing() {
+    let files = Files::default()
+        .with("l.lp", "1\na.png 0.3 -0.2 0.9\n")
+        .with("a.png", with_orientation(&rgb8(W, H, 2), ImageFormat::Png, 1));
+    let (_dir, c) = open(Kind::Dir, &files);
+    let c = c.unwrap();
+    assert_eq!((c.width(), c.height()), (W, H));
+    assert_eq!(c.decode(0).unwrap().data, PixelData::U8(rgb8(W, H, 2).into_raw()));
+    assert_eq!(c.lights()[0], LightDir::new(0.3, -0.2, 0.9).unwrap());
+}
+
+/// Photos (or the ambient photo) that disagree on their orientation are
+/// refused, naming the photo and both orientations.
+#[test]
+fn mixed_exif_orientations_are_refused() {
+    let base = Files::default()
+        .with("l.lp", "2\na.jpg 0 0 1\nb.jpg 0.5 0 1\n")
+        .with("a.jpg", with_orientation(&rgb8(W, H, 0), ImageFormat::Jpeg, 6));
+    let mixed = base
+        .clone()
+        .with("b.jpg", with_orientation(&rgb8(W, H, 1), ImageFormat::Jpeg, 1));
+    match err_of(open(Kind::Zip, &mixed)) {
+        CaptureError::MixedOrientation {
+            name,
+            expected,
+            found,
+        } => {
+            assert_eq!(name, "b.jpg");
+            assert_eq!(expected, "6 (turned 90° clockwise)");
+            assert_eq!(found, "1 (as stored)");
+        }
+        other => panic!("{other:?}"),
+    }
+    // an untagged photo counts as orientation 1
+    let untagged = base
+        .clone()
+        .with("b.jpg", encode(&rgb8(W, H, 1), ImageFormat::Jpeg));
+    assert!(matches!(
+        err_of(open(Kind::Zip, &untagged)),
+        CaptureError::MixedOrientation { .. }
+    ));
+    let ambient = base
+        .with("b.jpg", with_orientation(&rgb8(W, H, 1), ImageFormat::Jpeg, 6))
+        .with(
+            "ambient.jpg",
+            with_orientation(&rgb8(W, H, 2), ImageFormat::Jpeg, 3),
+        );
+    match err_of(open(Kind::Dir, &ambient)) {
+        CaptureError::MixedOrientation { name, found, .. } => {
+            assert_eq!(
+                (name.as_str(), found.as_str()),
+                ("ambient.jpg", "3 (turned 180°)")
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+}

@@ -124,6 +124,56 @@ fn eight_bit_capture_relights_within_rounding() {
     }
 }
 
+/// 16-bit PNG and TIFF photos keep their precision through the fit:
+/// held-out relighting from the float maps is within 0.01 (8-bit units) of
+/// the truth (measured: 0.0003), where 8-bit photos of the same maps cannot
+/// get below their own rounding (0.29 training RMSE, see above). The report's
+/// training RMSE is only bounded at 0.05: it is Σy² − fitted energy from f32
+/// sums, whose cancellation leaves a floor near 0.03 (8-bit units) on
+/// near-exact data (the maps themselves are not affected).
+#[test]
+fn sixteen_bit_png_and_tiff_keep_their_precision_through_the_fit() {
+    let truth = known_maps(24, 16, 4);
+    for (ext, format) in [
+        ("png", image::ImageFormat::Png),
+        ("tif", image::ImageFormat::Tiff),
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut lp = format!("{}\n", dome().len());
+        for (i, l) in dome().iter().enumerate() {
+            let samples: Vec<u16> = render(&truth, l)
+                .iter()
+                .map(|x| (x.clamp(0.0, 1.0) * 65535.0).round() as u16)
+                .collect();
+            let name = format!("img {i:03}.{ext}");
+            image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(truth.width, truth.height, samples)
+                .unwrap()
+                .save_with_format(tmp.path().join(&name), format)
+                .unwrap();
+            lp += &format!("{name} {} {} {}\n", l.x, l.y, l.z);
+        }
+        std::fs::write(tmp.path().join("lights.lp"), lp).unwrap();
+        let cap = Capture::open(tmp.path(), &Limits::default()).unwrap();
+        assert_eq!(cap.sample_kind(), relume::model::image::SampleKind::U16);
+        let fit = pipeline::fit_maps(&cap, &FitOptions::default(), &NoProgress).unwrap();
+        assert!(
+            fit.report.training_rmse < 0.05,
+            "{ext}: training RMSE {} (8-bit units)",
+            fit.report.training_rmse
+        );
+        let full = Region::full(truth.width, truth.height);
+        for l in synth::held_out_lights(8, 3, &dome()) {
+            let ours = relight_float(&fit.maps, full, &l, 1.0).unwrap();
+            let want = relight_float(&truth, full, &l, 1.0).unwrap();
+            let rmse = relume::model::evaluate::rmse(&ours.rgb, &want.rgb, 255.0, true);
+            assert!(
+                rmse < 0.01,
+                "{ext}: held-out light {l:?}: RMSE {rmse} (8-bit units)"
+            );
+        }
+    }
+}
+
 /// RMSE (8-bit units) of relit archives against held-out ground truth.
 fn heldout_rmse(capture: &Path, held: &Path, opts: &FitOptions) -> f64 {
     let tmp = tempfile::tempdir().unwrap();

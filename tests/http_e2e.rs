@@ -1045,3 +1045,79 @@ async fn end_to_end_over_a_real_socket() {
     stop_tx.send(()).unwrap();
     running.await.unwrap().unwrap();
 }
+
+/// A highlight-RTI capture (photos with a glossy sphere, no `.lp`) goes
+/// through upload and the fit; `GET …/lights.lp` gives the lights found, one
+/// per kept photo, within the detector's bounds of the truth (0.5° mean,
+/// 1.5° max, as in `tests/sphere_lights.rs`), and the manifest reports the
+/// detection. A capture with its own `.lp` has none to give: 404.
+#[tokio::test]
+async fn sphere_capture_uploads_and_serves_its_found_lights() {
+    use relume::capture::sphere::angle_deg;
+    use relume::synth::{write_capture_with, ImageFormat, Scene, SphereCapture, SynthOptions, SynthSphere};
+    let dir = tempfile::tempdir().unwrap();
+    let size = 256;
+    let opts = SynthOptions {
+        scene: Scene::Slippery,
+        size,
+        lights: None,
+        held: 0,
+        ambient: false,
+        seed: 5,
+        format: ImageFormat::Png8,
+    };
+    let extra = SphereCapture {
+        spheres: vec![SynthSphere::default_for(size)],
+        lp: false,
+    };
+    let path = dir.path().join("highlight rti.zip");
+    let written = write_capture_with(&opts, &extra, &path).unwrap();
+    let s = TestServer::start(|_| {}).await;
+    let ids = s.upload("?tile=64", std::fs::read(&path).unwrap()).await.json();
+    let job = s.wait_job(ids["job_id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let tid = ids["texture_id"].as_str().unwrap();
+    let r = s.get(&format!("/v1/textures/{tid}/lights.lp")).await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text());
+    let text = r.text();
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let count: usize = lines.next().unwrap().trim().parse().unwrap();
+    assert_eq!(count, written.train_lights.len(), "{text}");
+    let mut errs = Vec::new();
+    for line in lines {
+        let parts: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(parts.len(), 4, "{line}");
+        let i: usize = parts[0]
+            .trim_start_matches("light_")
+            .trim_end_matches(".png")
+            .parse()
+            .unwrap();
+        let l: Vec<f64> = parts[1..].iter().map(|v| v.parse().unwrap()).collect();
+        let t = written.train_lights[i];
+        errs.push(angle_deg([l[0], l[1], l[2]], [t.x, t.y, t.z]));
+    }
+    assert_eq!(errs.len(), count);
+    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+    let max = errs.iter().copied().fold(0.0, f64::max);
+    assert!(mean < 0.5 && max < 1.5, "mean {mean} max {max}");
+    let m = s.get(&format!("/v1/textures/{tid}")).await.json();
+    assert!(m["fit"]["light_detection"]["lp"].is_string(), "{m}");
+
+    let ids = s
+        .upload("?tile=32", zip_of(&capture_files(40, 24, 6)))
+        .await
+        .json();
+    let job = s.wait_job(ids["job_id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let r = s
+        .get(&format!(
+            "/v1/textures/{}/lights.lp",
+            ids["texture_id"].as_str().unwrap()
+        ))
+        .await;
+    assert_eq!(
+        (r.status, r.code().as_str()),
+        (StatusCode::NOT_FOUND, "not_found")
+    );
+    s.stop().await;
+}

@@ -251,21 +251,23 @@ fn bad_sphere_captures_are_refused_clearly() {
         only_first: Some(20),
         ..base
     };
-    let (path, _) = synth(dir.path(), "some.zip", ImageFormat::Png8, some, false);
+    let (path, some_truth) = synth(dir.path(), "some.zip", ImageFormat::Png8, some, false);
     refused(&path, given(&some), |e| match e {
-        // Refused, naming only photos that really lack the sphere. Known
-        // defect: the list is incomplete (4 of the 20 are named; the others'
-        // shading inside the circle passes for a highlight), so the count is
-        // not asserted until the presence test is stricter.
+        // Refused, naming only photos that lack the sphere, and every one of
+        // them lit from above 15°. Under the lowest lights (11.6° here) the
+        // scene inside the circle is as dark as the sphere's body, so those
+        // six are not told apart from a present sphere (docs/CAPTURES.md).
         CaptureError::SphereNotInAllPhotos { names, total, .. } => {
+            let index = |n: &String| -> usize { n["light_".len()..n.len() - ".png".len()].parse().unwrap() };
+            let named: std::collections::HashSet<usize> = names.iter().map(index).collect();
+            let must: Vec<usize> = (20..40)
+                .filter(|&i| some_truth[i][2].asin().to_degrees() > 15.0)
+                .collect();
+            eprintln!("absent: {names:?}");
             *total == 40
-                && !names.is_empty()
-                && names.iter().all(|n| {
-                    n.strip_prefix("light_")
-                        .and_then(|n| n.strip_suffix(".png"))
-                        .and_then(|n| n.parse::<u32>().ok())
-                        .is_some_and(|i| (20..40).contains(&i))
-                })
+                && named.iter().all(|i| (20..40).contains(i))
+                && must.len() == 14
+                && must.iter().all(|i| named.contains(i))
         }
         _ => false,
     });
@@ -279,4 +281,61 @@ fn bad_sphere_captures_are_refused_clearly() {
         CaptureError::TooFewHighlights { ambiguous, total, .. } => *total == 40 && ambiguous.len() > 20,
         _ => false,
     });
+}
+
+/// A camera on its side: every photo of a sphere capture stored turned 90°
+/// counter-clockwise with EXIF orientation 6 ("turn clockwise to display").
+/// The capture is read as displayed, so the same sphere circle (in displayed
+/// pixels) finds the same lights as the upright capture, within the same bounds.
+#[test]
+fn sphere_lights_are_found_in_the_displayed_frame() {
+    use image::ImageEncoder;
+    use std::io::{Read, Write};
+    let dir = tempfile::tempdir().unwrap();
+    let sphere = SynthSphere::default_for(SIZE);
+    let (path, truth) = synth(dir.path(), "upright.zip", ImageFormat::Png8, sphere, false);
+    let mut upright = zip::ZipArchive::new(std::fs::File::open(&path).unwrap()).unwrap();
+    let turned_path = dir.path().join("turned.zip");
+    let mut out = zip::ZipWriter::new(std::fs::File::create(&turned_path).unwrap());
+    // EXIF: little-endian TIFF, one IFD entry, Orientation (0x0112) = 6.
+    let mut exif = b"II*\0".to_vec();
+    exif.extend(8u32.to_le_bytes());
+    exif.extend(1u16.to_le_bytes());
+    exif.extend([0x12, 0x01, 3, 0]);
+    exif.extend(1u32.to_le_bytes());
+    exif.extend([6, 0, 0, 0]);
+    exif.extend(0u32.to_le_bytes());
+    for i in 0..upright.len() {
+        let mut entry = upright.by_index(i).unwrap();
+        let name = entry.name().to_string();
+        let mut bytes = Vec::new();
+        entry.read_to_end(&mut bytes).unwrap();
+        if name.ends_with(".png") {
+            let stored = image::load_from_memory(&bytes).unwrap().rotate270().into_rgb8();
+            bytes.clear();
+            let mut enc = image::codecs::png::PngEncoder::new(&mut bytes);
+            enc.set_exif_metadata(exif.clone()).unwrap();
+            enc.write_image(
+                stored.as_raw(),
+                stored.width(),
+                stored.height(),
+                image::ExtendedColorType::Rgb8,
+            )
+            .unwrap();
+        }
+        out.start_file(name, zip::write::SimpleFileOptions::default())
+            .unwrap();
+        out.write_all(&bytes).unwrap();
+    }
+    out.finish().unwrap();
+    let opts = SphereOptions {
+        circles: vec![circle_of(&sphere)],
+        ..SphereOptions::default()
+    };
+    let cap = locate(&turned_path, &opts).unwrap();
+    assert_eq!((cap.width(), cap.height()), (SIZE, SIZE));
+    let (mean, max, n) = errors(&cap, &truth);
+    eprintln!("turned: mean {mean:.3}° max {max:.3}° over {n}");
+    assert_eq!(n, 40);
+    assert!(mean < 0.5 && max < 1.5, "mean {mean} max {max}");
 }

@@ -1,11 +1,12 @@
 //! Capture images: format by content, headers read without pixels (so `open`
 //! can check sizes and limits cheaply), and decoding to the model's `Image` in
 //! the native sample type (u8, u16, or f32 for OpenEXR), alpha dropped, grey
-//! kept as one channel. EXIF orientation is not applied: the fit works on the
-//! pixels as stored, the frame the lights were measured in.
+//! kept as one channel. The header also carries the EXIF orientation, which
+//! the capture applies after decoding (`orientation`).
 
 use std::io::{BufRead, Cursor, Read, Seek, SeekFrom};
 
+use image::metadata::Orientation;
 use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
 
 use super::{CaptureError, Limits};
@@ -29,11 +30,18 @@ pub(crate) struct Header {
     pub kind: SampleKind,
     /// Channels after dropping alpha: 1 (grey) or 3 (RGB).
     pub channels: u8,
+    /// How the stored pixels are to be shown (EXIF; as stored when absent).
+    pub orientation: Orientation,
 }
 
 impl Header {
     pub fn pixels(&self) -> u64 {
         self.width as u64 * self.height as u64
+    }
+
+    /// Width and height once turned upright.
+    pub fn displayed_size(&self) -> (u32, u32) {
+        super::orientation::displayed_size(self.orientation, self.width, self.height)
     }
 }
 
@@ -127,6 +135,7 @@ pub(crate) fn read_header(
                 height: layout.height as u32,
                 kind: SampleKind::F32,
                 channels: layout.channels.len() as u8,
+                orientation: Orientation::NoTransforms,
             })
         }
     }
@@ -143,16 +152,20 @@ fn codec_header(
 ) -> Result<Header, CaptureError> {
     let mut reader = ImageReader::with_format(r, image_format);
     reader.limits(codec_limits(64 << 20));
-    let decoder = reader.into_decoder().map_err(|e| image_error(name, e))?;
+    let mut decoder = reader.into_decoder().map_err(|e| image_error(name, e))?;
     let (width, height) = decoder.dimensions();
     check_pixels(name, width as u64, height as u64, limits)?;
     let (kind, channels, _) = sample_layout(name, decoder.color_type())?;
+    // PNG eXIf precedes the pixel data, the TIFF tag is in the first directory:
+    // both are read here. Unreadable metadata means "as stored", as in viewers.
+    let orientation = decoder.orientation().unwrap_or(Orientation::NoTransforms);
     Ok(Header {
         format,
         width,
         height,
         kind,
         channels,
+        orientation,
     })
 }
 
@@ -185,7 +198,8 @@ fn sample_layout(name: &str, color: ColorType) -> Result<(SampleKind, u8, bool),
 }
 
 /// JPEG size from the frame header (SOFn), skipping the segments before it,
-/// so the (often large) entropy-coded data is never read at open.
+/// so the (often large) entropy-coded data is never read at open; the EXIF
+/// orientation from the first `Exif` APP1 segment before it.
 fn jpeg_header(name: &str, mut r: impl BufRead, limits: &Limits) -> Result<Header, CaptureError> {
     let bad = |why: &str| corrupt(name, format!("JPEG header: {why}"));
     let mut byte = || -> Result<u8, CaptureError> {
@@ -198,6 +212,7 @@ fn jpeg_header(name: &str, mut r: impl BufRead, limits: &Limits) -> Result<Heade
     if (b0, b1) != (0xFF, 0xD8) {
         return Err(bad("no start-of-image marker"));
     }
+    let mut orientation = None;
     loop {
         if byte()? != 0xFF {
             return Err(bad("expected a marker"));
@@ -216,6 +231,17 @@ fn jpeg_header(name: &str, mut r: impl BufRead, limits: &Limits) -> Result<Heade
             return Err(bad("segment length below 2"));
         }
         let is_frame = matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC);
+        if marker == 0xE1 && orientation.is_none() {
+            // at most 65533 bytes: the length field bounds the allocation
+            let mut segment = Vec::with_capacity(len as usize - 2);
+            for _ in 2..len {
+                segment.push(byte()?);
+            }
+            if let Some(tiff) = segment.strip_prefix(b"Exif\0\0") {
+                orientation = Some(super::orientation::from_exif(tiff));
+            }
+            continue;
+        }
         if !is_frame {
             for _ in 2..len {
                 byte()?;
@@ -253,6 +279,7 @@ fn jpeg_header(name: &str, mut r: impl BufRead, limits: &Limits) -> Result<Heade
             height: height as u32,
             kind: SampleKind::U8,
             channels,
+            orientation: orientation.unwrap_or(Orientation::NoTransforms),
         });
     }
 }

@@ -39,6 +39,7 @@ mod dome;
 mod images;
 pub mod layout;
 mod lp;
+mod orientation;
 mod source;
 pub mod sphere;
 
@@ -201,6 +202,14 @@ pub enum CaptureError {
         name: String,
         expected: (u32, u32),
         found: (u32, u32),
+    },
+    /// A photo whose EXIF orientation differs from the first light image's: a
+    /// fixed camera's photos must be turned upright the same way.
+    #[error("image '{name}' has EXIF orientation {found}, the capture's first photo has {expected}; the photos of one capture must share one orientation (fix or remove the tags)")]
+    MixedOrientation {
+        name: String,
+        expected: String,
+        found: String,
     },
     /// An image of another sample kind than the first light image.
     #[error("image '{name}' has {found:?} samples, the capture's images have {expected:?}")]
@@ -436,7 +445,11 @@ impl Capture {
             members,
             detection: None,
             names: images.iter().map(|r| entries[r.entry].name.clone()).collect(),
-            lights: parsed.into_iter().map(|(_, l)| l).collect(),
+            // .lp directions are in the stored pixels' frame; the photos are turned upright
+            lights: parsed
+                .into_iter()
+                .map(|(_, l)| orientation::turn_light(l, images[0].header.orientation))
+                .collect(),
             images,
             ambient,
             title: json.title,
@@ -527,12 +540,14 @@ impl Capture {
         &self.names
     }
 
+    /// Width of the photos as displayed (after their EXIF orientation).
     pub fn width(&self) -> u32 {
-        self.images[0].header.width
+        self.images[0].header.displayed_size().0
     }
 
+    /// Height of the photos as displayed (after their EXIF orientation).
     pub fn height(&self) -> u32 {
-        self.images[0].header.height
+        self.images[0].header.displayed_size().1
     }
 
     /// The light images' sample kind (all agree; checked at open).
@@ -590,6 +605,9 @@ impl Capture {
             &self.limits,
             reuse.map(|r| r.data),
         )?;
+        // Upright before the sphere search and masking, whose circles are in
+        // displayed pixels (a no-op for the usual orientation 1).
+        decoded = orientation::apply(decoded, image.header.orientation);
         if let LightOrigin::Spheres {
             circles,
             keep_pixels: false,
@@ -701,7 +719,7 @@ fn open_photos(
         });
     }
     let (images, ambient) = read_headers(&source, &entries, &lights_entries, ambient_entry, limits)?;
-    let (width, height) = (images[0].header.width, images[0].header.height);
+    let (width, height) = images[0].header.displayed_size();
     let names: Vec<String> = images.iter().map(|r| entries[r.entry].name.clone()).collect();
     let mut members: Vec<usize> = dome_files.iter().copied().chain(json_entry).collect();
     members.extend(images.iter().map(|r| r.entry));
@@ -709,7 +727,10 @@ fn open_photos(
     let (origin, lights, detection) = match dome_files.first() {
         Some(&d) => {
             let text = lp::decode_text(&source.read_all(&entries[d], limits.max_lp_bytes)?);
-            let lights = dome::parse_dome(&text, &entries[d].name)?;
+            let lights: Vec<LightDir> = dome::parse_dome(&text, &entries[d].name)?
+                .into_iter()
+                .map(|l| orientation::turn_light(l, images[0].header.orientation))
+                .collect();
             if lights.len() != names.len() {
                 return Err(CaptureError::DomeSyntax {
                     file: entries[d].name.clone(),
@@ -861,7 +882,15 @@ fn read_headers(
     Ok((lights, ambient))
 }
 
+/// Same stored size and the same orientation (so the same displayed size).
 fn check_same_size(name: &str, expected: &Header, found: &Header) -> Result<(), CaptureError> {
+    if found.orientation != expected.orientation {
+        return Err(CaptureError::MixedOrientation {
+            name: name.to_string(),
+            expected: orientation::describe(expected.orientation),
+            found: orientation::describe(found.orientation),
+        });
+    }
     if (found.width, found.height) != (expected.width, expected.height) {
         return Err(CaptureError::SizeMismatch {
             name: name.to_string(),

@@ -730,6 +730,10 @@ const MEAN_CLIP: f32 = 0.5;
 
 /// A photo's sphere counts as absent when its disc is brighter than twice the
 /// photos' typical disc plus this (full scale 1): the scene shows through.
+/// "Typical" is the lower quartile of the discs' medians, not their median: a
+/// sphere missing from half the photos would otherwise move the median to the
+/// scene's level and hide most of them. For a sphere in every photo the two
+/// barely differ (its dark body changes little with the light).
 const ABSENT_MARGIN: f32 = 0.05;
 
 /// The outcome of [`locate`]: which photos are fitted, their lights, the record.
@@ -809,7 +813,8 @@ pub(crate) fn locate(
     }
     for (s, circle) in circles.iter().enumerate() {
         let mut bodies: Vec<f32> = searches.iter().map(|p| p[s].1).collect();
-        let typical = median(&mut bodies);
+        let quartile = bodies.len() / 4;
+        let typical = *bodies.select_nth_unstable_by(quartile, f32::total_cmp).1;
         let absent: Vec<String> = (0..total)
             .filter(|&i| searches[i][s].1 > 2.0 * typical + ABSENT_MARGIN)
             .map(|i| names[i].clone())

@@ -168,6 +168,7 @@ pub fn capture_error(err: &CaptureError) -> ApiError {
         C::TooManyImages { .. } => (too_large, "too_many_images"),
         C::TooManyPixels { .. } | C::TooManyTotalPixels { .. } => (too_large, "too_many_pixels"),
         C::SizeMismatch { .. } => (UNPROCESSABLE, "size_mismatch"),
+        C::MixedOrientation { .. } => (UNPROCESSABLE, "mixed_orientation"),
         C::SampleKindMismatch { .. } | C::UnsupportedImage { .. } => (UNPROCESSABLE, "unsupported_image"),
         C::CorruptImage { .. } => (UNPROCESSABLE, "corrupt_image"),
         C::NonFiniteSample { .. } => (UNPROCESSABLE, "non_finite_sample"),

@@ -1,4 +1,5 @@
-//! `relume export`: a texture as HP .ptm, multi-channel EXR or PNG maps.
+//! `relume export`: a texture as HP .ptm, multi-channel EXR, PNG maps or a
+//! relight web-format folder (OpenLIME).
 
 use super::*;
 
@@ -7,6 +8,8 @@ pub(super) enum ExportFormat {
     Ptm,
     Exr,
     Png,
+    /// relight's web format: info.json + plane_0..2.jpg (OpenLIME's `rti` layer).
+    Relight,
 }
 
 #[derive(clap::Args)]
@@ -16,9 +19,12 @@ pub(super) struct ExportArgs {
     format: ExportFormat,
     #[arg(long, default_value_t = 0)]
     level: u32,
-    /// Output file (.ptm, .exr) or folder (png).
+    /// Output file (.ptm, .exr) or folder (png, relight; a new or empty one).
     #[arg(short, long)]
     output: PathBuf,
+    /// JPEG quality of the relight format's planes (1..=100).
+    #[arg(long, default_value_t = 95, value_parser = clap::value_parser!(u8).range(1..=100))]
+    quality: u8,
 }
 
 pub(super) fn export(a: ExportArgs) -> Result<()> {
@@ -40,6 +46,21 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
         }
         ExportFormat::Exr => relume::interchange::exr_maps::write_exr(&maps.dequantise(), &a.output)?,
         ExportFormat::Png => relume::interchange::png_maps::write_png_maps(&maps, &a.output)?,
+        ExportFormat::Relight => {
+            if m.value_space == ValueSpace::Linear {
+                bail!(
+                    "{} was fitted in linear light; the web format's viewers relight \
+                     the stored values as they are, without encoding: export it as --format exr",
+                    a.texture.display()
+                );
+            }
+            relume::interchange::relight_web::write_folder(
+                &maps.dequantise(),
+                a.quality,
+                &m.lights,
+                &a.output,
+            )?
+        }
     }
     eprintln!("wrote {}", a.output.display());
     Ok(())

@@ -1,10 +1,11 @@
-//! `relume import`: an HP .ptm as a texture archive.
+//! `relume import`: an HP .ptm (every variant) or a relight web-format
+//! folder (type ptm, colorspace lrgb) as a texture archive.
 
 use super::*;
 
 #[derive(clap::Args)]
 pub(super) struct ImportArgs {
-    /// An HP .ptm file.
+    /// An HP .ptm file, or a relight web-format folder (or its info.json).
     input: PathBuf,
     #[arg(short, long)]
     output: PathBuf,
@@ -15,9 +16,16 @@ pub(super) struct ImportArgs {
 }
 
 pub(super) fn import(a: ImportArgs) -> Result<()> {
-    let bytes = std::fs::read(&a.input).with_context(|| format!("cannot read {}", a.input.display()))?;
-    let maps =
-        relume::interchange::ptm::read(&bytes).with_context(|| format!("reading {}", a.input.display()))?;
+    let is_web = a.input.is_dir()
+        || a.input
+            .file_name()
+            .is_some_and(|n| n.eq_ignore_ascii_case("info.json"));
+    let maps = if is_web {
+        relume::interchange::relight_web::read_folder(&a.input)?
+    } else {
+        let bytes = std::fs::read(&a.input).with_context(|| format!("cannot read {}", a.input.display()))?;
+        relume::interchange::ptm::read(&bytes).with_context(|| format!("reading {}", a.input.display()))?
+    };
     let opts = FitOptions {
         bits: Bits::from_u32(a.bits)?,
         tile_size: a.tile,

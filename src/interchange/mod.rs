@@ -1,6 +1,7 @@
 //! Interchange with other tools: HP PTM (`.ptm`) import and export ([`ptm`]),
 //! one multi-channel float EXR of all maps ([`exr_maps`]) and the paper's
-//! "six coefficients in two maps" PNG export ([`png_maps`]).
+//! "six coefficients in two maps" PNG export ([`png_maps`]), and the relight
+//! web format read by OpenLIME ([`relight_web`]).
 //!
 //! The byte-level PTM functions report [`ptm::PtmError`]; every file-level
 //! function reports [`InterchangeError`], whose messages name the file. Files
@@ -13,6 +14,7 @@ pub mod exr_maps;
 pub mod png_maps;
 pub mod ptm;
 pub mod ptm_jpeg;
+pub mod relight_web;
 
 pub use exr_maps::{decode_exr_maps, encode_exr_maps, read_exr_maps, write_exr};
 pub use png_maps::{read_png_maps, write_png_maps, write_png_maps_float, PngMapsManifest};
@@ -31,6 +33,14 @@ pub enum InterchangeError {
         file: String,
         #[source]
         source: std::io::Error,
+    },
+    /// A relight web-format folder that cannot be read, or maps that cannot
+    /// be written as one.
+    #[error("{file}: {source}")]
+    RelightWeb {
+        file: String,
+        #[source]
+        source: relight_web::RelightWebError,
     },
     /// A PTM that cannot be read, or maps that cannot be written as one.
     #[error("{file}: {source}")]

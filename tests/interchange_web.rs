@@ -1,0 +1,272 @@
+//! The relight web format (OpenLIME's `rti` layer), both ways: a fitted
+//! texture exported with `relume export --format relight`, read back with the
+//! format's own formula written here from its description (docs/INTERCHANGE.md,
+//! not relume's evaluator), and imported again; bad folders refused by name.
+
+use std::path::Path;
+
+use relume::archive;
+use relume::interchange::relight_web::{self, RelightWebError};
+use relume::interchange::InterchangeError;
+use relume::model::{LightDir, Region};
+use relume::pipeline::{self, FitOptions, NoProgress};
+use relume::synth::{self, ImageFormat, Scene, SynthOptions};
+use serde_json::Value;
+
+const SIZE: u32 = 64;
+
+/// A fitted archive of a synthetic capture, written under `dir`.
+fn fitted(dir: &Path) -> std::path::PathBuf {
+    let capture = dir.join("capture.zip");
+    let opts = SynthOptions {
+        scene: Scene::Bumps,
+        size: SIZE,
+        lights: None,
+        held: 0,
+        ambient: false,
+        seed: 11,
+        format: ImageFormat::Png8,
+    };
+    synth::write_capture(&opts, &capture).unwrap();
+    let tex = dir.join("t.relume");
+    let mut file = std::fs::File::create(&tex).unwrap();
+    pipeline::fit_to_archive(&capture, &FitOptions::default(), &NoProgress, &mut file).unwrap();
+    tex
+}
+
+/// relume's relit level 0 (the CPU evaluator) in 8-bit values.
+fn relume_relit(tex: &Path, l: &LightDir) -> Vec<u8> {
+    let file = std::fs::File::open(tex).unwrap();
+    let index = archive::open(&file).unwrap();
+    let pick = pipeline::pick_level(&index.manifest, None, Some(0), None, None).unwrap();
+    let relit = pipeline::relight_archive(&index, &file, pick, l, 1.0).unwrap();
+    relit
+        .rgb
+        .iter()
+        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect()
+}
+
+/// The web format's relighting, from info.json and the decoded planes alone:
+/// L = Σ w_k·((q/255 − bias)·scale) over planes 3..8 with w = (1, x, y, x²,
+/// x·y, y²), colour = (q/255 − bias)·scale of planes 0..2, out = L·colour.
+fn web_relit(dir: &Path, l: &LightDir) -> Vec<u8> {
+    let info: Value = serde_json::from_slice(&std::fs::read(dir.join("info.json")).unwrap()).unwrap();
+    let scale: Vec<f64> = info["materials"][0]["scale"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let bias: Vec<f64> = info["materials"][0]["bias"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let planes: Vec<Vec<u8>> = (0..3)
+        .map(|j| {
+            image::open(dir.join(format!("plane_{j}.jpg")))
+                .unwrap()
+                .into_rgb8()
+                .into_raw()
+        })
+        .collect();
+    let w = [1.0, l.x, l.y, l.x * l.x, l.x * l.y, l.y * l.y];
+    let value = |plane: usize, t: usize| -> f64 {
+        let (image, c) = (plane / 3, plane % 3);
+        (f64::from(planes[image][t * 3 + c]) / 255.0 - bias[plane]) * scale[plane]
+    };
+    let texels = (SIZE * SIZE) as usize;
+    let mut out = Vec::with_capacity(texels * 3);
+    for t in 0..texels {
+        let lum: f64 = (0..6).map(|k| w[k] * value(3 + k, t)).sum();
+        for c in 0..3 {
+            out.push((lum * value(c, t)).clamp(0.0, 1.0).mul_add(255.0, 0.0).round() as u8);
+        }
+    }
+    out
+}
+
+fn diff(a: &[u8], b: &[u8]) -> (f64, u8) {
+    let d: Vec<u8> = a.iter().zip(b).map(|(&x, &y)| x.abs_diff(y)).collect();
+    let mean = d.iter().map(|&v| f64::from(v)).sum::<f64>() / d.len() as f64;
+    (mean, *d.iter().max().unwrap())
+}
+
+fn export(tex: &Path, out: &Path, quality: u8) {
+    let file = std::fs::File::open(tex).unwrap();
+    let index = archive::open(&file).unwrap();
+    let maps = archive::read_region(&index, &file, 0, Region::full(SIZE, SIZE)).unwrap();
+    relight_web::write_folder(&maps.dequantise(), quality, &index.manifest.lights, out).unwrap();
+}
+
+const LIGHTS: [[f64; 3]; 4] = [
+    [0.0, 0.0, 1.0],
+    [0.6, 0.2, 0.77],
+    [-0.5, -0.5, 0.71],
+    [0.9, -0.1, 0.42],
+];
+
+/// Exported planes relit with the format's formula match `relume relight`
+/// within the JPEG loss. Measured on this scene (mean, max absolute
+/// difference in 8-bit values over four lights): quality 100 at most 0.15
+/// and 2, quality 95 at most 1.4 and 8; bounded a little above.
+#[test]
+fn exported_folder_relights_like_relume_within_the_jpeg_loss() {
+    let tmp = tempfile::tempdir().unwrap();
+    let tex = fitted(tmp.path());
+    for (quality, mean_bound, max_bound) in [(100u8, 0.3, 3u8), (95, 1.6, 10)] {
+        let out = tmp.path().join(format!("web q{quality}"));
+        export(&tex, &out, quality);
+        let info: Value = serde_json::from_slice(&std::fs::read(out.join("info.json")).unwrap()).unwrap();
+        assert_eq!(info["type"], "ptm");
+        assert_eq!(info["colorspace"], "lrgb");
+        assert_eq!(info["nplanes"], 9);
+        assert_eq!(info["format"], "jpg");
+        assert_eq!(
+            (info["width"].as_u64(), info["height"].as_u64()),
+            (Some(64), Some(64))
+        );
+        assert_eq!(info["quality"], quality);
+        assert_eq!(info["lights"].as_array().unwrap().len(), 3 * 40);
+        // colour planes: scale 1, bias 0, as relight writes them
+        assert_eq!(
+            &info["materials"][0]["scale"].as_array().unwrap()[..3],
+            &[1.0, 1.0, 1.0]
+        );
+        assert_eq!(
+            &info["materials"][0]["bias"].as_array().unwrap()[..3],
+            &[0.0, 0.0, 0.0]
+        );
+        for [x, y, z] in LIGHTS {
+            let l = LightDir::new(x, y, z).unwrap();
+            let (mean, max) = diff(&web_relit(&out, &l), &relume_relit(&tex, &l));
+            eprintln!("quality {quality}, light {x},{y},{z}: mean {mean:.3}, max {max}");
+            assert!(
+                mean <= mean_bound && max <= max_bound,
+                "q{quality} {l:?}: mean {mean} max {max}"
+            );
+        }
+    }
+}
+
+/// A folder relume exported imports again (as the folder or its info.json),
+/// relighting like the folder itself within the 8-bit requantisation.
+#[test]
+fn exported_folder_imports_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let tex = fitted(tmp.path());
+    let out = tmp.path().join("web");
+    export(&tex, &out, 95);
+    for path in [out.clone(), out.join("info.json")] {
+        let maps = relight_web::read_folder(&path).unwrap();
+        assert_eq!((maps.width, maps.height), (SIZE, SIZE));
+        for [x, y, z] in LIGHTS {
+            let l = LightDir::new(x, y, z).unwrap();
+            let ours = relume::model::relight_float(&maps, Region::full(SIZE, SIZE), &l, 1.0).unwrap();
+            let ours: Vec<u8> = ours
+                .rgb
+                .iter()
+                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect();
+            let (mean, max) = diff(&ours, &web_relit(&out, &l));
+            assert!(mean < 0.1 && max <= 1, "{l:?}: mean {mean} max {max}");
+        }
+    }
+}
+
+#[test]
+fn bad_folders_are_refused_by_name_and_export_leaves_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let tex = fitted(tmp.path());
+    let good = tmp.path().join("good");
+    export(&tex, &good, 90);
+    let copy = |name: &str| {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir(&dir).unwrap();
+        for f in ["info.json", "plane_0.jpg", "plane_1.jpg", "plane_2.jpg"] {
+            std::fs::copy(good.join(f), dir.join(f)).unwrap();
+        }
+        dir
+    };
+    // a missing plane: the file is named
+    let missing = copy("missing plane");
+    std::fs::remove_file(missing.join("plane_2.jpg")).unwrap();
+    let e = relight_web::read_folder(&missing).err().unwrap();
+    assert!(
+        matches!(&e, InterchangeError::Io { file, .. } if file.ends_with("plane_2.jpg")),
+        "{e}"
+    );
+    // a truncated plane
+    let truncated = copy("truncated");
+    let bytes = std::fs::read(truncated.join("plane_1.jpg")).unwrap();
+    std::fs::write(truncated.join("plane_1.jpg"), &bytes[..bytes.len() / 3]).unwrap();
+    let e = relight_web::read_folder(&truncated).err().unwrap();
+    assert!(
+        matches!(&e, InterchangeError::RelightWeb { source: RelightWebError::BadPlane { file, .. }, .. } if file == "plane_1.jpg"),
+        "{e}"
+    );
+    // a plane of another size
+    let resized = copy("resized");
+    image::RgbImage::new(8, 8)
+        .save(resized.join("plane_0.jpg"))
+        .unwrap();
+    let e = relight_web::read_folder(&resized).err().unwrap();
+    assert!(e.to_string().contains("8×8, info.json says 64×64"), "{e}");
+    // another kind of RTI
+    let hsh = copy("hsh");
+    let mut info: Value = serde_json::from_slice(&std::fs::read(hsh.join("info.json")).unwrap()).unwrap();
+    info["type"] = "hsh".into();
+    std::fs::write(hsh.join("info.json"), info.to_string()).unwrap();
+    let e = relight_web::read_folder(&hsh).err().unwrap();
+    assert!(e.to_string().contains("type \"hsh\""), "{e}");
+    // lying sizes are refused before any plane is read
+    let huge = copy("huge");
+    info["type"] = "ptm".into();
+    info["width"] = 1_000_000.into();
+    info["height"] = 1_000_000.into();
+    std::fs::write(huge.join("info.json"), info.to_string()).unwrap();
+    let e = relight_web::read_folder(&huge).err().unwrap();
+    assert!(
+        matches!(
+            &e,
+            InterchangeError::RelightWeb {
+                source: RelightWebError::BadSize { .. },
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // not JSON
+    let junk = copy("junk");
+    std::fs::write(junk.join("info.json"), "{\"width\": ").unwrap();
+    assert!(matches!(
+        relight_web::read_folder(&junk).err().unwrap(),
+        InterchangeError::RelightWeb {
+            source: RelightWebError::BadInfo(_),
+            ..
+        }
+    ));
+    // export into a folder that holds something: refused, the folder untouched
+    let file = std::fs::File::open(&tex).unwrap();
+    let index = archive::open(&file).unwrap();
+    let maps = archive::read_region(&index, &file, 0, Region::full(SIZE, SIZE))
+        .unwrap()
+        .dequantise();
+    let e = relight_web::write_folder(&maps, 95, &[], &junk).unwrap_err();
+    assert!(e.to_string().contains("not empty"), "{e}");
+    assert_eq!(std::fs::read(junk.join("info.json")).unwrap(), b"{\"width\": ");
+    // non-finite maps: refused, nothing written, no temporary folder left
+    let mut bad = maps.clone();
+    bad.coef[7] = f32::NAN;
+    let target = tmp.path().join("never");
+    assert!(relight_web::write_folder(&bad, 95, &[], &target).is_err());
+    assert!(!target.exists());
+    let leftovers: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".relume-web-"))
+        .collect();
+    assert!(leftovers.is_empty());
+}

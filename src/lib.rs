@@ -14,6 +14,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod archive;
+pub mod atomic_file;
 pub mod bench;
 pub mod capture;
 pub mod client;

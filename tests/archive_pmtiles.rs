@@ -7,7 +7,7 @@ use std::collections::HashSet;
 use std::io::Write;
 
 use relume::archive::{
-    self, build_manifest, open, read_level, read_region, read_tile, write, write_to_path, write_with_stats,
+    self, build_manifest, open, read_level, read_region, read_tile, write, write_to_file, write_with_stats,
     ArchiveError, ArchiveIndex, Header, Manifest, ManifestInput, RangeRead, WriteOptions,
 };
 use relume::codec::tile::{decode_tile, encode_tile, TileGeometry};
@@ -139,7 +139,10 @@ fn files_are_written_atomically_and_read_by_range() {
     let b = build(&maps, Bits::B8, 8, 1, false);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.pmtiles");
-    let stats = write_to_path(&path, &b.manifest, &b.levels, &b.residual, &b.opts).unwrap();
+    let stats = relume::atomic_file::write_with(&path, |f| {
+        write_to_file(f, &b.manifest, &b.levels, &b.residual, &b.opts)
+    })
+    .unwrap();
     assert_eq!(
         std::fs::read_dir(dir.path()).unwrap().count(),
         1,

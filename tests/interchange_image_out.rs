@@ -1,13 +1,12 @@
 //! Relit-image output: exact codes for PNG 8/16 (rounding, clamping, Linear →
-//! sRGB), exact float EXR, bounded JPEG error, lossless WebP, and no partial
-//! files on failure.
+//! sRGB), exact float EXR, bounded JPEG error, lossless WebP. (Writing files,
+//! with no partial file on failure, is tested in `relume::atomic_file`.)
 
 use std::io::Cursor;
 
 use exr::prelude::{ReadChannels, ReadLayers};
-use std::path::Path;
 
-use relume::codec::image_out::{encode, to_u16, to_u8, write_file, ImageOutError, OutputFormat};
+use relume::codec::image_out::{encode, to_u16, to_u8, ImageOutError, OutputFormat};
 use relume::model::image::linear_to_srgb;
 use relume::model::{RelitImage, ValueSpace};
 
@@ -221,65 +220,4 @@ fn malformed_images_are_errors() {
             })
         ));
     }
-}
-
-fn entries(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
-
-#[test]
-fn write_file_writes_exactly_the_encoded_bytes_and_nothing_else() {
-    let dir = tempfile::tempdir().unwrap();
-    let img = sample_image();
-    let path = dir.path().join("out.png");
-    write_file(&img, ValueSpace::Encoded, OutputFormat::Png8, &path).unwrap();
-    assert_eq!(
-        std::fs::read(&path).unwrap(),
-        encode(&img, ValueSpace::Encoded, OutputFormat::Png8).unwrap()
-    );
-    // overwriting replaces the file; no temporary files remain
-    write_file(&img, ValueSpace::Encoded, OutputFormat::Exr, &path).unwrap();
-    assert_eq!(&std::fs::read(&path).unwrap()[..4], &[0x76, 0x2f, 0x31, 0x01]);
-    assert_eq!(entries(dir.path()), vec!["out.png"]);
-}
-
-#[test]
-fn write_file_failures_leave_no_file() {
-    let dir = tempfile::tempdir().unwrap();
-    let img = sample_image();
-    // the target folder is missing
-    let missing = dir.path().join("no/such/dir/out.jpg");
-    let err = write_file(
-        &img,
-        ValueSpace::Encoded,
-        OutputFormat::Jpeg { quality: 80 },
-        &missing,
-    )
-    .unwrap_err();
-    match &err {
-        ImageOutError::Io { path, .. } => assert_eq!(path, &missing),
-        other => panic!("expected Io, got {other:?}"),
-    }
-    assert!(err.to_string().contains("out.jpg"), "{err}");
-    assert!(!missing.exists());
-    assert!(entries(dir.path()).is_empty());
-    // encoding fails: nothing is created either
-    let bad = RelitImage {
-        width: 3,
-        height: 1,
-        rgb: vec![0.0; 2],
-    };
-    let target = dir.path().join("bad.png");
-    assert!(write_file(&bad, ValueSpace::Encoded, OutputFormat::Png8, &target).is_err());
-    assert!(entries(dir.path()).is_empty());
-    // a failed write over an existing file keeps the old content
-    std::fs::write(&target, b"old").unwrap();
-    assert!(write_file(&bad, ValueSpace::Encoded, OutputFormat::Png8, &target).is_err());
-    assert_eq!(std::fs::read(&target).unwrap(), b"old");
-    assert_eq!(entries(dir.path()), vec!["bad.png"]);
 }

@@ -13,9 +13,9 @@
 //! see [`crate::codec::tile`]), the internal compression gzip. Identical tiles
 //! (e.g. empty background) are stored once: the `pmtiles` crate's writer
 //! deduplicates by a 128-bit content hash and points the directory entries at
-//! the same bytes. Its writer needs `Write + Seek`, so [`write`] streams into an
-//! anonymous temporary file and copies it to the output; [`write_to_path`]
-//! writes a named temporary beside the target and renames it into place.
+//! the same bytes. Its writer needs `Write + Seek`: [`write_to_file`] writes
+//! into a file (for an output file, an `atomic_file::AtomicFile`), and [`write`]
+//! streams into an anonymous temporary file and copies it to any `Write`.
 
 mod directory;
 pub mod manifest;
@@ -24,7 +24,6 @@ mod write;
 
 use std::io::{Seek, Write};
 use std::ops::Range;
-use std::path::Path;
 
 use pmtiles::{Compression, PmTilesWriter, TileCoord, TileId, TileType};
 use rayon::prelude::*;
@@ -37,7 +36,7 @@ use crate::codec::tile::{self, GroupSet, TileGeometry};
 use crate::model::{QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
 pub use read::{decode_checked, open, read_level, read_region, read_tile, RangeRead};
-pub use write::{write, write_to_path, write_with_stats, WriteOptions, WriteStats};
+pub use write::{write, write_to_file, write_with_stats, WriteOptions, WriteStats};
 
 /// Errors reading or writing a texture archive.
 #[derive(Debug, thiserror::Error)]

@@ -69,34 +69,11 @@ pub fn write_with_stats(
     opts: &WriteOptions,
 ) -> Result<WriteStats, ArchiveError> {
     let mut tmp = tempfile::tempfile()?;
-    let stats = write_seekable(&mut tmp, manifest, levels, residual, opts)?;
+    let stats = write_to_file(&mut tmp, manifest, levels, residual, opts)?;
     tmp.rewind()?;
     let copied = std::io::copy(&mut tmp, out)?;
     out.flush()?;
     debug_assert_eq!(copied, stats.bytes);
-    Ok(stats)
-}
-
-/// Writes the archive to `path` atomically: a temporary file in the same
-/// folder, renamed over `path` once complete (no partial file is ever visible).
-pub fn write_to_path(
-    path: &Path,
-    manifest: &Manifest,
-    levels: &[QuantMaps],
-    residual: &[Vec<f32>],
-    opts: &WriteOptions,
-) -> Result<WriteStats, ArchiveError> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".relume-")
-        .suffix(".tmp")
-        .tempfile_in(dir)?;
-    let stats = write_seekable(tmp.as_file_mut(), manifest, levels, residual, opts)?;
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).map_err(|e| ArchiveError::Io(e.error))?;
     Ok(stats)
 }
 
@@ -196,7 +173,7 @@ pub(super) fn pmtiles_error(e: pmtiles::PmtError) -> ArchiveError {
 }
 
 /// Writes the archive to a seekable file with the `pmtiles` crate's writer.
-pub(super) fn write_seekable(
+pub fn write_to_file(
     file: &mut std::fs::File,
     manifest: &Manifest,
     levels: &[QuantMaps],

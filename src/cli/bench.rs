@@ -150,7 +150,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
                 work,
             })?;
             if let Some(path) = json {
-                std::fs::write(&path, serde_json::to_vec_pretty(&report)?)
+                relume::atomic_file::write_bytes(&path, &serde_json::to_vec_pretty(&report)?)
                     .with_context(|| format!("writing {}", path.display()))?;
             }
             println!("{}", relume::bench::serve::markdown(&report));

@@ -153,26 +153,16 @@ impl Drop for BarProgress {
     }
 }
 
-/// Writes a file through a temporary sibling that is renamed into place only
-/// when `write` succeeds, so a failure leaves no partial output.
+/// Writes a file with [`relume::atomic_file`]: a failure leaves no partial output.
 fn write_atomically<T>(path: &Path, write: impl FnOnce(&mut std::fs::File) -> Result<T>) -> Result<T> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".relume-")
-        .tempfile_in(dir)
-        .with_context(|| format!("cannot create a file in {}", dir.display()))?;
-    let value = write(tmp.as_file_mut())?;
-    tmp.as_file().sync_all()?;
-    // temporary files are created 0600; outputs get the usual 0644
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))?;
-    }
-    tmp.persist(path)
+    let mut out = relume::atomic_file::AtomicFile::create(path).with_context(|| {
+        format!(
+            "cannot create a file in {}",
+            relume::atomic_file::folder_of(path).display()
+        )
+    })?;
+    let value = write(out.file())?;
+    out.commit()
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(value)
 }

@@ -19,12 +19,11 @@
 //! (`image-webp`), which in image 0.25 is **lossless only**, so WebP has no
 //! quality setting; EXR by the `exr` crate (RLE, lossless).
 //!
-//! [`write_file`] encodes in memory first, then writes a temporary file in the
-//! target's folder and renames it over the target, so a failed write leaves no
-//! partial output.
+//! This module only makes bytes; files are written by the callers through
+//! `atomic_file`.
 
-use std::io::{Cursor, Write};
-use std::path::{Path, PathBuf};
+use std::io::Cursor;
+use std::path::Path;
 use std::str::FromStr;
 use std::sync::OnceLock;
 
@@ -78,13 +77,6 @@ pub enum ImageOutError {
     /// The `exr` crate's encoder failed.
     #[error("EXR encoding failed: {0}")]
     Exr(#[source] exr::error::Error),
-    /// Writing the output file failed (the message names the file).
-    #[error("cannot write {}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
 }
 
 /// An output image format.
@@ -309,49 +301,6 @@ pub fn encode_rgb8(rgb: &[u8], w: u32, h: u32, format: OutputFormat) -> Result<V
         }
     }
     Ok(out)
-}
-
-/// Encodes `img` and writes it to `path` through a temporary file in the same
-/// folder and a rename: on any failure no file (partial or temporary) is left.
-pub fn write_file(
-    img: &RelitImage,
-    space: ValueSpace,
-    format: OutputFormat,
-    path: &Path,
-) -> Result<(), ImageOutError> {
-    let bytes = encode(img, space, format)?;
-    write_atomic(path, &bytes).map_err(|source| ImageOutError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
-/// Writes `bytes` to `path` via a temporary file in the same folder, synced and
-/// renamed over `path`. The temporary file is removed on failure. The folder
-/// must exist. Shared by the other file writers of the crate.
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let stem = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let prefix = format!(".{stem}.");
-    let mut builder = tempfile::Builder::new();
-    builder.prefix(&prefix).suffix(".tmp");
-    #[cfg(unix)]
-    {
-        // tempfile creates 0600 files; outputs should get the usual mode (umask applies).
-        use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o666));
-    }
-    let mut tmp = builder.tempfile_in(dir)?;
-    tmp.write_all(bytes)?;
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).map_err(|e| e.error)?;
-    Ok(())
 }
 
 fn check_image(img: &RelitImage) -> Result<(), ImageOutError> {

@@ -74,10 +74,10 @@ pub(crate) fn file_name(path: &Path) -> String {
     path.display().to_string()
 }
 
-/// Writes `bytes` to `path` atomically (temporary file + rename), as an
+/// Writes `bytes` to `path` with [`crate::atomic_file`] (temporary file + rename), as an
 /// [`InterchangeError::Io`] naming the file on failure.
 pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), InterchangeError> {
-    crate::codec::image_out::write_atomic(path, bytes).map_err(|source| InterchangeError::Io {
+    crate::atomic_file::write_bytes(path, bytes).map_err(|source| InterchangeError::Io {
         file: file_name(path),
         source,
     })

@@ -5,8 +5,8 @@
 //! as a second archive of the same format (`capture.zip` → `capture.held.zip`,
 //! no ambient) so the same reader loads it.
 //!
-//! Each archive is written to a temporary file in the destination folder and
-//! renamed into place, so no partial output is ever visible. Images are
+//! Each archive is written with [`crate::atomic_file`] (a temporary file in the
+//! destination folder renamed into place), so no partial output is ever visible. Images are
 //! rendered and encoded in parallel in batches of one per rayon thread and
 //! written in order, so memory does not grow with the number of lights. Image
 //! entries are stored (PNG, JPEG and the ZIP16-compressed EXR are already
@@ -18,6 +18,7 @@ use std::io::{BufWriter, Cursor, Write};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
+use crate::atomic_file::AtomicFile;
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
@@ -241,10 +242,6 @@ pub fn write_capture_with(
         opts.scene, opts.size, opts.size, opts.seed
     );
 
-    let folder = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
     let train = ArchiveSpec {
         title: format!("{description}, {} lights", train_lights.len()),
         prefix: "light",
@@ -253,7 +250,7 @@ pub fn write_capture_with(
         spheres: &extra.spheres,
         lp: extra.lp,
     };
-    let train_file = write_archive_to_temp(&scene, &train, opts.format, &folder, out)?;
+    let train_file = write_archive_to_temp(&scene, &train, opts.format, out)?;
     let held = if held_lights.is_empty() {
         None
     } else {
@@ -270,26 +267,23 @@ pub fn write_capture_with(
             lp: true,
         };
         Some((
-            write_archive_to_temp(&scene, &spec, opts.format, &folder, &held_path)?,
+            write_archive_to_temp(&scene, &spec, opts.format, &held_path)?,
             held_path,
         ))
     };
 
-    train_file.persist(out).map_err(|e| SynthError::Io {
+    train_file.commit().map_err(|source| SynthError::Io {
         path: out.to_path_buf(),
-        source: e.error,
+        source,
     })?;
     let held_path = match held {
         None => None,
         Some((file, path)) => {
-            if let Err(e) = file.persist(&path) {
+            if let Err(source) = file.commit() {
                 // Best effort: a capture without its promised ground truth is a
                 // partial output, so take the first archive back.
                 let _ = std::fs::remove_file(out);
-                return Err(SynthError::Io {
-                    path,
-                    source: e.error,
-                });
+                return Err(SynthError::Io { path, source });
             }
             Some(path)
         }
@@ -313,15 +307,14 @@ struct ArchiveSpec<'a> {
     lp: bool,
 }
 
-/// Writes the archive `spec` describes into a new temporary file in `folder`;
-/// `destination` only names it in errors. The file is deleted if dropped.
+/// Writes the archive `spec` describes into an [`AtomicFile`] for `destination`,
+/// not yet committed (the file is deleted if dropped).
 fn write_archive_to_temp(
     scene: &SceneData,
     spec: &ArchiveSpec<'_>,
     format: ImageFormat,
-    folder: &Path,
     destination: &Path,
-) -> Result<tempfile::NamedTempFile, SynthError> {
+) -> Result<AtomicFile, SynthError> {
     let io_error = |source| SynthError::Io {
         path: destination.to_path_buf(),
         source,
@@ -330,14 +323,11 @@ fn write_archive_to_temp(
         path: destination.to_path_buf(),
         source,
     };
-    let mut temp = tempfile::Builder::new()
-        .prefix(".relume-synth-")
-        .suffix(".tmp")
-        .tempfile_in(folder)
-        .map_err(|source| SynthError::Io {
-            path: folder.to_path_buf(),
-            source,
-        })?;
+    // A file cannot be made there: the error names the folder.
+    let mut temp = AtomicFile::create(destination).map_err(|source| SynthError::Io {
+        path: crate::atomic_file::folder_of(destination).to_path_buf(),
+        source,
+    })?;
     let ext = format.extension();
     let digits = spec.lights.len().saturating_sub(1).to_string().len().max(3);
     let names: Vec<String> = (0..spec.lights.len())
@@ -358,7 +348,7 @@ fn write_archive_to_temp(
     }
 
     {
-        let mut zip = ZipWriter::new(BufWriter::new(temp.as_file_mut()));
+        let mut zip = ZipWriter::new(BufWriter::new(temp.file()));
         let text = SimpleFileOptions::default()
             .compression_method(CompressionMethod::Deflated)
             .last_modified_time(DateTime::default());
@@ -406,7 +396,6 @@ fn write_archive_to_temp(
         let mut writer = zip.finish().map_err(zip_error)?;
         writer.flush().map_err(io_error)?;
     }
-    temp.as_file().sync_all().map_err(io_error)?;
     Ok(temp)
 }
 

@@ -454,8 +454,8 @@ pub fn run(o: &SweepOptions, log: &dyn Fn(&str)) -> Result<SweepReport> {
         wall_s: started.elapsed().as_secs_f64(),
         plots,
     };
-    std::fs::write(o.out.join("results.csv"), csv(&report.rows))?;
-    std::fs::write(o.out.join("results.md"), markdown(&report))?;
+    crate::atomic_file::write_bytes(&o.out.join("results.csv"), csv(&report.rows).as_bytes())?;
+    crate::atomic_file::write_bytes(&o.out.join("results.md"), markdown(&report).as_bytes())?;
     Ok(report)
 }
 

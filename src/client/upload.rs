@@ -21,7 +21,6 @@ use super::discover::{discover, CaptureSource, SourceKind};
 use super::pack::{self, BodyStream, Digest, PackEntry};
 use super::progress::{CaptureBar, Reporter};
 use super::ClientError;
-use crate::model::ColorMode;
 
 /// What `relume upload` was asked.
 #[derive(Clone, Debug)]
@@ -133,14 +132,9 @@ fn fit_query(opts: &UploadOptions) -> Result<String, ClientError> {
     let tile = opts.tile.map(|t| t.to_string());
     let p = crate::jobs::params::parse(bits.as_deref(), opts.color.as_deref(), tile.as_deref())
         .map_err(|e| ClientError::Protocol(format!("fit options: {e}")))?;
-    let color = match p.color {
-        ColorMode::Auto => "auto",
-        ColorMode::Ambient => "ambient",
-        ColorMode::Fit => "fit",
-    };
     Ok(url::form_urlencoded::Serializer::new(String::new())
         .append_pair("bits", &p.bits.count().to_string())
-        .append_pair("color", color)
+        .append_pair("color", p.color.as_str())
         .append_pair("tile", &p.tile_size.to_string())
         .finish())
 }

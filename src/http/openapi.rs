@@ -1,6 +1,7 @@
 //! The hand-written OpenAPI 3.1 document of API v1, served at `/openapi.json`.
 //! A test checks that every route of the router appears here.
 
+use crate::model::ColorMode;
 use serde_json::{json, Value};
 
 fn query(name: &str, description: &str, schema: Value) -> Value {
@@ -152,7 +153,7 @@ pub fn document() -> Value {
                     "parameters": [
                         query("name", "Texture name.", json!({"type": "string"})),
                         query("bits", "8 (default) or 16.", json!({"type": "integer", "enum": [8, 16]})),
-                        query("color", "auto (default), ambient or fit.", json!({"type": "string", "enum": ["auto", "ambient", "fit"]})),
+                        query("color", "auto (default), ambient or fit.", json!({"type": "string", "enum": ColorMode::ALL.map(ColorMode::as_str)})),
                         query("tile", "Tile size, a power of two in 16..=4096 (default 256).", json!({"type": "integer"}))
                     ],
                     "requestBody": {"required": true, "content": {
@@ -181,7 +182,7 @@ pub fn document() -> Value {
                         query("cursor", "next_cursor of the previous page.", json!({"type": "string", "format": "uuid"})),
                         query("hash", "SHA-256 (64 hex digits) of an uploaded capture archive (the bytes of the POST body).", json!({"type": "string", "pattern": "^[0-9a-fA-F]{64}$"})),
                         query("bits", "With hash: fit option filter, as in POST.", json!({"type": "integer", "enum": [8, 16]})),
-                        query("color", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ["auto", "ambient", "fit"]})),
+                        query("color", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ColorMode::ALL.map(ColorMode::as_str)})),
                         query("tile", "With hash: fit option filter, as in POST.", json!({"type": "integer"}))
                     ],
                     "responses": {

@@ -57,15 +57,8 @@ pub fn key(options: &FitOptions) -> String {
     format!(
         "bits={};color={};space={};tile={};border={}",
         options.bits.count(),
-        match options.color {
-            ColorMode::Auto => "auto",
-            ColorMode::Ambient => "ambient",
-            ColorMode::Fit => "fit",
-        },
-        match options.space {
-            ValueSpace::Encoded => "encoded",
-            ValueSpace::Linear => "linear",
-        },
+        options.color.as_str(),
+        options.space.as_str(),
         options.tile_size,
         options.border
     )

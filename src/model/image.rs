@@ -71,6 +71,16 @@ pub enum ValueSpace {
     Linear,
 }
 
+impl ValueSpace {
+    /// The space's name, as serde writes it (`encoded`, `linear`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ValueSpace::Encoded => "encoded",
+            ValueSpace::Linear => "linear",
+        }
+    }
+}
+
 /// sRGB transfer function, decode (encoded → linear), both in [0, 1].
 #[inline]
 pub fn srgb_to_linear(v: f32) -> f32 {

@@ -48,8 +48,8 @@ pub(super) fn fit_section(
                             n,
                             format!(
                                 "mode={} space={} bits={}",
-                                mode_name(mode),
-                                space_name(space),
+                                mode.as_str(),
+                                space.as_str(),
                                 bits.count()
                             ),
                         )

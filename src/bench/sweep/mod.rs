@@ -359,21 +359,6 @@ pub fn f64_reference_relight(
     out
 }
 
-fn mode_name(m: ColorMode) -> &'static str {
-    match m {
-        ColorMode::Auto => "auto",
-        ColorMode::Ambient => "ambient",
-        ColorMode::Fit => "fit",
-    }
-}
-
-fn space_name(s: ValueSpace) -> &'static str {
-    match s {
-        ValueSpace::Encoded => "encoded",
-        ValueSpace::Linear => "linear",
-    }
-}
-
 /// Makes (or reuses) the 8-bit PNG capture, with its ambient photo, of `scene`
 /// at `size` with `lights` spread lights.
 fn capture_for(work: &Path, scene: Scene, size: u32, lights: usize) -> Result<PathBuf> {

@@ -76,15 +76,35 @@ pub enum ColorMode {
     Fit,
 }
 
+impl ColorMode {
+    /// Every mode, in the order the documentation lists them.
+    pub const ALL: [ColorMode; 3] = [ColorMode::Auto, ColorMode::Ambient, ColorMode::Fit];
+
+    /// The mode's name: what `--color`/`?color=` take, serde writes and reports show.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ColorMode::Auto => "auto",
+            ColorMode::Ambient => "ambient",
+            ColorMode::Fit => "fit",
+        }
+    }
+}
+
+impl std::fmt::Display for ColorMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 impl std::str::FromStr for ColorMode {
     type Err = ModelError;
+    /// A name of [`ColorMode::as_str`], case and surrounding blanks aside.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "auto" => Ok(ColorMode::Auto),
-            "ambient" => Ok(ColorMode::Ambient),
-            "fit" => Ok(ColorMode::Fit),
-            other => Err(ModelError::BadColorMode(other.to_string())),
-        }
+        let name = s.trim().to_ascii_lowercase();
+        ColorMode::ALL
+            .into_iter()
+            .find(|m| m.as_str() == name)
+            .ok_or(ModelError::BadColorMode(name))
     }
 }
 

@@ -12,7 +12,8 @@ use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
 
-use sqlx::any::{AnyConnectOptions, AnyPoolOptions, AnyRow};
+use sqlx::any::{Any, AnyArguments, AnyConnectOptions, AnyPoolOptions, AnyRow};
+use sqlx::query::Query;
 use sqlx::{AnyPool, Row};
 use uuid::Uuid;
 
@@ -44,6 +45,33 @@ const TEXTURE_COLUMNS: &str =
     "id, name, state, source_sha256, fit_key, archive_key, archive_bytes, manifest, created_at, updated_at";
 const JOB_COLUMNS: &str = "id, texture_id, state, progress, stage, error_code, error_message, fit_options, \
      capture_key, attempts, claimed_by, heartbeat_at, created_at, updated_at, finished_at";
+
+/// `UPDATE jobs SET {set} WHERE <claim guard>`: how a worker acts on a job it
+/// claimed (heartbeat, complete, fail, release). The guard matches only while
+/// the job is still `running` under the same worker and attempt (a recovered
+/// and re-claimed job has a new attempt), so a worker that lost its claim
+/// changes nothing. `set` uses `$1..=$set_params`; the guard takes the next
+/// three, bound by [`bind_claim`].
+fn claim_update(set: &str, set_params: usize) -> String {
+    let n = set_params;
+    format!(
+        "UPDATE jobs SET {set} WHERE id = ${} AND claimed_by = ${} AND attempts = ${} AND state = 'running'",
+        n + 1,
+        n + 2,
+        n + 3
+    )
+}
+
+/// Binds the parameters of [`claim_update`]'s guard, after those of its `SET`.
+fn bind_claim<'q>(
+    query: Query<'q, Any, AnyArguments<'q>>,
+    claim: &Claim,
+) -> Query<'q, Any, AnyArguments<'q>> {
+    query
+        .bind(claim.job.to_string())
+        .bind(claim.worker.clone())
+        .bind(claim.attempt as i64)
+}
 
 #[async_trait::async_trait]
 impl MetaStore for SqlMetaStore {
@@ -272,16 +300,14 @@ impl MetaStore for SqlMetaStore {
         progress: f64,
         now: i64,
     ) -> Result<bool, StoreError> {
-        let done = sqlx::query(
-            "UPDATE jobs SET stage = $1, progress = $2, heartbeat_at = $3, updated_at = $3 \
-             WHERE id = $4 AND claimed_by = $5 AND attempts = $6 AND state = 'running'",
+        let q = claim_update("stage = $1, progress = $2, heartbeat_at = $3, updated_at = $3", 3);
+        let done = bind_claim(
+            sqlx::query(&q)
+                .bind(stage.to_string())
+                .bind(progress.clamp(0.0, 1.0))
+                .bind(now),
+            claim,
         )
-        .bind(stage.to_string())
-        .bind(progress.clamp(0.0, 1.0))
-        .bind(now)
-        .bind(claim.job.to_string())
-        .bind(claim.worker.clone())
-        .bind(claim.attempt as i64)
         .execute(&self.pool)
         .await?;
         Ok(done.rows_affected() == 1)
@@ -299,17 +325,14 @@ impl MetaStore for SqlMetaStore {
         let mut tx = self.pool.begin().await?;
         // The job row first: on PostgreSQL its row lock orders this against a
         // concurrent recovery or claim of the same job.
-        let job_done = sqlx::query(
-            "UPDATE jobs SET state = 'succeeded', stage = 'done', progress = 1.0, claimed_by = NULL, \
-             updated_at = $1, finished_at = $1 \
-             WHERE id = $2 AND claimed_by = $3 AND attempts = $4 AND state = 'running'",
-        )
-        .bind(now)
-        .bind(claim.job.to_string())
-        .bind(claim.worker.clone())
-        .bind(claim.attempt as i64)
-        .execute(&mut *tx)
-        .await?;
+        let q = claim_update(
+            "state = 'succeeded', stage = 'done', progress = 1.0, claimed_by = NULL, \
+             updated_at = $1, finished_at = $1",
+            1,
+        );
+        let job_done = bind_claim(sqlx::query(&q).bind(now), claim)
+            .execute(&mut *tx)
+            .await?;
         if job_done.rows_affected() != 1 {
             return Ok(false);
         }
@@ -334,20 +357,20 @@ impl MetaStore for SqlMetaStore {
 
     async fn fail_job(&self, claim: &Claim, code: &str, message: &str, now: i64) -> Result<bool, StoreError> {
         let mut tx = self.pool.begin().await?;
-        let q = format!(
-            "UPDATE jobs SET state = 'failed', stage = 'failed', error_code = $1, error_message = $2, \
-             claimed_by = NULL, updated_at = $3, finished_at = $3 \
-             WHERE id = $4 AND claimed_by = $5 AND attempts = $6 AND state = 'running' RETURNING {JOB_COLUMNS}"
-        );
-        let row = sqlx::query(&q)
-            .bind(code.to_string())
-            .bind(message.to_string())
-            .bind(now)
-            .bind(claim.job.to_string())
-            .bind(claim.worker.clone())
-            .bind(claim.attempt as i64)
-            .fetch_optional(&mut *tx)
-            .await?;
+        let q = claim_update(
+            "state = 'failed', stage = 'failed', error_code = $1, error_message = $2, \
+             claimed_by = NULL, updated_at = $3, finished_at = $3",
+            3,
+        ) + &format!(" RETURNING {JOB_COLUMNS}");
+        let row = bind_claim(
+            sqlx::query(&q)
+                .bind(code.to_string())
+                .bind(message.to_string())
+                .bind(now),
+            claim,
+        )
+        .fetch_optional(&mut *tx)
+        .await?;
         let Some(row) = row else {
             return Ok(false);
         };
@@ -364,17 +387,15 @@ impl MetaStore for SqlMetaStore {
     }
 
     async fn release_job(&self, claim: &Claim, now: i64) -> Result<bool, StoreError> {
-        let done = sqlx::query(
-            "UPDATE jobs SET state = 'queued', stage = 'queued', progress = 0.0, claimed_by = NULL, \
+        let q = claim_update(
+            "state = 'queued', stage = 'queued', progress = 0.0, claimed_by = NULL, \
              heartbeat_at = NULL, attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, \
-             updated_at = $1 WHERE id = $2 AND claimed_by = $3 AND attempts = $4 AND state = 'running'",
-        )
-        .bind(now)
-        .bind(claim.job.to_string())
-        .bind(claim.worker.clone())
-        .bind(claim.attempt as i64)
-        .execute(&self.pool)
-        .await?;
+             updated_at = $1",
+            1,
+        );
+        let done = bind_claim(sqlx::query(&q).bind(now), claim)
+            .execute(&self.pool)
+            .await?;
         Ok(done.rows_affected() == 1)
     }
 

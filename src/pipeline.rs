@@ -12,7 +12,7 @@ use std::path::Path;
 
 use crate::archive::{self, ArchiveError, ArchiveIndex, Manifest, RangeRead};
 use crate::capture::sphere::SphereOptions;
-use crate::capture::{Capture, CaptureError, Limits};
+use crate::capture::{Capture, CaptureError, CaptureLimits};
 use crate::model::image::SampleKind;
 use crate::model::{
     Accumulator, Bits, ColorMode, FitReport, FitResult, Image, LightSolver, ModelError, QuantMaps, Region,
@@ -58,7 +58,7 @@ pub struct FitOptions {
     pub zstd_level: i32,
     pub title: Option<String>,
     pub source_sha256: Option<String>,
-    pub limits: Limits,
+    pub limits: CaptureLimits,
     /// Images decoded per accumulation pass (memory: one batch is alive; each
     /// pass reads and writes the whole accumulator once).
     pub batch: usize,
@@ -80,7 +80,7 @@ impl Default for FitOptions {
             zstd_level: 1,
             title: None,
             source_sha256: None,
-            limits: Limits::default(),
+            limits: CaptureLimits::default(),
             batch: 4,
             spheres: SphereOptions::default(),
         }

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use relume::capture::{Capture, Limits};
+use relume::capture::{Capture, CaptureLimits};
 use relume::client::{discover, pack, SourceKind};
 
 fn png(path: &Path, value: u8) {
@@ -63,7 +63,7 @@ fn a_folder_of_rtibuilder_projects_sends_each_project_once_without_raw_files() {
     );
     for (source, photos) in found.iter().zip([8usize, 7]) {
         // What relume fit reads from the folder...
-        let cap = Capture::open(&source.path, &Limits::default()).unwrap();
+        let cap = Capture::open(&source.path, &CaptureLimits::default()).unwrap();
         assert_eq!(cap.image_names().len(), photos);
         assert!(cap.image_names().iter().all(|n| n.starts_with("jpeg-exports/")));
         // ...is exactly what the upload sends: the .lp and its photos.
@@ -86,7 +86,7 @@ fn a_folder_of_rtibuilder_projects_sends_each_project_once_without_raw_files() {
         // The server reads the sent tar as relume fit read the folder.
         let tar = dir.path().join("sent.tar");
         std::fs::write(&tar, pack::write_tar(&files, Vec::new()).unwrap()).unwrap();
-        let served = Capture::open(&tar, &Limits::default()).unwrap();
+        let served = Capture::open(&tar, &CaptureLimits::default()).unwrap();
         assert_eq!(served.image_names(), cap.image_names());
         assert_eq!(served.lights(), cap.lights());
     }
@@ -104,7 +104,7 @@ fn a_highlight_rti_folder_and_a_dome_folder_are_captures() {
     assert_eq!(found.len(), 1);
     let files = pack::capture_files(&shots).unwrap();
     assert_eq!(files.len(), 6, "no RAW file: {files:?}");
-    let cap = Capture::open(&shots, &Limits::default()).unwrap();
+    let cap = Capture::open(&shots, &CaptureLimits::default()).unwrap();
     assert!(cap.needs_lights());
 
     let dome = dir.path().join("dome");
@@ -119,7 +119,7 @@ fn a_highlight_rti_folder_and_a_dome_folder_are_captures() {
         format!("{{\"directions\": [{}]}}", dirs.join(",")),
     )
     .unwrap();
-    let cap = Capture::open(&dome, &Limits::default()).unwrap();
+    let cap = Capture::open(&dome, &CaptureLimits::default()).unwrap();
     assert!(!cap.needs_lights());
     assert_eq!(cap.lights().len(), 6);
     assert!((cap.lights()[5].x - 0.5 / (0.25f64 + 0.09 + 0.81).sqrt()).abs() < 1e-12);

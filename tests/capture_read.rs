@@ -6,7 +6,7 @@ use std::io::{Cursor, Read, Write};
 use std::path::PathBuf;
 
 use image::{ImageBuffer, ImageFormat, Luma, LumaA, Rgb, Rgba};
-use relume::capture::{sniff, ArchiveKind, Capture, CaptureError, Limits};
+use relume::capture::{sniff, ArchiveKind, Capture, CaptureError, CaptureLimits};
 use relume::model::image::SampleKind;
 use relume::model::{LightDir, PixelData};
 use tempfile::TempDir;
@@ -78,10 +78,10 @@ fn write(kind: Kind, files: &Files) -> (TempDir, PathBuf) {
 }
 
 fn open(kind: Kind, files: &Files) -> (TempDir, Result<Capture, CaptureError>) {
-    open_with(kind, files, &Limits::default())
+    open_with(kind, files, &CaptureLimits::default())
 }
 
-fn open_with(kind: Kind, files: &Files, limits: &Limits) -> (TempDir, Result<Capture, CaptureError>) {
+fn open_with(kind: Kind, files: &Files, limits: &CaptureLimits) -> (TempDir, Result<Capture, CaptureError>) {
     let (dir, path) = write(kind, files);
     let capture = Capture::open(&path, limits);
     (dir, capture)
@@ -542,18 +542,18 @@ fn lp_problems_give_their_variants() {
         matches!(&e, CaptureError::MultipleLpFiles { names } if names.len() == 2),
         "{e}"
     );
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_images: 5,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     let e = err_of(open_with(Kind::Zip, &good(), &limits));
     assert!(
         matches!(e, CaptureError::TooManyImages { count: 6, limit: 5 }),
         "{e}"
     );
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_lp_bytes: 20,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     let e = err_of(open_with(Kind::Tar, &good(), &limits));
     assert!(
@@ -679,9 +679,9 @@ fn huge_image_header_is_refused_before_decoding() {
         matches!(&e, CaptureError::TooManyPixels { name, width: 100_000, height: 100_000, .. } if name == "cap/img02.png"),
         "{e}"
     );
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_total_pixels: (W * H) as u64 * 6,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     let e = err_of(open_with(Kind::Zip, &good(), &limits)); // 6 lights + ambient
     assert!(matches!(e, CaptureError::TooManyTotalPixels { .. }), "{e}");
@@ -717,7 +717,7 @@ fn corrupt_jpeg_data_fails_to_decode() {
 #[test]
 fn not_an_archive() {
     let dir = tempfile::tempdir().unwrap();
-    let e = Capture::open(&dir.path().join("nothing"), &Limits::default()).unwrap_err();
+    let e = Capture::open(&dir.path().join("nothing"), &CaptureLimits::default()).unwrap_err();
     assert!(matches!(e, CaptureError::NotFound { .. }), "{e}");
     for bytes in [
         Vec::new(),
@@ -725,12 +725,12 @@ fn not_an_archive() {
     ] {
         let p = dir.path().join("c.zip");
         std::fs::write(&p, &bytes).unwrap();
-        let e = Capture::open(&p, &Limits::default()).unwrap_err();
+        let e = Capture::open(&p, &CaptureLimits::default()).unwrap_err();
         assert!(matches!(e, CaptureError::UnknownFormat { .. }), "{e}");
     }
     let p = dir.path().join("c.tar.gz");
     std::fs::write(&p, gzip(b"just some text, no tar")).unwrap();
-    let e = Capture::open(&p, &Limits::default()).unwrap_err();
+    let e = Capture::open(&p, &CaptureLimits::default()).unwrap_err();
     assert!(matches!(e, CaptureError::CorruptArchive { .. }), "{e}");
     assert_eq!(
         sniff(&zip_bytes(&good(), zip::CompressionMethod::Stored)),
@@ -762,7 +762,7 @@ fn unsafe_zip_entries_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("c");
     std::fs::write(&p, zip.finish().unwrap().into_inner()).unwrap();
-    let e = Capture::open(&p, &Limits::default()).unwrap_err();
+    let e = Capture::open(&p, &CaptureLimits::default()).unwrap_err();
     assert!(
         matches!(&e, CaptureError::Symlink { name } if name == "a.png"),
         "{e}"
@@ -785,7 +785,7 @@ fn unsafe_tar_entries_are_refused() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c");
         std::fs::write(&p, tar.into_inner().unwrap()).unwrap();
-        let r = Capture::open(&p, &Limits::default());
+        let r = Capture::open(&p, &CaptureLimits::default());
         (dir, r)
     };
     let e = err_of(with_raw("../evil.png", tar::EntryType::Regular, ""));
@@ -835,7 +835,7 @@ fn duplicate_zip_entries_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("c");
     std::fs::write(&p, zip).unwrap();
-    let e = Capture::open(&p, &Limits::default()).unwrap_err();
+    let e = Capture::open(&p, &CaptureLimits::default()).unwrap_err();
     assert!(
         matches!(&e, CaptureError::DuplicateEntry { name } if name == "cap/dupA.txt"),
         "{e}"
@@ -870,18 +870,18 @@ fn zip_bomb_is_refused_by_its_declared_size() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("c");
     std::fs::write(&p, zip).unwrap();
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_entry_bytes: 10 << 20,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     let e = Capture::open(&p, &limits).unwrap_err();
     assert!(
         matches!(&e, CaptureError::EntryTooLarge { name, size, .. } if name == "cap/zeros.bin" && *size == 100 << 20),
         "{e}"
     );
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_total_bytes: 50 << 20,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     let e = Capture::open(&p, &limits).unwrap_err();
     assert!(matches!(e, CaptureError::TotalTooLarge { .. }), "{e}");
@@ -897,7 +897,7 @@ fn zip_entry_lying_about_its_size_is_cut_off_while_reading() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("c");
     std::fs::write(&p, zip).unwrap();
-    let c = Capture::open(&p, &Limits::default()).unwrap();
+    let c = Capture::open(&p, &CaptureLimits::default()).unwrap();
     let e = c.decode(2).unwrap_err();
     assert!(matches!(e, CaptureError::CorruptArchive { .. }), "{e}");
     assert!(c.decode(1).is_ok());
@@ -914,9 +914,9 @@ fn tar_gz_bomb_is_cut_off_while_inflating() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("c");
     std::fs::write(&p, gz).unwrap();
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_total_bytes: 8 << 20,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     let e = Capture::open(&p, &limits).unwrap_err();
     assert!(
@@ -927,9 +927,9 @@ fn tar_gz_bomb_is_cut_off_while_inflating() {
 
 #[test]
 fn entry_and_archive_limits() {
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_entries: 5,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     for kind in ALL {
         let e = err_of(open_with(kind, &good(), &limits));
@@ -938,9 +938,9 @@ fn entry_and_archive_limits() {
             "{kind:?}: {e}"
         );
     }
-    let limits = Limits {
+    let limits = CaptureLimits {
         max_archive_bytes: 1000,
-        ..Limits::default()
+        ..CaptureLimits::default()
     };
     let e = err_of(open_with(Kind::Tar, &good(), &limits));
     assert!(
@@ -958,12 +958,12 @@ fn directory_symlinks_stay_inside_the_folder() {
     // A link to a file inside the folder is followed.
     std::fs::rename(root.join("cap/img02.png"), root.join("cap/real.bin")).unwrap();
     std::os::unix::fs::symlink(root.join("cap/real.bin"), root.join("cap/img02.png")).unwrap();
-    let c = Capture::open(&root, &Limits::default()).unwrap();
+    let c = Capture::open(&root, &CaptureLimits::default()).unwrap();
     assert_eq!(c.decode(2).unwrap().data, PixelData::U8(rgb8(W, H, 2).into_raw()));
     // A link out of it is refused.
     std::fs::remove_file(root.join("cap/img02.png")).unwrap();
     std::os::unix::fs::symlink(&outside, root.join("cap/img02.png")).unwrap();
-    let e = Capture::open(&root, &Limits::default()).unwrap_err();
+    let e = Capture::open(&root, &CaptureLimits::default()).unwrap_err();
     assert!(
         matches!(&e, CaptureError::Symlink { name } if name == "cap/img02.png"),
         "{e}"
@@ -972,7 +972,7 @@ fn directory_symlinks_stay_inside_the_folder() {
     std::fs::remove_file(root.join("cap/img02.png")).unwrap();
     std::fs::rename(root.join("cap/real.bin"), root.join("cap/img02.png")).unwrap();
     std::os::unix::fs::symlink(root.join("cap"), root.join("cap/loop")).unwrap();
-    let e = Capture::open(&root, &Limits::default()).unwrap_err();
+    let e = Capture::open(&root, &CaptureLimits::default()).unwrap_err();
     assert!(matches!(e, CaptureError::Symlink { .. }), "{e}");
 }
 
@@ -985,6 +985,6 @@ fn non_utf8_names_are_reported() {
     if std::fs::write(root.join("cap").join(bad), b"x").is_err() {
         return; // the file system refuses such names itself
     }
-    let e = Capture::open(&root, &Limits::default()).unwrap_err();
+    let e = Capture::open(&root, &CaptureLimits::default()).unwrap_err();
     assert!(matches!(e, CaptureError::NonUtf8Name { .. }), "{e}");
 }

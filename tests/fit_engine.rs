@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use rand::{Rng, SeedableRng};
-use relume::capture::{Capture, Limits};
+use relume::capture::{Capture, CaptureLimits};
 use relume::model::basis::eval_f32;
 use relume::model::{relight_float, FloatMaps, LightDir, Region};
 use relume::pipeline::{self, FitOptions, NoProgress};
@@ -90,7 +90,7 @@ fn float_capture_recovers_coefficients_to_1e_4() {
     let tmp = tempfile::tempdir().unwrap();
     let truth = known_maps(24, 16, 1);
     write_capture_dir(tmp.path(), &truth, &dome(), true);
-    let cap = Capture::open(tmp.path(), &Limits::default()).unwrap();
+    let cap = Capture::open(tmp.path(), &CaptureLimits::default()).unwrap();
     let fit = pipeline::fit_maps(&cap, &FitOptions::default(), &NoProgress).unwrap();
     for (a, b) in fit.maps.coef.iter().zip(&truth.coef) {
         assert!((a - b).abs() < 1e-4, "{a} vs {b}");
@@ -105,7 +105,7 @@ fn eight_bit_capture_relights_within_rounding() {
     let tmp = tempfile::tempdir().unwrap();
     let truth = known_maps(32, 32, 2);
     write_capture_dir(tmp.path(), &truth, &dome(), false);
-    let cap = Capture::open(tmp.path(), &Limits::default()).unwrap();
+    let cap = Capture::open(tmp.path(), &CaptureLimits::default()).unwrap();
     let fit = pipeline::fit_maps(&cap, &FitOptions::default(), &NoProgress).unwrap();
     // training RMSE is the rounding noise of 8-bit input: uniform ±0.5 → 0.29
     assert!(
@@ -133,7 +133,7 @@ fn heldout_rmse(capture: &Path, held: &Path, opts: &FitOptions) -> f64 {
     drop(file);
     let file = std::fs::File::open(&tex).unwrap();
     let index = relume::archive::open(&file).unwrap();
-    let truth = Capture::open(held, &Limits::default()).unwrap();
+    let truth = Capture::open(held, &CaptureLimits::default()).unwrap();
     let mut sum = 0.0;
     let mut n = 0usize;
     for (i, l) in truth.lights().iter().enumerate() {
@@ -230,8 +230,11 @@ fn slippery_and_bumps_heldout_no_worse_than_direct_float_lrgb() {
         let ours16 = heldout_rmse(&cap, &held, &sixteen);
         let ours = heldout_rmse(&cap, &held, &FitOptions::default());
         let data = SceneData::new(scene, 96, 96, 7);
-        let train = Capture::open(&cap, &Limits::default()).unwrap().lights().to_vec();
-        let held_lights = Capture::open(&held, &Limits::default())
+        let train = Capture::open(&cap, &CaptureLimits::default())
+            .unwrap()
+            .lights()
+            .to_vec();
+        let held_lights = Capture::open(&held, &CaptureLimits::default())
             .unwrap()
             .lights()
             .to_vec();

@@ -18,7 +18,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use relume::capture::{Capture, CaptureError, Limits};
+use relume::capture::{Capture, CaptureError, CaptureLimits};
 
 const CORPUS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/hostile");
 
@@ -923,7 +923,7 @@ fn variant(e: &CaptureError) -> String {
 
 /// Opens (and for `decode` entries decodes) a capture; the error's variant.
 fn reader_error(path: &Path) -> Option<String> {
-    match Capture::open(path, &Limits::default()) {
+    match Capture::open(path, &CaptureLimits::default()) {
         Err(e) => Some(format!("open:{}", variant(&e))),
         Ok(mut cap) => {
             // A capture without a light file: its lights are found from
@@ -1012,7 +1012,7 @@ fn the_reader_refuses_every_file() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("million.zip");
     std::fs::write(&p, million_line_capture()).unwrap();
-    match Capture::open(&p, &Limits::default()) {
+    match Capture::open(&p, &CaptureLimits::default()) {
         Err(CaptureError::TooManyImages { count: 1_000_000, .. }) => {}
         other => wrong.push(format!("million-line lp: {:?}", other.err())),
     }

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use relume::capture::sphere::{angle_deg, Circle, SphereOptions};
-use relume::capture::{Capture, CaptureError, Limits};
+use relume::capture::{Capture, CaptureError, CaptureLimits};
 use relume::synth::{write_capture_with, ImageFormat, Scene, SphereCapture, SynthOptions, SynthSphere};
 
 const SIZE: u32 = 384;
@@ -64,7 +64,7 @@ fn errors(cap: &Capture, truth: &[[f64; 3]]) -> (f64, f64, usize) {
 }
 
 fn locate(path: &Path, opts: &SphereOptions) -> Result<Capture, CaptureError> {
-    let mut cap = Capture::open_with(path, &Limits::default(), opts)?;
+    let mut cap = Capture::open_with(path, &CaptureLimits::default(), opts)?;
     assert!(cap.needs_lights());
     cap.locate_lights()?;
     Ok(cap)
@@ -133,7 +133,7 @@ fn heldout_rmse(capture: &Path, held: &Path, sphere: &SynthSphere) -> f64 {
     std::fs::write(&tex, &bytes).unwrap();
     let file = std::fs::File::open(&tex).unwrap();
     let index = relume::archive::open(&file).unwrap();
-    let truth = Capture::open(held, &Limits::default()).unwrap();
+    let truth = Capture::open(held, &CaptureLimits::default()).unwrap();
     let (mut sum, mut n) = (0.0, 0usize);
     for (i, l) in truth.lights().iter().enumerate() {
         let pick = pipeline::pick_level(&index.manifest, None, Some(0), None, None).unwrap();

@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::capture::{Capture, Limits};
+use crate::capture::{Capture, CaptureLimits};
 use crate::synth::{self, ImageFormat, Scene, SynthOptions};
 
 /// What to measure.
@@ -63,7 +63,7 @@ pub fn capture_for(work: &Path, size: u32, lights: usize, quality: u8) -> Result
 
 /// Decodes every image of the capture on all cores and drops it: the floor.
 pub fn decode_only(capture: &Path) -> Result<Duration> {
-    let cap = Capture::open(capture, &Limits::default())?;
+    let cap = Capture::open(capture, &CaptureLimits::default())?;
     let start = Instant::now();
     let checksum: u64 = (0..cap.lights().len())
         .into_par_iter()

@@ -8,7 +8,7 @@ use std::io::{BufRead, Cursor, Read, Seek, SeekFrom};
 
 use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
 
-use super::{CaptureError, Limits};
+use super::{CaptureError, CaptureLimits};
 use crate::model::image::{Image, PixelData, SampleKind};
 
 /// The image formats a capture may hold.
@@ -78,7 +78,7 @@ fn detect(name: &str, head: &[u8]) -> Result<Format, CaptureError> {
     }
 }
 
-fn check_pixels(name: &str, width: u64, height: u64, limits: &Limits) -> Result<(), CaptureError> {
+fn check_pixels(name: &str, width: u64, height: u64, limits: &CaptureLimits) -> Result<(), CaptureError> {
     if width == 0 || height == 0 {
         return Err(unsupported(name, format!("it is {width}×{height}: no pixels")));
     }
@@ -99,7 +99,7 @@ fn check_pixels(name: &str, width: u64, height: u64, limits: &Limits) -> Result<
 pub(crate) fn read_header(
     name: &str,
     mut r: impl BufRead + Seek,
-    limits: &Limits,
+    limits: &CaptureLimits,
 ) -> Result<Header, CaptureError> {
     let io = |e| corrupt(name, format!("cannot read: {e}"));
     let mut head = Vec::with_capacity(32);
@@ -139,7 +139,7 @@ fn codec_header(
     r: impl BufRead + Seek,
     image_format: ImageFormat,
     format: Format,
-    limits: &Limits,
+    limits: &CaptureLimits,
 ) -> Result<Header, CaptureError> {
     let mut reader = ImageReader::with_format(r, image_format);
     reader.limits(codec_limits(64 << 20));
@@ -186,7 +186,7 @@ fn sample_layout(name: &str, color: ColorType) -> Result<(SampleKind, u8, bool),
 
 /// JPEG size from the frame header (SOFn), skipping the segments before it,
 /// so the (often large) entropy-coded data is never read at open.
-fn jpeg_header(name: &str, mut r: impl BufRead, limits: &Limits) -> Result<Header, CaptureError> {
+fn jpeg_header(name: &str, mut r: impl BufRead, limits: &CaptureLimits) -> Result<Header, CaptureError> {
     let bad = |why: &str| corrupt(name, format!("JPEG header: {why}"));
     let mut byte = || -> Result<u8, CaptureError> {
         let mut b = [0u8; 1];
@@ -324,7 +324,7 @@ pub(crate) fn decode(
     name: &str,
     bytes: &[u8],
     expected: &Header,
-    limits: &Limits,
+    limits: &CaptureLimits,
     reuse: Option<PixelData>,
 ) -> Result<Image, CaptureError> {
     let header = read_header(name, Cursor::new(bytes), limits)?;
@@ -593,7 +593,7 @@ mod tests {
             .unwrap();
         // Cut inside the entropy-coded data: the header is still readable.
         let cut = jpeg.len() - 40;
-        let h = read_header("a.jpg", Cursor::new(&jpeg[..cut]), &Limits::default()).unwrap();
+        let h = read_header("a.jpg", Cursor::new(&jpeg[..cut]), &CaptureLimits::default()).unwrap();
         assert_eq!(
             (h.format, h.width, h.height, h.kind, h.channels),
             (Format::Jpeg, 37, 21, SampleKind::U8, 3)
@@ -602,7 +602,7 @@ mod tests {
         image::GrayImage::new(5, 3)
             .write_to(&mut Cursor::new(&mut grey), ImageFormat::Jpeg)
             .unwrap();
-        let h = read_header("g.jpg", Cursor::new(&grey), &Limits::default()).unwrap();
+        let h = read_header("g.jpg", Cursor::new(&grey), &CaptureLimits::default()).unwrap();
         assert_eq!((h.width, h.height, h.channels), (5, 3, 1));
     }
 
@@ -623,7 +623,7 @@ mod tests {
             5,
             |x, y| image::Rgb([x as u16 * 9000, y as u16 * 13000, 65535]),
         )));
-        let limits = Limits::default();
+        let limits = CaptureLimits::default();
         for (name, bytes) in [("a.png", &rgba), ("b.png", &rgb16)] {
             let header = read_header(name, Cursor::new(bytes), &limits).unwrap();
             let fresh = decode(name, bytes, &header, &limits, None).unwrap();

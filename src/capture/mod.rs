@@ -6,7 +6,7 @@
 //! pixels (archive directory, names, sizes, the `.lp`, pairing of names and files,
 //! every image header, the limits); [`Capture::decode`] then decodes one image
 //! and is safe to call from many threads at once. The input is untrusted: every
-//! size is checked against [`Limits`] before it is used to allocate.
+//! size is checked against [`CaptureLimits`] before it is used to allocate.
 //!
 //! Rules (what RTI users would expect, fixed here):
 //! - Exactly one `*.lp` file (case-insensitive extension). Its names are matched
@@ -57,7 +57,7 @@ use source::{Entry, Source};
 
 /// Bounds on what a capture may make the reader read, allocate and decode.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Limits {
+pub struct CaptureLimits {
     /// Size of an archive file (zip, tar or the compressed tar.gz).
     pub max_archive_bytes: u64,
     /// Members of an archive or files of a directory, of any kind.
@@ -76,13 +76,13 @@ pub struct Limits {
     pub max_lp_bytes: u64,
 }
 
-impl Default for Limits {
+impl Default for CaptureLimits {
     /// Generous but safe: 8 GiB archive, 10 000 entries, 2 GiB per entry,
     /// 32 GiB uncompressed, 2 000 images of at most 200 MP, 64 G pixels in all,
     /// 16 MiB `.lp`.
     fn default() -> Self {
         const GIB: u64 = 1 << 30;
-        Limits {
+        CaptureLimits {
             max_archive_bytes: 8 * GIB,
             max_entries: 10_000,
             max_entry_bytes: 2 * GIB,
@@ -330,7 +330,7 @@ pub struct Capture {
     detection: Option<crate::model::LightDetection>,
     source: Source,
     entries: Vec<Entry>,
-    limits: Limits,
+    limits: CaptureLimits,
     lights: Vec<LightDir>,
     names: Vec<String>,
     images: Vec<ImageRef>,
@@ -340,7 +340,7 @@ pub struct Capture {
 
 impl Capture {
     /// Opens a directory, zip, tar or tar.gz and checks it (see the module doc).
-    pub fn open(path: &Path, limits: &Limits) -> Result<Capture, CaptureError> {
+    pub fn open(path: &Path, limits: &CaptureLimits) -> Result<Capture, CaptureError> {
         Capture::open_with(path, limits, &sphere::SphereOptions::default())
     }
 
@@ -348,7 +348,7 @@ impl Capture {
     /// (used only by captures without a light file).
     pub fn open_with(
         path: &Path,
-        limits: &Limits,
+        limits: &CaptureLimits,
         spheres: &sphere::SphereOptions,
     ) -> Result<Capture, CaptureError> {
         let (source, entries) = source::open(path, limits)?;
@@ -624,7 +624,7 @@ fn open_photos(
     source: Source,
     entries: Vec<Entry>,
     visible: &[usize],
-    limits: &Limits,
+    limits: &CaptureLimits,
     options: &sphere::SphereOptions,
 ) -> Result<Capture, CaptureError> {
     let photos: Vec<usize> = visible
@@ -818,7 +818,7 @@ fn read_headers(
     entries: &[Entry],
     light_entries: &[usize],
     ambient_entry: Option<usize>,
-    limits: &Limits,
+    limits: &CaptureLimits,
 ) -> Result<(Vec<ImageRef>, Option<ImageRef>), CaptureError> {
     let mut total_pixels = 0u64;
     let mut read = |e: usize| -> Result<ImageRef, CaptureError> {

@@ -98,9 +98,9 @@ pub fn list_folder(root: &Path) -> Result<Vec<PackEntry>, ClientError> {
 /// the server names the problem; camera originals (RAW) and RTIBuilder's
 /// `original-captures/` and `finished-files/` are never sent.
 pub fn capture_files(root: &Path) -> Result<Vec<PackEntry>, ClientError> {
-    use crate::capture::{layout, Capture, Limits};
+    use crate::capture::{layout, Capture, CaptureLimits};
     let mut all = list_folder(root)?;
-    match Capture::open(root, &Limits::default()) {
+    match Capture::open(root, &CaptureLimits::default()) {
         Ok(cap) => {
             let members: std::collections::HashSet<&str> = cap.member_names().into_iter().collect();
             all.retain(|e| members.contains(e.name.as_str()));

@@ -7,7 +7,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::jobs::{Limits, QueueSettings};
+use crate::jobs::{QueueSettings, UploadLimits};
 
 pub use crate::relit::RelightLimits;
 
@@ -59,7 +59,7 @@ pub struct ServeConfig {
     /// Origins allowed by CORS; empty: no CORS headers; `*`: any origin.
     pub cors_origins: Vec<String>,
     /// Upload limits (also passed to the capture reader).
-    pub limits: Limits,
+    pub limits: UploadLimits,
     /// Job queue: worker concurrency, queue limit, attempts, heartbeats.
     pub queue: QueueSettings,
     pub relight: RelightLimits,
@@ -87,7 +87,7 @@ impl Default for ServeConfig {
             no_worker: false,
             token: None,
             cors_origins: Vec::new(),
-            limits: Limits::default(),
+            limits: UploadLimits::default(),
             queue: QueueSettings::default(),
             relight: RelightLimits::default(),
             cache: CacheSizes::default(),

@@ -10,21 +10,21 @@
 
 use std::path::Path;
 
-use super::Limits;
+use super::UploadLimits;
 
 use crate::capture::CaptureError;
 
-impl Limits {
+impl UploadLimits {
     /// The capture reader's limits for these upload limits (the reader's own
     /// defaults for what the service does not configure).
-    pub fn capture_limits(&self) -> crate::capture::Limits {
-        crate::capture::Limits {
+    pub fn capture_limits(&self) -> crate::capture::CaptureLimits {
+        crate::capture::CaptureLimits {
             max_archive_bytes: self.upload_bytes,
             max_entries: self.archive_entries as usize,
             max_images: self.images as usize,
             max_pixels_per_image: self.pixels_per_image,
             max_total_pixels: self.total_pixels,
-            ..crate::capture::Limits::default()
+            ..crate::capture::CaptureLimits::default()
         }
     }
 }
@@ -41,7 +41,7 @@ pub struct CaptureSummary {
 
 /// Opens the capture at `path` under `limits`: directory, .lp, pairing and
 /// image headers are checked; no pixel is decoded.
-pub fn check_capture(path: &Path, limits: &Limits) -> Result<CaptureSummary, CaptureError> {
+pub fn check_capture(path: &Path, limits: &UploadLimits) -> Result<CaptureSummary, CaptureError> {
     let cap = crate::capture::Capture::open(path, &limits.capture_limits())?;
     Ok(CaptureSummary {
         lights: cap.image_names().len(),
@@ -53,7 +53,7 @@ pub fn check_capture(path: &Path, limits: &Limits) -> Result<CaptureSummary, Cap
 
 /// Checks an upload before it is queued: a `.ptm` by its header and length
 /// ([`check_ptm`]), anything else as a capture ([`check_capture`]).
-pub fn check_upload(path: &Path, limits: &Limits) -> Result<(), super::JobError> {
+pub fn check_upload(path: &Path, limits: &UploadLimits) -> Result<(), super::JobError> {
     let is_ptm = crate::pipeline::is_ptm_file(path).map_err(|e| super::JobError::io(path, e))?;
     if is_ptm {
         check_ptm(path, limits)
@@ -64,7 +64,7 @@ pub fn check_upload(path: &Path, limits: &Limits) -> Result<(), super::JobError>
 
 /// A `.ptm` upload: a readable header, at most `pixels_per_image` texels, and
 /// exactly the bytes the header announces.
-pub fn check_ptm(path: &Path, limits: &Limits) -> Result<(), super::JobError> {
+pub fn check_ptm(path: &Path, limits: &UploadLimits) -> Result<(), super::JobError> {
     use crate::interchange::ptm::{read_header, PtmError, MAX_HEADER};
     use crate::pipeline::PipelineError;
     use std::io::Read;

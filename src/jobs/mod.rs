@@ -92,7 +92,7 @@ impl JobError {
 
 /// Limits on uploads, checked while streaming and before any pixel is decoded.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Limits {
+pub struct UploadLimits {
     /// Bytes of one upload (archive or whole form).
     pub upload_bytes: u64,
     /// Images in one capture (light images plus ambient).
@@ -105,9 +105,9 @@ pub struct Limits {
     pub archive_entries: u64,
 }
 
-impl Default for Limits {
+impl Default for UploadLimits {
     fn default() -> Self {
-        Limits {
+        UploadLimits {
             upload_bytes: 2 << 30,
             images: 512,
             pixels_per_image: 100_000_000,
@@ -160,7 +160,7 @@ pub struct JobContext {
     pub blobs: Arc<dyn BlobStore>,
     /// Local folder for uploads being received, downloads and archives being written.
     pub spool: PathBuf,
-    pub limits: Limits,
+    pub limits: UploadLimits,
     pub queue: QueueSettings,
     pub events: JobEvents,
     /// Wakes an idle worker when a job is queued.
@@ -173,7 +173,7 @@ impl JobContext {
         meta: Arc<dyn MetaStore>,
         blobs: Arc<dyn BlobStore>,
         spool: PathBuf,
-        limits: Limits,
+        limits: UploadLimits,
         queue: QueueSettings,
         classify: Classifier,
     ) -> JobContext {

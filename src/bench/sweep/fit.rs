@@ -16,7 +16,7 @@ pub(super) fn fit_section(
             let truth_scene = SceneData::new(scene, grid.size, grid.size, SEED);
             for &n in &grid.lights {
                 let path = capture_for(&o.work, scene, grid.size, n)?;
-                let cap = Capture::open(&path, &Limits::default())?;
+                let cap = Capture::open(&path, &CaptureLimits::default())?;
                 let held = held_out_lights(o.held, SEED, &spread_lights(n));
                 // Rendered when needed, not kept: at 2048² each truth image is 50 MB.
                 let truth = |l: &LightDir| truth_scene.render(l);

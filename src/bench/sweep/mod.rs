@@ -35,7 +35,7 @@ use serde::Serialize;
 
 use super::plot::{self, Series};
 use super::{median, pareto};
-use crate::capture::{Capture, Limits};
+use crate::capture::{Capture, CaptureLimits};
 use crate::codec::image_out::{self, OutputFormat};
 use crate::codec::tile::{self, Filter, TileGeometry};
 use crate::model::evaluate::{relight, relight_float};

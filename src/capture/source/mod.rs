@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use flate2::bufread::{DeflateDecoder, MultiGzDecoder};
 
-use super::{CaptureError, Limits};
+use super::{CaptureError, CaptureLimits};
 
 mod list;
 mod read;
@@ -98,7 +98,7 @@ pub(crate) enum Source {
 }
 
 /// Opens `path` and lists its entries, sorted by name.
-pub(crate) fn open(path: &Path, limits: &Limits) -> Result<(Source, Vec<Entry>), CaptureError> {
+pub(crate) fn open(path: &Path, limits: &CaptureLimits) -> Result<(Source, Vec<Entry>), CaptureError> {
     let io_err = |source| CaptureError::Io {
         name: path.display().to_string(),
         source,
@@ -164,7 +164,7 @@ fn corrupt(reason: impl Into<String>) -> CaptureError {
 
 /// Collects entries, enforcing names and the count and size limits as it goes.
 struct Lister<'l> {
-    limits: &'l Limits,
+    limits: &'l CaptureLimits,
     entries: Vec<Entry>,
     names: HashSet<String>,
     seen: usize,

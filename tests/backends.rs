@@ -210,7 +210,7 @@ async fn an_api_only_server_and_a_separate_worker_share_the_postgres_queue() {
     wc.storage_url = Some(format!("file://{}", api.dir.path().display()));
     wc.queue.poll = std::time::Duration::from_millis(50);
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let worker = tokio::spawn(relume::http::work_until(wc, async {
+    let worker = tokio::spawn(relume::jobs::work_until(wc.jobs(), async {
         let _ = stop_rx.await;
     }));
     let up = api.upload("?name=split", capture_zip(24, 16, 8)).await;

@@ -105,5 +105,7 @@ pub(super) fn serve(a: ServeArgs) -> Result<()> {
 }
 
 pub(super) fn worker(a: WorkerArgs) -> Result<()> {
-    tokio::runtime::Runtime::new()?.block_on(relume::http::work(a.backend.config()))
+    let config = a.backend.config().jobs();
+    tokio::runtime::Runtime::new()?
+        .block_on(relume::jobs::work_until(config, relume::http::shutdown_signal()))
 }

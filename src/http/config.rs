@@ -7,7 +7,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::jobs::{QueueSettings, UploadLimits};
+use crate::jobs::{JobsConfig, QueueSettings, UploadLimits};
 
 pub use crate::relit::RelightLimits;
 
@@ -129,5 +129,20 @@ impl ServeConfig {
     /// Local folder for spool files (uploads being received, archives being written).
     pub fn spool_dir(&self) -> PathBuf {
         self.data_dir.join(crate::store::blob::TMP_PREFIX)
+    }
+
+    /// The settings of the job queue (`relume serve`'s workers, `relume worker`).
+    pub fn jobs(&self) -> JobsConfig {
+        JobsConfig {
+            data_dir: self.data_dir.clone(),
+            database_url: self.database_url(),
+            database_connections: self.database_connections,
+            storage_url: self.storage_url.clone(),
+            storage_options: self.storage_options.clone(),
+            spool_dir: self.spool_dir(),
+            limits: self.limits.clone(),
+            queue: self.queue.clone(),
+            shutdown_grace: self.shutdown_grace,
+        }
     }
 }

@@ -1,8 +1,10 @@
-//! THE mapping of every module error to an HTTP status and a stable
-//! snake_case code: capture, archive, model, pipeline, store, job, render,
-//! request and CPU-pool errors. Nothing else in the crate decides a status or a
-//! code; the job queue stores the codes of failed fits through
-//! [`job_error_code`], so a job's `error.code` and the upload's answer agree.
+//! THE mapping of every module error to an HTTP status: capture, archive,
+//! model, pipeline, store, job, render, request and CPU-pool errors. The
+//! stable snake_case codes of the upload and fit path (capture, archive, model,
+//! pipeline, store, job) are named by `jobs::error_code`, which a failed job
+//! records too, so a job's `error.code` and the upload's answer agree; here
+//! they get their status ([`status_of`]). Render, request and CPU-pool codes
+//! are named here with their status.
 //!
 //! Body of every error: `{"error":{"code":"…","message":"…"}}`.
 //!
@@ -22,8 +24,7 @@ use crate::archive::ArchiveError;
 use crate::capture::CaptureError;
 use crate::codec::image_out::ImageOutError;
 use crate::codec::tile::TileError;
-use crate::interchange::PtmError;
-use crate::jobs::JobError;
+use crate::jobs::{error_code, JobError};
 use crate::model::ModelError;
 use crate::pipeline::PipelineError;
 use crate::relit::RelitError;
@@ -121,163 +122,69 @@ const UNPROCESSABLE: StatusCode = StatusCode::UNPROCESSABLE_ENTITY;
 const INTERNAL: StatusCode = StatusCode::INTERNAL_SERVER_ERROR;
 const UNAVAILABLE: StatusCode = StatusCode::SERVICE_UNAVAILABLE;
 
+/// The HTTP status of a stable code of an upload's or a fit's error (the codes:
+/// `jobs::error_code`), and the `Retry-After` of the 503s.
+fn status_of(code: &str) -> (StatusCode, Option<u64>) {
+    let status = match code {
+        "bad_light" | "bad_region" | "bad_bits" | "bad_color_mode" | "bad_level" | "bad_body"
+        | "duplicate_file" | "bad_parameter" | "bad_tile_size" | "unsupported_ptm" | "bad_ptm" => BAD,
+        "payload_too_large" | "too_many_entries" | "too_many_images" | "too_many_pixels" | "too_large" => {
+            StatusCode::PAYLOAD_TOO_LARGE
+        }
+        "no_such_tile" => StatusCode::NOT_FOUND,
+        "duplicate" => StatusCode::CONFLICT,
+        "storage_error" | "corrupt_texture" | "internal" | "database_error" | "blob_missing"
+        | "bad_configuration" => INTERNAL,
+        "database_unavailable" => return (UNAVAILABLE, Some(5)),
+        "overloaded" => return (UNAVAILABLE, Some(30)),
+        "cancelled" => UNAVAILABLE,
+        // the capture's and the fit's own refusals: well-formed HTTP, not a usable capture
+        _ => UNPROCESSABLE,
+    };
+    (status, None)
+}
+
+/// An error of the upload and fit path, by its code.
+fn coded(code: &'static str, err: &dyn std::fmt::Display) -> ApiError {
+    let (status, retry) = status_of(code);
+    let api = e(status, code, err);
+    match retry {
+        Some(secs) => api.with_retry(secs),
+        None => api,
+    }
+}
+
 /// Model errors: request values (400) or an unusable capture (422).
 pub fn model_error(err: &ModelError) -> ApiError {
-    let (status, code) = match err {
-        ModelError::BadLight(_) => (BAD, "bad_light"),
-        ModelError::BadRegion(_) => (BAD, "bad_region"),
-        ModelError::BadBits(_) => (BAD, "bad_bits"),
-        ModelError::BadColorMode(_) => (BAD, "bad_color_mode"),
-        ModelError::NoLights => (UNPROCESSABLE, "no_lights"),
-        ModelError::EmptyImage => (UNPROCESSABLE, "empty_image"),
-        ModelError::CountMismatch { .. } => (UNPROCESSABLE, "count_mismatch"),
-        ModelError::LightIndex(_) => (UNPROCESSABLE, "bad_light_index"),
-        ModelError::DuplicateImage(_) => (UNPROCESSABLE, "duplicate_image"),
-        ModelError::MissingImage(_) => (UNPROCESSABLE, "missing_image"),
-        ModelError::SizeMismatch { .. } => (UNPROCESSABLE, "size_mismatch"),
-        ModelError::NoAmbient => (UNPROCESSABLE, "no_ambient"),
-    };
-    e(status, code, err)
+    coded(error_code::model_code(err), err)
 }
 
 /// Capture errors: the upload is not a usable capture.
 pub fn capture_error(err: &CaptureError) -> ApiError {
-    use CaptureError as C;
-    let too_large = StatusCode::PAYLOAD_TOO_LARGE;
-    let (status, code) = match err {
-        C::NotFound { .. } | C::Io { .. } | C::NoSuchImage { .. } => (INTERNAL, "storage_error"),
-        C::UnknownFormat { .. } => (UNPROCESSABLE, "unknown_archive_format"),
-        C::CorruptArchive { .. } => (UNPROCESSABLE, "corrupt_archive"),
-        C::NoLpFile => (UNPROCESSABLE, "no_lp_file"),
-        C::MultipleLpFiles { .. } => (UNPROCESSABLE, "multiple_lp_files"),
-        C::LpSyntax { .. } | C::LpDuplicate { .. } => (UNPROCESSABLE, "bad_lp"),
-        C::LpCount { .. } => (UNPROCESSABLE, "lp_count_mismatch"),
-        C::ZeroLight { .. } => (UNPROCESSABLE, "zero_light"),
-        C::NoLights { .. } => (UNPROCESSABLE, "no_lights"),
-        C::MissingImage { .. } => (UNPROCESSABLE, "missing_image"),
-        C::AmbiguousImage { .. } | C::AmbiguousAmbient { .. } => (UNPROCESSABLE, "ambiguous_image"),
-        C::ExtraImage { .. } => (UNPROCESSABLE, "extra_image"),
-        C::DuplicateEntry { .. } => (UNPROCESSABLE, "duplicate_entry"),
-        C::UnsafePath { .. } => (UNPROCESSABLE, "unsafe_path"),
-        C::NonUtf8Name { .. } => (UNPROCESSABLE, "bad_name_encoding"),
-        C::Symlink { .. } | C::UnsupportedEntry { .. } => (UNPROCESSABLE, "unsupported_entry"),
-        C::TooManyEntries { .. } => (too_large, "too_many_entries"),
-        C::EntryTooLarge { .. } | C::ArchiveTooLarge { .. } | C::TotalTooLarge { .. } => {
-            (too_large, "payload_too_large")
-        }
-        C::TooManyImages { .. } => (too_large, "too_many_images"),
-        C::TooManyPixels { .. } | C::TooManyTotalPixels { .. } => (too_large, "too_many_pixels"),
-        C::SizeMismatch { .. } => (UNPROCESSABLE, "size_mismatch"),
-        C::SampleKindMismatch { .. } | C::UnsupportedImage { .. } => (UNPROCESSABLE, "unsupported_image"),
-        C::CorruptImage { .. } => (UNPROCESSABLE, "corrupt_image"),
-        C::NonFiniteSample { .. } => (UNPROCESSABLE, "non_finite_sample"),
-        C::BadCaptureJson { .. } => (UNPROCESSABLE, "bad_capture_json"),
-        C::BadSphere { .. } => (UNPROCESSABLE, "bad_sphere"),
-        C::NoSphereFound { .. } => (UNPROCESSABLE, "no_sphere_found"),
-        C::SphereNotInAllPhotos { .. } => (UNPROCESSABLE, "sphere_not_in_all_photos"),
-        C::TooFewHighlights { .. } => (UNPROCESSABLE, "too_few_highlights"),
-        C::DomeSyntax { .. } => (UNPROCESSABLE, "bad_dome"),
-    };
-    e(status, code, err)
+    coded(error_code::capture_code(err), err)
 }
 
 /// Archive errors. Stored archives are written by us, so damage is a 500;
 /// tile coordinates and levels come from the client.
 pub fn archive_error(err: &ArchiveError) -> ApiError {
-    match err {
-        ArchiveError::NotAnArchive(_) | ArchiveError::Corrupt(_) => e(INTERNAL, "corrupt_texture", err),
-        ArchiveError::NoSuchTile { .. } => e(StatusCode::NOT_FOUND, "no_such_tile", err),
-        ArchiveError::NoSuchLevel(_) => e(BAD, "bad_level", err),
-        ArchiveError::BadRegion(_) => e(BAD, "bad_region", err),
-        ArchiveError::BadInput(_) => e(INTERNAL, "internal", err),
-        ArchiveError::Io(_) => e(INTERNAL, "storage_error", err),
-    }
+    coded(error_code::archive_code(err), err)
 }
 
 pub fn pipeline_error(err: &PipelineError) -> ApiError {
-    match err {
-        PipelineError::Model(m) => model_error(m),
-        PipelineError::Archive(a) => archive_error(a),
-        // The worker's fit re-reads the capture; upload-time checks map the
-        // capture reader's errors one by one (capture_error).
-        PipelineError::Capture(c) => capture_error(c),
-        PipelineError::Ptm(p) => ptm_error(p, err),
-        PipelineError::Cancelled => e(UNAVAILABLE, "cancelled", err),
-    }
-}
-
-/// An uploaded `.ptm`: formats and features relume does not read are
-/// `unsupported_ptm`, sizes beyond the limits `too_large`, the rest `bad_ptm`.
-fn ptm_error(p: &PtmError, err: &PipelineError) -> ApiError {
-    match p {
-        PtmError::UnsupportedFormat(_) | PtmError::MotionCompensation { .. } => {
-            e(BAD, "unsupported_ptm", err)
-        }
-        PtmError::TooLarge { .. } | PtmError::TooManyTexels { .. } => {
-            e(StatusCode::PAYLOAD_TOO_LARGE, "too_large", err)
-        }
-        PtmError::BadMaps(_) => e(INTERNAL, "internal", err),
-        _ => e(BAD, "bad_ptm", err),
-    }
-}
-
-/// A database error that says the database cannot be reached right now (as
-/// opposed to a bad query): PostgreSQL connection exceptions (08…), shutdown
-/// or not accepting connections (57P01–57P03, 55000 at connect), too many
-/// connections (53300), the database dropped (3D000); SQLite cannot open the
-/// file (14) or it is locked (5, 6).
-fn database_gone(db: &dyn sqlx::error::DatabaseError) -> bool {
-    let code = db.code().unwrap_or_default();
-    code.starts_with("08")
-        || matches!(
-            &*code,
-            "57P01" | "57P02" | "57P03" | "53300" | "3D000" | "14" | "5" | "6"
-        )
-        || (code == "55000" && db.message().contains("accepting connections"))
+    coded(error_code::pipeline_code(err), err)
 }
 
 pub fn store_error(err: &StoreError) -> ApiError {
-    match err {
-        StoreError::Database(sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_)) => {
-            e(UNAVAILABLE, "database_unavailable", err).with_retry(5)
-        }
-        StoreError::Database(sqlx::Error::Database(db)) if database_gone(db.as_ref()) => {
-            e(UNAVAILABLE, "database_unavailable", err).with_retry(5)
-        }
-        StoreError::Database(_) | StoreError::Migrate(_) | StoreError::BadValue { .. } => {
-            e(INTERNAL, "database_error", err)
-        }
-        StoreError::Duplicate { .. } => e(StatusCode::CONFLICT, "duplicate", err),
-        StoreError::BlobNotFound(_) => e(INTERNAL, "blob_missing", err),
-        StoreError::BadRange { .. } => e(INTERNAL, "corrupt_texture", err),
-        StoreError::BadUrl { .. } => e(INTERNAL, "bad_configuration", err),
-        StoreError::Blob { .. } | StoreError::Io { .. } => e(INTERNAL, "storage_error", err),
-    }
+    coded(error_code::store_code(err), err)
 }
 
 pub fn job_error(err: &JobError) -> ApiError {
     match err {
-        JobError::Store(s) => store_error(s),
-        JobError::TooLarge { .. } => e(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", err),
-        JobError::Body(_) => e(BAD, "bad_body", err),
-        JobError::UnsafeName(_) => e(BAD, "unsafe_path", err),
-        JobError::DuplicatePart(_) => e(BAD, "duplicate_file", err),
-        JobError::TooManyParts { .. } => e(StatusCode::PAYLOAD_TOO_LARGE, "too_many_entries", err),
-        JobError::Capture(c) => capture_error(c),
-        JobError::Model(m) => model_error(m),
-        JobError::BadOption { .. } => e(BAD, "bad_parameter", err),
-        JobError::BadTileSize(_) => e(BAD, "bad_tile_size", err),
-        JobError::Pipeline(p) => pipeline_error(p),
-        JobError::QueueFull { .. } => e(UNAVAILABLE, "overloaded", err).with_retry(30),
-        JobError::BadStoredOptions { .. } | JobError::EncodeOptions(_) => e(INTERNAL, "database_error", err),
-        JobError::Io { .. } => e(INTERNAL, "storage_error", err),
-        JobError::Crashed(_) => e(INTERNAL, "internal", err),
+        // A form part's own name, refused before anything is stored: the
+        // request's fault (an unsafe member inside a capture archive is 422).
+        JobError::UnsafeName(_) => e(BAD, err.code(), err),
+        _ => coded(err.code(), err),
     }
-}
-
-/// The code stored with a failed job (the [`crate::jobs::Classifier`]).
-pub fn job_error_code(err: &JobError) -> &'static str {
-    job_error(err).code
 }
 
 /// Relit images: a level outside the pyramid is the archive's `NoSuchLevel`
@@ -427,8 +334,8 @@ mod tests {
         let missing: ApiError = StoreError::BlobNotFound("k".into()).into();
         assert_eq!((missing.status, missing.code), (INTERNAL, "blob_missing"));
         assert_eq!(
-            job_error_code(&JobError::Pipeline(PipelineError::Model(ModelError::NoAmbient))),
-            "no_ambient"
+            job_error(&JobError::Pipeline(PipelineError::Model(ModelError::NoAmbient))).status,
+            UNPROCESSABLE
         );
     }
 

@@ -51,7 +51,7 @@ use crate::codec::image_out::OutputFormat;
 use crate::codec::tile::GroupSet;
 use crate::jobs::{self, JobContext, Workers};
 use crate::relit::{RelightPlan, TileCore};
-use crate::store::{BlobSource, BlobStore, MetaStore, ObjectBlobStore, SqlMetaStore};
+use crate::store::{BlobSource, BlobStore, MetaStore};
 use cache::ByteLru;
 use cpu::CpuPool;
 use metrics::Metrics;
@@ -165,10 +165,10 @@ impl Server {
     /// running, removes garbage blobs and starts the workers (unless
     /// `no_worker`).
     pub async fn start(config: ServeConfig) -> anyhow::Result<Server> {
-        let ctx = open_jobs(&config).await?;
+        let ctx = jobs::open_queue(&config.jobs()).await?;
         let shutdown = CancellationToken::new();
         let workers = (!config.no_worker).then(|| Workers::start(ctx.clone(), shutdown.child_token()));
-        let reaper = tokio::spawn(reap(ctx.clone(), shutdown.clone()));
+        let reaper = tokio::spawn(jobs::reap(ctx.clone(), shutdown.clone()));
         let state = Arc::new(AppState {
             caches: Caches::new(&config.cache),
             cpu: CpuPool::new(config.cpu_threads, config.cpu_queue),
@@ -230,109 +230,6 @@ impl Server {
             }
         }
         let _ = self.reaper.await;
-    }
-}
-
-/// The start-up shared by `relume serve` and `relume worker`: opens the stores
-/// of `config` (running the migrations), re-queues jobs a crash left running
-/// and removes garbage blobs.
-pub async fn open_jobs(config: &ServeConfig) -> anyhow::Result<Arc<JobContext>> {
-    let q = &config.queue;
-    if q.stale_after < q.heartbeat * 2 {
-        anyhow::bail!(
-            "stale_after ({:?}) must be at least twice the heartbeat ({:?}), or running jobs are taken \
-             from live workers",
-            q.stale_after,
-            q.heartbeat
-        );
-    }
-    std::fs::create_dir_all(&config.data_dir)
-        .with_context(|| format!("creating the data folder {}", config.data_dir.display()))?;
-    let meta: Arc<dyn MetaStore> = Arc::new(
-        SqlMetaStore::connect(&config.database_url(), config.database_connections)
-            .await
-            .context("opening the metadata database")?,
-    );
-    let blobs: Arc<dyn BlobStore> = Arc::new(
-        match &config.storage_url {
-            Some(url) => ObjectBlobStore::from_url_with(url, &config.storage_options),
-            None => ObjectBlobStore::local(&config.data_dir),
-        }
-        .context("opening the blob store")?,
-    );
-    tracing::info!(database = meta.backend(), storage = %blobs.describe(), "stores open");
-    let ctx = Arc::new(JobContext::new(
-        meta,
-        blobs,
-        config.spool_dir(),
-        config.limits.clone(),
-        config.queue.clone(),
-        Arc::new(error::job_error_code),
-    ));
-    jobs::recover(&ctx, true).await.context("recovering jobs")?;
-    let grace = if ctx.meta.is_embedded() {
-        Duration::ZERO
-    } else {
-        // Other processes may be writing right now.
-        Duration::from_secs(3600)
-    };
-    jobs::collect_garbage(&ctx, grace)
-        .await
-        .context("removing garbage blobs")?;
-    Ok(ctx)
-}
-
-/// `relume worker`: runs only the job queue (`queue.concurrency` fits at once,
-/// and the reaper that re-queues stale jobs), no HTTP listener, until SIGTERM
-/// or Ctrl-C; running fits are then cancelled and released to the queue.
-pub async fn work(config: ServeConfig) -> anyhow::Result<()> {
-    work_until(config, shutdown_signal()).await
-}
-
-/// [`work`] until `signal` completes.
-pub async fn work_until(
-    config: ServeConfig,
-    signal: impl Future<Output = ()> + Send + 'static,
-) -> anyhow::Result<()> {
-    let ctx = open_jobs(&config).await?;
-    if ctx.meta.is_embedded() {
-        tracing::warn!(
-            "relume worker on embedded SQLite: only for one machine, and start it before or with the API \
-             (each start-up re-queues every running job); use PostgreSQL to scale out"
-        );
-    }
-    let shutdown = CancellationToken::new();
-    let workers = Workers::start(ctx.clone(), shutdown.child_token());
-    let reaper = tokio::spawn(reap(ctx.clone(), shutdown.clone()));
-    tracing::info!(
-        workers = ctx.queue.concurrency.max(1),
-        database = ctx.meta.backend(),
-        "relume worker running"
-    );
-    signal.await;
-    tracing::info!("shutting down: releasing running fits to the queue");
-    shutdown.cancel();
-    if tokio::time::timeout(config.shutdown_grace, workers.shutdown())
-        .await
-        .is_err()
-    {
-        tracing::warn!("fits did not stop in time; they are re-queued once their heartbeat is stale");
-    }
-    let _ = reaper.await;
-    Ok(())
-}
-
-/// Periodically re-queues jobs whose worker stopped heartbeating.
-async fn reap(ctx: Arc<JobContext>, stop: CancellationToken) {
-    let period = (ctx.queue.stale_after / 2).max(Duration::from_secs(1));
-    loop {
-        tokio::select! {
-            _ = tokio::time::sleep(period) => {}
-            _ = stop.cancelled() => return,
-        }
-        if let Err(e) = jobs::recover(&ctx, false).await {
-            tracing::warn!(error = %e, "recovering stale jobs failed");
-        }
     }
 }
 

@@ -1,15 +1,18 @@
 //! Background fitting: taking in uploads (spool while hashing, check the
 //! capture, de-duplicate, queue), the worker pool that runs
 //! `pipeline::fit_to_archive` off the request path, and start-up recovery and
-//! garbage collection. Knows nothing about HTTP: the service layer calls in,
-//! and gives [`JobContext::classify`] to name failures (so that the mapping of
-//! errors to codes stays in one place, `http::error`).
+//! garbage collection; the start-up of the queue for `relume serve` and
+//! `relume worker` ([`service`]). Knows nothing about HTTP: the service layer
+//! calls in. A failed job records the stable code of its error
+//! ([`error_code`]), the same code the HTTP layer answers at upload time.
 
 pub mod capture_check;
 pub mod cleanup;
+pub mod error_code;
 pub mod events;
 pub mod ingest;
 pub mod params;
+pub mod service;
 pub mod worker;
 
 use std::path::PathBuf;
@@ -20,6 +23,7 @@ pub use capture_check::{check_capture, CaptureSummary};
 pub use cleanup::{collect_garbage, recover, remove_texture, GcReport};
 pub use events::JobEvents;
 pub use ingest::{pack_parts, spool_stream, submit, Part, Spooled, Submitted};
+pub use service::{open_queue, reap, work_until, JobsConfig};
 pub use worker::Workers;
 
 use crate::store::{BlobStore, MetaStore, StoreError};
@@ -151,9 +155,6 @@ impl Default for QueueSettings {
     }
 }
 
-/// Names a failure with a stable code (given by the service layer).
-pub type Classifier = Arc<dyn Fn(&JobError) -> &'static str + Send + Sync>;
-
 /// What ingest, workers and cleanup share.
 pub struct JobContext {
     pub meta: Arc<dyn MetaStore>,
@@ -165,7 +166,6 @@ pub struct JobContext {
     pub events: JobEvents,
     /// Wakes an idle worker when a job is queued.
     pub wake: tokio::sync::Notify,
-    pub classify: Classifier,
 }
 
 impl JobContext {
@@ -175,7 +175,6 @@ impl JobContext {
         spool: PathBuf,
         limits: UploadLimits,
         queue: QueueSettings,
-        classify: Classifier,
     ) -> JobContext {
         JobContext {
             meta,
@@ -185,7 +184,6 @@ impl JobContext {
             queue,
             events: JobEvents::new(),
             wake: tokio::sync::Notify::new(),
-            classify,
         }
     }
 }

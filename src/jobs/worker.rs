@@ -153,7 +153,7 @@ async fn run_job(ctx: &Arc<JobContext>, worker: &str, job: JobRow, shutdown: &Ca
             Ok(())
         }
         Err(e) => {
-            let code = (ctx.classify)(&e);
+            let code = e.code();
             tracing::warn!(job = %job.id, texture = %job.texture_id, code, error = %e, "fit failed");
             ctx.meta
                 .fail_job(&claim, code, &e.to_string(), now)

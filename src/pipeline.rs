@@ -101,12 +101,14 @@ impl Progress for NoProgress {
     }
 }
 
-/// The outcome of a fit, before it is written anywhere.
+/// A texture ready to write: fitted from a capture or imported.
 pub struct FittedTexture {
     pub manifest: Manifest,
     pub levels: Vec<QuantMaps>,
+    /// The residual map per level; empty for an imported texture (no fit, no residual).
     pub residual: Vec<Vec<f32>>,
-    pub report: FitReport,
+    /// The fit's report; None for an imported texture.
+    pub report: Option<FitReport>,
 }
 
 /// Fits the capture at `capture` (directory or archive file) and writes the
@@ -124,7 +126,7 @@ pub fn fit_to_archive(
         }
         cap.locate_lights()?;
     }
-    let fitted = fit_capture(&cap, opts, progress)?;
+    let (fitted, report) = fit_capture(&cap, opts, progress)?;
     if !progress.report("write", 0.95) {
         return Err(PipelineError::Cancelled);
     }
@@ -132,7 +134,7 @@ pub fn fit_to_archive(
     write_texture(&fitted, opts, out)?;
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "archive written");
     progress.report("done", 1.0);
-    Ok((fitted.manifest, fitted.report))
+    Ok((fitted.manifest, report))
 }
 
 /// Whether a file starts like an HP PTM (`PTM_1.2`), the one upload that is
@@ -168,7 +170,8 @@ pub fn upload_to_archive(
 
 /// Imports an HP PTM (any format [`crate::interchange::ptm`] reads) as a
 /// texture: its maps become level 0, the pyramid is built from them; no fit,
-/// no capture lights, a zero residual.
+/// no capture lights, no residual, and the manifest says what it came from
+/// (`imported_from`, [`ptm_origin`]).
 pub fn ptm_to_archive(
     ptm: &Path,
     opts: &FitOptions,
@@ -179,6 +182,7 @@ pub fn ptm_to_archive(
     if !progress.report("decode", 0.1) {
         return Err(PipelineError::Cancelled);
     }
+    let imported_from = ptm_origin(&bytes)?;
     let maps = crate::interchange::ptm::read(&bytes)?;
     drop(bytes);
     let fitted = maps_to_texture(
@@ -189,6 +193,7 @@ pub fn ptm_to_archive(
             lights: vec![],
             value_space: ValueSpace::Encoded,
             report: None,
+            imported_from: Some(imported_from),
         },
     )?;
     if !progress.report("write", 0.8) {
@@ -199,14 +204,21 @@ pub fn ptm_to_archive(
     Ok(fitted.manifest)
 }
 
-/// Imported maps (level 0, no residual) as a texture ready to write.
+/// The `imported_from` of a texture imported from the PTM `bytes`:
+/// `ptm:` and the header's format, e.g. `ptm:PTM_FORMAT_JPEG_LRGB`.
+pub fn ptm_origin(bytes: &[u8]) -> Result<String, PipelineError> {
+    let header = crate::interchange::ptm::read_header(bytes)?;
+    Ok(format!("ptm:{}", header.format.name()))
+}
+
+/// Imported maps as level 0 of a texture ready to write, with no residual
+/// group (an import has no fit to measure one by).
 pub fn maps_to_texture(
     maps: crate::model::FloatMaps,
     opts: &FitOptions,
     info: TextureInfo,
 ) -> Result<FittedTexture, PipelineError> {
-    let residual = vec![0f32; maps.width as usize * maps.height as usize];
-    let pyr = pyramid::build_from(maps, residual, opts.mip_filter);
+    let pyr = pyramid::build_from(maps, Vec::new(), opts.mip_filter);
     quantise_pyramid(pyr, opts, info)
 }
 
@@ -290,12 +302,13 @@ pub fn fit_maps(
     Ok(r)
 }
 
-/// Fits an opened capture and builds the quantised pyramid and its manifest.
+/// Fits an opened capture and builds the quantised pyramid and its manifest;
+/// returns them with the fit's report.
 pub fn fit_capture(
     cap: &Capture,
     opts: &FitOptions,
     progress: &dyn Progress,
-) -> Result<FittedTexture, PipelineError> {
+) -> Result<(FittedTexture, FitReport), PipelineError> {
     let started = std::time::Instant::now();
     let result = fit_maps(cap, opts, progress)?;
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "decoded and fitted");
@@ -317,13 +330,14 @@ pub fn fit_capture(
             lights: cap.lights().to_vec(),
             value_space: opts.space_for(cap.sample_kind()),
             report: Some(report.clone()),
+            imported_from: None,
         },
     )?;
     tracing::debug!(
         seconds = started.elapsed().as_secs_f64(),
         "pyramid built and quantised"
     );
-    Ok(FittedTexture { report, ..fitted })
+    Ok((fitted, report))
 }
 
 impl FitOptions {
@@ -341,7 +355,10 @@ pub struct TextureInfo {
     pub title: Option<String>,
     pub lights: Vec<crate::model::LightDir>,
     pub value_space: ValueSpace,
+    /// The fit's report; None for an imported texture.
     pub report: Option<FitReport>,
+    /// What an imported texture was read from (`ptm:PTM_FORMAT_…`); None for a fit.
+    pub imported_from: Option<String>,
 }
 
 /// Quantises every level with one set of per-plane parameters (covering all
@@ -368,41 +385,14 @@ pub fn quantise_pyramid(
         source_sha256: opts.source_sha256.clone(),
         mip_filter: opts.mip_filter,
     })?;
-    let report = info
-        .report
-        .clone()
-        .unwrap_or_else(|| empty_report(level0, info.value_space));
+    let mut manifest = manifest;
+    manifest.imported_from = info.imported_from;
     Ok(FittedTexture {
         manifest,
         levels,
         residual: pyr.residual,
-        report,
+        report: info.report,
     })
-}
-
-fn empty_report(level0: &QuantMaps, space: ValueSpace) -> FitReport {
-    FitReport {
-        width: level0.width,
-        height: level0.height,
-        color_mode: ColorMode::Fit,
-        value_space: space,
-        conditioning: crate::model::Conditioning {
-            lights: 0,
-            rank: 0,
-            rcond: 0.0,
-            condition_number: 0.0,
-            singular_values: vec![],
-            dropped: vec![],
-            dropped_terms: vec![],
-        },
-        rmse_unit: 255.0,
-        training_rmse: 0.0,
-        training_rmse_per_light: vec![],
-        per_light_sample_texels: 0,
-        ambient_fallback_texels: 0,
-        warnings: vec!["imported texture: no fit report".into()],
-        light_detection: None,
-    }
 }
 
 pub use crate::relit::{output_size, resample};

@@ -93,6 +93,38 @@ fn synth_fit_relight_with_spaces_and_negative_light() {
         &dir,
     );
     assert!(o.status.success(), "{}", stderr(&o));
+    // export as a PTM and import it back: a texture that says where it came
+    // from, with no fit report and no residual plane
+    let o = relume(
+        &["export", "my tex.relume", "--format", "ptm", "-o", "old tex.ptm"],
+        &dir,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = relume(&["import", "old tex.ptm", "-o", "imported tex.relume"], &dir);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = relume(&["info", "imported tex.relume"], &dir);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let manifest: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(manifest["imported_from"], "ptm:PTM_FORMAT_LRGB", "{manifest}");
+    assert!(manifest["fit"].is_null(), "{manifest}");
+    let planes = manifest["planes"].as_array().unwrap();
+    assert_eq!(planes.len(), 9, "{manifest}");
+    assert!(planes.iter().all(|p| p["name"] != "residual"), "{manifest}");
+    // a fitted texture names no import
+    let o = relume(&["info", "my tex.relume"], &dir);
+    let fitted: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(fitted.get("imported_from").is_none(), "{fitted}");
+    assert_eq!(fitted["planes"].as_array().unwrap().len(), 10);
+    #[cfg(unix)]
+    {
+        // outputs get 0644 under the umask: never writable by others
+        use std::os::unix::fs::PermissionsExt;
+        for f in ["my tex.relume", "out.png", "old tex.ptm", "imported tex.relume"] {
+            let mode = std::fs::metadata(dir.join(f)).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode & !0o644, 0, "{f}: {mode:o}");
+            assert_eq!(mode & 0o600, 0o600, "{f}: {mode:o}");
+        }
+    }
 }
 
 #[test]

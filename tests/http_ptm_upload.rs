@@ -71,6 +71,31 @@ async fn a_ptm_body_becomes_a_texture_without_a_fit() {
             (Some(40), Some(24))
         );
         assert_eq!(manifest["lights"].as_array().map(Vec::len), Some(0), "{manifest}");
+        // imported, not fitted: no report, no residual plane, the source named
+        assert_eq!(
+            manifest["imported_from"], "ptm:PTM_FORMAT_JPEG_LRGB",
+            "{manifest}"
+        );
+        assert!(manifest["fit"].is_null(), "{manifest}");
+        let planes: Vec<&str> = manifest["planes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(
+            planes,
+            ["color_r", "color_g", "color_b", "k0", "k1", "k2", "k3", "k4", "k5"]
+        );
+        let tile = s.get(&format!("/v1/textures/{tid}/tiles/0/0/0/raw")).await;
+        assert_eq!(tile.status, StatusCode::OK, "{}", tile.text());
+        let asked = s
+            .get(&format!("/v1/textures/{tid}/tiles/0/0/0/raw?planes=residual"))
+            .await;
+        assert_eq!(
+            (asked.status, asked.code().as_str()),
+            (StatusCode::NOT_FOUND, "no_such_planes")
+        );
         let img = s
             .get(&format!(
                 "/v1/textures/{tid}/relight?light=0.2,0.1,0.97&format=png"

@@ -271,6 +271,7 @@ fn fit_store_serve(lights: &[LightDir], imgs: &[Image]) -> relume::model::FitRes
             lights: lights.to_vec(),
             value_space: ValueSpace::Linear,
             report: Some(fit.report.clone()),
+            imported_from: None,
         },
     )
     .unwrap();

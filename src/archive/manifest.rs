@@ -58,6 +58,11 @@ pub struct Manifest {
     /// The light set of the capture (normalised), in .lp order.
     pub lights: Vec<LightDir>,
     pub fit: Option<FitReport>,
+    /// What the texture was imported from instead of fitted, e.g.
+    /// `ptm:PTM_FORMAT_JPEG_LRGB` (then `fit` is null and no residual is
+    /// stored); absent for a fitted texture.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imported_from: Option<String>,
     /// SHA-256 of the capture archive the texture was fitted from, if known.
     pub source_sha256: Option<String>,
     /// The mip filter that built levels 1.. (`refactor` or `naive`).
@@ -198,6 +203,7 @@ pub fn build_manifest(input: ManifestInput) -> Result<Manifest, ArchiveError> {
         coefficient_order: TERM_NAMES.iter().map(|s| s.to_string()).collect(),
         lights: input.lights,
         fit: input.fit,
+        imported_from: None,
         source_sha256: input.source_sha256,
         mip_filter: input.mip_filter.name().into(),
     };

@@ -142,6 +142,7 @@ pub fn size_row(
             lights: lights.to_vec(),
             value_space: ValueSpace::Encoded,
             report: Some(fit.report.clone()),
+            imported_from: None,
         },
     )?;
     let planes = 9 + usize::from(!fitted.residual.is_empty());

@@ -1,4 +1,5 @@
-//! `relume import`: an HP .ptm as a texture archive.
+//! `relume import`: an HP .ptm as a texture archive (no fit report, no
+//! residual; the manifest's `imported_from` names the PTM format).
 
 use super::*;
 
@@ -23,16 +24,15 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         tile_size: a.tile,
         ..FitOptions::default()
     };
-    let residual = vec![0f32; maps.width as usize * maps.height as usize];
-    let pyr = relume::pyramid::build_from(maps, residual, opts.mip_filter);
-    let fitted = pipeline::quantise_pyramid(
-        pyr,
+    let fitted = pipeline::maps_to_texture(
+        maps,
         &opts,
         pipeline::TextureInfo {
             title: a.input.file_stem().map(|s| s.to_string_lossy().into_owned()),
             lights: vec![],
             value_space: ValueSpace::Encoded,
             report: None,
+            imported_from: Some(pipeline::ptm_origin(&bytes)?),
         },
     )?;
     write_atomically(&a.output, |f| {

@@ -285,6 +285,7 @@ mod tests {
             coefficient_order: Vec::new(),
             lights: Vec::new(),
             fit: None,
+            imported_from: None,
             source_sha256: None,
             mip_filter: "refactor".into(),
         }

@@ -64,14 +64,16 @@ pub async fn upload(
 /// `Content-Type: application/x-ptm`: the body must be a `.ptm` (one is also
 /// recognised by its magic without the header).
 fn is_ptm_type(headers: &HeaderMap) -> bool {
+    content_type_is(headers, "application/x-ptm")
+}
+
+/// Whether the request's `Content-Type` is `media_type` (lower case), any case
+/// and parameters aside.
+fn content_type_is(headers: &HeaderMap, media_type: &str) -> bool {
     headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| {
-            v.trim_start()
-                .to_ascii_lowercase()
-                .starts_with("application/x-ptm")
-        })
+        .is_some_and(|v| v.trim_start().to_ascii_lowercase().starts_with(media_type))
 }
 
 /// A body declared as `.ptm` that does not start like one: refused as such.
@@ -96,14 +98,7 @@ async fn refuse_unless_ptm(path: &std::path::Path) -> Result<(), ApiError> {
 }
 
 fn is_multipart(headers: &HeaderMap) -> bool {
-    headers
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| {
-            v.trim_start()
-                .to_ascii_lowercase()
-                .starts_with("multipart/form-data")
-        })
+    content_type_is(headers, "multipart/form-data")
 }
 
 /// Spools every file of the form (within the one upload budget) and packs them

@@ -7,7 +7,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::jobs::{Limits, QueueSettings};
+use crate::jobs::{JobsConfig, QueueSettings, UploadLimits};
 
 pub use crate::relit::RelightLimits;
 
@@ -59,7 +59,7 @@ pub struct ServeConfig {
     /// Origins allowed by CORS; empty: no CORS headers; `*`: any origin.
     pub cors_origins: Vec<String>,
     /// Upload limits (also passed to the capture reader).
-    pub limits: Limits,
+    pub limits: UploadLimits,
     /// Job queue: worker concurrency, queue limit, attempts, heartbeats.
     pub queue: QueueSettings,
     pub relight: RelightLimits,
@@ -87,7 +87,7 @@ impl Default for ServeConfig {
             no_worker: false,
             token: None,
             cors_origins: Vec::new(),
-            limits: Limits::default(),
+            limits: UploadLimits::default(),
             queue: QueueSettings::default(),
             relight: RelightLimits::default(),
             cache: CacheSizes::default(),
@@ -129,5 +129,20 @@ impl ServeConfig {
     /// Local folder for spool files (uploads being received, archives being written).
     pub fn spool_dir(&self) -> PathBuf {
         self.data_dir.join(crate::store::blob::TMP_PREFIX)
+    }
+
+    /// The settings of the job queue (`relume serve`'s workers, `relume worker`).
+    pub fn jobs(&self) -> JobsConfig {
+        JobsConfig {
+            data_dir: self.data_dir.clone(),
+            database_url: self.database_url(),
+            database_connections: self.database_connections,
+            storage_url: self.storage_url.clone(),
+            storage_options: self.storage_options.clone(),
+            spool_dir: self.spool_dir(),
+            limits: self.limits.clone(),
+            queue: self.queue.clone(),
+            shutdown_grace: self.shutdown_grace,
+        }
     }
 }

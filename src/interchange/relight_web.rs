@@ -407,8 +407,8 @@ pub fn read_folder(path: &Path) -> Result<FloatMaps, InterchangeError> {
 }
 
 /// Writes the web-format folder of `maps` to `dir`, which must not exist or
-/// be empty: written into a temporary folder beside it, then renamed, so a
-/// failed export leaves nothing.
+/// be empty: written into a temporary folder beside it (files 0644 under the
+/// umask, the folder 0755), then renamed, so a failed export leaves nothing.
 pub fn write_folder(
     maps: &FloatMaps,
     quality: u8,
@@ -437,9 +437,16 @@ pub fn write_folder(
         .tempdir_in(&parent)
         .map_err(io(&parent))?;
     let info = serde_json::to_vec_pretty(&folder.info).map_err(|e| io(dir)(std::io::Error::other(e)))?;
-    std::fs::write(tmp.path().join("info.json"), info).map_err(io(tmp.path()))?;
+    // files by the crate's one writer and file mode (docs: `atomic_file`)
+    crate::atomic_file::write_bytes(&tmp.path().join("info.json"), &info).map_err(io(tmp.path()))?;
     for (name, bytes) in &folder.files {
-        std::fs::write(tmp.path().join(name), bytes).map_err(io(tmp.path()))?;
+        crate::atomic_file::write_bytes(&tmp.path().join(name), bytes).map_err(io(tmp.path()))?;
+    }
+    // a temporary folder is private (0700); the export is readable like its files
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o755)).map_err(io(tmp.path()))?;
     }
     if dir.exists() {
         std::fs::remove_dir(dir).map_err(io(dir))?;

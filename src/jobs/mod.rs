@@ -1,15 +1,18 @@
 //! Background fitting: taking in uploads (spool while hashing, check the
 //! capture, de-duplicate, queue), the worker pool that runs
 //! `pipeline::fit_to_archive` off the request path, and start-up recovery and
-//! garbage collection. Knows nothing about HTTP: the service layer calls in,
-//! and gives [`JobContext::classify`] to name failures (so that the mapping of
-//! errors to codes stays in one place, `http::error`).
+//! garbage collection; the start-up of the queue for `relume serve` and
+//! `relume worker` ([`service`]). Knows nothing about HTTP: the service layer
+//! calls in. A failed job records the stable code of its error
+//! ([`error_code`]), the same code the HTTP layer answers at upload time.
 
 pub mod capture_check;
 pub mod cleanup;
+pub mod error_code;
 pub mod events;
 pub mod ingest;
 pub mod params;
+pub mod service;
 pub mod worker;
 
 use std::path::PathBuf;
@@ -20,6 +23,7 @@ pub use capture_check::{check_capture, CaptureSummary};
 pub use cleanup::{collect_garbage, recover, remove_texture, GcReport};
 pub use events::JobEvents;
 pub use ingest::{pack_parts, spool_stream, submit, Part, Spooled, Submitted};
+pub use service::{open_queue, reap, work_until, JobsConfig};
 pub use worker::Workers;
 
 use crate::store::{BlobStore, MetaStore, StoreError};
@@ -92,7 +96,7 @@ impl JobError {
 
 /// Limits on uploads, checked while streaming and before any pixel is decoded.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Limits {
+pub struct UploadLimits {
     /// Bytes of one upload (archive or whole form).
     pub upload_bytes: u64,
     /// Images in one capture (light images plus ambient).
@@ -105,9 +109,9 @@ pub struct Limits {
     pub archive_entries: u64,
 }
 
-impl Default for Limits {
+impl Default for UploadLimits {
     fn default() -> Self {
-        Limits {
+        UploadLimits {
             upload_bytes: 2 << 30,
             images: 512,
             pixels_per_image: 100_000_000,
@@ -151,21 +155,17 @@ impl Default for QueueSettings {
     }
 }
 
-/// Names a failure with a stable code (given by the service layer).
-pub type Classifier = Arc<dyn Fn(&JobError) -> &'static str + Send + Sync>;
-
 /// What ingest, workers and cleanup share.
 pub struct JobContext {
     pub meta: Arc<dyn MetaStore>,
     pub blobs: Arc<dyn BlobStore>,
     /// Local folder for uploads being received, downloads and archives being written.
     pub spool: PathBuf,
-    pub limits: Limits,
+    pub limits: UploadLimits,
     pub queue: QueueSettings,
     pub events: JobEvents,
     /// Wakes an idle worker when a job is queued.
     pub wake: tokio::sync::Notify,
-    pub classify: Classifier,
 }
 
 impl JobContext {
@@ -173,9 +173,8 @@ impl JobContext {
         meta: Arc<dyn MetaStore>,
         blobs: Arc<dyn BlobStore>,
         spool: PathBuf,
-        limits: Limits,
+        limits: UploadLimits,
         queue: QueueSettings,
-        classify: Classifier,
     ) -> JobContext {
         JobContext {
             meta,
@@ -185,7 +184,6 @@ impl JobContext {
             queue,
             events: JobEvents::new(),
             wake: tokio::sync::Notify::new(),
-            classify,
         }
     }
 }

@@ -35,7 +35,7 @@ use serde::Serialize;
 
 use super::plot::{self, Series};
 use super::{median, pareto};
-use crate::capture::{Capture, Limits};
+use crate::capture::{Capture, CaptureLimits};
 use crate::codec::image_out::{self, OutputFormat};
 use crate::codec::tile::{self, Filter, TileGeometry};
 use crate::model::evaluate::{relight, relight_float};
@@ -359,21 +359,6 @@ pub fn f64_reference_relight(
     out
 }
 
-fn mode_name(m: ColorMode) -> &'static str {
-    match m {
-        ColorMode::Auto => "auto",
-        ColorMode::Ambient => "ambient",
-        ColorMode::Fit => "fit",
-    }
-}
-
-fn space_name(s: ValueSpace) -> &'static str {
-    match s {
-        ValueSpace::Encoded => "encoded",
-        ValueSpace::Linear => "linear",
-    }
-}
-
 /// Makes (or reuses) the 8-bit PNG capture, with its ambient photo, of `scene`
 /// at `size` with `lights` spread lights.
 fn capture_for(work: &Path, scene: Scene, size: u32, lights: usize) -> Result<PathBuf> {
@@ -454,8 +439,8 @@ pub fn run(o: &SweepOptions, log: &dyn Fn(&str)) -> Result<SweepReport> {
         wall_s: started.elapsed().as_secs_f64(),
         plots,
     };
-    std::fs::write(o.out.join("results.csv"), csv(&report.rows))?;
-    std::fs::write(o.out.join("results.md"), markdown(&report))?;
+    crate::atomic_file::write_bytes(&o.out.join("results.csv"), csv(&report.rows).as_bytes())?;
+    crate::atomic_file::write_bytes(&o.out.join("results.md"), markdown(&report).as_bytes())?;
     Ok(report)
 }
 

@@ -153,7 +153,7 @@ fn sixteen_bit_png_and_tiff_keep_their_precision_through_the_fit() {
             lp += &format!("{name} {} {} {}\n", l.x, l.y, l.z);
         }
         std::fs::write(tmp.path().join("lights.lp"), lp).unwrap();
-        let cap = Capture::open(tmp.path(), &Limits::default()).unwrap();
+        let cap = Capture::open(tmp.path(), &CaptureLimits::default()).unwrap();
         assert_eq!(cap.sample_kind(), relume::model::image::SampleKind::U16);
         let fit = pipeline::fit_maps(&cap, &FitOptions::default(), &NoProgress).unwrap();
         assert!(

@@ -21,11 +21,22 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         || a.input
             .file_name()
             .is_some_and(|n| n.eq_ignore_ascii_case("info.json"));
-    let maps = if is_web {
-        relume::interchange::relight_web::read_folder(&a.input)?
+    // (maps, the source format for the manifest's `imported_from`, a title)
+    let (maps, origin, title) = if is_web {
+        let folder = if a.input.is_dir() {
+            a.input.clone()
+        } else {
+            a.input.parent().map(Path::to_path_buf).unwrap_or_default()
+        };
+        let maps = relume::interchange::relight_web::read_folder(&a.input)?;
+        let title = folder.file_name().map(|s| s.to_string_lossy().into_owned());
+        (maps, "relight:ptm/lrgb".to_string(), title)
     } else {
         let bytes = std::fs::read(&a.input).with_context(|| format!("cannot read {}", a.input.display()))?;
-        relume::interchange::ptm::read(&bytes).with_context(|| format!("reading {}", a.input.display()))?
+        let maps = relume::interchange::ptm::read(&bytes)
+            .with_context(|| format!("reading {}", a.input.display()))?;
+        let title = a.input.file_stem().map(|s| s.to_string_lossy().into_owned());
+        (maps, pipeline::ptm_origin(&bytes)?, title)
     };
     let opts = FitOptions {
         bits: Bits::from_u32(a.bits)?,
@@ -36,11 +47,11 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         maps,
         &opts,
         pipeline::TextureInfo {
-            title: a.input.file_stem().map(|s| s.to_string_lossy().into_owned()),
+            title,
             lights: vec![],
             value_space: ValueSpace::Encoded,
             report: None,
-            imported_from: Some(pipeline::ptm_origin(&bytes)?),
+            imported_from: Some(origin),
         },
     )?;
     write_atomically(&a.output, |f| {

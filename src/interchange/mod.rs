@@ -1,6 +1,7 @@
 //! Interchange with other tools: HP PTM (`.ptm`) import and export ([`ptm`]),
 //! one multi-channel float EXR of all maps ([`exr_maps`]) and the paper's
-//! "six coefficients in two maps" PNG export ([`png_maps`]).
+//! "six coefficients in two maps" PNG export ([`png_maps`]), and KTX 2.0 for
+//! engines ([`ktx2`]).
 //!
 //! The byte-level PTM functions report [`ptm::PtmError`]; every file-level
 //! function reports [`InterchangeError`], whose messages name the file. Files
@@ -10,6 +11,7 @@
 use std::path::Path;
 
 pub mod exr_maps;
+pub mod ktx2;
 pub mod png_maps;
 pub mod ptm;
 pub mod ptm_jpeg;

@@ -115,6 +115,30 @@ impl LightDir {
     }
 }
 
+/// The light in a surface's tangent frame: a world-space light `world` seen
+/// by a surface with tangent `t` (the texture's +x, toward increasing u),
+/// bitangent `b` (the texture's +y, up the image, docs/CONVENTIONS.md) and
+/// normal `n`, all in the world frame: (lu, lv, lz) = (l·T, l·B, l·N) with
+/// T, B, N normalised first, then normalised as any light ([`LightDir::new`]).
+/// T, B, N need not be exactly orthogonal (interpolated frames are not); a
+/// light below the surface (l·N < 0) is kept as given, as every relume light
+/// is, and relights like its mirror image above the plane.
+///
+/// A zero or non-finite frame vector, or a light that ends up of zero
+/// length in that frame, is [`ModelError::BadLight`].
+pub fn tangent_light(world: LightDir, t: [f64; 3], b: [f64; 3], n: [f64; 3]) -> Result<LightDir, ModelError> {
+    let unit = |v: [f64; 3], name: &str| -> Result<[f64; 3], ModelError> {
+        let d = LightDir::new(v[0], v[1], v[2]).map_err(|_| {
+            ModelError::BadLight(format!("tangent frame: {name} {v:?} is zero or not finite"))
+        })?;
+        Ok([d.x, d.y, d.z])
+    };
+    let (t, b, n) = (unit(t, "tangent")?, unit(b, "bitangent")?, unit(n, "normal")?);
+    let l = [world.x, world.y, world.z];
+    let dot = |a: [f64; 3]| a[0] * l[0] + a[1] * l[1] + a[2] * l[2];
+    LightDir::new(dot(t), dot(b), dot(n))
+}
+
 /// The basis row [lu², lv², lu·lv, lu, lv, 1] at projected coordinates (lu, lv).
 #[inline]
 pub fn basis(lu: f64, lv: f64) -> [f64; TERMS] {
@@ -158,5 +182,57 @@ mod tests {
     #[test]
     fn basis_order_is_hp_ptm() {
         assert_eq!(basis(0.5, -0.25), [0.25, 0.0625, -0.125, 0.5, -0.25, 1.0]);
+    }
+
+    fn close(l: LightDir, x: f64, y: f64, z: f64) -> bool {
+        (l.x - x).abs() < 1e-12 && (l.y - y).abs() < 1e-12 && (l.z - z).abs() < 1e-12
+    }
+
+    #[test]
+    fn tangent_light_in_the_identity_frame_is_the_light() {
+        let l = LightDir::new(0.3, -0.4, 0.8).unwrap();
+        let t = tangent_light(l, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]).unwrap();
+        assert!(close(t, l.x, l.y, l.z), "{t:?}");
+    }
+
+    #[test]
+    fn tangent_light_in_a_rotated_frame() {
+        // a wall facing +x: T = (0, 1, 0), B = (0, 0, 1), N = (1, 0, 0)
+        let l = LightDir::new(0.6, 0.0, 0.8).unwrap();
+        let t = tangent_light(l, [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]).unwrap();
+        assert!(close(t, 0.0, 0.8, 0.6), "{t:?}");
+        // a frame rotated by 30° about the normal, vectors given unnormalised
+        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+        let l = LightDir::new(1.0, 0.0, 1.0).unwrap();
+        let r = tangent_light(
+            l,
+            [2.0 * c, 2.0 * s, 0.0],
+            [-3.0 * s, 3.0 * c, 0.0],
+            [0.0, 0.0, 5.0],
+        )
+        .unwrap();
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        assert!(close(r, h * c, -h * s, h), "{r:?}");
+        // the projected light keeps its angle to T: lu² + lv² is unchanged
+        assert!((r.x * r.x + r.y * r.y - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tangent_light_below_the_horizon_is_kept_and_relights_as_its_mirror() {
+        let l = LightDir::new(0.3, 0.4, -0.5).unwrap();
+        let t = tangent_light(l, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]).unwrap();
+        assert!(t.z < 0.0 && close(t, l.x, l.y, l.z));
+        let mirror = LightDir::new(0.3, 0.4, 0.5).unwrap();
+        assert_eq!(t.basis(), mirror.basis());
+    }
+
+    #[test]
+    fn tangent_light_refuses_degenerate_frames() {
+        let l = LightDir::new(0.0, 0.0, 1.0).unwrap();
+        let e = [1.0, 0.0, 0.0];
+        assert!(tangent_light(l, [0.0; 3], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]).is_err());
+        assert!(tangent_light(l, e, [f64::NAN, 1.0, 0.0], [0.0, 0.0, 1.0]).is_err());
+        // a light perpendicular to all three (a flat, degenerate frame): zero length
+        assert!(tangent_light(l, e, e, e).is_err());
     }
 }

@@ -14,7 +14,7 @@ pub mod lightset;
 pub mod maps;
 pub mod quantise;
 
-pub use basis::{LightDir, TERMS, TERM_NAMES};
+pub use basis::{tangent_light, LightDir, TERMS, TERM_NAMES};
 pub use detection::{LightDetection, PhotoLight};
 pub use evaluate::{relight, relight_float, Code, RelitImage, TexelEvaluator};
 pub use fit::{fit_images, Accumulator, ColorMode, FitReport, FitResult};

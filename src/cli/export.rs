@@ -55,6 +55,8 @@ fn export_ktx2(
     first: relume::model::QuantMaps,
     output: &Path,
 ) -> Result<()> {
+    use relume::interchange::ktx2;
+    ktx2::require_8_bit(first.params.bits, output)?;
     let mut levels = vec![first];
     for info in &index.manifest.levels[level as usize + 1..] {
         levels.push(archive::read_region(
@@ -64,7 +66,6 @@ fn export_ktx2(
             Region::full(info.width, info.height),
         )?);
     }
-    use relume::interchange::ktx2;
     ktx2::write_ktx2(
         &levels,
         index.manifest.value_space,

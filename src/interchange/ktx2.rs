@@ -113,6 +113,20 @@ fn ktx_side(side: u32, l: u32) -> u32 {
     side.checked_shr(l).unwrap_or(0).max(1)
 }
 
+/// Refuses codes of any depth but 8 bits (the CLI checks before reading levels).
+pub fn require_8_bit(bits: Bits, file: &Path) -> Result<(), InterchangeError> {
+    if bits == Bits::B8 {
+        return Ok(());
+    }
+    Err(InterchangeError::BadMaps {
+        file: file_name(file),
+        problem: format!(
+            "the texture stores {}-bit codes; KTX2 export writes 8-bit UNORM planes only (fit or import with --bits 8)",
+            bits.count()
+        ),
+    })
+}
+
 /// Encodes `levels` (relume's level L, L+1, … of one texture, all with the
 /// same quantisation) as a KTX 2.0 file; `file` names the output in errors.
 pub fn encode_ktx2(
@@ -128,12 +142,7 @@ pub fn encode_ktx2(
     let first = levels
         .first()
         .ok_or_else(|| bad("no mip levels to export".into()))?;
-    if first.params.bits != Bits::B8 {
-        return Err(bad(format!(
-            "the texture stores {}-bit codes; KTX2 export writes 8-bit UNORM planes only (fit or import with --bits 8)",
-            first.params.bits.count()
-        )));
-    }
+    require_8_bit(first.params.bits, file)?;
     let (w0, h0) = (first.width, first.height);
     let (pw, ph) = (w0.checked_next_power_of_two(), h0.checked_next_power_of_two());
     let (pw, ph) = pw.zip(ph).ok_or_else(|| bad(format!("{w0}×{h0} is too large")))?;
@@ -246,7 +255,8 @@ pub fn encode_ktx2(
     }
     out.extend_from_slice(&0u64.to_le_bytes()); // sgdByteOffset: Zstandard has no global data
     out.extend_from_slice(&0u64.to_le_bytes()); // sgdByteLength
-                                                // Stored smallest first; with supercompression the alignment is 1, so no mipPadding.
+
+    // Stored smallest first; with supercompression the alignment is 1, so no mipPadding.
     let mut offsets = vec![0u64; n];
     let mut at = data_offset as u64;
     for l in (0..n).rev() {

@@ -1,5 +1,5 @@
-//! `relume export`: a texture as HP .ptm, multi-channel EXR, PNG maps or a
-//! relight web-format folder (OpenLIME).
+//! `relume export`: a texture as HP .ptm, multi-channel EXR, PNG maps, KTX2
+//! (engines) or a relight web-format folder (OpenLIME).
 
 use super::*;
 
@@ -10,6 +10,7 @@ pub(super) enum ExportFormat {
     Png,
     /// relight's web format: info.json + plane_0..2.jpg (OpenLIME's `rti` layer).
     Relight,
+    Ktx2,
 }
 
 #[derive(clap::Args)]
@@ -19,7 +20,7 @@ pub(super) struct ExportArgs {
     format: ExportFormat,
     #[arg(long, default_value_t = 0)]
     level: u32,
-    /// Output file (.ptm, .exr) or folder (png, relight; a new or empty one).
+    /// Output file (.ptm, .exr, .ktx2) or folder (png, relight: a new or empty one). ktx2 writes --level and every coarser level.
     #[arg(short, long)]
     output: PathBuf,
     /// JPEG quality of the relight format's planes (1..=100).
@@ -61,7 +62,36 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
                 &a.output,
             )?
         }
+        ExportFormat::Ktx2 => export_ktx2(&index, &file, a.level, maps, &a.output)?,
     }
     eprintln!("wrote {}", a.output.display());
+    Ok(())
+}
+
+/// Every stored level from `level` down to 1×1, as read (not re-filtered), to one KTX2 file.
+fn export_ktx2(
+    index: &archive::ArchiveIndex,
+    file: &std::fs::File,
+    level: u32,
+    first: relume::model::QuantMaps,
+    output: &Path,
+) -> Result<()> {
+    use relume::interchange::ktx2;
+    ktx2::require_8_bit(first.params.bits, output)?;
+    let mut levels = vec![first];
+    for info in &index.manifest.levels[level as usize + 1..] {
+        levels.push(archive::read_region(
+            index,
+            file,
+            info.level,
+            Region::full(info.width, info.height),
+        )?);
+    }
+    ktx2::write_ktx2(
+        &levels,
+        index.manifest.value_space,
+        ktx2::DEFAULT_ZSTD_LEVEL,
+        output,
+    )?;
     Ok(())
 }

@@ -2,6 +2,27 @@
 // src/http/README.md), with API errors turned into exceptions that carry the
 // stable error code and the server's message.
 
+/**
+ * The signed-link part of this page's address (`exp`, `sig`; see
+ * `relume share`), to pass on to every fetch of the texture's data, so that a
+ * shared viewer link works without a token. Empty when the page has none.
+ */
+export function linkQuery(search = typeof location === "undefined" ? "" : location.search) {
+  const page = new URLSearchParams(search);
+  const q = new URLSearchParams();
+  for (const name of ["exp", "sig"]) {
+    if (page.has(name)) q.set(name, page.get(name));
+  }
+  return q.toString();
+}
+
+/** `url` with the page's signed-link query appended (unchanged without one). */
+export function withLink(url) {
+  const q = linkQuery();
+  if (!q) return url;
+  return `${url}${url.includes("?") ? "&" : "?"}${q}`;
+}
+
 /** An error answer of the API: `{"error":{"code","message"}}`. */
 export class ApiError extends Error {
   constructor(status, code, message) {
@@ -36,7 +57,7 @@ export async function getJSON(url) {
 
 /** The texture's manifest and state (`GET /v1/textures/{id}`). */
 export function texture(id) {
-  return getJSON(`/v1/textures/${encodeURIComponent(id)}`);
+  return getJSON(withLink(`/v1/textures/${encodeURIComponent(id)}`));
 }
 
 /** One page of the texture list, newest first. */

@@ -2,6 +2,7 @@
 // (`relit.jpg`) and they are laid out as images at the level the zoom needs.
 // Slower (one request per tile per light), but the same view and controls.
 
+import { withLink } from "./api.js";
 import { lightText } from "./light.js";
 import { chooseLevel, levelMapping, visibleTiles } from "./tiles.js";
 
@@ -45,7 +46,7 @@ export class ServerTiles {
         this.container.append(img);
         this.images.set(key, img);
       }
-      const src = `${this.base}/${key}/relit.jpg?${this.shownLight}`;
+      const src = withLink(`${this.base}/${key}/relit.jpg?${this.shownLight}`);
       if (img.dataset.src !== src) {
         img.dataset.src = src;
         img.src = src;

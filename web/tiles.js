@@ -3,6 +3,8 @@
 // level under the canvas, the raw tile form (docs/FORMAT.md §8) fetched and
 // parsed, and a bounded LRU cache of uploaded tiles (a limit in bytes).
 
+import { withLink } from "./api.js";
+
 /** The level for `deviceZoom` device pixels per level-0 texel: the nearest in log2, so a level-L texel spans 1/√2 … √2 pixels (at most 2 texels per pixel) when the level exists. */
 export function chooseLevel(levels, deviceZoom) {
   const l = Math.floor(Math.log2(1 / deviceZoom) + 0.5);
@@ -141,7 +143,7 @@ export class TileCache {
   async fetchTile(t, k) {
     this.requests += 1;
     try {
-      const r = await fetch(`${this.base}/${t.level}/${t.x}/${t.y}/raw`);
+      const r = await fetch(withLink(`${this.base}/${t.level}/${t.x}/${t.y}/raw`));
       if (!r.ok) {
         let message = `${r.status}`;
         try {

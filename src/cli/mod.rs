@@ -21,8 +21,10 @@ mod fit;
 mod import;
 mod relight;
 mod serve;
+mod share;
 mod status;
 mod synth;
+mod token;
 mod upload;
 
 use bench::{BenchArgs, BenchCommand};
@@ -31,8 +33,10 @@ use fit::FitArgs;
 use import::ImportArgs;
 use relight::RelightArgs;
 use serve::{ServeArgs, WorkerArgs};
+use share::ShareArgs;
 use status::StatusArgs;
 use synth::SynthArgs;
+use token::TokenArgs;
 use upload::UploadArgs;
 
 #[derive(Parser)]
@@ -72,6 +76,10 @@ enum Command {
     Upload(UploadArgs),
     /// Show a server's recent jobs and textures, or one job or texture.
     Status(StatusArgs),
+    /// Create, list or revoke scoped API tokens (on the server's database).
+    Token(TokenArgs),
+    /// Print a signed viewer link to one texture, valid for --ttl.
+    Share(ShareArgs),
     /// Measure speed, memory and error (see README "Benchmarks").
     Bench(BenchArgs),
 }
@@ -109,6 +117,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Worker(a) => serve::worker(a),
         Command::Upload(a) => upload::upload(a),
         Command::Status(a) => status::status(a),
+        Command::Token(a) => token::token(a),
+        Command::Share(a) => share::share(a),
         Command::Info { texture } => {
             let (index, _) = open_texture(&texture)?;
             println!("{}", serde_json::to_string_pretty(&index.manifest)?);

@@ -50,7 +50,7 @@ pub(super) fn secs(s: &str) -> Result<std::time::Duration, String> {
 }
 
 impl BackendArgs {
-    fn config(self) -> relume::http::ServeConfig {
+    pub(super) fn config(self) -> relume::http::ServeConfig {
         let mut config = relume::http::ServeConfig::with_data_dir(&self.data);
         config.database_url = self.database_url;
         config.storage_url = self.storage_url;
@@ -88,6 +88,9 @@ pub(super) struct ServeArgs {
     /// Allowed CORS origins (comma separated; `*` for any).
     #[arg(long, value_delimiter = ',')]
     cors: Vec<String>,
+    /// Visibility of uploads that name none (`visibility=`): public or private.
+    #[arg(long, env = "RELUME_DEFAULT_VISIBILITY", default_value = "public", value_parser = ["public", "private"])]
+    default_visibility: String,
 }
 
 #[derive(clap::Args)]
@@ -101,6 +104,9 @@ pub(super) fn serve(a: ServeArgs) -> Result<()> {
     config.bind = a.bind;
     config.no_worker = a.no_worker;
     config.cors_origins = a.cors;
+    if a.default_visibility == "private" {
+        config.default_visibility = relume::http::config::Visibility::Private;
+    }
     tokio::runtime::Runtime::new()?.block_on(relume::http::serve(config))
 }
 

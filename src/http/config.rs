@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::jobs::{Limits, QueueSettings};
+pub use crate::store::Visibility;
 
 pub use crate::relit::RelightLimits;
 
@@ -54,8 +55,14 @@ pub struct ServeConfig {
     pub database_connections: u32,
     /// Run no fit workers in this process (an API-only node).
     pub no_worker: bool,
-    /// Bearer token required by POST and DELETE when set (env RELUME_TOKEN).
+    /// A bearer token with the `admin` scope (env RELUME_TOKEN); scoped tokens
+    /// are in the database (`relume token`).
     pub token: Option<String>,
+    /// Key of signed links (env RELUME_SECRET, at least 16 characters); unset:
+    /// `<data>/secret`, generated at the first start. Replicas must share it.
+    pub secret: Option<String>,
+    /// Visibility of an upload that names none (`visibility=`).
+    pub default_visibility: Visibility,
     /// Origins allowed by CORS; empty: no CORS headers; `*`: any origin.
     pub cors_origins: Vec<String>,
     /// Upload limits (also passed to the capture reader).
@@ -86,6 +93,8 @@ impl Default for ServeConfig {
             database_connections: 8,
             no_worker: false,
             token: None,
+            secret: None,
+            default_visibility: Visibility::Public,
             cors_origins: Vec::new(),
             limits: Limits::default(),
             queue: QueueSettings::default(),
@@ -108,12 +117,14 @@ impl ServeConfig {
         }
     }
 
-    /// Fills `token`, `database_url` and `storage_url` from RELUME_TOKEN,
-    /// RELUME_DATABASE_URL and RELUME_STORAGE_URL where they are unset (for
-    /// callers that do not read the environment through clap).
+    /// Fills `token`, `secret`, `database_url` and `storage_url` from
+    /// RELUME_TOKEN, RELUME_SECRET, RELUME_DATABASE_URL and RELUME_STORAGE_URL
+    /// where they are unset (for callers that do not read the environment
+    /// through clap).
     pub fn with_env(mut self) -> ServeConfig {
         let var = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
         self.token = self.token.or_else(|| var("RELUME_TOKEN"));
+        self.secret = self.secret.or_else(|| var("RELUME_SECRET"));
         self.database_url = self.database_url.or_else(|| var("RELUME_DATABASE_URL"));
         self.storage_url = self.storage_url.or_else(|| var("RELUME_STORAGE_URL"));
         self

@@ -4,10 +4,15 @@
 //! code; the job queue stores the codes of failed fits through
 //! [`job_error_code`], so a job's `error.code` and the upload's answer agree.
 //!
-//! Body of every error: `{"error":{"code":"…","message":"…"}}`.
+//! Body of every error: `{"error":{"code":"…","message":"…"}}`; a 5xx also
+//! has `request_id` (the `X-Request-Id` of the answer), and its message is a
+//! fixed sentence for its code ([`public_message`]), never a server path or a
+//! library's error text: the full error goes to the log, with the request id.
+//! Failed jobs' messages are shown the same way ([`public_job_message`]).
 //!
-//! Statuses: 400 a bad request value; 401 missing/wrong token; 404 unknown
-//! resource; 409 texture not ready / fit failed; 413 upload too large; 422 a
+//! Statuses: 400 a bad request value; 401 missing/wrong/expired/revoked token
+//! or an expired signed link; 403 a token of too small a scope; 404 unknown
+//! resource (also a private texture the caller may not read); 409 texture not ready / fit failed; 413 upload too large; 422 a
 //! capture that is well-formed HTTP but not a usable capture; 500 our fault
 //! (storage, database, a corrupt stored archive); 503 overloaded or the
 //! database unreachable (with `Retry-After`).
@@ -16,6 +21,7 @@ use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 
+use super::auth::AuthError;
 use super::cpu::CpuError;
 use super::params::RequestError;
 use crate::archive::ArchiveError;
@@ -58,14 +64,6 @@ impl ApiError {
         ApiError::new(StatusCode::NOT_FOUND, "not_found", message)
     }
 
-    pub fn unauthorized() -> ApiError {
-        ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "unauthorized",
-            "this request needs the header 'Authorization: Bearer <token>' with the server's token",
-        )
-    }
-
     pub fn method_not_allowed() -> ApiError {
         ApiError::new(
             StatusCode::METHOD_NOT_ALLOWED,
@@ -96,12 +94,53 @@ impl ApiError {
     }
 }
 
+/// Longest message of a 4xx answer (the values it repeats are cut shorter,
+/// `params::echo`; this bounds what is left).
+const MAX_MESSAGE_CHARS: usize = 400;
+
+/// The sentence a 5xx answer (and a failed job) of this code shows instead of
+/// its internal message; `None` for codes whose message is safe to show
+/// (`overloaded`, `cancelled`: written by relume, naming no server detail).
+pub fn public_message(code: &str) -> Option<&'static str> {
+    Some(match code {
+        "storage_error" => "the server could not read or write its storage; the error is in its log",
+        "blob_missing" => "a stored file of this texture is missing on the server; the error is in its log",
+        "corrupt_texture" => "the stored texture is damaged; the error is in the server's log",
+        "database_error" => "the metadata database failed; the error is in the server's log",
+        "database_unavailable" => "the metadata database cannot be reached right now; try again",
+        "bad_configuration" => "the server's storage is misconfigured; the error is in its log",
+        "encode_failed" => "encoding the image failed; the error is in the server's log",
+        "internal" => "an internal error occurred; the error is in the server's log",
+        _ => return None,
+    })
+}
+
+/// The message shown for a failed job: the stored one, unless its code is
+/// one of the server's own failures ([`public_message`]); cut to the 4xx
+/// message length either way.
+pub fn public_job_message(code: &str, stored: &str) -> String {
+    match public_message(code) {
+        Some(m) => m.to_string(),
+        None => stored.chars().take(MAX_MESSAGE_CHARS).collect(),
+    }
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        if self.status.is_server_error() {
+        let message = if self.status.is_server_error() {
+            // In the request's span: the log line carries the request id.
             tracing::error!(code = self.code, message = %self.message, "request failed");
-        }
-        let body = json!({"error": {"code": self.code, "message": self.message}});
+            match public_message(self.code) {
+                Some(m) => m.to_string(),
+                None if self.status == StatusCode::INTERNAL_SERVER_ERROR => {
+                    public_message("internal").unwrap_or_default().to_string()
+                }
+                None => self.message,
+            }
+        } else {
+            self.message.chars().take(MAX_MESSAGE_CHARS).collect()
+        };
+        let body = json!({"error": {"code": self.code, "message": message}});
         let mut response = (self.status, axum::Json(body)).into_response();
         if let Some(secs) = self.retry_after {
             if let Ok(v) = HeaderValue::from_str(&secs.to_string()) {
@@ -312,6 +351,35 @@ pub fn tile_error(err: &TileError) -> ApiError {
     }
 }
 
+/// Adds `request_id` to the error object of 5xx JSON answers (a middleware
+/// inside the request-id layer: the request carries the id).
+pub async fn stamp_request_id(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    let id = req
+        .headers()
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string);
+    let response = next.run(req).await;
+    let json = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    let (Some(id), true, true) = (id, response.status().is_server_error(), json) else {
+        return response;
+    };
+    let (mut parts, body) = response.into_parts();
+    let Ok(bytes) = axum::body::to_bytes(body, 1 << 16).await else {
+        return (parts.status, axum::Json(json!({"error": {"code": "internal", "message": public_message("internal"), "request_id": id}}))).into_response();
+    };
+    let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap_or_else(|_| json!({}));
+    if let Some(err) = v.get_mut("error").and_then(|e| e.as_object_mut()) {
+        err.insert("request_id".into(), json!(id));
+    }
+    let bytes = serde_json::to_vec(&v).unwrap_or_else(|_| bytes.to_vec());
+    parts.headers.remove(header::CONTENT_LENGTH);
+    Response::from_parts(parts, axum::body::Body::from(bytes))
+}
+
 pub fn request_error(err: &RequestError) -> ApiError {
     match err {
         RequestError::BadId { .. } => e(StatusCode::NOT_FOUND, "not_found", err),
@@ -327,6 +395,18 @@ pub fn request_error(err: &RequestError) -> ApiError {
         RequestError::BadPlanes(_) => e(BAD, "bad_planes", err),
         RequestError::BadPaging(_) => e(BAD, "bad_paging", err),
         RequestError::BadFilter { .. } => e(BAD, "bad_parameter", err),
+    }
+}
+
+/// Access refusals: no or a bad credential 401, a too small scope 403.
+pub fn auth_error(err: &AuthError) -> ApiError {
+    let unauthorized = StatusCode::UNAUTHORIZED;
+    match err {
+        AuthError::Missing(_) | AuthError::UnknownToken => e(unauthorized, "unauthorized", err),
+        AuthError::TokenExpired => e(unauthorized, "token_expired", err),
+        AuthError::TokenRevoked => e(unauthorized, "token_revoked", err),
+        AuthError::LinkExpired => e(unauthorized, "link_expired", err),
+        AuthError::Forbidden { .. } => e(StatusCode::FORBIDDEN, "forbidden", err),
     }
 }
 
@@ -358,6 +438,7 @@ from_ref!(
     RequestError => request_error,
     ImageOutError => image_out_error,
     TileError => tile_error,
+    AuthError => auth_error,
 );
 
 #[cfg(test)]

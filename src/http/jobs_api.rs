@@ -6,13 +6,14 @@ use std::convert::Infallible;
 use std::sync::Arc;
 use std::time::Duration;
 
-use axum::extract::{Path, RawQuery, State};
+use axum::extract::{Extension, Path, RawQuery, State};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde_json::{json, Value};
 
-use super::error::ApiError;
+use super::auth::ListAccess;
+use super::error::{public_job_message, ApiError};
 use super::params::{parse_id, parse_job_state, parse_paging, QueryMap};
 use super::AppState;
 use crate::store::{rfc3339, JobRow};
@@ -32,7 +33,7 @@ pub(crate) fn job_json(job: &JobRow) -> Value {
     if let (Some(code), Some(obj)) = (&job.error_code, v.as_object_mut()) {
         obj.insert(
             "error".into(),
-            json!({"code": code, "message": job.error_message.as_deref().unwrap_or("")}),
+            json!({"code": code, "message": public_job_message(code, job.error_message.as_deref().unwrap_or(""))}),
         );
     }
     v
@@ -49,7 +50,13 @@ async fn find(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
 
 /// `GET /v1/jobs?state=queued|running|succeeded|failed&limit=&cursor=`: newest
 /// first; `next_cursor` is the cursor of the next page (null on the last page).
-pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -> Result<Response, ApiError> {
+/// Jobs of private textures only for callers with a `read` token or more.
+pub async fn list(
+    State(state): State<Arc<AppState>>,
+    access: Option<Extension<ListAccess>>,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, ApiError> {
+    let public_only = !access.is_some_and(|a| a.private);
     let q = QueryMap::parse(raw.as_deref());
     let (limit, cursor) = parse_paging(q.get("limit"), q.get("cursor"))?;
     let filter = q
@@ -57,7 +64,7 @@ pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -
         .filter(|s| !s.is_empty())
         .map(parse_job_state)
         .transpose()?;
-    let rows = state.meta().list_jobs(filter, cursor, limit).await?;
+    let rows = state.meta().list_jobs(filter, cursor, limit, public_only).await?;
     let next = (rows.len() as u32 == limit)
         .then(|| rows.last().map(|r| r.id))
         .flatten();

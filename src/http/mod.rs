@@ -7,6 +7,8 @@
 //! Entry points: [`serve`] (what `main.rs` calls) and [`Server`] (start-up,
 //! router and run separated, for tests).
 
+pub mod admin;
+pub mod auth;
 pub mod cache;
 mod caching;
 pub mod config;
@@ -16,7 +18,9 @@ pub mod metrics;
 pub mod openapi;
 pub mod params;
 pub mod render;
+pub mod share;
 pub mod source;
+pub mod tokens;
 
 mod jobs_api;
 mod ops;
@@ -35,7 +39,7 @@ use axum::extract::{MatchedPath, Request, State};
 use axum::http::{header, HeaderName, HeaderValue, Method};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{delete, get, post, MethodRouter};
+use axum::routing::{delete, get, patch, post, MethodRouter};
 use axum::Router;
 use tokio_util::sync::CancellationToken;
 use tower_http::cors::{AllowOrigin, CorsLayer};
@@ -140,6 +144,8 @@ pub struct AppState {
     pub caches: Caches,
     pub cpu: CpuPool,
     pub metrics: Metrics,
+    /// The signing secret and the visibility cache (`auth`).
+    pub access: auth::Access,
     /// Cancelled on shutdown: ends event streams and running fits.
     pub shutdown: CancellationToken,
 }
@@ -166,6 +172,7 @@ impl Server {
     /// `no_worker`).
     pub async fn start(config: ServeConfig) -> anyhow::Result<Server> {
         let ctx = open_jobs(&config).await?;
+        let access = auth::Access::new(share::load_secret(&config)?);
         let shutdown = CancellationToken::new();
         let workers = (!config.no_worker).then(|| Workers::start(ctx.clone(), shutdown.child_token()));
         let reaper = tokio::spawn(reap(ctx.clone(), shutdown.clone()));
@@ -173,6 +180,7 @@ impl Server {
             caches: Caches::new(&config.cache),
             cpu: CpuPool::new(config.cpu_threads, config.cpu_queue),
             metrics: Metrics::default(),
+            access,
             jobs: ctx,
             config,
             shutdown,
@@ -383,6 +391,8 @@ fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
         ("/v1/textures", Method::POST, post(textures::upload)),
         ("/v1/textures/{id}", Method::GET, get(textures::get_one)),
         ("/v1/textures/{id}", Method::DELETE, delete(textures::delete)),
+        ("/v1/textures/{id}", Method::PATCH, patch(textures::update)),
+        ("/v1/textures/{id}/share", Method::POST, post(share::share)),
         ("/v1/textures/{id}/relight", Method::GET, get(relight::relight)),
         (
             "/v1/textures/{id}/lights.lp",
@@ -408,6 +418,9 @@ fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
         ("/v1/jobs", Method::GET, get(jobs_api::list)),
         ("/v1/jobs/{id}", Method::GET, get(jobs_api::get_one)),
         ("/v1/jobs/{id}/events", Method::GET, get(jobs_api::events)),
+        ("/v1/tokens", Method::GET, get(tokens::list)),
+        ("/v1/tokens", Method::POST, post(tokens::create)),
+        ("/v1/tokens/{id}", Method::DELETE, delete(tokens::revoke)),
         ("/healthz", Method::GET, get(ops::healthz)),
         ("/readyz", Method::GET, get(ops::readyz)),
         ("/metrics", Method::GET, get(ops::metrics)),
@@ -427,17 +440,18 @@ pub fn route_table() -> Vec<(&'static str, Method)> {
         .collect()
 }
 
-/// All routes with their middleware.
+/// All routes with their middleware: the access check of `auth` (each route's
+/// need, before its handler) inside the request metrics.
 pub fn router(state: Arc<AppState>) -> Router {
     let api = routes()
         .into_iter()
         .fold(Router::new(), |r, (path, _, handler)| r.route(path, handler))
+        .route_layer(middleware::from_fn_with_state(state.clone(), auth::guard))
         .route_layer(middleware::from_fn_with_state(state.clone(), track))
         .fallback(|| async { ApiError::not_found("no such route") })
         .method_not_allowed_fallback(|| async { ApiError::method_not_allowed() })
         // Uploads enforce their own limit while streaming.
-        .layer(axum::extract::DefaultBodyLimit::disable())
-        .layer(middleware::from_fn_with_state(state.clone(), require_token));
+        .layer(axum::extract::DefaultBodyLimit::disable());
 
     let trace = TraceLayer::new_for_http()
         .make_span_with(|req: &Request| {
@@ -458,6 +472,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .layer(tower_http::catch_panic::CatchPanicLayer::custom(|_| {
             ApiError::internal("the request handler failed unexpectedly").into_response()
         }))
+        .layer(middleware::from_fn(error::stamp_request_id))
         .layer(trace)
         .layer(PropagateRequestIdLayer::new(X_REQUEST_ID))
         .layer(SetRequestIdLayer::new(X_REQUEST_ID, MakeRequestUuid));
@@ -479,7 +494,13 @@ fn cors(origins: &[String]) -> Option<CorsLayer> {
     Some(
         CorsLayer::new()
             .allow_origin(allow)
-            .allow_methods([Method::GET, Method::POST, Method::DELETE, Method::OPTIONS])
+            .allow_methods([
+                Method::GET,
+                Method::POST,
+                Method::PATCH,
+                Method::DELETE,
+                Method::OPTIONS,
+            ])
             .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE, header::IF_NONE_MATCH])
             .expose_headers([
                 header::ETAG,
@@ -490,31 +511,6 @@ fn cors(origins: &[String]) -> Option<CorsLayer> {
             ])
             .max_age(Duration::from_secs(3600)),
     )
-}
-
-/// Equal in time independent of where the strings differ.
-fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
-/// Writes (POST, PUT, PATCH, DELETE) need the bearer token when one is set.
-async fn require_token(State(state): State<Arc<AppState>>, req: Request, next: Next) -> Response {
-    let writes = matches!(
-        *req.method(),
-        Method::POST | Method::PUT | Method::PATCH | Method::DELETE
-    );
-    if let (true, Some(token)) = (writes, &state.config.token) {
-        let given = req
-            .headers()
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .map(str::trim);
-        if !given.is_some_and(|g| constant_time_eq(g.as_bytes(), token.as_bytes())) {
-            return ApiError::unauthorized().into_response();
-        }
-    }
-    next.run(req).await
 }
 
 /// Counts requests and latency by route.
@@ -533,17 +529,4 @@ async fn track(State(state): State<Arc<AppState>>, req: Request, next: Next) -> 
         started.elapsed().as_secs_f64(),
     );
     response
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn token_comparison() {
-        assert!(constant_time_eq(b"secret", b"secret"));
-        assert!(!constant_time_eq(b"secret", b"secreT"));
-        assert!(!constant_time_eq(b"secret", b"secret2"));
-        assert!(!constant_time_eq(b"", b"x"));
-    }
 }

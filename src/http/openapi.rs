@@ -3,6 +3,8 @@
 
 use serde_json::{json, Value};
 
+use super::auth::{route_access, Need};
+
 fn query(name: &str, description: &str, schema: Value) -> Value {
     json!({"name": name, "in": "query", "required": false, "description": description, "schema": schema})
 }
@@ -15,8 +17,50 @@ fn error(description: &str) -> Value {
     json!({"description": description, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
 }
 
-/// The document.
+/// The `security` of an operation with this need (OpenAPI 3.1 lets a bearer
+/// requirement name roles: the scope). `{}` in the list: no credential needed.
+fn security(need: Need) -> Value {
+    match need {
+        Need::Public => json!([]),
+        Need::Listing => json!([{}, {"bearer": ["read"]}]),
+        Need::TextureRead => json!([{}, {"bearer": ["read"]}, {"signedLink": []}]),
+        Need::JobRead => json!([{}, {"bearer": ["read"]}]),
+        Need::Write => json!([{"bearer": ["write"]}]),
+        Need::Admin => json!([{"bearer": ["admin"]}]),
+    }
+}
+
+/// What the need means, for the operation's description.
+fn access_note(need: Need) -> &'static str {
+    match need {
+        Need::Public => "Public.",
+        Need::Listing => "Anyone; private textures (and their jobs) are listed only with a read token or more.",
+        Need::TextureRead => "Public texture: anyone. Private texture: a read token or more, or a signed link (exp, sig) to it; otherwise 404 not_found.",
+        Need::JobRead => "As the job's texture: a private texture's jobs need a read token or more (404 not_found otherwise).",
+        Need::Write => "A write token or more once the server has any token (RELUME_TOKEN or an active stored one).",
+        Need::Admin => "An admin token (RELUME_TOKEN is one).",
+    }
+}
+
+/// The document, with each operation's `security` and `x-relume-access`
+/// from the one access table (`auth::route_access`).
 pub fn document() -> Value {
+    let mut doc = paths_document();
+    for (path, method, need) in route_access() {
+        let method = method.as_str().to_ascii_lowercase();
+        let op = doc
+            .get_mut("paths")
+            .and_then(|p| p.get_mut(path))
+            .and_then(|p| p.get_mut(&method));
+        if let Some(obj) = op.and_then(Value::as_object_mut) {
+            obj.insert("security".into(), security(need));
+            obj.insert("x-relume-access".into(), json!(access_note(need)));
+        }
+    }
+    doc
+}
+
+fn paths_document() -> Value {
     let id = || {
         path(
             "id",
@@ -102,7 +146,6 @@ pub fn document() -> Value {
         json!({"200": {"description": what, "content": {"text/html": {"schema": {"type": "string"}}}},
                "304": {"description": "If-None-Match matched (strong ETag, Cache-Control: no-cache)."}})
     };
-    let bearer = json!([{"bearer": []}]);
     json!({
         "openapi": "3.1.0",
         "info": {
@@ -112,7 +155,10 @@ pub fn document() -> Value {
                             read manifests and tiles, relight. Errors are {\"error\":{\"code\",\"message\"}}."
         },
         "components": {
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer", "description": "Needed by POST and DELETE when the server has RELUME_TOKEN set."}},
+            "securitySchemes": {
+                "bearer": {"type": "http", "scheme": "bearer", "description": "Authorization: Bearer TOKEN: RELUME_TOKEN (admin) or a scoped token (rlm_…) from POST /v1/tokens or `relume token create`. Scopes nest: read < write < admin. A bad, expired (token_expired) or revoked (token_revoked) token is 401 wherever credentials are looked at; a too small scope is 403 forbidden."},
+                "signedLink": {"type": "apiKey", "in": "query", "name": "sig", "description": "A signed link to one texture: ?exp=UNIX&sig=base64url(HMAC-SHA256(secret, \"GET\\n/v1/textures/{id}\\n\" + exp + \"\\nread\")), from POST /v1/textures/{id}/share or `relume share`; valid for reads under /v1/textures/{id}, /view/{id} and /iiif/3/{id} until exp (then 401 link_expired)."}
+            },
             "schemas": {
                 "Error": {"type": "object", "required": ["error"], "properties": {"error": {"type": "object", "required": ["code", "message"], "properties": {
                     "code": {"type": "string", "description": "Stable snake_case code, e.g. not_found, not_ready, bad_light, payload_too_large, overloaded."},
@@ -148,12 +194,12 @@ pub fn document() -> Value {
                     "description": "Body: a capture archive (zip or tar, recognised by content) or multipart/form-data with the images, the .lp and optionally a part named `ambient`; \
                                     or an HP `.ptm` (application/x-ptm, or recognised by its PTM_1.2 magic; LRGB, RGB, LUM, JPEG_LRGB, JPEG_RGB), imported as a texture without a fit. \
                                     The same archive with the same fit options answers 200 with the existing ids.",
-                    "security": bearer,
                     "parameters": [
                         query("name", "Texture name.", json!({"type": "string"})),
                         query("bits", "8 (default) or 16.", json!({"type": "integer", "enum": [8, 16]})),
                         query("color", "auto (default), ambient or fit.", json!({"type": "string", "enum": ["auto", "ambient", "fit"]})),
-                        query("tile", "Tile size, a power of two in 16..=4096 (default 256).", json!({"type": "integer"}))
+                        query("tile", "Tile size, a power of two in 16..=4096 (default 256).", json!({"type": "integer"})),
+                        query("visibility", "public or private (default the server's --default-visibility).", json!({"type": "string", "enum": ["public", "private"]}))
                     ],
                     "requestBody": {"required": true, "content": {
                         "application/zip": {"schema": {"type": "string", "format": "binary"}},
@@ -204,9 +250,45 @@ pub fn document() -> Value {
                 },
                 "delete": {
                     "summary": "Delete the texture and its blobs",
-                    "security": bearer,
                     "parameters": [id()],
-                    "responses": {"204": {"description": "Deleted."}, "401": error("unauthorized"), "404": error("not_found")}
+                    "responses": {"204": {"description": "Deleted."}, "401": error("unauthorized"), "403": error("forbidden"), "404": error("not_found")}
+                },
+                "patch": {
+                    "summary": "Change the texture's visibility",
+                    "parameters": [id()],
+                    "requestBody": {"required": true, "content": {"application/json": {"schema": {"type": "object", "required": ["visibility"], "properties": {"visibility": {"type": "string", "enum": ["public", "private"]}}}}}},
+                    "responses": {"200": {"description": "{\"id\",\"visibility\"}"}, "400": error("bad_request, bad_parameter"), "401": error("unauthorized"), "403": error("forbidden"), "404": error("not_found")}
+                }
+            },
+            "/v1/textures/{id}/share": {
+                "post": {
+                    "summary": "A signed link to the texture (its viewer, tiles, relit images, IIIF) for a time",
+                    "parameters": [id()],
+                    "requestBody": {"required": false, "content": {"application/json": {"schema": {"type": "object", "properties": {"ttl_seconds": {"type": "integer", "minimum": 1, "maximum": 31536000, "description": "Default 3600."}}}}}},
+                    "responses": {
+                        "200": {"description": "{\"url\": \"/view/{id}?exp=…&sig=…\", \"query\": \"exp=…&sig=…\", \"expires\": RFC 3339}", "content": {"application/json": {"schema": {"type": "object", "properties": {"url": {"type": "string"}, "query": {"type": "string"}, "expires": {"type": "string", "format": "date-time"}}}}}},
+                        "400": error("bad_request"), "401": error("unauthorized"), "403": error("forbidden"), "404": error("not_found")
+                    }
+                }
+            },
+            "/v1/tokens": {
+                "get": {
+                    "summary": "List the API tokens (never their texts)",
+                    "responses": {"200": {"description": "{\"tokens\": [{\"id\",\"name\",\"scope\",\"created\",\"expires\",\"revoked\",\"active\"}]}"}, "401": error("unauthorized"), "403": error("forbidden")}
+                },
+                "post": {
+                    "summary": "Create a token; its text is in the answer only",
+                    "requestBody": {"required": true, "content": {"application/json": {"schema": {"type": "object", "required": ["name", "scope"], "properties": {
+                        "name": {"type": "string", "maxLength": 100}, "scope": {"type": "string", "enum": ["read", "write", "admin"]},
+                        "ttl_seconds": {"type": "integer", "minimum": 1, "description": "Default: no expiry."}}}}}},
+                    "responses": {"201": {"description": "The token's fields and `token` (rlm_…)."}, "400": error("bad_request"), "401": error("unauthorized"), "403": error("forbidden")}
+                }
+            },
+            "/v1/tokens/{id}": {
+                "delete": {
+                    "summary": "Revoke a token",
+                    "parameters": [path("id", "Token id.", json!({"type": "string", "format": "uuid"}))],
+                    "responses": {"204": {"description": "Revoked."}, "401": error("unauthorized"), "403": error("forbidden"), "404": error("not_found (unknown or already revoked)")}
                 }
             },
             "/v1/textures/{id}/relight": {
@@ -358,7 +440,14 @@ mod tests {
         for (path, method) in &documented {
             let op = &doc["paths"][path][method];
             assert!(op["responses"].is_object(), "{method} {path} has no responses");
+            assert!(op["security"].is_array(), "{method} {path} states no security");
         }
+        // the scopes stated are those of the access table
+        assert_eq!(
+            doc["paths"]["/v1/tokens"]["post"]["security"],
+            serde_json::json!([{"bearer": ["admin"]}])
+        );
+        assert_eq!(doc["paths"]["/healthz"]["get"]["security"], serde_json::json!([]));
         assert_eq!(doc["openapi"], "3.1.0");
     }
 }

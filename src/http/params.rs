@@ -76,6 +76,19 @@ impl QueryMap {
     }
 }
 
+/// Longest piece of a request value an error message repeats.
+pub const ECHO_CHARS: usize = 64;
+
+/// A request value as an error message may repeat it: at most
+/// [`ECHO_CHARS`] characters, `…` marking a cut.
+pub fn echo(text: &str) -> String {
+    let mut out: String = text.chars().take(ECHO_CHARS).collect();
+    if text.chars().nth(ECHO_CHARS).is_some() {
+        out.push('…');
+    }
+    out
+}
+
 pub fn parse_id(what: &'static str, text: &str) -> Result<Uuid, RequestError> {
     Uuid::parse_str(text).map_err(|_| RequestError::BadId {
         what,
@@ -84,12 +97,28 @@ pub fn parse_id(what: &'static str, text: &str) -> Result<Uuid, RequestError> {
 }
 
 pub fn parse_light(text: Option<&str>) -> Result<LightDir, RequestError> {
-    LightDir::parse(text.ok_or(RequestError::Missing("light"))?).map_err(RequestError::Light)
+    let text = text.ok_or(RequestError::Missing("light"))?;
+    LightDir::parse(text).map_err(|e| match text.chars().count() > ECHO_CHARS {
+        // the model's message repeats the whole value
+        true => RequestError::Light(ModelError::BadLight(format!(
+            "light '{}' is not X,Y,Z or AZIMUTH:ELEVATION",
+            echo(text)
+        ))),
+        false => RequestError::Light(e),
+    })
 }
 
 pub fn parse_region(text: Option<&str>) -> Result<Option<Region>, RequestError> {
-    text.map(|t| Region::parse(t).map_err(RequestError::Region))
-        .transpose()
+    text.map(|t| {
+        Region::parse(t).map_err(|e| match t.chars().count() > ECHO_CHARS {
+            true => RequestError::Region(ModelError::BadRegion(format!(
+                "region '{}' must be X,Y,W,H in texels",
+                echo(t)
+            ))),
+            false => RequestError::Region(e),
+        })
+    })
+    .transpose()
 }
 
 pub fn parse_level(text: &str) -> Result<u32, RequestError> {
@@ -147,7 +176,7 @@ pub fn parse_format(format: Option<&str>, quality: Option<&str>) -> Result<Outpu
             quality: quality.unwrap_or(default),
         }),
         Ok(other) => Ok(other),
-        Err(_) => Err(RequestError::BadFormat(name.to_string())),
+        Err(_) => Err(RequestError::BadFormat(echo(name))),
     }
 }
 
@@ -181,7 +210,8 @@ pub fn parse_paging(limit: Option<&str>, cursor: Option<&str>) -> Result<(u32, O
             Ok(v) if (1..=MAX_PAGE).contains(&v) => v,
             _ => {
                 return Err(RequestError::BadPaging(format!(
-                    "limit '{t}' must be in 1..={MAX_PAGE}"
+                    "limit '{}' must be in 1..={MAX_PAGE}",
+                    echo(t)
                 )))
             }
         },
@@ -189,8 +219,9 @@ pub fn parse_paging(limit: Option<&str>, cursor: Option<&str>) -> Result<(u32, O
     let cursor = cursor
         .filter(|c| !c.is_empty())
         .map(|c| {
-            Uuid::parse_str(c)
-                .map_err(|_| RequestError::BadPaging(format!("cursor '{c}' is not an id of this list")))
+            Uuid::parse_str(c).map_err(|_| {
+                RequestError::BadPaging(format!("cursor '{}' is not an id of this list", echo(c)))
+            })
         })
         .transpose()?;
     Ok((limit, cursor))
@@ -204,7 +235,7 @@ pub fn parse_sha256(text: &str) -> Result<String, RequestError> {
     } else {
         Err(RequestError::BadFilter {
             name: "hash",
-            value: text.chars().take(80).collect(),
+            value: echo(text),
             expected: "a SHA-256 of 64 hex digits",
         })
     }
@@ -214,7 +245,7 @@ pub fn parse_sha256(text: &str) -> Result<String, RequestError> {
 pub fn parse_job_state(text: &str) -> Result<crate::store::JobState, RequestError> {
     crate::store::JobState::parse(text.trim()).map_err(|_| RequestError::BadFilter {
         name: "state",
-        value: text.chars().take(80).collect(),
+        value: echo(text),
         expected: "queued, running, succeeded or failed",
     })
 }

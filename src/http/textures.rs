@@ -1,21 +1,22 @@
 //! Texture routes: upload (`POST /v1/textures`), list, get (the manifest),
-//! delete; and [`ready_archive`], the shared "open this texture's archive"
+//! change visibility (PATCH), delete; and [`ready_archive`], the shared "open this texture's archive"
 //! step of the tile and relight routes.
 
 use std::sync::Arc;
 
-use axum::extract::{FromRequest, Path, RawQuery, Request, State};
+use axum::extract::{Extension, FromRequest, Path, RawQuery, Request, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use futures::TryStreamExt;
 use serde_json::{json, Value};
 
+use super::auth::ListAccess;
 use super::error::{cpu_error, ApiError};
 use super::params::{parse_id, parse_paging, parse_sha256, QueryMap};
 use super::{AppState, OpenArchive};
 use crate::jobs::{self, JobError, Part};
-use crate::store::{rfc3339, BlobSource, StoreError, TextureRow, TextureState};
+use crate::store::{now_ms, rfc3339, BlobSource, StoreError, TextureRow, TextureState, Visibility};
 
 /// `POST /v1/textures`: a capture archive as the body, or a multipart form.
 pub async fn upload(
@@ -26,6 +27,10 @@ pub async fn upload(
     let q = QueryMap::parse(raw.as_deref());
     let options = jobs::params::parse(q.get("bits"), q.get("color"), q.get("tile"))?;
     let name = q.get("name").map(str::to_string).filter(|n| !n.is_empty());
+    let visibility = match q.get("visibility") {
+        None | Some("") => state.config.default_visibility,
+        Some(v) => parse_visibility(v)?,
+    };
     let limit = state.config.limits.upload_bytes;
     let declared = req
         .headers()
@@ -50,7 +55,7 @@ pub async fn upload(
         }
         spooled
     };
-    let submitted = jobs::submit(&state.jobs, upload, &options, name).await?;
+    let submitted = jobs::submit(&state.jobs, upload, &options, name, visibility).await?;
     let status = if submitted.created {
         StatusCode::ACCEPTED
     } else {
@@ -59,6 +64,18 @@ pub async fn upload(
     let body = json!({"texture_id": submitted.texture_id, "job_id": submitted.job_id});
     let location = format!("/v1/textures/{}", submitted.texture_id);
     Ok((status, [(header::LOCATION, location)], Json(body)).into_response())
+}
+
+/// `public` or `private`; 400 `bad_parameter` otherwise.
+fn parse_visibility(text: &str) -> Result<Visibility, ApiError> {
+    Visibility::parse(text).ok_or_else(|| {
+        super::params::RequestError::BadFilter {
+            name: "visibility",
+            value: text.chars().take(64).collect(),
+            expected: "public or private",
+        }
+        .into()
+    })
 }
 
 /// `Content-Type: application/x-ptm`: the body must be a `.ptm` (one is also
@@ -236,6 +253,7 @@ fn summary(row: &TextureRow) -> Result<Value, StoreError> {
         "id": row.id,
         "name": row.name,
         "state": row.state,
+        "visibility": row.visibility,
         "created": rfc3339(row.created_at),
         "width": field("width"),
         "height": field("height"),
@@ -254,13 +272,20 @@ fn summary(row: &TextureRow) -> Result<Value, StoreError> {
 /// with its `job_id`; with any of `bits`, `color`, `tile` only the one an
 /// upload with those options would find (defaults for the others), so a
 /// client can skip an upload the server would not fit again.
-pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -> Result<Response, ApiError> {
+///
+/// Private textures are listed only to callers with a `read` token or more.
+pub async fn list(
+    State(state): State<Arc<AppState>>,
+    access: Option<Extension<ListAccess>>,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, ApiError> {
+    let public_only = !access.is_some_and(|a| a.private);
     let q = QueryMap::parse(raw.as_deref());
     if let Some(hash) = q.get("hash") {
-        return by_hash(&state, &q, hash).await;
+        return by_hash(&state, &q, hash, public_only).await;
     }
     let (limit, cursor) = parse_paging(q.get("limit"), q.get("cursor"))?;
-    let rows = state.meta().list_textures(cursor, limit).await?;
+    let rows = state.meta().list_textures(cursor, limit, public_only).await?;
     let next = (rows.len() as u32 == limit)
         .then(|| rows.last().map(|r| r.id))
         .flatten();
@@ -271,7 +296,12 @@ pub async fn list(State(state): State<Arc<AppState>>, RawQuery(raw): RawQuery) -
 /// Textures from one archive: there is one per distinct set of fit options.
 const MAX_BY_HASH: u32 = 500;
 
-async fn by_hash(state: &AppState, q: &QueryMap, hash: &str) -> Result<Response, ApiError> {
+async fn by_hash(
+    state: &AppState,
+    q: &QueryMap,
+    hash: &str,
+    public_only: bool,
+) -> Result<Response, ApiError> {
     let sha256 = parse_sha256(hash)?;
     let (bits, color, tile) = (q.get("bits"), q.get("color"), q.get("tile"));
     let fit_key = if bits.is_some() || color.is_some() || tile.is_some() {
@@ -279,16 +309,19 @@ async fn by_hash(state: &AppState, q: &QueryMap, hash: &str) -> Result<Response,
     } else {
         None
     };
-    let rows = state.meta().textures_by_sha256(&sha256, MAX_BY_HASH).await?;
+    // One query: each texture comes with its newest job's id.
+    let rows = state
+        .meta()
+        .textures_by_sha256(&sha256, MAX_BY_HASH, public_only)
+        .await?;
     let mut items = Vec::new();
-    for row in rows
+    for (row, job) in rows
         .iter()
-        .filter(|r| fit_key.as_ref().is_none_or(|k| *k == r.fit_key))
+        .filter(|(r, _)| fit_key.as_ref().is_none_or(|k| *k == r.fit_key))
     {
-        let job = state.meta().job_of_texture(row.id).await?;
         let mut item = summary(row)?;
         if let Some(obj) = item.as_object_mut() {
-            obj.insert("job_id".into(), json!(job.map(|j| j.id)));
+            obj.insert("job_id".into(), json!(job));
         }
         items.push(item);
     }
@@ -309,12 +342,14 @@ async fn row(state: &AppState, id: &str) -> Result<TextureRow, ApiError> {
 async fn not_ready(state: &AppState, row: &TextureRow) -> ApiError {
     let job = state.meta().job_of_texture(row.id).await.ok().flatten();
     match (row.state, job) {
-        (TextureState::Failed, Some(j)) => ApiError::fit_failed(format!(
-            "the fit of texture {} failed ({}): {}",
-            row.id,
-            j.error_code.as_deref().unwrap_or("failed"),
-            j.error_message.as_deref().unwrap_or("")
-        )),
+        (TextureState::Failed, Some(j)) => {
+            let code = j.error_code.as_deref().unwrap_or("failed");
+            ApiError::fit_failed(format!(
+                "the fit of texture {} failed ({code}): {}",
+                row.id,
+                super::error::public_job_message(code, j.error_message.as_deref().unwrap_or(""))
+            ))
+        }
         (TextureState::Failed, None) => ApiError::fit_failed(format!("the fit of texture {} failed", row.id)),
         (_, Some(j)) => ApiError::not_ready(format!(
             "texture {} is being fitted: job {} is {} ({}, {:.0}%)",
@@ -341,6 +376,7 @@ pub async fn get_one(
     object.insert("id".into(), json!(row.id));
     object.insert("name".into(), json!(row.name));
     object.insert("state".into(), json!(row.state));
+    object.insert("visibility".into(), json!(row.visibility));
     object.insert("created".into(), json!(rfc3339(row.created_at)));
     object.insert("archive_bytes".into(), json!(row.archive_bytes));
     Ok(Json(Value::Object(object)).into_response())
@@ -382,10 +418,37 @@ pub async fn delete(
     match jobs::remove_texture(&state.jobs, id).await? {
         Some(_) => {
             state.caches.forget(id);
+            state.access.forget(id);
             Ok(StatusCode::NO_CONTENT.into_response())
         }
         None => Err(ApiError::not_found(format!("no texture '{id}'"))),
     }
+}
+
+/// `PATCH /v1/textures/{id}` `{"visibility": "public"|"private"}`: 200
+/// `{"id","visibility"}`, or 404. Other replicas see the change within
+/// `auth::VISIBILITY_TTL`.
+pub async fn update(
+    State(state): State<Arc<AppState>>,
+    Path(id): Path<String>,
+    body: axum::body::Bytes,
+) -> Result<Response, ApiError> {
+    let id = parse_id("texture", &id)?;
+    let v: Value = serde_json::from_slice(&body)
+        .map_err(|_| ApiError::bad_query("the body must be JSON like {\"visibility\": \"private\"}"))?;
+    let visibility = match v.get("visibility").and_then(Value::as_str) {
+        Some(text) => parse_visibility(text)?,
+        None => {
+            return Err(ApiError::bad_query(
+                "the body names no visibility (public or private)",
+            ))
+        }
+    };
+    if !state.meta().set_visibility(id, visibility, now_ms()).await? {
+        return Err(ApiError::not_found(format!("no texture '{id}'")));
+    }
+    state.access.forget(id);
+    Ok(Json(json!({"id": id, "visibility": visibility})).into_response())
 }
 
 /// The opened archive of a ready texture (cached): 404 unknown, 409 not ready.
@@ -440,6 +503,7 @@ mod tests {
             archive_key: None,
             archive_bytes: Some(7),
             manifest: manifest.map(str::to_string),
+            visibility: Visibility::Public,
             created_at: 0,
             updated_at: 0,
         }

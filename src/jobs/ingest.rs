@@ -16,7 +16,7 @@ use uuid::Uuid;
 
 use super::{capture_check, capture_key, params, JobContext, JobError};
 use crate::pipeline::FitOptions;
-use crate::store::{now_ms, JobState, NewJob, NewTexture, StoreError, TextureState};
+use crate::store::{now_ms, JobState, NewJob, NewTexture, StoreError, TextureState, Visibility};
 
 /// A local file holding an upload, with its hash and size; removed on drop
 /// unless handed on.
@@ -185,6 +185,7 @@ pub async fn submit(
     upload: Spooled,
     options: &FitOptions,
     name: Option<String>,
+    visibility: Visibility,
 ) -> Result<Submitted, JobError> {
     let fit_key = params::key(options);
     if let Some(existing) = existing(ctx, &upload.sha256, &fit_key).await? {
@@ -218,6 +219,7 @@ pub async fn submit(
         name,
         source_sha256: upload.sha256.clone(),
         fit_key: fit_key.clone(),
+        visibility,
         created_at: now,
     };
     let job = NewJob {

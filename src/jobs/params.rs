@@ -32,7 +32,7 @@ pub fn parse(bits: Option<&str>, color: Option<&str>, tile: Option<&str>) -> Res
     if let Some(b) = bits {
         let n: u32 = b.trim().parse().map_err(|_| JobError::BadOption {
             name: "bits",
-            value: b.to_string(),
+            value: b.chars().take(64).collect(),
         })?;
         p.bits = Bits::from_u32(n)?;
     }
@@ -42,7 +42,7 @@ pub fn parse(bits: Option<&str>, color: Option<&str>, tile: Option<&str>) -> Res
     if let Some(t) = tile {
         let n: u32 = t.trim().parse().map_err(|_| JobError::BadOption {
             name: "tile",
-            value: t.to_string(),
+            value: t.chars().take(64).collect(),
         })?;
         if !(16..=4096).contains(&n) || !n.is_power_of_two() {
             return Err(JobError::BadTileSize(n));

@@ -13,6 +13,7 @@
 use serde::Serialize;
 use uuid::Uuid;
 
+use super::access::{TokenRow, Visibility};
 use super::StoreError;
 
 /// State of a texture row.
@@ -105,6 +106,8 @@ pub struct TextureRow {
     pub archive_bytes: Option<u64>,
     /// The manifest JSON, once ready (kept here so listing needs no blob reads).
     pub manifest: Option<String>,
+    /// Who may read it (`public` unless chosen otherwise).
+    pub visibility: Visibility,
     pub created_at: i64,
     pub updated_at: i64,
 }
@@ -160,6 +163,7 @@ pub struct NewTexture {
     pub name: Option<String>,
     pub source_sha256: String,
     pub fit_key: String,
+    pub visibility: Visibility,
     pub created_at: i64,
 }
 
@@ -199,11 +203,25 @@ pub trait MetaStore: Send + Sync + 'static {
     /// The texture with this source and fit options, if any.
     async fn texture_by_source(&self, sha256: &str, fit_key: &str) -> Result<Option<TextureRow>, StoreError>;
     async fn texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError>;
-    /// Textures newest first; `before` is the cursor (the last id of the previous page).
-    async fn list_textures(&self, before: Option<Uuid>, limit: u32) -> Result<Vec<TextureRow>, StoreError>;
+    /// Textures newest first; `before` is the cursor (the last id of the previous page);
+    /// with `public_only` only the public ones.
+    async fn list_textures(
+        &self,
+        before: Option<Uuid>,
+        limit: u32,
+        public_only: bool,
+    ) -> Result<Vec<TextureRow>, StoreError>;
     /// Textures fitted from the archive with this SHA-256 (any fit options), newest
-    /// first, at most `limit`.
-    async fn textures_by_sha256(&self, sha256: &str, limit: u32) -> Result<Vec<TextureRow>, StoreError>;
+    /// first, at most `limit`, each with its newest job's id (one query); with
+    /// `public_only` only the public ones.
+    async fn textures_by_sha256(
+        &self,
+        sha256: &str,
+        limit: u32,
+        public_only: bool,
+    ) -> Result<Vec<(TextureRow, Option<Uuid>)>, StoreError>;
+    /// Sets a texture's visibility; false when there is no such texture.
+    async fn set_visibility(&self, id: Uuid, visibility: Visibility, now: i64) -> Result<bool, StoreError>;
     /// Deletes a texture and its jobs; returns the row it deleted.
     async fn delete_texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError>;
 
@@ -211,12 +229,14 @@ pub trait MetaStore: Send + Sync + 'static {
     /// The newest job of a texture.
     async fn job_of_texture(&self, texture_id: Uuid) -> Result<Option<JobRow>, StoreError>;
     /// Jobs newest first (by id, which is time-ordered), optionally only those
-    /// in `state`; `before` is the cursor (the last id of the previous page).
+    /// in `state`; `before` is the cursor (the last id of the previous page);
+    /// with `public_only` only jobs of public textures.
     async fn list_jobs(
         &self,
         state: Option<JobState>,
         before: Option<Uuid>,
         limit: u32,
+        public_only: bool,
     ) -> Result<Vec<JobRow>, StoreError>;
     /// Number of jobs in each state (states with none are absent).
     async fn count_jobs(&self) -> Result<Vec<(JobState, u64)>, StoreError>;
@@ -261,6 +281,17 @@ pub trait MetaStore: Send + Sync + 'static {
     /// Blob keys that rows still need: archives of textures and captures of
     /// unfinished jobs. Everything else under those prefixes is garbage.
     async fn live_blob_keys(&self) -> Result<Vec<String>, StoreError>;
+
+    /// Inserts a token (its hash, never its text).
+    async fn create_token(&self, token: &TokenRow) -> Result<(), StoreError>;
+    /// The token whose text hashes to `hash` (revoked and expired ones too).
+    async fn token_by_hash(&self, hash: &str) -> Result<Option<TokenRow>, StoreError>;
+    /// Every token, newest first.
+    async fn list_tokens(&self) -> Result<Vec<TokenRow>, StoreError>;
+    /// Revokes a token; false when there is none with this id or it was revoked already.
+    async fn revoke_token(&self, id: Uuid, now: i64) -> Result<bool, StoreError>;
+    /// True when some token is active at `now` (then writes need a token).
+    async fn has_active_tokens(&self, now: i64) -> Result<bool, StoreError>;
 }
 
 /// Milliseconds since the Unix epoch.

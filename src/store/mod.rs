@@ -6,11 +6,13 @@
 //! Both are small object-safe traits so that the job queue and the HTTP layer
 //! never name a backend. Nothing here knows about HTTP.
 
+pub mod access;
 pub mod blob;
 pub mod meta;
 pub mod sql;
 pub mod testing;
 
+pub use access::{Scope, TokenRow, Visibility};
 pub use blob::{BlobInfo, BlobSource, BlobStore, BlobWrite, LocalCopy, ObjectBlobStore};
 pub use meta::{
     now_ms, rfc3339, Claim, JobRow, JobState, MetaStore, NewJob, NewTexture, Recovery, TextureRow,

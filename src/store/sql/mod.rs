@@ -16,6 +16,7 @@ use sqlx::any::{AnyConnectOptions, AnyPoolOptions, AnyRow};
 use sqlx::{AnyPool, Row};
 use uuid::Uuid;
 
+use super::access::{Scope, TokenRow, Visibility};
 use super::meta::{
     Claim, JobRow, JobState, MetaStore, NewJob, NewTexture, Recovery, TextureRow, TextureState,
 };
@@ -23,9 +24,10 @@ use super::StoreError;
 
 mod connect;
 mod rows;
+mod tokens;
 
 pub use connect::{redact, sqlite_url};
-use rows::{job_of, texture_of};
+use rows::{job_of, texture_of, token_of};
 
 /// SQL flavour of the connected database.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,7 +43,8 @@ pub struct SqlMetaStore {
 }
 
 const TEXTURE_COLUMNS: &str =
-    "id, name, state, source_sha256, fit_key, archive_key, archive_bytes, manifest, created_at, updated_at";
+    "id, name, state, source_sha256, fit_key, archive_key, archive_bytes, manifest, visibility, created_at, \
+     updated_at";
 const JOB_COLUMNS: &str = "id, texture_id, state, progress, stage, error_code, error_message, fit_options, \
      capture_key, attempts, claimed_by, heartbeat_at, created_at, updated_at, finished_at";
 
@@ -66,14 +69,15 @@ impl MetaStore for SqlMetaStore {
     async fn create_texture_with_job(&self, texture: &NewTexture, job: &NewJob) -> Result<(), StoreError> {
         let mut tx = self.pool.begin().await?;
         let inserted = sqlx::query(
-            "INSERT INTO textures (id, name, state, source_sha256, fit_key, created_at, updated_at) \
-             VALUES ($1, $2, 'pending', $3, $4, $5, $5)",
+            "INSERT INTO textures (id, name, state, source_sha256, fit_key, visibility, created_at, updated_at) \
+             VALUES ($1, $2, 'pending', $3, $4, $6, $5, $5)",
         )
         .bind(texture.id.to_string())
         .bind(texture.name.clone())
         .bind(texture.source_sha256.clone())
         .bind(texture.fit_key.clone())
         .bind(texture.created_at)
+        .bind(texture.visibility.as_str().to_string())
         .execute(&mut *tx)
         .await;
         match inserted {
@@ -119,11 +123,22 @@ impl MetaStore for SqlMetaStore {
         row.as_ref().map(texture_of).transpose()
     }
 
-    async fn list_textures(&self, before: Option<Uuid>, limit: u32) -> Result<Vec<TextureRow>, StoreError> {
+    async fn list_textures(
+        &self,
+        before: Option<Uuid>,
+        limit: u32,
+        public_only: bool,
+    ) -> Result<Vec<TextureRow>, StoreError> {
+        let public = if public_only {
+            " AND visibility = 'public'"
+        } else {
+            ""
+        };
         let rows = match before {
             Some(cursor) => {
-                let q =
-                    format!("SELECT {TEXTURE_COLUMNS} FROM textures WHERE id < $1 ORDER BY id DESC LIMIT $2");
+                let q = format!(
+                    "SELECT {TEXTURE_COLUMNS} FROM textures WHERE id < $1{public} ORDER BY id DESC LIMIT $2"
+                );
                 sqlx::query(&q)
                     .bind(cursor.to_string())
                     .bind(limit as i64)
@@ -131,23 +146,61 @@ impl MetaStore for SqlMetaStore {
                     .await?
             }
             None => {
-                let q = format!("SELECT {TEXTURE_COLUMNS} FROM textures ORDER BY id DESC LIMIT $1");
+                let q = format!(
+                    "SELECT {TEXTURE_COLUMNS} FROM textures WHERE 1 = 1{public} ORDER BY id DESC LIMIT $1"
+                );
                 sqlx::query(&q).bind(limit as i64).fetch_all(&self.pool).await?
             }
         };
         rows.iter().map(texture_of).collect()
     }
 
-    async fn textures_by_sha256(&self, sha256: &str, limit: u32) -> Result<Vec<TextureRow>, StoreError> {
+    async fn textures_by_sha256(
+        &self,
+        sha256: &str,
+        limit: u32,
+        public_only: bool,
+    ) -> Result<Vec<(TextureRow, Option<Uuid>)>, StoreError> {
+        let public = if public_only {
+            " AND visibility = 'public'"
+        } else {
+            ""
+        };
+        // The newest job of each texture in the same query (was one query per texture).
         let q = format!(
-            "SELECT {TEXTURE_COLUMNS} FROM textures WHERE source_sha256 = $1 ORDER BY id DESC LIMIT $2"
+            "SELECT {TEXTURE_COLUMNS}, (SELECT j.id FROM jobs j WHERE j.texture_id = textures.id \
+             ORDER BY j.created_at DESC, j.id DESC LIMIT 1) AS newest_job \
+             FROM textures WHERE source_sha256 = $1{public} ORDER BY id DESC LIMIT $2"
         );
         let rows = sqlx::query(&q)
             .bind(sha256.to_string())
             .bind(limit as i64)
             .fetch_all(&self.pool)
             .await?;
-        rows.iter().map(texture_of).collect()
+        rows.iter()
+            .map(|r| {
+                let job = r
+                    .try_get::<Option<String>, _>("newest_job")?
+                    .map(|j| {
+                        Uuid::parse_str(&j).map_err(|_| StoreError::BadValue {
+                            column: "jobs.id",
+                            value: j.clone(),
+                        })
+                    })
+                    .transpose()?;
+                Ok((texture_of(r)?, job))
+            })
+            .collect()
+    }
+
+    async fn set_visibility(&self, id: Uuid, visibility: Visibility, now: i64) -> Result<bool, StoreError> {
+        let done = sqlx::query("UPDATE textures SET visibility = $1, updated_at = $2 WHERE id = $3")
+            .bind(visibility.as_str().to_string())
+            .bind(now)
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+        Ok(done.rows_affected() == 1)
     }
 
     async fn delete_texture(&self, id: Uuid) -> Result<Option<TextureRow>, StoreError> {
@@ -200,8 +253,13 @@ impl MetaStore for SqlMetaStore {
         state: Option<JobState>,
         before: Option<Uuid>,
         limit: u32,
+        public_only: bool,
     ) -> Result<Vec<JobRow>, StoreError> {
         let mut conditions = Vec::new();
+        if public_only {
+            conditions
+                .push("texture_id IN (SELECT id FROM textures WHERE visibility = 'public')".to_string());
+        }
         let mut n = 0;
         let mut next = || {
             n += 1;
@@ -425,6 +483,26 @@ impl MetaStore for SqlMetaStore {
         .fetch_all(&self.pool)
         .await?;
         rows.iter().map(|r| Ok(r.try_get::<String, _>("k")?)).collect()
+    }
+
+    async fn create_token(&self, token: &TokenRow) -> Result<(), StoreError> {
+        tokens::create(&self.pool, token).await
+    }
+
+    async fn token_by_hash(&self, hash: &str) -> Result<Option<TokenRow>, StoreError> {
+        tokens::by_hash(&self.pool, hash).await
+    }
+
+    async fn list_tokens(&self) -> Result<Vec<TokenRow>, StoreError> {
+        tokens::list(&self.pool).await
+    }
+
+    async fn revoke_token(&self, id: Uuid, now: i64) -> Result<bool, StoreError> {
+        tokens::revoke(&self.pool, id, now).await
+    }
+
+    async fn has_active_tokens(&self, now: i64) -> Result<bool, StoreError> {
+        tokens::any_active(&self.pool, now).await
     }
 }
 

@@ -1,4 +1,4 @@
-//! Decoding result rows into [`TextureRow`] and [`JobRow`].
+//! Decoding result rows into [`TextureRow`], [`JobRow`] and [`TokenRow`].
 
 use super::*;
 
@@ -21,6 +21,7 @@ pub(super) fn texture_of(row: &AnyRow) -> Result<TextureRow, StoreError> {
             .try_get::<Option<i64>, _>("archive_bytes")?
             .map(|b| b.max(0) as u64),
         manifest: row.try_get("manifest")?,
+        visibility: Visibility::from_column(&row.try_get::<String, _>("visibility")?)?,
         created_at: row.try_get("created_at")?,
         updated_at: row.try_get("updated_at")?,
     })
@@ -43,5 +44,17 @@ pub(super) fn job_of(row: &AnyRow) -> Result<JobRow, StoreError> {
         created_at: row.try_get("created_at")?,
         updated_at: row.try_get("updated_at")?,
         finished_at: row.try_get("finished_at")?,
+    })
+}
+
+pub(super) fn token_of(row: &AnyRow) -> Result<TokenRow, StoreError> {
+    Ok(TokenRow {
+        id: uuid_of("tokens.id", &row.try_get::<String, _>("id")?)?,
+        name: row.try_get("name")?,
+        scope: Scope::from_column(&row.try_get::<String, _>("scope")?)?,
+        hash: row.try_get("hash")?,
+        created_at: row.try_get("created_at")?,
+        expires_at: row.try_get("expires_at")?,
+        revoked_at: row.try_get("revoked_at")?,
     })
 }

@@ -81,6 +81,7 @@ fn new_pair(sha: &str, created_at: i64) -> (NewTexture, NewJob) {
         name: Some(format!("t-{sha}")),
         source_sha256: sha.to_string(),
         fit_key: "bits=8".to_string(),
+        visibility: crate::store::Visibility::Public,
         created_at,
     };
     let job = NewJob {
@@ -292,17 +293,17 @@ async fn listing_pages_newest_first_and_delete_removes_jobs(store: &SqlMetaStore
         store.create_texture_with_job(&t, &j).await.unwrap();
         ids.push((t.id, j.id));
     }
-    let page1 = store.list_textures(None, 2).await.unwrap();
+    let page1 = store.list_textures(None, 2, false).await.unwrap();
     assert_eq!(
         page1.iter().map(|t| t.id).collect::<Vec<_>>(),
         vec![ids[4].0, ids[3].0]
     );
-    let page2 = store.list_textures(Some(page1[1].id), 2).await.unwrap();
+    let page2 = store.list_textures(Some(page1[1].id), 2, false).await.unwrap();
     assert_eq!(
         page2.iter().map(|t| t.id).collect::<Vec<_>>(),
         vec![ids[2].0, ids[1].0]
     );
-    let page3 = store.list_textures(Some(page2[1].id), 2).await.unwrap();
+    let page3 = store.list_textures(Some(page2[1].id), 2, false).await.unwrap();
     assert_eq!(page3.iter().map(|t| t.id).collect::<Vec<_>>(), vec![ids[0].0]);
 
     let deleted = store.delete_texture(ids[2].0).await.unwrap().unwrap();
@@ -310,7 +311,7 @@ async fn listing_pages_newest_first_and_delete_removes_jobs(store: &SqlMetaStore
     assert!(store.texture(ids[2].0).await.unwrap().is_none());
     assert!(store.job(ids[2].1).await.unwrap().is_none());
     assert!(store.delete_texture(ids[2].0).await.unwrap().is_none());
-    assert_eq!(store.list_textures(None, 10).await.unwrap().len(), 4);
+    assert_eq!(store.list_textures(None, 10, false).await.unwrap().len(), 4);
 }
 
 async fn jobs_list_by_state_in_pages_and_textures_by_hash(store: &SqlMetaStore, _guard: &Guard) {
@@ -322,38 +323,50 @@ async fn jobs_list_by_state_in_pages_and_textures_by_hash(store: &SqlMetaStore, 
     }
     let running = store.claim_job("w", 10).await.unwrap().unwrap();
     assert_eq!(running.id, ids[0].1);
-    let all = store.list_jobs(None, None, 10).await.unwrap();
+    let all = store.list_jobs(None, None, 10, false).await.unwrap();
     assert_eq!(
         all.iter().map(|j| j.id).collect::<Vec<_>>(),
         ids.iter().rev().map(|p| p.1).collect::<Vec<_>>()
     );
-    let queued = store.list_jobs(Some(JobState::Queued), None, 2).await.unwrap();
+    let queued = store
+        .list_jobs(Some(JobState::Queued), None, 2, false)
+        .await
+        .unwrap();
     assert_eq!(
         queued.iter().map(|j| j.id).collect::<Vec<_>>(),
         vec![ids[4].1, ids[3].1]
     );
     let rest = store
-        .list_jobs(Some(JobState::Queued), Some(queued[1].id), 10)
+        .list_jobs(Some(JobState::Queued), Some(queued[1].id), 10, false)
         .await
         .unwrap();
     assert_eq!(
         rest.iter().map(|j| j.id).collect::<Vec<_>>(),
         vec![ids[2].1, ids[1].1]
     );
-    let only_running = store.list_jobs(Some(JobState::Running), None, 10).await.unwrap();
+    let only_running = store
+        .list_jobs(Some(JobState::Running), None, 10, false)
+        .await
+        .unwrap();
     assert_eq!(
         only_running.iter().map(|j| j.id).collect::<Vec<_>>(),
         vec![ids[0].1]
     );
     assert!(store
-        .list_jobs(Some(JobState::Failed), None, 10)
+        .list_jobs(Some(JobState::Failed), None, 10, false)
         .await
         .unwrap()
         .is_empty());
 
-    let by_hash = store.textures_by_sha256("h3", 10).await.unwrap();
-    assert_eq!(by_hash.iter().map(|t| t.id).collect::<Vec<_>>(), vec![ids[3].0]);
-    assert!(store.textures_by_sha256("nope", 10).await.unwrap().is_empty());
+    let by_hash = store.textures_by_sha256("h3", 10, false).await.unwrap();
+    assert_eq!(by_hash.iter().map(|t| t.0.id).collect::<Vec<_>>(), vec![ids[3].0]);
+    // the newest job of the texture comes with it, from the same query
+    assert_eq!(by_hash[0].1, Some(ids[3].1));
+    assert!(store
+        .textures_by_sha256("nope", 10, false)
+        .await
+        .unwrap()
+        .is_empty());
 }
 
 async fn the_queue_is_fifo_by_created_time_not_by_insertion(store: &SqlMetaStore, _guard: &Guard) {
@@ -532,7 +545,102 @@ on_both_backends!(
     a_late_attempt_cannot_commit_after_its_job_was_requeued,
     racing_claimants_take_each_job_once,
     a_reopened_database_keeps_its_rows,
+    tokens_are_found_by_hash_listed_and_revoked,
+    private_textures_and_their_jobs_are_left_out_of_public_lists,
 );
+
+async fn tokens_are_found_by_hash_listed_and_revoked(store: &SqlMetaStore, _guard: &Guard) {
+    assert!(!store.has_active_tokens(5000).await.unwrap());
+    let row = |name: &str, scope: Scope, created_at: i64, expires_at: Option<i64>| TokenRow {
+        id: Uuid::now_v7(),
+        name: name.to_string(),
+        scope,
+        hash: format!("hash-of-{name}"),
+        created_at,
+        expires_at,
+        revoked_at: None,
+    };
+    let reader = row("reader", Scope::Read, 1000, None);
+    let brief = row("brief", Scope::Admin, 2000, Some(3000));
+    store.create_token(&reader).await.unwrap();
+    store.create_token(&brief).await.unwrap();
+    assert_eq!(
+        store.token_by_hash("hash-of-reader").await.unwrap(),
+        Some(reader.clone())
+    );
+    assert_eq!(store.token_by_hash("hash-of-nobody").await.unwrap(), None);
+    let listed = store.list_tokens().await.unwrap();
+    assert_eq!(listed, vec![brief.clone(), reader.clone()]);
+    assert!(store.has_active_tokens(5000).await.unwrap());
+    assert!(store.revoke_token(reader.id, 4000).await.unwrap());
+    assert!(
+        !store.revoke_token(reader.id, 4500).await.unwrap(),
+        "revoked once only"
+    );
+    assert!(!store.revoke_token(Uuid::now_v7(), 4500).await.unwrap());
+    let revoked = store.token_by_hash("hash-of-reader").await.unwrap().unwrap();
+    assert_eq!(revoked.revoked_at, Some(4000));
+    assert!(!revoked.is_active(4001));
+    // the other one expired at 3000: no active token is left
+    assert!(store.has_active_tokens(2999).await.unwrap());
+    assert!(!store.has_active_tokens(5000).await.unwrap());
+}
+
+async fn private_textures_and_their_jobs_are_left_out_of_public_lists(store: &SqlMetaStore, _guard: &Guard) {
+    let (open, open_job) = new_pair("same", 1);
+    let (mut hidden, mut hidden_job) = new_pair("same", 2);
+    hidden.fit_key = "bits=16".into();
+    hidden.visibility = Visibility::Private;
+    hidden_job.texture_id = hidden.id;
+    store.create_texture_with_job(&open, &open_job).await.unwrap();
+    store.create_texture_with_job(&hidden, &hidden_job).await.unwrap();
+    assert_eq!(
+        store.texture(hidden.id).await.unwrap().unwrap().visibility,
+        Visibility::Private
+    );
+    let ids = |rows: Vec<TextureRow>| rows.into_iter().map(|t| t.id).collect::<Vec<_>>();
+    assert_eq!(
+        ids(store.list_textures(None, 10, true).await.unwrap()),
+        vec![open.id]
+    );
+    assert_eq!(
+        ids(store.list_textures(None, 10, false).await.unwrap()),
+        vec![hidden.id, open.id]
+    );
+    let jobs = |rows: Vec<JobRow>| rows.into_iter().map(|j| j.id).collect::<Vec<_>>();
+    assert_eq!(
+        jobs(store.list_jobs(None, None, 10, true).await.unwrap()),
+        vec![open_job.id]
+    );
+    assert_eq!(
+        jobs(
+            store
+                .list_jobs(Some(JobState::Queued), None, 10, true)
+                .await
+                .unwrap()
+        ),
+        vec![open_job.id]
+    );
+    let by_hash = store.textures_by_sha256("same", 10, true).await.unwrap();
+    assert_eq!(
+        by_hash,
+        vec![(store.texture(open.id).await.unwrap().unwrap(), Some(open_job.id))]
+    );
+    assert_eq!(
+        store.textures_by_sha256("same", 10, false).await.unwrap().len(),
+        2
+    );
+    // made public, it is listed
+    assert!(store
+        .set_visibility(hidden.id, Visibility::Public, 9)
+        .await
+        .unwrap());
+    assert!(!store
+        .set_visibility(Uuid::now_v7(), Visibility::Public, 9)
+        .await
+        .unwrap());
+    assert_eq!(store.list_textures(None, 10, true).await.unwrap().len(), 2);
+}
 
 #[tokio::test]
 async fn a_reopened_sqlite_file_keeps_its_rows() {

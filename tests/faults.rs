@@ -309,18 +309,25 @@ fn a_storage_write_error_fails_the_job_and_corrupts_nothing() {
     assert!(files_under(&data.join(relume::store::blob::TMP_PREFIX)).is_empty());
 }
 
-fn psql(sql: &str) -> bool {
+/// The PostgreSQL server of the tests: `RELUME_TEST_POSTGRES` (an admin URL;
+/// then this test must run), else the development default (skipped, visibly,
+/// when nothing answers there).
+fn postgres_admin() -> (url::Url, bool) {
+    use relume::store::testing::{DEFAULT_POSTGRES, POSTGRES_ENV};
+    match std::env::var(POSTGRES_ENV) {
+        Ok(v) if !v.is_empty() => (
+            url::Url::parse(&v).unwrap_or_else(|e| panic!("{POSTGRES_ENV}={v} is not a URL: {e}")),
+            true,
+        ),
+        _ => (url::Url::parse(DEFAULT_POSTGRES).unwrap(), false),
+    }
+}
+
+/// Runs one statement with `psql` on `admin` (its connection string).
+fn psql_on(admin: &url::Url, sql: &str) -> bool {
     Command::new("psql")
-        .args([
-            "-h",
-            "127.0.0.1",
-            "-U",
-            "postgres",
-            "-d",
-            "postgres",
-            "-qtAc",
-            sql,
-        ])
+        .arg(admin.as_str())
+        .args(["-qtAc", sql])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
@@ -330,22 +337,39 @@ fn psql(sql: &str) -> bool {
 #[test]
 fn an_unavailable_database_gives_503_and_recovers() {
     let db = format!("relume_faults_{}", std::process::id());
-    if !psql("select 1") {
-        eprintln!("skipped: no PostgreSQL on 127.0.0.1:5432");
+    let (admin, required) = postgres_admin();
+    if !psql_on(&admin, "select 1") {
+        let why = format!("no PostgreSQL answers psql at {admin}");
+        if required {
+            panic!("{} is set but {why}", relume::store::testing::POSTGRES_ENV);
+        }
+        relume::store::testing::skip(&format!(
+            "{why}; set {} to make this a failure",
+            relume::store::testing::POSTGRES_ENV
+        ));
         return;
     }
+    let psql = |sql: &str| psql_on(&admin, sql);
     psql(&format!("drop database if exists {db} with (force)"));
     assert!(psql(&format!("create database {db}")));
-    struct Drop_(String);
+    struct Drop_(String, url::Url);
     impl Drop for Drop_ {
         fn drop(&mut self) {
-            psql(&format!("alter database {} with allow_connections true", self.0));
-            psql(&format!("drop database if exists {} with (force)", self.0));
+            psql_on(
+                &self.1,
+                &format!("alter database {} with allow_connections true", self.0),
+            );
+            psql_on(
+                &self.1,
+                &format!("drop database if exists {} with (force)", self.0),
+            );
         }
     }
-    let _cleanup = Drop_(db.clone());
+    let _cleanup = Drop_(db.clone(), admin.clone());
     let root = tempfile::tempdir().unwrap();
-    let url = format!("postgres://postgres@127.0.0.1:5432/{db}");
+    let mut url = admin.clone();
+    url.set_path(&db);
+    let url = url.to_string();
     let s = start(&root.path().join("data"), Some(&url));
     let ids = s.upload(&synth(root.path(), 21, 64));
     let job = ids["job_id"].as_str().unwrap().to_string();

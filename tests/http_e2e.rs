@@ -160,7 +160,7 @@ fn check_events(events: &[Value], job: &str, texture: &str) {
 /// The manifest as served, without the fields the server adds to the stored one.
 fn stored_part(manifest: &Value) -> Value {
     let mut m = manifest.clone();
-    for added in ["id", "name", "state", "created", "archive_bytes"] {
+    for added in ["id", "name", "state", "visibility", "created", "archive_bytes"] {
         m.as_object_mut().unwrap().remove(added);
     }
     m

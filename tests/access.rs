@@ -522,17 +522,26 @@ impl LogBuffer {
     }
 }
 
-// Current-thread runtime: the log subscriber (thread-local) sees the handlers.
-#[tokio::test]
-async fn storage_errors_answer_without_server_paths_and_go_to_the_log() {
-    let log = LogBuffer::default();
-    let writer = log.clone();
-    let subscriber = tracing_subscriber::fmt()
-        .with_writer(move || writer.clone())
-        .with_ansi(false)
-        .finish();
-    let _guard = tracing::subscriber::set_default(subscriber);
+/// The log of this test binary: one global subscriber (a thread-local one
+/// misses events whose callsites other test threads registered first).
+fn server_log() -> LogBuffer {
+    static LOG: std::sync::OnceLock<LogBuffer> = std::sync::OnceLock::new();
+    LOG.get_or_init(|| {
+        let log = LogBuffer::default();
+        let writer = log.clone();
+        let subscriber = tracing_subscriber::fmt()
+            .with_writer(move || writer.clone())
+            .with_ansi(false)
+            .finish();
+        tracing::subscriber::set_global_default(subscriber).expect("the only subscriber");
+        log
+    })
+    .clone()
+}
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn storage_errors_answer_without_server_paths_and_go_to_the_log() {
+    let log = server_log();
     let s = TestServer::start(|c| c.no_worker = true).await;
     let data = s.dir.path().to_string_lossy().into_owned();
     // a texture whose archive blob is gone: the tile route's 500
@@ -565,7 +574,13 @@ async fn storage_errors_answer_without_server_paths_and_go_to_the_log() {
         "{}",
         fit.text()
     );
-    assert!(log.text().contains("fit failed"), "the worker logged the failure");
+    let logged = log.text();
+    assert!(
+        logged
+            .lines()
+            .any(|l| l.contains("fit failed") && l.contains(&job) && l.contains(&texture)),
+        "the worker logged the full error (with the capture's key):\n{logged}"
+    );
 
     // a ready texture whose archive is gone: 500 with a request id and no path
     let r = s.upload("", capture_zip(6, 4, 6)).await;
@@ -614,5 +629,110 @@ async fn echoed_values_are_cut_short() {
             "{message}"
         );
     }
+    s.stop().await;
+}
+
+fn relume(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .args(args)
+        .env_remove("RELUME_SECRET")
+        .env_remove("RELUME_DATABASE_URL")
+        .output()
+        .expect("run relume")
+}
+
+/// `relume token` and `relume share` on the data folder of a server (a path
+/// with a space): the server honours what they made.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_token_and_share_commands_work_on_the_servers_data() {
+    let root = tempfile::tempdir().unwrap();
+    let data = root.path().join("data folder");
+    std::fs::create_dir_all(&data).unwrap();
+    let dir = tempfile::TempDir::new_in(&data).unwrap();
+    let data = dir.path().to_str().unwrap().to_string();
+    let s = TestServer::start_in(dir, |c| {
+        c.default_visibility = relume::http::config::Visibility::Private
+    })
+    .await;
+    let r = s.upload("", capture_zip(4, 4, 6)).await;
+    let v = r.json();
+    let (texture, job) = (
+        v["texture_id"].as_str().unwrap().to_string(),
+        v["job_id"].as_str().unwrap().to_string(),
+    );
+    let dir = s.stop().await;
+
+    let created = relume(&[
+        "token", "create", "--name", "a reader", "--scope", "read", "--ttl", "30d", "--data", &data,
+    ]);
+    assert!(
+        created.status.success(),
+        "{}",
+        String::from_utf8_lossy(&created.stderr)
+    );
+    let text = String::from_utf8(created.stdout).unwrap().trim().to_string();
+    assert!(text.starts_with("rlm_") && text.len() == 47, "{text}");
+    let listed = relume(&["token", "list", "--data", &data]);
+    let listing = String::from_utf8(listed.stdout).unwrap();
+    let line = listing.lines().find(|l| l.contains("a reader")).expect(&listing);
+    assert!(line.contains(" read ") && line.contains("active"), "{line}");
+    assert!(!listing.contains(&text), "the list never shows a token's text");
+    let token_id = line.split_whitespace().next().unwrap().to_string();
+    let shared = relume(&[
+        "share",
+        &texture,
+        "--ttl",
+        "1h",
+        "--base",
+        "http://example.org/",
+        "--data",
+        &data,
+    ]);
+    assert!(
+        shared.status.success(),
+        "{}",
+        String::from_utf8_lossy(&shared.stderr)
+    );
+    let link = String::from_utf8(shared.stdout).unwrap().trim().to_string();
+    let path = link.strip_prefix("http://example.org").expect(&link).to_string();
+    assert!(path.starts_with(&format!("/view/{texture}?exp=")), "{path}");
+    let unknown = relume(&["share", &Uuid::now_v7().to_string(), "--data", &data]);
+    assert!(!unknown.status.success());
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("no texture"));
+    let bad_scope = relume(&[
+        "token", "create", "--name", "x", "--scope", "root", "--data", &data,
+    ]);
+    assert!(!bad_scope.status.success());
+
+    // the server on the same data: the token reads the private texture, the link too
+    let s = TestServer::start_in(dir, |_| {}).await;
+    let uri = format!("/v1/jobs/{job}");
+    assert_eq!(s.get(&uri).await.status, StatusCode::NOT_FOUND);
+    assert_eq!(
+        send(&s, Method::GET, &uri, Some(&text), vec![]).await.status,
+        StatusCode::OK
+    );
+    let query = path.split_once('?').unwrap().1;
+    let manifest = s.get(&format!("/v1/textures/{texture}?{query}")).await;
+    assert_ne!(manifest.status, StatusCode::NOT_FOUND, "{}", manifest.text());
+    // a token now exists: writes need one
+    assert_eq!(
+        s.upload("", capture_zip(6, 4, 6)).await.status,
+        StatusCode::UNAUTHORIZED
+    );
+    let revoked = relume(&["token", "revoke", &token_id, "--data", &data]);
+    assert!(
+        revoked.status.success(),
+        "{}",
+        String::from_utf8_lossy(&revoked.stderr)
+    );
+    let r = send(&s, Method::GET, &uri, Some(&text), vec![]).await;
+    assert_eq!(
+        (r.status, r.code().as_str()),
+        (StatusCode::UNAUTHORIZED, "token_revoked")
+    );
+    assert!(!relume(&["token", "revoke", &token_id, "--data", &data])
+        .status
+        .success());
     s.stop().await;
 }

@@ -11,6 +11,9 @@
 //! - The home page lists a texture, its upload widget uploads a capture and
 //!   shows it ready; a missing texture's viewer shows its error; a viewer
 //!   screenshot is not blank; a shift-drag moves the light.
+//! - A private texture's viewer says "not found" without credentials and
+//!   draws the texture from a signed link (no header), both renderers, every
+//!   request of its data carrying the link.
 //!
 //! Without chromium, node or `tests/browser/node_modules` the tests print
 //! "SKIPPED: …" and pass, unless `CI` is set, when they fail.
@@ -458,4 +461,48 @@ fn home_page_uploads_lists_and_the_viewer_shows_pictures_and_errors() {
         in_hash.iter().zip(&after).all(|(a, b)| (a - b).abs() < 1e-6),
         "{hash} {after:?}"
     );
+}
+
+#[test]
+fn a_signed_link_opens_a_private_texture_in_the_viewer() {
+    if !can_run() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let zip = synth_zip(dir.path(), "bumps.zip", relume::synth::Scene::Bumps, 128, 3);
+    let server = ChildServer::start(&dir.path().join("data"), |_| {});
+    let base = server.base.clone();
+    // no tokens on this server: writes are open; fitted public, then made private
+    let id = upload_and_fit(&base, &zip, "name=secret");
+    let r = http1::request(
+        &format!("{base}/v1/textures/{id}"),
+        "PATCH",
+        "application/json",
+        br#"{"visibility":"private"}"#,
+    )
+    .unwrap();
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let r = http1::request(
+        &format!("{base}/v1/textures/{id}/share"),
+        "POST",
+        "application/json",
+        br#"{"ttl_seconds":600}"#,
+    )
+    .unwrap();
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let link: Value = serde_json::from_slice(&r.body).unwrap();
+    let query = link["query"].as_str().unwrap();
+    let seen = node("shared.mjs", &[&base, &id, query]);
+    assert_eq!(seen["errors"], json!([]), "{seen}");
+    assert_eq!(seen["withoutLink"]["title"], "Texture not found", "{seen}");
+    for (renderer, view) in [("webgl2", &seen["webgl"]), ("server", &seen["server"])] {
+        assert_eq!(view["renderer"], renderer, "{seen}");
+        assert!(view["requests"].as_u64().unwrap() >= 2, "{seen}");
+        assert_eq!(
+            view["unsigned"],
+            json!([]),
+            "every data request carries the link: {seen}"
+        );
+    }
+    assert!(seen["server"]["images"].as_u64().unwrap() >= 1, "{seen}");
 }

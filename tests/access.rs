@@ -629,6 +629,18 @@ async fn echoed_values_are_cut_short() {
             "{message}"
         );
     }
+    // an upload that is no archive: its answer names no spool file of the server
+    let r = s.upload("", b"not a capture at all".to_vec()).await;
+    assert_eq!(
+        (r.status, r.code().as_str()),
+        (StatusCode::UNPROCESSABLE_ENTITY, "unknown_archive_format")
+    );
+    let data = s.dir.path().to_string_lossy().into_owned();
+    assert!(
+        !r.text().contains(&data) && !r.text().contains("/tmp/"),
+        "{}",
+        r.text()
+    );
     s.stop().await;
 }
 

@@ -231,6 +231,19 @@ async fn tokens_in_force(state: &AppState) -> Result<bool, ApiError> {
     Ok(state.config.token.is_some() || state.meta().has_active_tokens(now_ms()).await?)
 }
 
+/// Says at start-up when writes are open (no token at all): then anyone can
+/// also make a private texture public or share it.
+pub async fn announce(state: &AppState) {
+    match tokens_in_force(state).await {
+        Ok(true) => tracing::info!("writes need a token of scope write or admin"),
+        Ok(false) => tracing::warn!(
+            "no token (RELUME_TOKEN or `relume token create`): uploads, deletes, visibility changes and \
+             signed links are open to anyone, so private textures are not protected"
+        ),
+        Err(e) => tracing::warn!(error = %e.message, "could not count the tokens"),
+    }
+}
+
 /// The visibility of a texture (cached for [`VISIBILITY_TTL`]); `None` when
 /// there is no such texture (the handler answers 404 itself).
 async fn visibility(state: &AppState, texture: Uuid) -> Result<Option<Visibility>, ApiError> {

@@ -217,6 +217,14 @@ pub fn capture_error(err: &CaptureError) -> ApiError {
         C::TooFewHighlights { .. } => (UNPROCESSABLE, "too_few_highlights"),
         C::DomeSyntax { .. } => (UNPROCESSABLE, "bad_dome"),
     };
+    if let C::UnknownFormat { .. } = err {
+        // Its message names the spool file, a path of the server.
+        return ApiError::new(
+            status,
+            code,
+            "the upload is not a zip, tar or tar.gz capture archive, nor a .ptm (recognised by content)",
+        );
+    }
     e(status, code, err)
 }
 

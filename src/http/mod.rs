@@ -185,6 +185,7 @@ impl Server {
             config,
             shutdown,
         });
+        auth::announce(&state).await;
         Ok(Server {
             state,
             workers,

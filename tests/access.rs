@@ -748,3 +748,29 @@ async fn the_token_and_share_commands_work_on_the_servers_data() {
         .success());
     s.stop().await;
 }
+
+/// The small JSON routes read at most 16 KiB (every body limit is off for uploads).
+#[tokio::test]
+async fn small_json_bodies_are_bounded() {
+    let s = TestServer::start(|c| {
+        c.no_worker = true;
+        c.token = Some(ADMIN.into());
+    })
+    .await;
+    let big = format!(r#"{{"visibility":"private","pad":"{}"}}"#, "x".repeat(100_000)).into_bytes();
+    for (method, uri) in [
+        (Method::PATCH, format!("/v1/textures/{}", Uuid::now_v7())),
+        (Method::POST, format!("/v1/textures/{}/share", Uuid::now_v7())),
+        (Method::POST, "/v1/tokens".to_string()),
+    ] {
+        let r = send(&s, method.clone(), &uri, Some(ADMIN), big.clone()).await;
+        assert_eq!(
+            (r.status, r.code().as_str()),
+            (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large"),
+            "{method} {uri}"
+        );
+        let r = send(&s, method.clone(), &uri, Some(ADMIN), b"{not json".to_vec()).await;
+        assert_eq!(r.status, StatusCode::BAD_REQUEST, "{method} {uri}");
+    }
+    s.stop().await;
+}

@@ -269,7 +269,9 @@ pub struct ReadGrant {
 /// at any cache. Ok for a public or unknown texture (the handler answers 404
 /// for the unknown), for a caller with `read` or more, and for a valid signed
 /// link to the texture (`?exp=&sig=`, `share`); 404 `not_found` for a private
-/// texture otherwise, 401 for a bad token or an expired link.
+/// texture otherwise, 401 for a bad token or an expired link. When the
+/// grant's visibility is private, pass the answer's headers to
+/// [`mark_private`].
 pub async fn authorize_read(
     state: &AppState,
     headers: &HeaderMap,
@@ -390,8 +392,10 @@ async fn path_id(req: &mut Request) -> Option<Uuid> {
     Uuid::parse_str(&id).ok()
 }
 
-/// A private texture's answers may be kept by the caller's own cache only.
-fn mark_private(headers: &mut HeaderMap) {
+/// A private texture's answers may be kept by the caller's own cache only
+/// (for routes that call [`authorize_read`] themselves: when the grant's
+/// visibility is private).
+pub fn mark_private(headers: &mut HeaderMap) {
     let value = match headers.get(header::CACHE_CONTROL).and_then(|v| v.to_str().ok()) {
         Some(v) if v.starts_with("public") => v.replacen("public", "private", 1),
         Some(v) if v.contains("private") || v.contains("no-store") => return,

@@ -157,23 +157,18 @@ pub fn make_link(secret: &[u8], texture: Uuid, ttl_secs: u64) -> (String, String
 pub async fn share(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
-    body: axum::body::Bytes,
+    body: axum::body::Body,
 ) -> Result<Response, ApiError> {
     let texture = parse_id("texture", &id)?;
-    let ttl = if body.is_empty() {
-        DEFAULT_TTL_SECS
-    } else {
-        let v: serde_json::Value = serde_json::from_slice(&body)
-            .map_err(|_| ApiError::bad_query("the body must be JSON like {\"ttl_seconds\": 3600}"))?;
-        match &v["ttl_seconds"] {
-            serde_json::Value::Null => DEFAULT_TTL_SECS,
-            t => t
-                .as_u64()
-                .filter(|t| (1..=MAX_TTL_SECS).contains(t))
-                .ok_or_else(|| {
-                    ApiError::bad_query(format!("ttl_seconds must be an integer in 1..={MAX_TTL_SECS}"))
-                })?,
-        }
+    let v = super::tokens::small_json(body, r#"{"ttl_seconds": 3600}"#).await?;
+    let ttl = match v.as_ref().map(|v| &v["ttl_seconds"]) {
+        None | Some(serde_json::Value::Null) => DEFAULT_TTL_SECS,
+        Some(t) => t
+            .as_u64()
+            .filter(|t| (1..=MAX_TTL_SECS).contains(t))
+            .ok_or_else(|| {
+                ApiError::bad_query(format!("ttl_seconds must be an integer in 1..={MAX_TTL_SECS}"))
+            })?,
     };
     if state.meta().texture(texture).await?.is_none() {
         return Err(ApiError::not_found(format!("no texture '{texture}'")));

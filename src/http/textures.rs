@@ -431,11 +431,12 @@ pub async fn delete(
 pub async fn update(
     State(state): State<Arc<AppState>>,
     Path(id): Path<String>,
-    body: axum::body::Bytes,
+    body: axum::body::Body,
 ) -> Result<Response, ApiError> {
     let id = parse_id("texture", &id)?;
-    let v: Value = serde_json::from_slice(&body)
-        .map_err(|_| ApiError::bad_query("the body must be JSON like {\"visibility\": \"private\"}"))?;
+    let v = super::tokens::small_json(body, r#"{"visibility": "private"}"#)
+        .await?
+        .unwrap_or(Value::Null);
     let visibility = match v.get("visibility").and_then(Value::as_str) {
         Some(text) => parse_visibility(text)?,
         None => {

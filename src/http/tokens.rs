@@ -31,6 +31,28 @@ pub const PREFIX: &str = "rlm_";
 /// Longest token name.
 pub const MAX_NAME: usize = 100;
 
+/// Largest JSON body of the small admin and texture routes (tokens, PATCH, share).
+pub const MAX_SMALL_BODY: usize = 16 << 10;
+
+/// The JSON body of a small request (`None` when empty), read up to
+/// [`MAX_SMALL_BODY`] bytes (every body limit is off for uploads' sake);
+/// 413 beyond it, 400 when it is not JSON.
+pub(crate) async fn small_json(body: axum::body::Body, example: &str) -> Result<Option<Value>, ApiError> {
+    let bytes = axum::body::to_bytes(body, MAX_SMALL_BODY).await.map_err(|_| {
+        ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "payload_too_large",
+            format!("the body must be at most {MAX_SMALL_BODY} bytes of JSON"),
+        )
+    })?;
+    if bytes.is_empty() {
+        return Ok(None);
+    }
+    serde_json::from_slice(&bytes)
+        .map(Some)
+        .map_err(|_| ApiError::bad_query(format!("the body must be JSON like {example}")))
+}
+
 /// Lower-case hex SHA-256 of a token's text: what the database keeps.
 pub fn hash(text: &str) -> String {
     hex::encode(Sha256::digest(text.as_bytes()))
@@ -112,11 +134,12 @@ pub fn token_json(row: &TokenRow) -> Value {
 /// 201 with the token's fields and `token`, its text (shown this once).
 pub async fn create(
     State(state): State<Arc<AppState>>,
-    body: axum::body::Bytes,
+    body: axum::body::Body,
 ) -> Result<Response, ApiError> {
     let bad = |m: &str| ApiError::bad_query(m.to_string());
-    let v: Value = serde_json::from_slice(&body)
-        .map_err(|_| bad("the body must be JSON like {\"name\": \"…\", \"scope\": \"read\"}"))?;
+    let v = small_json(body, r#"{"name": "…", "scope": "read"}"#)
+        .await?
+        .unwrap_or(Value::Null);
     let name = v["name"]
         .as_str()
         .map(str::trim)

@@ -213,11 +213,22 @@ impl Fixture {
         };
         let file = if template.starts_with("/web/") {
             "viewer.js"
+        } else if template.starts_with("/iiif/") {
+            "default.png"
         } else {
             "relit.png"
         };
+        // IIIF identifiers carry a light: the guard must find the texture in it
+        let id = if template.starts_with("/iiif/") {
+            format!("{id};light=135:30")
+        } else {
+            id.to_string()
+        };
         let mut path = template
-            .replace("{id}", &id.to_string())
+            .replace("{id}", &id)
+            .replace("{region}", "full")
+            .replace("{size}", "max")
+            .replace("{rotation}", "0")
             .replace("{level}", "0")
             .replace("{x}", "0")
             .replace("{y}", "0")
@@ -249,6 +260,8 @@ fn granted(template: &str, method: &Method) -> (StatusCode, &'static str) {
         ("/v1/tokens", "POST") => (StatusCode::CREATED, ""),
         // the capture came with its own .lp
         ("/v1/textures/{id}/lights.lp", "GET") => (StatusCode::NOT_FOUND, "not_found"),
+        // the IIIF base URI redirects to its info.json
+        ("/iiif/3/{id}", "GET") => (StatusCode::SEE_OTHER, ""),
         _ => (StatusCode::OK, ""),
     }
 }
@@ -317,7 +330,7 @@ async fn every_route_answers_every_credential_as_documented() {
             }
             let r = send(&f.s, method.clone(), &path, f.token_of(c), body).await;
             let want = expected(need, c, template, &method);
-            let code = if r.status.is_success() {
+            let code = if r.status.is_success() || r.status.is_redirection() {
                 String::new()
             } else {
                 r.code()

@@ -9,7 +9,7 @@ use std::process::Command;
 
 use rand::{Rng, SeedableRng};
 use relume::archive::{
-    self, build_manifest, read_region, write_to_path, ArchiveIndex, ManifestInput, WriteOptions,
+    self, build_manifest, read_region, write_to_file, ArchiveIndex, ManifestInput, WriteOptions,
 };
 use relume::interchange::ktx2::encode_ktx2;
 use relume::model::{Bits, FloatMaps, LightDir, Region, ValueSpace};
@@ -60,7 +60,22 @@ fn archive_file(dir: &Path, name: &str, maps: &FloatMaps, bits: Bits) -> PathBuf
         border: 1,
         zstd_level: 3,
     };
-    write_to_path(&path, &manifest, &p.quantise(bits), &p.residual, &opts).unwrap();
+    // the writer reads its own output back (to store identical tiles once)
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(&path)
+        .unwrap();
+    write_to_file(
+        &mut file,
+        &manifest,
+        &p.quantise(bits),
+        &p.residual,
+        &opts,
+    )
+    .unwrap();
     path
 }
 

@@ -198,7 +198,16 @@ fn status_of(code: &str) -> (StatusCode, Option<u64>) {
 /// An error of the upload and fit path, by its code.
 fn coded(code: &'static str, err: &dyn std::fmt::Display) -> ApiError {
     let (status, retry) = status_of(code);
-    let api = e(status, code, err);
+    let api = if code == "unknown_archive_format" {
+        // Its message names the spool file, a path of the server.
+        ApiError::new(
+            status,
+            code,
+            "the upload is not a zip, tar or tar.gz capture archive, nor a .ptm (recognised by content)",
+        )
+    } else {
+        e(status, code, err)
+    };
     match retry {
         Some(secs) => api.with_retry(secs),
         None => api,
@@ -212,15 +221,6 @@ pub fn model_error(err: &ModelError) -> ApiError {
 
 /// Capture errors: the upload is not a usable capture.
 pub fn capture_error(err: &CaptureError) -> ApiError {
-    if let CaptureError::UnknownFormat { .. } = err {
-        // Its message names the spool file, a path of the server.
-        let code = error_code::capture_code(err);
-        return ApiError::new(
-            status_of(code).0,
-            code,
-            "the upload is not a zip, tar or tar.gz capture archive, nor a .ptm (recognised by content)",
-        );
-    }
     coded(error_code::capture_code(err), err)
 }
 

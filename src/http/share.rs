@@ -76,7 +76,10 @@ fn covers(path: &str, texture: Uuid) -> bool {
     // a IIIF identifier is the texture id, or it followed by `;light=…`
     let iiif = format!("/iiif/3/{texture}");
     let iiif_covers = path.strip_prefix(&iiif).is_some_and(|rest| {
-        rest.is_empty() || rest.starts_with('/') || rest.starts_with(';') || rest.to_ascii_lowercase().starts_with("%3b")
+        rest.is_empty()
+            || rest.starts_with('/')
+            || rest.starts_with(';')
+            || rest.to_ascii_lowercase().starts_with("%3b")
     });
     under(&texture_prefix(texture)) || path == format!("/view/{texture}") || iiif_covers
 }

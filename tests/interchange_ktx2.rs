@@ -68,14 +68,7 @@ fn archive_file(dir: &Path, name: &str, maps: &FloatMaps, bits: Bits) -> PathBuf
         .truncate(true)
         .open(&path)
         .unwrap();
-    write_to_file(
-        &mut file,
-        &manifest,
-        &p.quantise(bits),
-        &p.residual,
-        &opts,
-    )
-    .unwrap();
+    write_to_file(&mut file, &manifest, &p.quantise(bits), &p.residual, &opts).unwrap();
     path
 }
 

@@ -63,6 +63,11 @@ pub struct Manifest {
     /// stored); absent for a fitted texture.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imported_from: Option<String>,
+    /// For an import that resampled its source into the biquadratic (an HSH
+    /// `.rti`): the RMSE of the result against the source over the
+    /// resampling lights, in 8-bit units; absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub import_rmse: Option<f64>,
     /// SHA-256 of the capture archive the texture was fitted from, if known.
     pub source_sha256: Option<String>,
     /// The mip filter that built levels 1.. (`refactor` or `naive`).
@@ -204,6 +209,7 @@ pub fn build_manifest(input: ManifestInput) -> Result<Manifest, ArchiveError> {
         lights: input.lights,
         fit: input.fit,
         imported_from: None,
+        import_rmse: None,
         source_sha256: input.source_sha256,
         mip_filter: input.mip_filter.name().into(),
     };

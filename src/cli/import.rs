@@ -1,12 +1,14 @@
-//! `relume import`: an HP .ptm (every variant) or a relight web-format
-//! folder (type ptm, colorspace lrgb) as a texture archive (no fit report,
-//! no residual; the manifest's `imported_from` names the source format).
+//! `relume import`: an HP .ptm (every variant), a relight web-format
+//! folder (type ptm, colorspace lrgb) or an RTIBuilder HSH `.rti` (resampled
+//! into the biquadratic; its RMSE is printed and kept in the manifest's
+//! `import_rmse`) as a texture archive (no fit report, no residual; the
+//! manifest's `imported_from` names the source format).
 
 use super::*;
 
 #[derive(clap::Args)]
 pub(super) struct ImportArgs {
-    /// An HP .ptm file, or a relight web-format folder (or its info.json).
+    /// An HP .ptm file, an HSH .rti file, or a relight web-format folder (or its info.json).
     input: PathBuf,
     #[arg(short, long)]
     output: PathBuf,
@@ -21,8 +23,25 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         || a.input
             .file_name()
             .is_some_and(|n| n.eq_ignore_ascii_case("info.json"));
+    let is_rti = !is_web
+        && (a.input.extension().is_some_and(|e| e.eq_ignore_ascii_case("rti")) || starts_like_rti(&a.input));
+    // the resampling RMSE of an .rti, for the manifest's `import_rmse`
+    let mut import_rmse = None;
     // (maps, the source format for the manifest's `imported_from`, a title)
-    let (maps, origin, title) = if is_web {
+    let (maps, origin, title) = if is_rti {
+        let hsh = relume::interchange::rti::read_file(&a.input)?;
+        eprintln!(
+            "resampled HSH ({} terms) to the biquadratic over {} lights above {}° elevation: RMSE {:.3} (8-bit units)",
+            hsh.terms,
+            relume::interchange::rti::RESAMPLE_LIGHTS,
+            relume::interchange::rti::MIN_ELEVATION_DEG,
+            hsh.rmse_8bit
+        );
+        import_rmse = Some(hsh.rmse_8bit);
+        let title = a.input.file_stem().map(|s| s.to_string_lossy().into_owned());
+        let origin = hsh.origin();
+        (hsh.maps, origin, title)
+    } else if is_web {
         let folder = if a.input.is_dir() {
             a.input.clone()
         } else {
@@ -43,7 +62,7 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         tile_size: a.tile,
         ..FitOptions::default()
     };
-    let fitted = pipeline::maps_to_texture(
+    let mut fitted = pipeline::maps_to_texture(
         maps,
         &opts,
         pipeline::TextureInfo {
@@ -54,6 +73,7 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
             imported_from: Some(origin),
         },
     )?;
+    fitted.manifest.import_rmse = import_rmse;
     write_atomically(&a.output, |f| {
         let mut out = std::io::BufWriter::new(f);
         pipeline::write_texture(&fitted, &opts, &mut out)?;
@@ -63,4 +83,14 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
     })?;
     eprintln!("wrote {}", a.output.display());
     Ok(())
+}
+
+/// True when the file starts with `#HSH` (RTIBuilder's first comment), for
+/// `.rti` files under another name.
+fn starts_like_rti(path: &Path) -> bool {
+    use std::io::Read;
+    let mut head = [0u8; 4];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut head))
+        .is_ok_and(|_| relume::interchange::rti::has_rti_magic(&head))
 }

@@ -1,8 +1,8 @@
 //! Interchange with other tools: HP PTM (`.ptm`) import and export ([`ptm`]),
 //! one multi-channel float EXR of all maps ([`exr_maps`]) and the paper's
 //! "six coefficients in two maps" PNG export ([`png_maps`]), the relight
-//! web format read by OpenLIME ([`relight_web`]) and KTX 2.0 for engines
-//! ([`ktx2`]).
+//! web format read by OpenLIME ([`relight_web`]), KTX 2.0 for engines
+//! ([`ktx2`]) and RTIBuilder's HSH `.rti` import ([`rti`]).
 //!
 //! The byte-level PTM functions report [`ptm::PtmError`]; every file-level
 //! function reports [`InterchangeError`], whose messages name the file. Files
@@ -17,6 +17,7 @@ pub mod png_maps;
 pub mod ptm;
 pub mod ptm_jpeg;
 pub mod relight_web;
+pub mod rti;
 
 pub use exr_maps::{decode_exr_maps, encode_exr_maps, read_exr_maps, write_exr};
 pub use png_maps::{read_png_maps, write_png_maps, write_png_maps_float, PngMapsManifest};
@@ -50,6 +51,13 @@ pub enum InterchangeError {
         file: String,
         #[source]
         source: PtmError,
+    },
+    /// An HSH `.rti` that cannot be read.
+    #[error("{file}: {source}")]
+    Rti {
+        file: String,
+        #[source]
+        source: rti::RtiError,
     },
     /// The `exr` crate could not encode or decode the EXR.
     #[error("{file}: EXR error: {source}")]

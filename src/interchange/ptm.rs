@@ -492,7 +492,10 @@ fn decode_rgb(header: &PtmHeader, body: &[u8]) -> FloatMaps {
 /// Best rank-1 factor K ≈ k · baseᵀ in the metric G: base ∝ top eigenvector of
 /// KᵀGK with max channel 1 (negative channels clipped), k = K·base / |base|².
 /// A texel with no positive colour direction gets base 0 and k 0.
-fn rank1_factor(k: &[[f64; TERMS]; 3], g: &nalgebra::SMatrix<f64, TERMS, TERMS>) -> ([f64; 3], [f64; TERMS]) {
+pub(crate) fn rank1_factor(
+    k: &[[f64; TERMS]; 3],
+    g: &nalgebra::SMatrix<f64, TERMS, TERMS>,
+) -> ([f64; 3], [f64; TERMS]) {
     let gk: [[f64; TERMS]; 3] =
         std::array::from_fn(|c| std::array::from_fn(|i| (0..TERMS).map(|j| g[(i, j)] * k[c][j]).sum()));
     let s: [[f64; 3]; 3] =

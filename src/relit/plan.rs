@@ -286,6 +286,7 @@ mod tests {
             lights: Vec::new(),
             fit: None,
             imported_from: None,
+            import_rmse: None,
             source_sha256: None,
             mip_filter: "refactor".into(),
         }

@@ -379,3 +379,36 @@ fn bad_files_are_refused_by_name() {
         "{err:?}"
     );
 }
+
+#[test]
+fn grey_import_is_the_least_squares_biquadratic() {
+    // For a grey texel (channels equal) the imported base · k must be the
+    // least-squares biquadratic of the HSH over the importer's lights, solved
+    // here by the normal equations.
+    let s = random(3, 2, 9, 11, true);
+    let imported = rti::read(&s.bytes()).unwrap();
+    let lights = rti::resample_lights();
+    let b = nalgebra::DMatrix::from_fn(lights.len(), 6, |i, j| {
+        let l = &lights[i];
+        [l.x * l.x, l.y * l.y, l.x * l.y, l.x, l.y, 1.0][j]
+    });
+    let normal = (b.transpose() * &b).cholesky().unwrap();
+    let m = &imported.maps;
+    for y in 0..s.h {
+        for x in 0..s.w {
+            let v = nalgebra::DVector::from_fn(lights.len(), |i, _| s.eval(x, y, 0, &lights[i]));
+            let want = normal.solve(&(b.transpose() * v));
+            let t = (y * s.w + x) as usize;
+            for c in 0..3 {
+                for j in 0..6 {
+                    let got = m.color[t * 3 + c] as f64 * m.coef[t * 6 + j] as f64;
+                    assert!(
+                        (got - want[j]).abs() < 1e-4,
+                        "texel {x},{y} c{c} k{j}: {got} vs {}",
+                        want[j]
+                    );
+                }
+            }
+        }
+    }
+}

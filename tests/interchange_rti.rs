@@ -362,6 +362,11 @@ fn bad_files_are_refused_by_name() {
             "{name}: {stderr}"
         );
         assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+        assert_eq!(
+            stderr.matches(msg.as_str()).count(),
+            1,
+            "{name}: said once: {stderr}"
+        );
         assert!(!out.exists(), "{name}: output left");
     }
     // the exact variant for a lying size, checked before any allocation

@@ -29,7 +29,9 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
     let mut import_rmse = None;
     // (maps, the source format for the manifest's `imported_from`, a title)
     let (maps, origin, title) = if is_rti {
-        let hsh = relume::interchange::rti::read_file(&a.input)?;
+        // its message already names the file and the problem; `{:#}` would
+        // print the source a second time
+        let hsh = relume::interchange::rti::read_file(&a.input).map_err(|e| anyhow::anyhow!("{e}"))?;
         eprintln!(
             "resampled HSH ({} terms) to the biquadratic over {} lights above {}° elevation: RMSE {:.3} (8-bit units)",
             hsh.terms,

@@ -182,3 +182,18 @@ fn open_texture(path: &Path) -> Result<(archive::ArchiveIndex, std::fs::File)> {
     let index = archive::open(&file).with_context(|| format!("reading texture {}", path.display()))?;
     Ok((index, file))
 }
+
+/// An error and its causes on one line, each cause once: many of the crate's
+/// errors already show their source in their own message (`"{file}: {source}"`),
+/// which `{:#}` would print a second time.
+pub(crate) fn describe(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let cause = cause.to_string();
+        if !text.contains(&cause) {
+            text.push_str(": ");
+            text.push_str(&cause);
+        }
+    }
+    text
+}

@@ -215,6 +215,8 @@ impl Fixture {
             "viewer.js"
         } else if template.starts_with("/iiif/") {
             "default.png"
+        } else if template.contains("/normals/") {
+            "0.png"
         } else {
             "relit.png"
         };
@@ -414,6 +416,7 @@ async fn private_textures_are_listed_and_cached_for_their_readers_only() {
         "tiles/0/0/0",
         "tiles/0/0/0/raw",
         "tiles/0/0/0/relit.png?light=0,0,1",
+        "normals/0/0/0.png",
     ] {
         let uri = format!("/v1/textures/{private}/{tile}");
         let r = send(s, Method::GET, &uri, Some(&f.read), vec![]).await;

@@ -1,5 +1,6 @@
 //! `relume export`: a texture as HP .ptm, multi-channel EXR, PNG maps, KTX2
-//! (engines) or a relight web-format folder (OpenLIME).
+//! (engines), a relight web-format folder (OpenLIME) or a tangent-space
+//! normal map (docs/CONVENTIONS.md, "Normals").
 
 use super::*;
 
@@ -11,6 +12,8 @@ pub(super) enum ExportFormat {
     /// relight's web format: info.json + plane_0..2.jpg (OpenLIME's `rti` layer).
     Relight,
     Ktx2,
+    /// Tangent-space normals from the coefficients as an 8-bit RGB PNG (OpenGL, +Y up, n = 2·rgb − 1).
+    Normals,
 }
 
 #[derive(clap::Args)]
@@ -20,7 +23,7 @@ pub(super) struct ExportArgs {
     format: ExportFormat,
     #[arg(long, default_value_t = 0)]
     level: u32,
-    /// Output file (.ptm, .exr, .ktx2) or folder (png, relight: a new or empty one). ktx2 writes --level and every coarser level.
+    /// Output file (.ptm, .exr, .ktx2, normals: .png) or folder (png, relight: a new or empty one). ktx2 writes --level and every coarser level.
     #[arg(short, long)]
     output: PathBuf,
     /// JPEG quality of the relight format's planes (1..=100).
@@ -63,6 +66,26 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
             )?
         }
         ExportFormat::Ktx2 => export_ktx2(&index, &file, a.level, maps, &a.output)?,
+        ExportFormat::Normals => {
+            use relume::model::normals;
+            let map = normals::normals_of_quant(&maps);
+            let png = image_out::encode_rgb8(
+                &normals::normals_rgb8(&map),
+                map.width,
+                map.height,
+                OutputFormat::Png8,
+            )?;
+            write_atomically(&a.output, |f| {
+                use std::io::Write;
+                f.write_all(&png)?;
+                Ok(())
+            })?;
+            eprintln!(
+                "{} of {} texels fell back to the linear terms (no concave maximum on the unit disc)",
+                map.fallbacks,
+                map.normals.len()
+            );
+        }
     }
     eprintln!("wrote {}", a.output.display());
     Ok(())

@@ -18,6 +18,7 @@ use relume::pyramid::MipFilter;
 mod bench;
 mod export;
 mod fit;
+mod from_normals;
 mod import;
 mod relight;
 mod serve;
@@ -30,6 +31,7 @@ mod upload;
 use bench::{BenchArgs, BenchCommand};
 use export::ExportArgs;
 use fit::FitArgs;
+use from_normals::FromNormalsArgs;
 use import::ImportArgs;
 use relight::RelightArgs;
 use serve::{ServeArgs, WorkerArgs};
@@ -58,10 +60,12 @@ enum Command {
     Fit(FitArgs),
     /// Relight a texture archive under one light into an image.
     Relight(RelightArgs),
-    /// Export a texture as HP .ptm, multi-channel EXR or PNG maps.
+    /// Export a texture as HP .ptm, multi-channel EXR, PNG maps, KTX2, a web-format folder or a normal map.
     Export(ExportArgs),
     /// Import an HP .ptm (PTM_FORMAT_LRGB or PTM_FORMAT_RGB) as a texture archive.
     Import(ImportArgs),
+    /// Make a texture archive from a tangent-space normal map and an optional albedo map.
+    FromNormals(FromNormalsArgs),
     /// Print a texture archive's manifest as JSON.
     Info {
         /// The texture archive.
@@ -112,6 +116,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Relight(a) => relight::relight(a),
         Command::Export(a) => export::export(a),
         Command::Import(a) => import::import(a),
+        Command::FromNormals(a) => from_normals::from_normals(a),
         Command::Bench(b) => bench::bench(b),
         Command::Serve(a) => serve::serve(a),
         Command::Worker(a) => serve::worker(a),

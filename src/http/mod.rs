@@ -24,6 +24,7 @@ pub mod tokens;
 
 mod iiif;
 mod jobs_api;
+mod normals;
 mod ops;
 mod raw_tiles;
 mod relight;
@@ -313,6 +314,11 @@ fn routes() -> Vec<(&'static str, Method, MethodRouter<Arc<AppState>>)> {
             "/v1/textures/{id}/tiles/{level}/{x}/{y}/raw",
             Method::GET,
             get(raw_tiles::raw_tile),
+        ),
+        (
+            "/v1/textures/{id}/normals/{level}/{x}/{file}",
+            Method::GET,
+            get(normals::normal_tile),
         ),
         ("/v1/jobs", Method::GET, get(jobs_api::list)),
         ("/v1/jobs/{id}", Method::GET, get(jobs_api::get_one)),

@@ -149,6 +149,20 @@ fn paths_document() -> Value {
          A group the texture does not store is 404 no_such_planes.",
         json!({"type": "string", "example": "color,coef"}),
     ));
+    let normal_params = vec![
+        id(),
+        path(
+            "level",
+            "Mip level, 0 = full resolution.",
+            json!({"type": "integer", "minimum": 0}),
+        ),
+        path("x", "Tile column.", json!({"type": "integer", "minimum": 0})),
+        path(
+            "file",
+            "`{y}.png`: the tile row (row 0 at the top) and `.png`.",
+            json!({"type": "string", "pattern": "^[0-9]+\\.png$", "example": "0.png"}),
+        ),
+    ];
     let page = |what: &str| {
         json!({"200": {"description": what, "content": {"text/html": {"schema": {"type": "string"}}}},
                "304": {"description": "If-None-Match matched (strong ETag, Cache-Control: no-cache)."}})
@@ -355,6 +369,21 @@ fn paths_document() -> Value {
                         "200": {"description": "The raw tile.", "content": {"application/vnd.relume.raw-tile": {"schema": {"type": "string", "format": "binary"}}}},
                         "304": {"description": "If-None-Match matched."},
                         "400": error("bad_level, bad_planes"), "404": error("not_found, no_such_tile, no_such_planes"),
+                        "409": error("not_ready"), "503": error("overloaded")
+                    }
+                }
+            },
+            "/v1/textures/{id}/normals/{level}/{x}/{file}": {
+                "get": {
+                    "summary": "A tile's tangent-space normals from its coefficients, as an RGB PNG",
+                    "description": "The normal of each texel of the tile core (no border) is the light direction \
+                        maximising its biquadratic (docs/CONVENTIONS.md, Normals), encoded OpenGL-style: \
+                        n = 2·rgb − 1, +Y up the image, 8-bit RGB. Strong ETag, Cache-Control immutable.",
+                    "parameters": normal_params,
+                    "responses": {
+                        "200": image(&["image/png"]),
+                        "304": {"description": "If-None-Match matched."},
+                        "400": error("bad_level"), "404": error("not_found, no_such_tile"),
                         "409": error("not_ready"), "503": error("overloaded")
                     }
                 }

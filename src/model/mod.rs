@@ -12,6 +12,7 @@ pub mod fit;
 pub mod image;
 pub mod lightset;
 pub mod maps;
+pub mod normals;
 pub mod quantise;
 
 pub use basis::{tangent_light, LightDir, TERMS, TERM_NAMES};

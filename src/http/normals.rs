@@ -1,0 +1,98 @@
+//! The normal-map tile route:
+//! `GET /v1/textures/{id}/normals/{level}/{x}/{y}.png` answers the tangent-space
+//! normals of one stored tile's core, derived from its coefficients
+//! ([`crate::model::normals`]), as an 8-bit RGB PNG in the OpenGL convention
+//! (n = 2·rgb − 1, +Y up; docs/CONVENTIONS.md, "Normals"). Like every tile it
+//! is immutable: a strong ETag of the PNG, `Cache-Control: immutable`, 304 on
+//! a matching `If-None-Match`.
+//!
+//! The router cannot match a parameter with a static suffix, so the last
+//! segment is `{file}` and must be `{y}.png`.
+
+use std::sync::Arc;
+
+use axum::extract::{Path, State};
+use axum::http::HeaderMap;
+use axum::response::Response;
+
+use super::caching::{cached_response, etag_of};
+use super::error::{cpu_error, ApiError};
+use super::params::{parse_level, parse_tile_coordinate};
+use super::textures::ready_archive;
+use super::{AppState, CachedBody};
+use crate::archive::ArchiveError;
+use crate::codec::image_out::{encode_rgb8, OutputFormat};
+use crate::codec::tile::{decode_tile_groups, GroupSet, TileGeometry};
+use crate::model::normals::{encode_normal_rgb8, normal_from_coefs};
+use crate::model::TERMS;
+
+/// `GET /v1/textures/{id}/normals/{level}/{x}/{y}.png`.
+pub async fn normal_tile(
+    State(state): State<Arc<AppState>>,
+    Path((id, level, x, file)): Path<(String, String, String, String)>,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let Some(y) = file.strip_suffix(".png") else {
+        return Err(ApiError::not_found(format!(
+            "no normal tile '{}' (use {{y}}.png)",
+            file.chars().take(64).collect::<String>()
+        )));
+    };
+    let (level, x, y) = (
+        parse_level(&level)?,
+        parse_tile_coordinate(&x)?,
+        parse_tile_coordinate(y)?,
+    );
+    let open = ready_archive(&state, &id).await?;
+    let m = &open.index.manifest;
+    let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
+    let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
+    let range = open
+        .index
+        .tile_range(level, x, y)?
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
+    let payload = open.source.read_range_async(range).await?;
+    let (max_texels, params) = (m.max_tile_texels(), open.index.quant_params());
+    let body = state
+        .cpu
+        .run(move || -> Result<CachedBody, ApiError> {
+            let tile = decode_tile_groups(&payload, max_texels, GroupSet::COEF, true)?;
+            let corrupt = || {
+                ArchiveError::Corrupt(format!(
+                    "tile {level}/{x}/{y} does not have the geometry the manifest gives"
+                ))
+            };
+            if tile.bits != params.bits
+                || tile.core_width != geom.core_width
+                || tile.core_height != geom.core_height
+                || tile.border != geom.border
+            {
+                return Err(corrupt().into());
+            }
+            let coef = tile.coef.as_ref().ok_or_else(corrupt)?;
+            let (w, plane) = (tile.width as usize, tile.texels());
+            let (cw, ch) = (tile.core_width as usize, tile.core_height as usize);
+            let (left, top) = (tile.border.left as usize, tile.border.top as usize);
+            let mut rgb = Vec::with_capacity(cw * ch * 3);
+            let (mut codes, mut k) = ([0u16; TERMS], [0f32; TERMS]);
+            for row in top..top + ch {
+                for col in left..left + cw {
+                    let t = row * w + col;
+                    for (j, c) in codes.iter_mut().enumerate() {
+                        *c = coef[j * plane + t];
+                    }
+                    params.decode_coefs(&codes, &mut k);
+                    rgb.extend_from_slice(&encode_normal_rgb8(normal_from_coefs(&k).0));
+                }
+            }
+            let png = encode_rgb8(&rgb, cw as u32, ch as u32, OutputFormat::Png8)?;
+            Ok(CachedBody {
+                etag: etag_of(&png),
+                bytes: png.into(),
+            })
+        })
+        .await
+        .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+    Ok(cached_response(&headers, &body, "image/png", &[]))
+}

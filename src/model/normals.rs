@@ -1,0 +1,413 @@
+//! Normals from coefficient maps and coefficient maps from normals
+//! (docs/CONVENTIONS.md, "Normals").
+//!
+//! Coefficients → normal: the light direction maximising the texel's
+//! biquadratic over the unit disc, by Malzbender's closed form where the
+//! quadratic is concave and its maximum lies inside the disc, its tilt
+//! corrected for the bias of that maximum on Lambertian texels; elsewhere the
+//! normal falls back to the linear terms (k3, k4) tilted against the mean
+//! curvature, and the texel is counted as fallen back.
+//!
+//! Normal (+ albedo) → coefficients: per texel the least-squares biquadratic of
+//! Lambert shading max(0, n·l) over a fixed dense hemisphere of lights. The
+//! shading samples depend on n, but the fit is linear in them through one fixed
+//! design matrix, so its pseudo-inverse ([`LightSolver`]) is computed once and
+//! each texel costs one 6 × N product.
+
+use super::basis::{LightDir, TERMS};
+use super::lightset::{LightSolver, DEFAULT_RCOND};
+use super::maps::{FloatMaps, QuantMaps};
+use super::ModelError;
+
+/// Lowest elevation of the design lights (degrees). Grazing lights are where
+/// the biquadratic fits the Lambert clamp worst and where RTI domes have no
+/// lights; 10° keeps the fit close to what a capture would give.
+pub const DESIGN_MIN_ELEVATION_DEG: f64 = 10.0;
+
+/// Number of design lights (a Fibonacci spiral over the cap above
+/// [`DESIGN_MIN_ELEVATION_DEG`]), dense enough that the fit no longer changes
+/// with the count (to well under one 8-bit code).
+pub const DESIGN_LIGHTS: usize = 400;
+
+/// The normals of one map: unit vectors, 3 per texel, in relume's light frame
+/// (x right, y up the image, z toward the camera), row 0 at the top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NormalMap {
+    pub width: u32,
+    pub height: u32,
+    pub normals: Vec<[f32; 3]>,
+    /// Texels whose normal came from the linear-term fallback.
+    pub fallbacks: usize,
+}
+
+/// Malzbender's closed form: the stationary point (u0, v0) of the texel's
+/// biquadratic, if the quadratic is concave and the point lies on the unit
+/// disc (then it is the maximum over the disc).
+pub fn malzbender_maximum(k: &[f32]) -> Option<(f64, f64)> {
+    let a: [f64; TERMS] = std::array::from_fn(|j| k[j] as f64);
+    // Hessian [[2a0, a2], [a2, 2a1]] negative definite ⇔ a0 < 0 and det > 0.
+    let det = 4.0 * a[0] * a[1] - a[2] * a[2];
+    if a[0] < 0.0 && det > 0.0 {
+        let u = (a[2] * a[4] - 2.0 * a[1] * a[3]) / det;
+        let v = (a[2] * a[3] - 2.0 * a[0] * a[4]) / det;
+        let r2 = u * u + v * v;
+        if r2.is_finite() && r2 <= 1.0 {
+            return Some((u, v));
+        }
+    }
+    None
+}
+
+/// The normal of one texel from its coefficients k0 … k5 (HP order), and
+/// whether it fell back from the closed form.
+///
+/// The maximising light (u0, v0) is not the normal's (nx, ny) even for a
+/// perfectly Lambertian texel: the biquadratic's curvature stands for
+/// n·l's √(1 − lu² − lv²) and the clamp, so the maximum falls short of
+/// (nx, ny): 20° too flat at 45° of tilt. relume's choice: the direction of (u0, v0)
+/// is kept and its length is mapped back to a tilt through the closed form of
+/// the Lambert fits themselves ([`tilt_of_radius`]), which makes the
+/// conversion exact for Lambertian texels (docs/CONVENTIONS.md, "Normals").
+pub fn normal_from_coefs(k: &[f32]) -> ([f32; 3], bool) {
+    if let Some((u, v)) = malzbender_maximum(k) {
+        let r = (u * u + v * v).sqrt();
+        let tilt = tilt_of_radius(r);
+        let (s, c) = tilt.sin_cos();
+        let n = if r > 0.0 {
+            [(u / r * s) as f32, (v / r * s) as f32, c as f32]
+        } else {
+            [0.0, 0.0, 1.0]
+        };
+        return (n, false);
+    }
+    let a: [f64; TERMS] = std::array::from_fn(|j| k[j] as f64);
+    // Fallback: for shading ≈ ρ n·l, the linear terms are ρ (nx, ny) and the
+    // quadratic ones ≈ −ρ nz / 2 each, so −(k0 + k1) estimates ρ nz.
+    let z = (-(a[0] + a[1])).max(0.0);
+    let len = (a[3] * a[3] + a[4] * a[4] + z * z).sqrt();
+    if !(len.is_finite() && len > 1e-12) {
+        return ([0.0, 0.0, 1.0], true);
+    }
+    ([(a[3] / len) as f32, (a[4] / len) as f32, (z / len) as f32], true)
+}
+
+/// Tilts (degrees) of the calibration table of [`tilt_of_radius`].
+const CALIBRATION_STEPS: usize = 90;
+
+/// The tilt (radians) of a Lambertian normal whose coefficients (the
+/// [`LambertFitter`] fit) have their closed-form maximum at radius `r`:
+/// piecewise linear in a table of tilts 0°, 1°, … (each radius the mean over
+/// 8 azimuths), built once; radii past the table's monotone part keep its
+/// last tilt.
+pub fn tilt_of_radius(r: f64) -> f64 {
+    static TABLE: std::sync::OnceLock<Vec<(f64, f64)>> = std::sync::OnceLock::new();
+    let table = TABLE.get_or_init(|| {
+        let fitter = LambertFitter::new();
+        let mut table = vec![(0.0, 0.0)];
+        for step in 1..CALIBRATION_STEPS {
+            let tilt = (step as f64).to_radians();
+            let mut sum = 0.0;
+            let mut all = true;
+            for i in 0..8 {
+                let az = (i as f64 * 45.0 + 22.5).to_radians();
+                let n = [tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()].map(|c| c as f32);
+                match malzbender_maximum(&fitter.coefs(n)) {
+                    Some((u, v)) => sum += (u * u + v * v).sqrt(),
+                    None => all = false,
+                }
+            }
+            let radius = sum / 8.0;
+            if !all || radius <= table.last().map_or(0.0, |p| p.0) {
+                break;
+            }
+            table.push((radius, tilt));
+        }
+        table
+    });
+    let i = table.partition_point(|p| p.0 < r);
+    if i == 0 {
+        return 0.0;
+    }
+    let Some(&(r1, t1)) = table.get(i) else {
+        return table.last().map_or(0.0, |p| p.1);
+    };
+    let (r0, t0) = table[i - 1];
+    t0 + (t1 - t0) * (r - r0) / (r1 - r0)
+}
+
+/// The normals of unquantised maps.
+pub fn normals_of_float(maps: &FloatMaps) -> NormalMap {
+    let mut fallbacks = 0;
+    let normals = maps
+        .coef
+        .chunks_exact(TERMS)
+        .map(|k| {
+            let (n, fell) = normal_from_coefs(k);
+            fallbacks += fell as usize;
+            n
+        })
+        .collect();
+    NormalMap {
+        width: maps.width,
+        height: maps.height,
+        normals,
+        fallbacks,
+    }
+}
+
+/// The normals of stored maps (from the dequantised coefficients).
+pub fn normals_of_quant(maps: &QuantMaps) -> NormalMap {
+    let mut k = [0f32; TERMS];
+    let mut fallbacks = 0;
+    let normals = maps
+        .coef
+        .chunks_exact(TERMS)
+        .map(|q| {
+            maps.params.decode_coefs(q, &mut k);
+            let (n, fell) = normal_from_coefs(&k);
+            fallbacks += fell as usize;
+            n
+        })
+        .collect();
+    NormalMap {
+        width: maps.width,
+        height: maps.height,
+        normals,
+        fallbacks,
+    }
+}
+
+/// One normal as 8-bit RGB: rgb = round((n + 1) / 2 · 255) (OpenGL
+/// convention, +Y up; the decoder's n = 2 · rgb − 1).
+pub fn encode_normal_rgb8(n: [f32; 3]) -> [u8; 3] {
+    n.map(|c| ((c.clamp(-1.0, 1.0) + 1.0) * 0.5 * 255.0).round() as u8)
+}
+
+/// The normal map as 8-bit RGB bytes, rows top first.
+pub fn normals_rgb8(map: &NormalMap) -> Vec<u8> {
+    map.normals.iter().flat_map(|&n| encode_normal_rgb8(n)).collect()
+}
+
+/// The dense hemisphere of design lights: a Fibonacci spiral, uniform in solid
+/// angle over elevations ≥ [`DESIGN_MIN_ELEVATION_DEG`].
+pub fn design_lights() -> Vec<LightDir> {
+    let z_min = DESIGN_MIN_ELEVATION_DEG.to_radians().sin();
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..DESIGN_LIGHTS)
+        .map(|i| {
+            let z = z_min + (1.0 - z_min) * (i as f64 + 0.5) / DESIGN_LIGHTS as f64;
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * i as f64;
+            LightDir::new(r * phi.cos(), r * phi.sin(), z).expect("unit design light")
+        })
+        .collect()
+}
+
+/// Turns normals (+ albedo) into coefficient maps: the fixed pseudo-inverse of
+/// the design lights, applied to each texel's Lambert shading.
+pub struct LambertFitter {
+    lights: Vec<[f64; 3]>,
+    /// The pseudo-inverse P (6 × N), row-major.
+    pinv: Vec<[f64; TERMS]>,
+}
+
+impl LambertFitter {
+    pub fn new() -> LambertFitter {
+        let lights = design_lights();
+        let solver = LightSolver::new(&lights, DEFAULT_RCOND).expect("non-empty design lights");
+        let p = solver.pinv();
+        LambertFitter {
+            lights: lights.iter().map(|l| [l.x, l.y, l.z]).collect(),
+            pinv: (0..lights.len())
+                .map(|i| std::array::from_fn(|r| p[(r, i)]))
+                .collect(),
+        }
+    }
+
+    /// The least-squares biquadratic of max(0, n·l) over the design lights.
+    pub fn coefs(&self, n: [f32; 3]) -> [f32; TERMS] {
+        let n = n.map(|c| c as f64);
+        let mut k = [0f64; TERMS];
+        for (l, col) in self.lights.iter().zip(&self.pinv) {
+            let s = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
+            if s > 0.0 {
+                for j in 0..TERMS {
+                    k[j] += col[j] * s;
+                }
+            }
+        }
+        k.map(|v| v as f32)
+    }
+
+    /// Maps from unit normals and an optional linear-in-value albedo (3 per
+    /// texel, same size): colour = the albedo's chromaticity, coefficients = its
+    /// largest channel times the Lambert fit. No albedo means white.
+    pub fn maps(
+        &self,
+        width: u32,
+        height: u32,
+        normals: &[[f32; 3]],
+        albedo: Option<&[f32]>,
+    ) -> Result<FloatMaps, ModelError> {
+        let texels = width as usize * height as usize;
+        if texels == 0 {
+            return Err(ModelError::EmptyImage);
+        }
+        if normals.len() != texels {
+            return Err(ModelError::CountMismatch {
+                lights: texels,
+                images: normals.len(),
+            });
+        }
+        if let Some(a) = albedo {
+            if a.len() != texels * 3 {
+                return Err(ModelError::CountMismatch {
+                    lights: texels * 3,
+                    images: a.len(),
+                });
+            }
+        }
+        let mut maps = FloatMaps::zeros(width, height);
+        for (t, &n) in normals.iter().enumerate() {
+            let rgb = match albedo {
+                Some(a) => [a[t * 3], a[t * 3 + 1], a[t * 3 + 2]],
+                None => [1.0; 3],
+            };
+            let peak = rgb[0].max(rgb[1]).max(rgb[2]);
+            let k = self.coefs(n);
+            for c in 0..3 {
+                maps.color[t * 3 + c] = if peak > 0.0 { rgb[c] / peak } else { 0.0 };
+            }
+            for j in 0..TERMS {
+                maps.coef[t * TERMS + j] = k[j] * peak.max(0.0);
+            }
+        }
+        Ok(maps)
+    }
+}
+
+impl Default for LambertFitter {
+    fn default() -> Self {
+        LambertFitter::new()
+    }
+}
+
+/// The angle between two vectors, in degrees.
+pub fn angle_deg(a: [f32; 3], b: [f32; 3]) -> f64 {
+    let d = |v: [f32; 3]| v.map(|c| c as f64);
+    let (a, b) = (d(a), d(b));
+    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
+    (dot / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::basis::basis;
+
+    fn unit(x: f64, y: f64, z: f64) -> [f32; 3] {
+        let l = (x * x + y * y + z * z).sqrt();
+        [(x / l) as f32, (y / l) as f32, (z / l) as f32]
+    }
+
+    #[test]
+    fn closed_form_finds_the_maximum_of_a_concave_quadratic() {
+        // f = −(u − 0.3)² − 2(v + 0.2)² + 1, maximum at (0.3, −0.2).
+        let k = [-1.0, -2.0, 0.0, 0.6, -0.8, 1.0 - 0.09 - 0.08];
+        let (u0, v0) = malzbender_maximum(&k).unwrap();
+        assert!((u0 - 0.3).abs() < 1e-6 && (v0 + 0.2).abs() < 1e-6, "{u0} {v0}");
+        // the normal keeps the maximum's direction
+        let (n, fell) = normal_from_coefs(&k);
+        assert!(!fell);
+        assert!(((n[1] / n[0]) as f64 - v0 / u0).abs() < 1e-5, "{n:?}");
+        // the maximum is a maximum: no disc point on a grid does better
+        let f = |u: f64, v: f64| {
+            basis(u, v)
+                .iter()
+                .zip(&k)
+                .map(|(b, c)| b * *c as f64)
+                .sum::<f64>()
+        };
+        let best = f(u0, v0);
+        for i in -20..=20 {
+            for j in -20..=20 {
+                let (u, v) = (i as f64 / 20.0, j as f64 / 20.0);
+                if u * u + v * v <= 1.0 {
+                    assert!(f(u, v) <= best + 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn convex_or_outside_falls_back_to_the_linear_terms() {
+        // convex (a0 > 0): falls back to (k3, k4) tilted by −(k0 + k1)
+        let (n, fell) = normal_from_coefs(&[0.5, 0.1, 0.0, 0.3, 0.4, 0.2]);
+        assert!(fell);
+        assert_eq!(n, [0.6, 0.8, 0.0]);
+        // concave with the maximum outside the disc
+        let (n, fell) = normal_from_coefs(&[-0.1, -0.1, 0.0, 1.0, 0.0, 0.0]);
+        assert!(fell);
+        assert!(angle_deg(n, unit(1.0, 0.0, 0.2)) < 1e-4, "{n:?}");
+        // all zero: straight up, fallen back
+        assert_eq!(normal_from_coefs(&[0.0; 6]), ([0.0, 0.0, 1.0], true));
+    }
+
+    #[test]
+    fn calibration_is_monotone_and_starts_flat() {
+        assert_eq!(tilt_of_radius(0.0), 0.0);
+        let mut last = 0.0;
+        for i in 1..=20 {
+            let t = tilt_of_radius(i as f64 * 0.05);
+            assert!(t >= last, "{t} after {last}");
+            last = t;
+        }
+        // the closed form falls short: radius sin(30°) means more than 30° of tilt
+        let t = tilt_of_radius(0.5).to_degrees();
+        eprintln!("closed-form radius 0.5 is a tilt of {t:.2}°");
+        assert!(t > 33.0, "{t}");
+    }
+
+    #[test]
+    fn rgb_encoding_is_opengl_half_offset() {
+        assert_eq!(encode_normal_rgb8([0.0, 0.0, 1.0]), [128, 128, 255]);
+        assert_eq!(encode_normal_rgb8([-1.0, 1.0, 0.0]), [0, 255, 128]);
+    }
+
+    #[test]
+    fn lambert_fit_of_a_flat_normal_is_symmetric_and_round_trips() {
+        let fitter = LambertFitter::new();
+        let k = fitter.coefs([0.0, 0.0, 1.0]);
+        assert!(
+            k[2].abs() < 3e-3 && k[3].abs() < 3e-3 && k[4].abs() < 3e-3,
+            "{k:?}"
+        );
+        assert!((k[0] - k[1]).abs() < 5e-3 && k[0] < 0.0, "{k:?}");
+        // normals → coefficients → normals within 2° up to 45° of tilt
+        let mut worst: f64 = 0.0;
+        for tilt in [5.0f64, 15.0, 25.0, 35.0, 45.0] {
+            for az in [0.0f64, 50.0, 130.0, 200.0, 290.0] {
+                let (t, a) = (tilt.to_radians(), az.to_radians());
+                let n = unit(t.sin() * a.cos(), t.sin() * a.sin(), t.cos());
+                let (back, fell) = normal_from_coefs(&fitter.coefs(n));
+                assert!(!fell, "{n:?}");
+                worst = worst.max(angle_deg(n, back));
+            }
+        }
+        eprintln!("coefficients of a normal → normal: worst {worst:.3}°");
+        assert!(worst <= 2.0, "worst round trip {worst}°");
+    }
+
+    #[test]
+    fn maps_refuse_mismatched_sizes() {
+        let fitter = LambertFitter::new();
+        let n = vec![[0.0, 0.0, 1.0]; 4];
+        assert!(fitter.maps(2, 2, &n, None).is_ok());
+        assert!(fitter.maps(3, 2, &n, None).is_err());
+        assert!(fitter.maps(2, 2, &n, Some(&[0.5; 9])).is_err());
+        let m = fitter.maps(2, 2, &n, Some(&[0.2, 0.4, 0.8].repeat(4))).unwrap();
+        assert_eq!(&m.color[..3], &[0.25, 0.5, 1.0]);
+    }
+}

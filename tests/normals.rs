@@ -203,6 +203,21 @@ fn from_normals_then_export_round_trips_within_two_degrees() {
             .fold(0f64, f64::max);
         eprintln!("round trip ({convention}): mean {mean:.3}°, worst {worst:.3}°");
         assert!(worst <= bound, "{convention}: worst {worst}° (mean {mean}°)");
+        // --level: the 2 × 2 reduction's normals, at that level's size
+        let level1 = dir.path().join(format!("level1 {convention}.png"));
+        let out = relume(&[
+            "export",
+            texture.to_str().unwrap(),
+            "--format",
+            "normals",
+            "--level",
+            "1",
+            "-o",
+            level1.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let (lw, lh, _) = read_normals_png(&level1);
+        assert_eq!((lw, lh), (w / 2, h / 2));
     }
 }
 

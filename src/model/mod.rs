@@ -1,5 +1,6 @@
 //! The numeric core: the biquadratic basis, the light-set pseudo-inverse, the
-//! streaming fit, quantisation and the CPU reference relighter.
+//! streaming fit, quantisation, the CPU reference relighter and the
+//! conversions between normals and coefficients.
 //!
 //! Pure and synchronous (no I/O, no async): everything here is a function of
 //! its inputs, so it is easy to test against independent references and to

@@ -121,12 +121,13 @@ fn write_png(path: &Path, w: u32, h: u32, color: image::ColorType, bytes: &[u8])
     image::save_buffer(path, bytes, w, h, color).unwrap();
 }
 
-/// A 40 × 24 field of normals tilted up to 40° in every direction.
+/// A 40 × 24 field of normals tilted up to 70° in every direction (the
+/// closed form up to 46°, the linear-term fallback beyond).
 fn tilted_normals(w: u32, h: u32) -> Vec<[f32; 3]> {
     (0..h)
         .flat_map(|y| (0..w).map(move |x| (x, y)))
         .map(|(x, y)| {
-            let tilt = (40.0 * x as f64 / (w - 1) as f64).to_radians();
+            let tilt = (70.0 * x as f64 / (w - 1) as f64).to_radians();
             let az = (360.0 * y as f64 / h as f64).to_radians();
             [
                 (tilt.sin() * az.cos()) as f32,

@@ -81,58 +81,85 @@ pub fn normal_from_coefs(k: &[f32]) -> ([f32; 3], bool) {
         return (n, false);
     }
     let a: [f64; TERMS] = std::array::from_fn(|j| k[j] as f64);
-    // Fallback: for shading ≈ ρ n·l, the linear terms are ρ (nx, ny) and the
-    // quadratic ones ≈ −ρ nz / 2 each, so −(k0 + k1) estimates ρ nz.
-    let z = (-(a[0] + a[1])).max(0.0);
-    let len = (a[3] * a[3] + a[4] * a[4] + z * z).sqrt();
-    if !(len.is_finite() && len > 1e-12) {
+    // Fallback: the direction of the linear terms (k3, k4) ≈ ρ (nx, ny). Its
+    // tilt: from |(k3, k4)| / k5, which rises monotonically with the tilt of
+    // a Lambert fit whatever the albedo ([`tilt_of_linear_ratio`]); with no
+    // positive k5, from −(k0 + k1) ≈ ρ nz.
+    let lin = (a[3] * a[3] + a[4] * a[4]).sqrt();
+    if !(lin.is_finite() && lin > 1e-12) {
         return ([0.0, 0.0, 1.0], true);
     }
-    ([(a[3] / len) as f32, (a[4] / len) as f32, (z / len) as f32], true)
+    let tilt = if a[5] > 0.0 {
+        tilt_of_linear_ratio(lin / a[5])
+    } else {
+        lin.atan2((-(a[0] + a[1])).max(0.0))
+    };
+    let (s, c) = tilt.sin_cos();
+    ([(a[3] / lin * s) as f32, (a[4] / lin * s) as f32, c as f32], true)
 }
 
-/// Tilts (degrees) of the calibration table of [`tilt_of_radius`].
+/// Tilts (degrees) of the calibration tables.
 const CALIBRATION_STEPS: usize = 90;
 
 /// The tilt (radians) of a Lambertian normal whose coefficients (the
-/// [`LambertFitter`] fit) have their closed-form maximum at radius `r`:
-/// piecewise linear in a table of tilts 0°, 1°, … (each radius the mean over
-/// 8 azimuths), built once; radii past the table's monotone part keep its
-/// last tilt.
+/// [`LambertFitter`] fit) have their closed-form maximum at radius `r`.
+/// The table ends where the maximum leaves the unit disc (46° of tilt):
+/// larger radii keep its last tilt.
 pub fn tilt_of_radius(r: f64) -> f64 {
     static TABLE: std::sync::OnceLock<Vec<(f64, f64)>> = std::sync::OnceLock::new();
+    let table =
+        TABLE.get_or_init(|| calibration(|k| malzbender_maximum(k).map(|(u, v)| (u * u + v * v).sqrt())));
+    interpolate(table, r)
+}
+
+/// The tilt (radians) of a Lambertian normal whose fit has |(k3, k4)| / k5 =
+/// `ratio` (0 at 0°, rising monotonically to about 4 at 85°).
+pub fn tilt_of_linear_ratio(ratio: f64) -> f64 {
+    static TABLE: std::sync::OnceLock<Vec<(f64, f64)>> = std::sync::OnceLock::new();
     let table = TABLE.get_or_init(|| {
-        let fitter = LambertFitter::new();
-        let mut table = vec![(0.0, 0.0)];
-        for step in 1..CALIBRATION_STEPS {
-            let tilt = (step as f64).to_radians();
-            let mut sum = 0.0;
-            let mut all = true;
-            for i in 0..8 {
-                let az = (i as f64 * 45.0 + 22.5).to_radians();
-                let n = [tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()].map(|c| c as f32);
-                match malzbender_maximum(&fitter.coefs(n)) {
-                    Some((u, v)) => sum += (u * u + v * v).sqrt(),
-                    None => all = false,
-                }
-            }
-            let radius = sum / 8.0;
-            if !all || radius <= table.last().map_or(0.0, |p| p.0) {
-                break;
-            }
-            table.push((radius, tilt));
-        }
-        table
+        calibration(|k| (k[5] > 0.0).then(|| (k[3] as f64).hypot(k[4] as f64) / k[5] as f64))
     });
-    let i = table.partition_point(|p| p.0 < r);
-    if i == 0 {
-        return 0.0;
+    interpolate(table, ratio)
+}
+
+/// A table (measure, tilt) for tilts 0°, 1°, … of Lambert fits, each measure
+/// the mean over 8 azimuths, up to the first tilt where the measure is
+/// undefined or stops rising. Built once per measure.
+fn calibration(measure: impl Fn(&[f32]) -> Option<f64>) -> Vec<(f64, f64)> {
+    let fitter = LambertFitter::new();
+    let mut table = vec![(0.0, 0.0)];
+    for step in 1..CALIBRATION_STEPS {
+        let tilt = (step as f64).to_radians();
+        let mut sum = 0.0;
+        for i in 0..8 {
+            let az = (i as f64 * 45.0 + 22.5).to_radians();
+            let n = [tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()].map(|c| c as f32);
+            match measure(&fitter.coefs(n)) {
+                Some(m) => sum += m,
+                None => return table,
+            }
+        }
+        let m = sum / 8.0;
+        if m <= table.last().map_or(0.0, |p| p.0) {
+            break;
+        }
+        table.push((m, tilt));
     }
-    let Some(&(r1, t1)) = table.get(i) else {
+    table
+}
+
+/// Piecewise-linear lookup of the tilt for `m` in a rising table; past its
+/// ends, its first or last tilt.
+fn interpolate(table: &[(f64, f64)], m: f64) -> f64 {
+    let i = table.partition_point(|p| p.0 < m);
+    if i == 0 {
+        return table.first().map_or(0.0, |p| p.1);
+    }
+    let Some(&(m1, t1)) = table.get(i) else {
         return table.last().map_or(0.0, |p| p.1);
     };
-    let (r0, t0) = table[i - 1];
-    t0 + (t1 - t0) * (r - r0) / (r1 - r0)
+    let (m0, t0) = table[i - 1];
+    t0 + (t1 - t0) * (m - m0) / (m1 - m0)
 }
 
 /// The normals of unquantised maps.
@@ -343,12 +370,16 @@ mod tests {
 
     #[test]
     fn convex_or_outside_falls_back_to_the_linear_terms() {
-        // convex (a0 > 0): falls back to (k3, k4) tilted by −(k0 + k1)
+        // convex (a0 > 0): falls back to the direction of (k3, k4)
         let (n, fell) = normal_from_coefs(&[0.5, 0.1, 0.0, 0.3, 0.4, 0.2]);
         assert!(fell);
-        assert_eq!(n, [0.6, 0.8, 0.0]);
+        assert!((n[1] / n[0] - 4.0 / 3.0).abs() < 1e-5, "{n:?}");
+        // with k5 ≤ 0, tilted by −(k0 + k1)
+        let (n, fell) = normal_from_coefs(&[-0.1, -0.1, 0.0, 0.3, 0.4, 0.0]);
+        assert!(fell);
+        assert!(angle_deg(n, unit(0.3, 0.4, 0.2)) < 1e-4, "{n:?}");
         // concave with the maximum outside the disc
-        let (n, fell) = normal_from_coefs(&[-0.1, -0.1, 0.0, 1.0, 0.0, 0.0]);
+        let (n, fell) = normal_from_coefs(&[-0.1, -0.1, 0.0, 1.0, 0.0, -0.1]);
         assert!(fell);
         assert!(angle_deg(n, unit(1.0, 0.0, 0.2)) < 1e-4, "{n:?}");
         // all zero: straight up, fallen back
@@ -365,6 +396,12 @@ mod tests {
             last = t;
         }
         // the closed form falls short: radius sin(30°) means more than 30° of tilt
+        // past the table's last tilt every radius means that tilt
+        let top = tilt_of_radius(1.0).to_degrees();
+        eprintln!("the closed form's table reaches {top:.0}°");
+        assert!(top >= 45.0, "{top}");
+        let top = tilt_of_linear_ratio(100.0).to_degrees();
+        assert!(top >= 85.0, "{top}");
         let t = tilt_of_radius(0.5).to_degrees();
         eprintln!("closed-form radius 0.5 is a tilt of {t:.2}°");
         assert!(t > 33.0, "{t}");
@@ -385,14 +422,15 @@ mod tests {
             "{k:?}"
         );
         assert!((k[0] - k[1]).abs() < 5e-3 && k[0] < 0.0, "{k:?}");
-        // normals → coefficients → normals within 2° up to 45° of tilt
+        // normals → coefficients → normals within 2° up to 85° of tilt: the
+        // closed form up to 45°, the linear-term fallback past 50°
         let mut worst: f64 = 0.0;
-        for tilt in [5.0f64, 15.0, 25.0, 35.0, 45.0] {
+        for tilt in [5.0f64, 15.0, 25.0, 35.0, 45.0, 50.0, 60.0, 70.0, 85.0] {
             for az in [0.0f64, 50.0, 130.0, 200.0, 290.0] {
                 let (t, a) = (tilt.to_radians(), az.to_radians());
                 let n = unit(t.sin() * a.cos(), t.sin() * a.sin(), t.cos());
                 let (back, fell) = normal_from_coefs(&fitter.coefs(n));
-                assert!(!fell, "{n:?}");
+                assert_eq!(fell, tilt >= 50.0, "{n:?}");
                 worst = worst.max(angle_deg(n, back));
             }
         }

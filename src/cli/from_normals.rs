@@ -64,26 +64,7 @@ pub(super) fn from_normals(a: FromNormalsArgs) -> Result<()> {
         ..FitOptions::default()
     };
     let title = a.normal.file_stem().map(|s| s.to_string_lossy().into_owned());
-    let fitted = pipeline::maps_to_texture(
-        maps,
-        &opts,
-        pipeline::TextureInfo {
-            title,
-            lights: vec![],
-            value_space: ValueSpace::Encoded,
-            report: None,
-            imported_from: Some("normals".to_string()),
-        },
-    )?;
-    write_atomically(&a.output, |f| {
-        let mut out = std::io::BufWriter::new(f);
-        pipeline::write_texture(&fitted, &opts, &mut out)?;
-        use std::io::Write;
-        out.flush()?;
-        Ok(())
-    })?;
-    eprintln!("wrote {}", a.output.display());
-    Ok(())
+    super::import::write_imported(maps, &opts, title, "normals".to_string(), None, &a.output)
 }
 
 /// Reads an 8/16-bit PNG as RGB values in [0, 1] (alpha dropped). Grey is

@@ -64,9 +64,23 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         tile_size: a.tile,
         ..FitOptions::default()
     };
+    write_imported(maps, &opts, title, origin, import_rmse, &a.output)
+}
+
+/// Writes imported maps (no fit: no residual, no report) as a texture at
+/// `output`, recording what they came from; shared by `import` and
+/// `from-normals`.
+pub(super) fn write_imported(
+    maps: relume::model::FloatMaps,
+    opts: &FitOptions,
+    title: Option<String>,
+    origin: String,
+    import_rmse: Option<f64>,
+    output: &Path,
+) -> Result<()> {
     let mut fitted = pipeline::maps_to_texture(
         maps,
-        &opts,
+        opts,
         pipeline::TextureInfo {
             title,
             lights: vec![],
@@ -76,14 +90,14 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         },
     )?;
     fitted.manifest.import_rmse = import_rmse;
-    write_atomically(&a.output, |f| {
+    write_atomically(output, |f| {
         let mut out = std::io::BufWriter::new(f);
-        pipeline::write_texture(&fitted, &opts, &mut out)?;
+        pipeline::write_texture(&fitted, opts, &mut out)?;
         use std::io::Write;
         out.flush()?;
         Ok(())
     })?;
-    eprintln!("wrote {}", a.output.display());
+    eprintln!("wrote {}", output.display());
     Ok(())
 }
 

@@ -20,9 +20,9 @@ use super::error::{cpu_error, ApiError};
 use super::params::{parse_level, parse_tile_coordinate};
 use super::textures::ready_archive;
 use super::{AppState, CachedBody};
-use crate::archive::ArchiveError;
+use crate::archive::{decode_checked, ArchiveError};
 use crate::codec::image_out::{encode_rgb8, OutputFormat};
-use crate::codec::tile::{decode_tile_groups, GroupSet, TileGeometry};
+use crate::codec::tile::GroupSet;
 use crate::model::normals::{encode_normal_rgb8, normal_from_coefs};
 use crate::model::TERMS;
 
@@ -44,33 +44,17 @@ pub async fn normal_tile(
         parse_tile_coordinate(y)?,
     );
     let open = ready_archive(&state, &id).await?;
-    let m = &open.index.manifest;
-    let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
-    let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
-        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
-    let range = open
-        .index
-        .tile_range(level, x, y)?
-        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
-    let payload = open.source.read_range_async(range).await?;
-    let (max_texels, params) = (m.max_tile_texels(), open.index.quant_params());
+    // the stored payload through the tile cache, decoded and checked by the
+    // archive's one bit-depth and geometry check
+    let stored = super::source::stored(&state, &open, level, x, y).await?;
     let body = state
         .cpu
         .run(move || -> Result<CachedBody, ApiError> {
-            let tile = decode_tile_groups(&payload, max_texels, GroupSet::COEF, true)?;
-            let corrupt = || {
-                ArchiveError::Corrupt(format!(
-                    "tile {level}/{x}/{y} does not have the geometry the manifest gives"
-                ))
-            };
-            if tile.bits != params.bits
-                || tile.core_width != geom.core_width
-                || tile.core_height != geom.core_height
-                || tile.border != geom.border
-            {
-                return Err(corrupt().into());
-            }
-            let coef = tile.coef.as_ref().ok_or_else(corrupt)?;
+            let (_, tile) = decode_checked(&open.index, &stored.bytes, level, x, y, GroupSet::COEF)?;
+            let params = open.index.quant_params();
+            let coef = tile.coef.as_ref().ok_or_else(|| {
+                ArchiveError::Corrupt(format!("tile {level}/{x}/{y} has no coefficient planes"))
+            })?;
             let (w, plane) = (tile.width as usize, tile.texels());
             let (cw, ch) = (tile.core_width as usize, tile.core_height as usize);
             let (left, top) = (tile.border.left as usize, tile.border.top as usize);

@@ -94,6 +94,32 @@ pub(crate) fn file_name(path: &Path) -> String {
     path.display().to_string()
 }
 
+/// Reads a file whose header fixes its length: at most `head_limit` first
+/// bytes go to `check` with the file's length (an error when they disagree),
+/// and only then is the whole file read. So a header that lies about the
+/// size is refused before the body is allocated.
+pub(crate) fn read_sized<E>(
+    path: &Path,
+    head_limit: u64,
+    check: impl FnOnce(&[u8], u64) -> Result<(), E>,
+    wrap: impl Fn(E) -> InterchangeError,
+) -> Result<Vec<u8>, InterchangeError> {
+    use std::io::Read;
+    let io = |source| InterchangeError::Io {
+        file: file_name(path),
+        source,
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    let mut head = Vec::new();
+    (&mut file).take(head_limit).read_to_end(&mut head).map_err(io)?;
+    check(&head, len).map_err(wrap)?;
+    let mut bytes = Vec::with_capacity(len as usize);
+    bytes.extend_from_slice(&head);
+    file.read_to_end(&mut bytes).map_err(io)?;
+    Ok(bytes)
+}
+
 /// Writes `bytes` to `path` with [`crate::atomic_file`] (temporary file + rename), as an
 /// [`InterchangeError::Io`] naming the file on failure.
 pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), InterchangeError> {

@@ -721,35 +721,24 @@ impl<'a> Tokens<'a> {
 /// Reads a PTM file: the header first (from the file's first bytes), the file
 /// length checked against it, then the whole file.
 pub fn read_file(path: &Path) -> Result<FloatMaps, super::InterchangeError> {
-    use std::io::Read;
-    let io = |source| super::InterchangeError::Io {
-        file: super::file_name(path),
-        source,
-    };
     let ptm = |source| super::InterchangeError::Ptm {
         file: super::file_name(path),
         source,
     };
-    let mut file = std::fs::File::open(path).map_err(io)?;
-    let len = file.metadata().map_err(io)?.len();
-    let mut head = Vec::new();
-    (&mut file)
-        .take(MAX_HEADER as u64 + 1)
-        .read_to_end(&mut head)
-        .map_err(io)?;
-    let header = read_header(&head).map_err(ptm)?;
-    if len != header.file_len() {
-        return Err(ptm(PtmError::BodyLength {
-            width: header.width,
-            height: header.height,
-            format: header.format.name(),
-            expected: header.body_len(),
-            found: len.saturating_sub(header.data_offset as u64),
-        }));
-    }
-    let mut bytes = Vec::with_capacity(len as usize);
-    bytes.extend_from_slice(&head);
-    file.read_to_end(&mut bytes).map_err(io)?;
+    let check = |head: &[u8], len: u64| -> Result<(), PtmError> {
+        let header = read_header(head)?;
+        if len != header.file_len() {
+            return Err(PtmError::BodyLength {
+                width: header.width,
+                height: header.height,
+                format: header.format.name(),
+                expected: header.body_len(),
+                found: len.saturating_sub(header.data_offset as u64),
+            });
+        }
+        Ok(())
+    };
+    let bytes = super::read_sized(path, MAX_HEADER as u64 + 1, check, ptm)?;
     read(&bytes).map_err(ptm)
 }
 

@@ -178,7 +178,7 @@ fn encode_rgb_plane(
 /// Removes the JFIF APP0 segment that follows SOI: with it, decoders take the
 /// components for YCbCr whatever the Adobe marker says.
 fn strip_jfif(jpeg: &mut Vec<u8>) {
-    if jpeg.len() > 6 && jpeg[2..4] == [0xFF, 0xE0] && &jpeg[6..10.min(jpeg.len())] == b"JFIF" {
+    if jpeg.get(2..4) == Some(&[0xFF, 0xE0][..]) && jpeg.get(6..10) == Some(&b"JFIF"[..]) {
         let len = u16::from_be_bytes([jpeg[4], jpeg[5]]) as usize;
         jpeg.drain(2..4 + len);
     }

@@ -355,35 +355,24 @@ pub fn read(bytes: &[u8]) -> Result<HshImport, RtiError> {
 
 /// Reads an `.rti` file: the header first, the length checked, then the file.
 pub fn read_file(path: &Path) -> Result<HshImport, super::InterchangeError> {
-    use std::io::Read;
-    let io = |source| super::InterchangeError::Io {
-        file: super::file_name(path),
-        source,
-    };
     let rti = |source| super::InterchangeError::Rti {
         file: super::file_name(path),
         source,
     };
-    let mut file = std::fs::File::open(path).map_err(io)?;
-    let len = file.metadata().map_err(io)?.len();
-    let mut head = Vec::new();
-    (&mut file)
-        .take(MAX_HEADER as u64 + 256)
-        .read_to_end(&mut head)
-        .map_err(io)?;
-    let header = read_header(&head).map_err(rti)?;
-    if len != header.file_len() {
-        return Err(rti(RtiError::BodyLength {
-            width: header.width,
-            height: header.height,
-            terms: header.terms,
-            expected: header.body_len(),
-            found: len.saturating_sub(header.data_offset as u64),
-        }));
-    }
-    let mut bytes = Vec::with_capacity(len as usize);
-    bytes.extend_from_slice(&head);
-    file.read_to_end(&mut bytes).map_err(io)?;
+    let check = |head: &[u8], len: u64| -> Result<(), RtiError> {
+        let header = read_header(head)?;
+        if len != header.file_len() {
+            return Err(RtiError::BodyLength {
+                width: header.width,
+                height: header.height,
+                terms: header.terms,
+                expected: header.body_len(),
+                found: len.saturating_sub(header.data_offset as u64),
+            });
+        }
+        Ok(())
+    };
+    let bytes = super::read_sized(path, MAX_HEADER as u64 + 256, check, rti)?;
     read(&bytes).map_err(rti)
 }
 

@@ -20,8 +20,13 @@
 //! - **preview**: a 512×512 JPEG preview (`relight?width=512`, cold lights) of
 //!   a large texture (default 4096²) against one of a 512² texture.
 //!
-//! The load generator shares the machine with the server, so on few cores the
-//! client's own work is part of the figures. Nothing here asserts a time.
+//! The timed phases are driven by an **external load generator**, `wrk` (a
+//! separate process, with the Lua script `benches/relit.lua` embedded here
+//! and written beside the captures), when it is on the PATH or given with
+//! `--load-generator wrk`; otherwise by reqwest clients in this process, and
+//! the report says which. wrk still shares the machine's cores with the
+//! server, but not its process, its allocator or its tokio runtime, and the
+//! RSS figure is then the server's alone. Nothing here asserts a time.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -47,6 +52,9 @@ pub struct ServeBench {
     pub preview_small: u32,
     /// Side of the preview image.
     pub preview_width: u32,
+    /// Side of the one cold preview of the large texture (its first request,
+    /// at a level no earlier phase decoded).
+    pub cold_preview_width: u32,
     /// Lights of the synthetic captures (few: only the serving is measured).
     pub lights: usize,
     /// JPEG quality of relit tiles and previews.
@@ -57,7 +65,33 @@ pub struct ServeBench {
     pub clients: usize,
     /// Folder for the synthetic captures (reused between runs).
     pub work: PathBuf,
+    /// What sends the timed requests.
+    pub load: LoadGenerator,
 }
+
+/// The client side of the timed phases.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LoadGenerator {
+    /// reqwest clients in the benchmark's (and the server's) process.
+    InProcess,
+    /// The `wrk` program at this path, in its own process.
+    Wrk(PathBuf),
+}
+
+impl LoadGenerator {
+    /// `wrk` when it is on the PATH, else the in-process clients.
+    pub fn detect() -> LoadGenerator {
+        std::env::var_os("PATH")
+            .into_iter()
+            .flat_map(|paths| std::env::split_paths(&paths).collect::<Vec<_>>())
+            .map(|dir| dir.join("wrk"))
+            .find(|p| p.is_file())
+            .map_or(LoadGenerator::InProcess, LoadGenerator::Wrk)
+    }
+}
+
+/// The wrk script of the timed phases (its arguments are documented in it).
+const WRK_SCRIPT: &str = include_str!("../../benches/relit.lua");
 
 /// Latencies of one phase.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -76,6 +110,8 @@ pub struct ServeBenchReport {
     pub machine: String,
     pub cores: usize,
     pub encoder: String,
+    /// What sent the timed requests: `wrk …` (its version line) or `in-process reqwest`.
+    pub load_generator: String,
     pub size: u32,
     pub tile: u32,
     pub quality: u8,
@@ -102,8 +138,13 @@ pub struct ServeBenchReport {
     pub preview_width: u32,
     pub preview_large_ms: f64,
     pub preview_small_ms: f64,
-    /// Resident memory of the process (server and clients) after the
-    /// concurrent phase, and its peak, in MiB (Linux; 0 elsewhere).
+    pub cold_preview_width: u32,
+    /// The large texture's first preview of `cold_preview_width`: nothing of
+    /// its level decoded before (one request per run).
+    pub cold_preview_ms: f64,
+    /// Resident memory of this process after the concurrent phase, and its
+    /// peak, in MiB (Linux; 0 elsewhere): the server's alone with wrk, the
+    /// server's and the clients' in process.
     pub rss_mib: f64,
     pub peak_rss_mib: f64,
 }
@@ -228,29 +269,198 @@ async fn timed_get(client: &reqwest::Client, url: &str) -> Result<Duration> {
     Ok(took)
 }
 
-/// Requests `url_of(i)` for i = 0, 1, … until `phase` has passed.
-async fn run_phase(
-    client: &reqwest::Client,
-    phase: Duration,
-    mut url_of: impl FnMut(u64) -> String,
-) -> Latencies {
+/// What a timed phase requests: request number i (0, 1, …) of the phase
+/// asks for tile i mod n² of level 0 (n tiles across, row-major) or for a
+/// preview, under light number `light0 + i`, or, with `repeat` > 0, under one
+/// of `repeat` lights that changes once per pass over the tiles. The same
+/// numbering drives both load generators (`benches/relit.lua` for wrk).
+#[derive(Clone, Debug)]
+struct PhaseSpec {
+    preview: bool,
+    texture: String,
+    across: u64,
+    light0: u64,
+    repeat: u64,
+    /// At most this many requests in all (0: bounded by time only).
+    limit: u64,
+    connections: usize,
+}
+
+impl PhaseSpec {
+    fn tiles(texture: &str, across: u64, light0: u64, connections: usize) -> PhaseSpec {
+        PhaseSpec {
+            preview: false,
+            texture: texture.into(),
+            across: across.max(1),
+            light0,
+            repeat: 0,
+            limit: 0,
+            connections,
+        }
+    }
+
+    fn path(&self, i: u64, quality: u8, width: u32) -> String {
+        let tiles = self.across * self.across;
+        let light = match self.repeat {
+            0 => light_number(self.light0 + i),
+            r => light_number(self.light0 + (i / tiles) % r),
+        };
+        let texture = &self.texture;
+        if self.preview {
+            format!(
+                "/v1/textures/{texture}/relight?light={light}&width={width}&format=jpeg&quality={quality}"
+            )
+        } else {
+            let t = i % tiles;
+            let (x, y) = (t % self.across, t / self.across);
+            format!("/v1/textures/{texture}/tiles/0/{x}/{y}/relit.jpg?light={light}&quality={quality}")
+        }
+    }
+}
+
+/// Runs one timed phase with the benchmark's load generator.
+async fn run_phase(b: &ServeBench, base: &str, spec: &PhaseSpec) -> Result<Latencies> {
+    match &b.load {
+        LoadGenerator::InProcess => Ok(in_process_phase(b, base, spec).await),
+        LoadGenerator::Wrk(wrk) => wrk_phase(b, wrk, base, spec).await,
+    }
+}
+
+/// The phase from reqwest clients in this process, one per connection,
+/// sharing the request numbers.
+async fn in_process_phase(b: &ServeBench, base: &str, spec: &PhaseSpec) -> Latencies {
+    let next = Arc::new(AtomicU64::new(0));
     let started = Instant::now();
+    let mut tasks = Vec::new();
+    for _ in 0..spec.connections.max(1) {
+        let (next, spec, base, phase, q, w) = (
+            next.clone(),
+            spec.clone(),
+            base.to_string(),
+            b.phase,
+            b.quality,
+            b.preview_width,
+        );
+        tasks.push(tokio::spawn(async move {
+            let client = reqwest::Client::new();
+            let (mut times, mut errors) = (Vec::new(), 0usize);
+            while started.elapsed() < phase {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if spec.limit > 0 && i >= spec.limit {
+                    break;
+                }
+                match timed_get(&client, &format!("{base}{}", spec.path(i, q, w))).await {
+                    Ok(t) => times.push(t),
+                    Err(_) => errors += 1,
+                }
+            }
+            (times, errors)
+        }));
+    }
     let (mut times, mut errors) = (Vec::new(), 0);
-    let mut i = 0;
-    while started.elapsed() < phase {
-        match timed_get(client, &url_of(i)).await {
-            Ok(t) => times.push(t),
+    for t in tasks {
+        match t.await {
+            Ok((t, e)) => {
+                times.extend(t);
+                errors += e;
+            }
             Err(_) => errors += 1,
         }
-        i += 1;
     }
     latencies(times, errors, started.elapsed())
 }
 
-/// Level-0 tile coordinates whose core is a full tile.
-fn full_tiles(size: u32, tile: u32) -> Vec<(u32, u32)> {
-    let n = size / tile;
-    (0..n).flat_map(|y| (0..n).map(move |x| (x, y))).collect()
+/// The phase from `wrk` in its own process: as many threads as cores (at
+/// most one per connection), the phase's length rounded up to whole seconds
+/// (wrk's unit). Non-2xx answers and socket errors are errors.
+async fn wrk_phase(b: &ServeBench, wrk: &Path, base: &str, spec: &PhaseSpec) -> Result<Latencies> {
+    let script = b.work.join("relit.lua");
+    if std::fs::read_to_string(&script).ok().as_deref() != Some(WRK_SCRIPT) {
+        crate::atomic_file::write_bytes(&script, WRK_SCRIPT.as_bytes())
+            .with_context(|| format!("writing {}", script.display()))?;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let connections = spec.connections.max(1);
+    let threads = connections.min(cores);
+    let seconds = b.phase.as_secs_f64().ceil().max(1.0) as u64;
+    let args: Vec<String> = vec![
+        format!("-t{threads}"),
+        format!("-c{connections}"),
+        format!("-d{seconds}s"),
+        "--timeout".into(),
+        "30s".into(),
+        "-s".into(),
+        script.display().to_string(),
+        base.to_string(),
+        "--".into(),
+        if spec.preview { "preview" } else { "tile" }.into(),
+        spec.texture.clone(),
+        spec.across.to_string(),
+        b.quality.to_string(),
+        spec.light0.to_string(),
+        spec.repeat.to_string(),
+        spec.limit.to_string(),
+        b.preview_width.to_string(),
+        threads.to_string(),
+    ];
+    let wrk = wrk.to_path_buf();
+    let out = tokio::task::spawn_blocking(move || std::process::Command::new(&wrk).args(&args).output())
+        .await?
+        .context("running wrk")?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("RELUME_WRK "))
+        .with_context(|| {
+            format!(
+                "wrk printed no result ({}): {}{}",
+                out.status,
+                stdout,
+                String::from_utf8_lossy(&out.stderr)
+            )
+        })?;
+    parse_wrk(line)
+}
+
+/// The `RELUME_WRK` line of `benches/relit.lua` as latencies.
+fn parse_wrk(line: &str) -> Result<Latencies> {
+    #[derive(serde::Deserialize)]
+    struct WrkLine {
+        requests: u64,
+        duration_us: u64,
+        status_errors: u64,
+        socket_errors: u64,
+        p50_us: u64,
+        p99_us: u64,
+    }
+    let w: WrkLine = serde_json::from_str(line).with_context(|| format!("reading wrk's result {line:?}"))?;
+    let ok = w.requests.saturating_sub(w.status_errors);
+    Ok(Latencies {
+        requests: (w.requests + w.socket_errors) as usize,
+        errors: (w.status_errors + w.socket_errors) as usize,
+        p50_ms: w.p50_us as f64 / 1e3,
+        p99_ms: w.p99_us as f64 / 1e3,
+        per_second: ok as f64 / (w.duration_us.max(1) as f64 / 1e6),
+    })
+}
+
+/// The load generator as the report names it.
+fn load_generator_name(load: &LoadGenerator) -> String {
+    match load {
+        LoadGenerator::InProcess => "in-process reqwest clients (HTTP/1.1 keep-alive)".into(),
+        LoadGenerator::Wrk(path) => {
+            let version = std::process::Command::new(path)
+                .arg("--version")
+                .output()
+                .map(|o| {
+                    let text =
+                        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+                    text.split_whitespace().take(2).collect::<Vec<_>>().join(" ")
+                })
+                .unwrap_or_default();
+            format!("{} in its own process ({})", version, path.display())
+        }
+    }
 }
 
 /// The stored archive of a texture in the server's local data folder.
@@ -380,44 +590,35 @@ async fn measure(
     let main = fit_texture(&client, base, main_capture, b.tile).await?;
     let large = fit_texture(&client, base, large_capture, b.tile).await?;
     let small = fit_texture(&client, base, small_capture, b.tile).await?;
-    let tiles = Arc::new(full_tiles(b.size, b.tile));
+    let across = (b.size / b.tile) as u64;
+    let tile_count = across * across;
     let q = b.quality;
-    let tile_url = {
-        let (base, main, tiles) = (base.clone(), main.clone(), tiles.clone());
-        move |i: u64, light: &str| {
-            let (x, y) = tiles[i as usize % tiles.len()];
-            format!("{base}/v1/textures/{main}/tiles/0/{x}/{y}/relit.jpg?light={light}&quality={q}")
-        }
-    };
 
     // Tiles never requested before, each with a new light (at most every tile once).
-    let cold_tile = {
-        let started = Instant::now();
-        let (mut times, mut errors) = (Vec::new(), 0);
-        for i in 0..tiles.len() as u64 {
-            if started.elapsed() >= b.phase {
-                break;
-            }
-            match timed_get(&client, &tile_url(i, &light_number(500_000 + i))).await {
-                Ok(t) => times.push(t),
-                Err(_) => errors += 1,
-            }
-        }
-        latencies(times, errors, started.elapsed())
-    };
+    let cold_tile = run_phase(
+        b,
+        base,
+        &PhaseSpec {
+            limit: tile_count,
+            ..PhaseSpec::tiles(&main, across, 500_000, 1)
+        },
+    )
+    .await?;
 
     // Warm-up: every tile decoded once (the decoded-tile cache), connections open.
-    let warm_lights: Vec<String> = (0..4).map(|i| light_number(1_000_000 + i)).collect();
-    for i in 0..tiles.len() as u64 * warm_lights.len() as u64 {
-        let light = &warm_lights[(i / tiles.len() as u64) as usize];
-        timed_get(&client, &tile_url(i, light)).await?;
+    let warm_spec = PhaseSpec {
+        repeat: 4,
+        ..PhaseSpec::tiles(&main, across, 1_000_000, 1)
+    };
+    for i in 0..tile_count * warm_spec.repeat {
+        timed_get(
+            &client,
+            &format!("{base}{}", warm_spec.path(i, q, b.preview_width)),
+        )
+        .await?;
     }
-    let cold = run_phase(&client, b.phase, |i| tile_url(i, &light_number(i))).await;
-    let warm = run_phase(&client, b.phase, |i| {
-        let light = &warm_lights[(i / tiles.len() as u64) as usize % warm_lights.len()];
-        tile_url(i, light)
-    })
-    .await;
+    let cold = run_phase(b, base, &PhaseSpec::tiles(&main, across, 0, 1)).await?;
+    let warm = run_phase(b, base, &warm_spec).await?;
 
     let archive = archive_path(server.data.path(), &main)?;
     let (tile, phase) = (b.tile, b.phase);
@@ -425,52 +626,44 @@ async fn measure(
     let floor = parts.encode;
 
     // Concurrent clients, each with its own connection, lights never repeated.
-    let next = Arc::new(AtomicU64::new(10_000_000));
-    let started = Instant::now();
-    let mut tasks = Vec::new();
-    for _ in 0..b.clients.max(1) {
-        let (next, tile_url, phase) = (next.clone(), tile_url.clone(), b.phase);
-        tasks.push(tokio::spawn(async move {
-            let client = reqwest::Client::new();
-            let (mut times, mut errors) = (Vec::new(), 0usize);
-            let started = Instant::now();
-            while started.elapsed() < phase {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                match timed_get(&client, &tile_url(i, &light_number(i))).await {
-                    Ok(t) => times.push(t),
-                    Err(_) => errors += 1,
-                }
-            }
-            (times, errors)
-        }));
-    }
-    let (mut times, mut errors) = (Vec::new(), 0);
-    for t in tasks {
-        let (t, e) = t.await?;
-        times.extend(t);
-        errors += e;
-    }
-    let concurrent = latencies(times, errors, started.elapsed());
+    let concurrent = run_phase(
+        b,
+        base,
+        &PhaseSpec::tiles(&main, across, 10_000_000, b.clients.max(1)),
+    )
+    .await?;
     let (rss_mib, peak_rss_mib) = rss_mib();
 
-    // Previews: the same output size from a large and a small texture.
+    // A cold preview of the large texture: the first request of a level no
+    // phase has decoded yet (the previews below read a coarser one).
     let pw = b.preview_width;
-    let preview = |texture: String| {
-        let base = base.clone();
-        move |i: u64| {
-            format!(
-                "{base}/v1/textures/{texture}/relight?light={}&width={pw}&format=jpeg&quality={q}",
-                light_number(20_000_000 + i)
-            )
-        }
-    };
+    let cold_preview_ms = timed_get(
+        &client,
+        &format!(
+            "{base}/v1/textures/{large}/relight?light={}&width={}&format=jpeg&quality={q}",
+            light_number(30_000_000),
+            b.cold_preview_width
+        ),
+    )
+    .await?
+    .as_secs_f64()
+        * 1e3;
+
+    // Previews: the same output size from a large and a small texture.
     let mut preview_ms = Vec::new();
     for texture in [large, small] {
-        let url = preview(texture);
+        let spec = PhaseSpec {
+            preview: true,
+            ..PhaseSpec::tiles(&texture, 1, 20_000_000, 1)
+        };
+        let warm_up = PhaseSpec {
+            light0: 21_000_000,
+            ..spec.clone()
+        };
         for i in 0..3 {
-            timed_get(&client, &url(1_000_000 + i)).await?;
+            timed_get(&client, &format!("{base}{}", warm_up.path(i, q, pw))).await?;
         }
-        let l = run_phase(&client, b.phase, url).await;
+        let l = run_phase(b, base, &spec).await?;
         if l.errors > 0 {
             bail!("{} of {} preview requests failed", l.errors, l.requests);
         }
@@ -483,6 +676,7 @@ async fn measure(
         machine: super::machine(),
         cores,
         encoder: JPEG_ENCODER.into(),
+        load_generator: load_generator_name(&b.load),
         size: b.size,
         tile: b.tile,
         quality: q,
@@ -502,6 +696,8 @@ async fn measure(
         preview_width: pw,
         preview_large_ms: preview_ms[0],
         preview_small_ms: preview_ms[1],
+        cold_preview_width: b.cold_preview_width,
+        cold_preview_ms,
         rss_mib,
         peak_rss_mib,
     })
@@ -551,18 +747,28 @@ pub fn targets(r: &ServeBenchReport) -> Vec<Target> {
             limit: "≤ 1.5".into(),
             met: ratio <= 1.5,
         },
+        Target {
+            name: format!(
+                "cold {0}² preview of {1}² (one request)",
+                r.cold_preview_width, r.preview_large
+            ),
+            measured: format!("{:.3} ms", r.cold_preview_ms),
+            limit: format!("≤ 16 × cold-tile p50 = {:.3} ms", 16.0 * r.cold_tile.p50_ms),
+            met: r.cold_preview_ms > 0.0 && r.cold_preview_ms <= 16.0 * r.cold_tile.p50_ms,
+        },
     ]
 }
 
 /// The report as Markdown.
 pub fn markdown(r: &ServeBenchReport) -> String {
     let mut s = format!(
-        "Machine: {}. Loopback HTTP/1.1 (reqwest), server in the same process; \
-         each phase {:.0} s; medians (p50) and nearest-rank p99.\n\n\
+        "Machine: {}. Loopback HTTP/1.1 from {}, to the server in the benchmark's \
+         process; each phase {:.0} s; medians (p50) and p99.\n\n\
          Relit tile: {t}×{t} JPEG quality {q} of a {n}×{n} texture (level 0), \
          decoded tiles cached. Encoder: {}.\n\n\
          | phase | requests | errors | p50 ms | p99 ms | per second |\n|---|---|---|---|---|---|\n",
         r.machine,
+        r.load_generator,
         r.phase_seconds,
         r.encoder,
         t = r.tile,
@@ -589,7 +795,7 @@ pub fn markdown(r: &ServeBenchReport) -> String {
          evaluator (core to 8-bit samples) {:.3} ms, the reference evaluator (`model::relight`) \
          {:.3} ms; cores ÷ floor = {:.0} /s.\n\n\
          Preview {pw}×{pw} JPEG (cold lights, median): of a {}² texture {:.3} ms, of a {}² \
-         texture {:.3} ms.\n\nProcess RSS (server and clients) after the concurrent phase {:.0} MiB, \
+         texture {:.3} ms.\n\nProcess RSS (the server's, and the clients' when they are in process) after the concurrent phase {:.0} MiB, \
          peak {:.0} MiB (caches: the defaults of `src/http/README.md`).\n\n\
          | target | measured | limit | |\n|---|---|---|---|\n",
         r.floor_ms,
@@ -650,6 +856,7 @@ mod tests {
             machine: "test".into(),
             cores: 2,
             encoder: JPEG_ENCODER.into(),
+            load_generator: "test".into(),
             size: 64,
             tile: 32,
             quality: 90,
@@ -669,9 +876,68 @@ mod tests {
             preview_width: 32,
             preview_large_ms: previews.0,
             preview_small_ms: previews.1,
+            cold_preview_width: 64,
+            cold_preview_ms: 16.0 * cold_tile_p50_ms,
             rss_mib: 100.0,
             peak_rss_mib: 200.0,
         }
+    }
+
+    /// The request numbering both load generators follow (benches/relit.lua
+    /// builds the same paths).
+    #[test]
+    fn phase_paths_number_tiles_row_major_and_lights_per_request_or_per_pass() {
+        let spec = PhaseSpec::tiles("t1", 3, 500, 1);
+        assert_eq!(
+            spec.path(0, 90, 512),
+            format!(
+                "/v1/textures/t1/tiles/0/0/0/relit.jpg?light={}&quality=90",
+                light_number(500)
+            )
+        );
+        assert_eq!(
+            spec.path(5, 90, 512),
+            format!(
+                "/v1/textures/t1/tiles/0/2/1/relit.jpg?light={}&quality=90",
+                light_number(505)
+            )
+        );
+        assert!(spec.path(9, 90, 512).starts_with("/v1/textures/t1/tiles/0/0/0/"));
+        let repeated = PhaseSpec {
+            repeat: 4,
+            ..spec.clone()
+        };
+        // Tiles 0..9 share light 500, the next pass light 501, …, pass 4 light 500 again.
+        assert!(repeated
+            .path(8, 90, 512)
+            .ends_with(&format!("light={}&quality=90", light_number(500))));
+        assert!(repeated
+            .path(9, 90, 512)
+            .ends_with(&format!("light={}&quality=90", light_number(501))));
+        assert_eq!(repeated.path(36, 90, 512), repeated.path(0, 90, 512));
+        let preview = PhaseSpec {
+            preview: true,
+            ..spec
+        };
+        assert_eq!(
+            preview.path(2, 80, 256),
+            format!(
+                "/v1/textures/t1/relight?light={}&width=256&format=jpeg&quality=80",
+                light_number(502)
+            )
+        );
+    }
+
+    #[test]
+    fn wrk_results_count_status_and_socket_errors_and_convert_units() {
+        let l = parse_wrk(
+            r#"{"requests":1000,"duration_us":2000000,"status_errors":10,"socket_errors":2,"p50_us":1530,"p99_us":4000}"#,
+        )
+        .unwrap();
+        assert_eq!((l.requests, l.errors), (1002, 12));
+        assert_eq!((l.p50_ms, l.p99_ms), (1.53, 4.0));
+        assert_eq!(l.per_second, 495.0);
+        assert!(parse_wrk("{\"requests\":1}").is_err());
     }
 
     /// The verdicts on fixed reports, at and just beyond each limit.
@@ -679,21 +945,18 @@ mod tests {
     fn targets_are_met_up_to_their_limits() {
         let met = |r: &ServeBenchReport| targets(r).iter().map(|t| t.met).collect::<Vec<_>>();
         // floor 1 ms: cold-tile limit 2.2 ms, decoded-tile limit 1.15 ms,
-        // throughput limit 0.4 · 2000 = 800 /s, preview ratio 1.5
-        assert_eq!(
-            met(&report(1.0, 2.2, 1.15, 800.0, 0, (3.0, 2.0))),
-            [true, true, true, true]
-        );
-        assert_eq!(
-            met(&report(1.0, 2.21, 1.16, 799.0, 0, (3.01, 2.0))),
-            [false, false, false, false]
-        );
+        // throughput limit 0.4 · 2000 = 800 /s, preview ratio 1.5, cold
+        // preview 16 × the cold-tile p50 (the fixture's value)
+        assert_eq!(met(&report(1.0, 2.2, 1.15, 800.0, 0, (3.0, 2.0))), [true; 5]);
+        let mut beyond = report(1.0, 2.21, 1.16, 799.0, 0, (3.01, 2.0));
+        beyond.cold_preview_ms += 0.001;
+        assert_eq!(met(&beyond), [false; 5]);
         // errors fail the throughput target whatever the rate
         assert!(!met(&report(1.0, 1.0, 1.0, 5000.0, 1, (1.0, 1.0)))[2]);
         let md = markdown(&report(1.0, 2.21, 1.0, 800.0, 0, (1.0, 1.0)));
         assert_eq!(
             (md.matches("**MISSED**").count(), md.matches("**MET**").count()),
-            (1, 3),
+            (1, 4),
             "{md}"
         );
     }

@@ -50,6 +50,9 @@ pub(super) enum BenchCommand {
         preview_small: u32,
         #[arg(long, default_value_t = 512)]
         preview_width: u32,
+        /// Side of the one cold preview of the large texture.
+        #[arg(long, default_value_t = 1024)]
+        cold_preview_width: u32,
         /// Lights of the synthetic captures.
         #[arg(long, default_value_t = 8)]
         lights: usize,
@@ -68,6 +71,11 @@ pub(super) enum BenchCommand {
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// What sends the timed requests: `wrk` (an external process; `auto`
+        /// picks it when it is on the PATH), `in-process` (reqwest clients in
+        /// the benchmark's process), or a path to a wrk binary.
+        #[arg(long, default_value = "auto")]
+        load_generator: String,
     },
     /// Settings against accuracy on ground truth: fit, storage, mip, serving and
     /// stability; writes results.csv, results.md and plots (issue 5's benchmark).
@@ -130,24 +138,43 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             preview_large,
             preview_small,
             preview_width,
+            cold_preview_width,
             lights,
             quality,
             seconds,
             clients,
             work,
             json,
+            load_generator,
         } => {
+            use relume::bench::serve::LoadGenerator;
+            let load = match load_generator.as_str() {
+                "auto" => LoadGenerator::detect(),
+                "in-process" => LoadGenerator::InProcess,
+                "wrk" => match LoadGenerator::detect() {
+                    LoadGenerator::InProcess => {
+                        anyhow::bail!("--load-generator wrk: no wrk on the PATH (apt-get install wrk)")
+                    }
+                    wrk => wrk,
+                },
+                path if std::path::Path::new(path).is_file() => LoadGenerator::Wrk(path.into()),
+                other => anyhow::bail!(
+                    "--load-generator {other:?}: expected auto, wrk, in-process or the path of a wrk binary"
+                ),
+            };
             let report = relume::bench::serve::run(&relume::bench::serve::ServeBench {
                 size,
                 tile,
                 preview_large,
                 preview_small,
                 preview_width,
+                cold_preview_width,
                 lights,
                 quality,
                 phase: std::time::Duration::from_secs_f64(seconds.max(0.0)),
                 clients,
                 work,
+                load,
             })?;
             if let Some(path) = json {
                 relume::atomic_file::write_bytes(&path, &serde_json::to_vec_pretty(&report)?)

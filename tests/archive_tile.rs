@@ -328,8 +328,8 @@ fn corrupt_headers_are_refused() {
     );
     assert_eq!(decode_tile(b"PNG", MAX), Err(TileError::BadMagic));
     assert_eq!(
-        decode_tile(&set(4, &[2]), MAX),
-        Err(TileError::UnsupportedVersion(2))
+        decode_tile(&set(4, &[3]), MAX),
+        Err(TileError::UnsupportedVersion(3))
     );
     assert!(matches!(
         decode_tile(&set(5, &[12]), MAX),

@@ -7,12 +7,17 @@
 //! implementation.
 
 use super::tile::{Borders, DecodedTile, Group};
-use crate::model::Bits;
+use crate::model::{Bits, PlaneQuant};
 
 /// First bytes of every raw tile.
 pub const RAW_MAGIC: [u8; 4] = *b"RLRW";
-/// The raw tile version this module writes and reads.
+/// The raw form of a version-1 tile (the manifest's quantisation).
 pub const RAW_VERSION: u8 = 1;
+/// The raw form of a version-2 tile: each plane's scale and bias follow the
+/// header (docs/FORMAT.md §8).
+pub const RAW_VERSION_2: u8 = 2;
+/// Bytes per plane of a version-2 raw tile's quantisation table (f32 scale, f32 bias).
+pub const RAW_PLANE_QUANT_LEN: usize = 8;
 /// Header length; the planes start here (a multiple of 4, so a client can view
 /// 16-bit planes in place).
 pub const RAW_HEADER_LEN: usize = 16;
@@ -27,7 +32,7 @@ pub enum RawTileError {
     #[error("not a raw tile (bad magic)")]
     BadMagic,
     /// A version this reader does not know.
-    #[error("raw tile version {0} is not supported (expected 1)")]
+    #[error("raw tile version {0} is not supported (expected 1 or 2)")]
     BadVersion(u8),
     /// Bits other than 8 or 16, a group mask with unknown bits, or a plane
     /// count that does not match the groups.
@@ -36,8 +41,10 @@ pub enum RawTileError {
 }
 
 /// A parsed raw tile header.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct RawHeader {
+    /// 1, or 2 with `quant`.
+    pub version: u8,
     pub bits: Bits,
     pub planes: usize,
     /// Bit 0 colour, bit 1 coefficients, bit 2 residual, bit 3 normal.
@@ -45,6 +52,15 @@ pub struct RawHeader {
     pub width: u32,
     pub height: u32,
     pub border: Borders,
+    /// Version 2: each plane's quantisation, in plane order.
+    pub quant: Option<Vec<PlaneQuant>>,
+}
+
+impl RawHeader {
+    /// Where the planes start: 16, plus 8 per plane in version 2.
+    pub fn planes_offset(&self) -> usize {
+        RAW_HEADER_LEN + self.quant.as_ref().map_or(0, |q| q.len() * RAW_PLANE_QUANT_LEN)
+    }
 }
 
 fn group_bit(g: Group) -> u8 {
@@ -54,6 +70,9 @@ fn group_bit(g: Group) -> u8 {
 /// Writes the raw form of a decoded tile: every group it holds, in group
 /// order (colour R, G, B; k0 … k5; residual; nx, ny, conf), each plane whole, row-major from
 /// the stored rectangle's top-left; 8-bit codes as bytes, 16-bit as u16 LE.
+/// A version-2 tile gives a version-2 raw form: its planes' scale and bias
+/// (constant and absent planes as code 0 with scale 1 and bias −value) after
+/// the header, every plane at the deepest depth of its groups.
 pub fn encode_raw(tile: &DecodedTile) -> Vec<u8> {
     let n = tile.texels();
     let groups: Vec<(Group, &Vec<u16>)> = [
@@ -66,11 +85,23 @@ pub fn encode_raw(tile: &DecodedTile) -> Vec<u8> {
     .filter_map(|(g, p)| p.map(|p| (g, p)))
     .collect();
     let planes: usize = groups.iter().map(|(g, _)| g.planes()).sum();
-    let bytes_per = tile.bits.bytes();
-    let mut out = Vec::with_capacity(RAW_HEADER_LEN + planes * n * bytes_per);
+    let v2 = tile.version >= 2;
+    let bits = if v2 {
+        // the deepest of the groups sent (8-bit codes widen exactly)
+        if groups.iter().any(|(g, _)| tile.group_bits(*g) == Bits::B16) {
+            Bits::B16
+        } else {
+            Bits::B8
+        }
+    } else {
+        tile.bits
+    };
+    let bytes_per = bits.bytes();
+    let table = if v2 { planes * RAW_PLANE_QUANT_LEN } else { 0 };
+    let mut out = Vec::with_capacity(RAW_HEADER_LEN + table + planes * n * bytes_per);
     out.extend_from_slice(&RAW_MAGIC);
-    out.push(RAW_VERSION);
-    out.push(tile.bits.count() as u8);
+    out.push(if v2 { RAW_VERSION_2 } else { RAW_VERSION });
+    out.push(bits.count() as u8);
     out.push(planes as u8);
     out.push(groups.iter().fold(0, |m, (g, _)| m | group_bit(*g)));
     // stored sides are at most 4096 + 2·255, well inside u16
@@ -78,8 +109,20 @@ pub fn encode_raw(tile: &DecodedTile) -> Vec<u8> {
     out.extend_from_slice(&(tile.height as u16).to_le_bytes());
     let b = tile.border;
     out.extend_from_slice(&[b.left as u8, b.top as u8, b.right as u8, b.bottom as u8]);
+    if v2 {
+        for (g, _) in &groups {
+            for i in 0..g.planes() {
+                let q = tile.plane_quant(*g, i).unwrap_or(PlaneQuant {
+                    scale: 1.0,
+                    bias: 0.0,
+                });
+                out.extend_from_slice(&q.scale.to_le_bytes());
+                out.extend_from_slice(&q.bias.to_le_bytes());
+            }
+        }
+    }
     for (_, codes) in groups {
-        match tile.bits {
+        match bits {
             Bits::B8 => out.extend(codes.iter().map(|&q| q as u8)),
             Bits::B16 => {
                 for &q in codes.iter() {
@@ -103,8 +146,9 @@ pub fn parse_raw_header(bytes: &[u8]) -> Result<RawHeader, RawTileError> {
     if bytes[0..4] != RAW_MAGIC {
         return Err(RawTileError::BadMagic);
     }
-    if bytes[4] != RAW_VERSION {
-        return Err(RawTileError::BadVersion(bytes[4]));
+    let version = bytes[4];
+    if version != RAW_VERSION && version != RAW_VERSION_2 {
+        return Err(RawTileError::BadVersion(version));
     }
     let bits = match bytes[5] {
         8 => Bits::B8,
@@ -128,7 +172,8 @@ pub fn parse_raw_header(bytes: &[u8]) -> Result<RawHeader, RawTileError> {
     }
     let width = u16::from_le_bytes([bytes[8], bytes[9]]) as u32;
     let height = u16::from_le_bytes([bytes[10], bytes[11]]) as u32;
-    let header = RawHeader {
+    let mut header = RawHeader {
+        version,
         bits,
         planes,
         groups,
@@ -140,13 +185,40 @@ pub fn parse_raw_header(bytes: &[u8]) -> Result<RawHeader, RawTileError> {
             right: bytes[14] as u32,
             bottom: bytes[15] as u32,
         },
+        quant: None,
     };
-    let expected = RAW_HEADER_LEN + planes * width as usize * height as usize * bits.bytes();
+    let table = if version == RAW_VERSION_2 {
+        planes * RAW_PLANE_QUANT_LEN
+    } else {
+        0
+    };
+    let expected = RAW_HEADER_LEN + table + planes * width as usize * height as usize * bits.bytes();
     if bytes.len() != expected {
         return Err(RawTileError::WrongLength {
             expected,
             found: bytes.len(),
         });
+    }
+    if version == RAW_VERSION_2 {
+        let f = |at: usize| f32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]]);
+        let quant: Vec<PlaneQuant> = (0..planes)
+            .map(|p| {
+                let at = RAW_HEADER_LEN + p * RAW_PLANE_QUANT_LEN;
+                PlaneQuant {
+                    scale: f(at),
+                    bias: f(at + 4),
+                }
+            })
+            .collect();
+        if let Some(p) = quant
+            .iter()
+            .position(|q| !(q.scale.is_finite() && q.bias.is_finite()))
+        {
+            return Err(RawTileError::BadHeader(format!(
+                "plane {p} has a non-finite scale or bias"
+            )));
+        }
+        header.quant = Some(quant);
     }
     Ok(header)
 }
@@ -161,6 +233,7 @@ mod tests {
         let top = bits.max_code() as u16;
         let plane = |p: usize| -> Vec<u16> { (0..n).map(|i| ((i * 37 + p * 1009) as u16) % top).collect() };
         DecodedTile {
+            version: 1,
             bits,
             core_width: 4,
             core_height: 2,
@@ -176,6 +249,7 @@ mod tests {
             coef: Some((3..9).flat_map(plane).collect()),
             residual: residual.then(|| plane(9)),
             normal: None,
+            quant: [None; 4],
         }
     }
 
@@ -219,6 +293,93 @@ mod tests {
     }
 
     #[test]
+    fn version_2_tiles_carry_each_planes_quantisation() {
+        use crate::codec::tile::{GroupQuant, PlaneCoding, MAX_GROUP_PLANES};
+        let mut t = tile(Bits::B8, true);
+        let n = t.texels();
+        t.version = 2;
+        let coded = |s: f32, b: f32| PlaneCoding::Coded(PlaneQuant { scale: s, bias: b });
+        let mut color = [PlaneCoding::Absent; MAX_GROUP_PLANES];
+        color[..3].copy_from_slice(&[coded(0.5, 1.0), PlaneCoding::Constant(0.75), PlaneCoding::Absent]);
+        let coef: [PlaneCoding; MAX_GROUP_PLANES] =
+            std::array::from_fn(|j| coded(j as f32 + 1.0, -(j as f32)));
+        let mut residual = [PlaneCoding::Absent; MAX_GROUP_PLANES];
+        residual[0] = coded(0.25, 0.0);
+        t.quant = [
+            Some(GroupQuant {
+                bits: Bits::B8,
+                planes: color,
+            }),
+            Some(GroupQuant {
+                bits: Bits::B16,
+                planes: coef,
+            }),
+            Some(GroupQuant {
+                bits: Bits::B8,
+                planes: residual,
+            }),
+            None,
+        ];
+        let raw = encode_raw(&t);
+        // 16-bit (the coefficients are), with a table of 10 planes
+        assert_eq!(raw.len(), 16 + 10 * 8 + 10 * n * 2);
+        assert_eq!(&raw[4..8], &[2, 16, 10, 7]);
+        let h = parse_raw_header(&raw).unwrap();
+        assert_eq!((h.version, h.planes_offset()), (2, 96));
+        let q = h.quant.unwrap();
+        assert_eq!(
+            q[0],
+            PlaneQuant {
+                scale: 0.5,
+                bias: 1.0
+            }
+        );
+        assert_eq!(
+            q[1],
+            PlaneQuant {
+                scale: 1.0,
+                bias: -0.75
+            },
+            "constant: code 0 reads 0.75"
+        );
+        assert_eq!(
+            q[2],
+            PlaneQuant {
+                scale: 1.0,
+                bias: 0.0
+            },
+            "absent: code 0 reads 0"
+        );
+        assert_eq!(
+            q[3 + 5],
+            PlaneQuant {
+                scale: 6.0,
+                bias: -5.0
+            }
+        );
+        assert_eq!(
+            q[9],
+            PlaneQuant {
+                scale: 0.25,
+                bias: 0.0
+            }
+        );
+        // an 8-bit colour code widened to 16 bits: plane 0 texel 4
+        let at = 96 + 2 * 4;
+        assert_eq!(
+            u16::from_le_bytes([raw[at], raw[at + 1]]),
+            t.color.as_ref().unwrap()[4]
+        );
+        let mut bad = raw.clone();
+        bad[16..20].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(matches!(parse_raw_header(&bad), Err(RawTileError::BadHeader(_))));
+        assert!(matches!(
+            parse_raw_header(&raw[..raw.len() - 2]),
+            Err(RawTileError::WrongLength { .. })
+        ));
+    }
+
+    #[test]
     fn bad_headers_are_refused() {
         let raw = encode_raw(&tile(Bits::B8, false));
         assert_eq!(
@@ -232,8 +393,15 @@ mod tests {
         bad[0] = b'X';
         assert_eq!(parse_raw_header(&bad), Err(RawTileError::BadMagic));
         let mut bad = raw.clone();
+        bad[4] = 3;
+        assert_eq!(parse_raw_header(&bad), Err(RawTileError::BadVersion(3)));
+        // a version-1 body read as version 2 lacks its quantisation table
+        let mut bad = raw.clone();
         bad[4] = 2;
-        assert_eq!(parse_raw_header(&bad), Err(RawTileError::BadVersion(2)));
+        assert!(matches!(
+            parse_raw_header(&bad),
+            Err(RawTileError::WrongLength { .. })
+        ));
         let mut bad = raw.clone();
         bad[6] = 10;
         assert!(matches!(parse_raw_header(&bad), Err(RawTileError::BadHeader(_))));

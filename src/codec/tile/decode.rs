@@ -2,10 +2,18 @@
 //! recompressing.
 
 use super::*;
+use crate::model::PlaneQuant;
 
 /// A decoded tile: geometry and the planar codes of the groups decoded.
-#[derive(Clone, Debug, PartialEq, Eq)]
+/// Every plane of a decoded group has its codes, in version 2 too: a constant
+/// or absent plane holds code 0 everywhere, which its [`DecodedTile::plane_quant`]
+/// maps to the implied value.
+#[derive(Clone, Debug, PartialEq)]
 pub struct DecodedTile {
+    /// Payload version, 1 or 2.
+    pub version: u8,
+    /// Version 1: the depth of every group. Version 2: the deepest group's
+    /// (see [`DecodedTile::group_bits`]).
     pub bits: Bits,
     pub core_width: u32,
     pub core_height: u32,
@@ -21,6 +29,9 @@ pub struct DecodedTile {
     pub residual: Option<Vec<u16>>,
     /// 3 planes (nx, ny, conf).
     pub normal: Option<Vec<u16>>,
+    /// Version 2: each decoded group's depth and plane codings, by group id.
+    /// None in version 1 (the manifest's quantisation applies).
+    pub quant: [Option<GroupQuant>; 4],
 }
 
 impl DecodedTile {
@@ -38,6 +49,25 @@ impl DecodedTile {
         }?;
         let n = self.texels();
         all.get(index * n..(index + 1) * n)
+    }
+
+    /// The bit depth of `group`'s codes (version 1: the tile's).
+    pub fn group_bits(&self, group: Group) -> Bits {
+        self.quant[group.id() as usize].map_or(self.bits, |q| q.bits)
+    }
+
+    /// Version 2: how plane `index` of `group` is stored in this tile. None in
+    /// version 1 (the manifest says) or for a group not decoded.
+    pub fn plane_coding(&self, group: Group, index: usize) -> Option<PlaneCoding> {
+        let q = self.quant[group.id() as usize]?;
+        (index < group.planes()).then(|| q.planes[index])
+    }
+
+    /// Version 2: the quantisation of plane `index` of `group` in this tile,
+    /// value = (q − bias) · scale, constant and absent planes included
+    /// ([`PlaneCoding::as_quant`]). None in version 1.
+    pub fn plane_quant(&self, group: Group, index: usize) -> Option<PlaneQuant> {
+        self.plane_coding(group, index).map(|c| c.as_quant())
     }
 }
 
@@ -70,9 +100,8 @@ pub fn decode_tile_groups(
     }
     let (w, h) = (header.stored_width() as usize, header.stored_height() as usize);
     let n = w * h;
-    let bytes_per = header.bits.bytes();
-    let mask = header.bits.max_code() as u16;
     let mut tile = DecodedTile {
+        version: header.version,
         bits: header.bits,
         core_width: header.core_width,
         core_height: header.core_height,
@@ -83,31 +112,53 @@ pub fn decode_tile_groups(
         coef: None,
         residual: None,
         normal: None,
+        quant: [None; 4],
     };
     for e in header.groups.iter().filter(|e| groups.contains(e.group)) {
-        let expected = e.group.planes() * n * bytes_per;
-        let block = &payload[e.offset as usize..e.offset as usize + e.length as usize];
-        // bulk decompression into a buffer of exactly the size the planes
-        // need: a frame claiming more fails instead of allocating it.
-        let raw = zstd::bulk::decompress(block, expected).map_err(|err| TileError::Decompress {
-            group: e.group.name(),
-            message: err.to_string(),
-        })?;
-        if raw.len() != expected {
-            return Err(TileError::WrongLength {
+        let coded = e.coded_planes();
+        let mut values = if coded == 0 {
+            Vec::new()
+        } else {
+            let expected = coded * n * e.bits.bytes();
+            let block = &payload[e.offset as usize..e.offset as usize + e.length as usize];
+            // bulk decompression into a buffer of exactly the size the planes
+            // need: a frame claiming more fails instead of allocating it.
+            let raw = zstd::bulk::decompress(block, expected).map_err(|err| TileError::Decompress {
                 group: e.group.name(),
-                expected,
-                found: raw.len(),
-            });
-        }
-        let mut values: Vec<u16> = match header.bits {
-            Bits::B8 => raw.iter().map(|&b| b as u16).collect(),
-            Bits::B16 => raw
-                .chunks_exact(2)
-                .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                .collect(),
+                message: err.to_string(),
+            })?;
+            if raw.len() != expected {
+                return Err(TileError::WrongLength {
+                    group: e.group.name(),
+                    expected,
+                    found: raw.len(),
+                });
+            }
+            let mut values: Vec<u16> = match e.bits {
+                Bits::B8 => raw.iter().map(|&b| b as u16).collect(),
+                Bits::B16 => raw
+                    .chunks_exact(2)
+                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                    .collect(),
+            };
+            unfilter_planes(&mut values, n, w, e.filter, e.bits.max_code() as u16);
+            values
         };
-        unfilter_planes(&mut values, n, w, e.filter, mask);
+        if let Some(codings) = e.planes {
+            tile.quant[e.group.id() as usize] = Some(GroupQuant {
+                bits: e.bits,
+                planes: codings,
+            });
+            // spread the coded planes to their places; the others read code 0
+            if coded < e.group.planes() {
+                let mut all = vec![0u16; e.group.planes() * n];
+                let coded_at = (0..e.group.planes()).filter(|&i| codings[i].is_coded());
+                for (src, dst) in values.chunks_exact(n).zip(coded_at) {
+                    all[dst * n..(dst + 1) * n].copy_from_slice(src);
+                }
+                values = all;
+            }
+        }
         match e.group {
             Group::Color => tile.color = Some(values),
             Group::Coef => tile.coef = Some(values),
@@ -119,7 +170,8 @@ pub fn decode_tile_groups(
 }
 
 /// Rewrites a payload to hold only `groups`, copying their compressed blocks
-/// unchanged (no recompression) and rewriting the header's offsets. Every group
+/// and (version 2) their plane entries unchanged (no recompression) and
+/// rewriting the header's offsets. Every group
 /// asked for must be present, except that [`GroupSet::ALL`] (`all`) means
 /// every group the payload holds.
 pub fn select_groups(payload: &[u8], groups: GroupSet) -> Result<Vec<u8>, TileError> {
@@ -145,7 +197,7 @@ pub fn select_groups(payload: &[u8], groups: GroupSet) -> Result<Vec<u8>, TileEr
         groups: Vec::with_capacity(kept.len()),
         ..header
     };
-    let mut offset = (FIXED_HEADER_LEN + GROUP_ENTRY_LEN * kept.len()) as u32;
+    let mut offset = (FIXED_HEADER_LEN + kept.iter().map(GroupEntry::len).sum::<usize>()) as u32;
     for e in &kept {
         out_header.groups.push(GroupEntry { offset, ..*e });
         offset += e.length; // no overflow: the kept blocks fit in the original payload

@@ -143,7 +143,6 @@ pub fn encode_tile_planes(
         )));
     }
     let bits = maps.params.bits;
-    let mask = bits.max_code() as u16;
     let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
     let mut groups = vec![Group::Color, Group::Coef];
     if residual.is_some() {
@@ -153,11 +152,93 @@ pub fn encode_tile_planes(
         groups.push(Group::Normal);
     }
     let mut blocks = Vec::with_capacity(groups.len());
-    let mut bytes = Vec::new();
-    let mut probe_zstd = zstd_compressor(PROBE_LEVEL)?;
-    let mut final_zstd = zstd_compressor(zstd_level)?;
+    let mut coder = GroupCompressor::new(zstd_level)?;
     for &group in &groups {
         let original = gather(maps, residual, normal, group, geom)?;
+        let (filter, block) = coder.compress(&original, sw, sh, bits, filters)?;
+        blocks.push((group, filter, block));
+    }
+    let blocks = blocks
+        .into_iter()
+        .map(|(group, filter, block)| (group, filter, bits, None, block))
+        .collect();
+    assemble(VERSION_1, bits, geom, blocks)
+}
+
+/// A group's block, its filter and depth, and (version 2) its plane codings.
+type Block = (
+    Group,
+    Filter,
+    Bits,
+    Option<[PlaneCoding; MAX_GROUP_PLANES]>,
+    Vec<u8>,
+);
+
+/// Writes the header (offsets from the blocks' lengths) and the blocks.
+fn assemble(version: u8, bits: Bits, geom: &TileGeometry, blocks: Vec<Block>) -> Result<Vec<u8>, TileError> {
+    let mut header = TileHeader {
+        version,
+        bits,
+        core_width: geom.core_width,
+        core_height: geom.core_height,
+        border: geom.border,
+        groups: Vec::with_capacity(blocks.len()),
+    };
+    for (group, filter, bits, planes, _) in &blocks {
+        header.groups.push(GroupEntry {
+            group: *group,
+            filter: *filter,
+            bits: *bits,
+            offset: 0,
+            length: 0,
+            planes: *planes,
+        });
+    }
+    let mut offset = header.len() as u64;
+    for (entry, (.., block)) in header.groups.iter_mut().zip(&blocks) {
+        entry.length =
+            u32::try_from(block.len()).map_err(|_| TileError::Compress("block over 4 GiB".into()))?;
+        entry.offset = u32::try_from(offset).map_err(|_| TileError::Compress("tile over 4 GiB".into()))?;
+        offset += entry.length as u64;
+    }
+    let mut out = Vec::with_capacity(offset as usize);
+    header.write(&mut out);
+    for (.., block) in &blocks {
+        out.extend_from_slice(block);
+    }
+    Ok(out)
+}
+
+/// Chooses a group's prediction filter by measured size and compresses it.
+struct GroupCompressor {
+    probe: zstd::bulk::Compressor<'static>,
+    last: zstd::bulk::Compressor<'static>,
+    values: Vec<u16>,
+    sample: Vec<u16>,
+    bytes: Vec<u8>,
+}
+
+impl GroupCompressor {
+    fn new(zstd_level: i32) -> Result<GroupCompressor, TileError> {
+        Ok(GroupCompressor {
+            probe: zstd_compressor(PROBE_LEVEL)?,
+            last: zstd_compressor(zstd_level)?,
+            values: Vec::new(),
+            sample: Vec::new(),
+            bytes: Vec::new(),
+        })
+    }
+
+    /// `original`: whole planes of sw × sh codes of `bits`, planar.
+    fn compress(
+        &mut self,
+        original: &[u16],
+        sw: usize,
+        sh: usize,
+        bits: Bits,
+        filters: &[Filter],
+    ) -> Result<(Filter, Vec<u8>), TileError> {
+        let mask = bits.max_code() as u16;
         // Each candidate filter is judged by compressing a sample of its rows
         // (every fourth band of PROBE_ROWS rows of every plane), and only the
         // winner is compressed whole. (Compressing whole candidates took about
@@ -165,57 +246,131 @@ pub fn encode_tile_planes(
         // residual-magnitude or entropy estimate instead of zstd picked filters
         // up to 7% worse on smooth 8-bit maps, where zstd's matches decide.)
         let mut best: Option<(usize, Filter)> = None;
-        let mut values = vec![0u16; original.len()];
-        let mut sample = Vec::new();
+        let values = &mut self.values;
+        values.clear();
+        values.resize(original.len(), 0);
         for &filter in filters {
-            filter_group(&original, &mut values, sw * sh, sw, filter, mask);
-            sample.clear();
+            filter_group(original, values, sw * sh, sw, filter, mask);
+            self.sample.clear();
             for plane in values.chunks_exact(sw * sh) {
                 for (r, rows) in plane.chunks(sw * PROBE_ROWS).enumerate() {
                     if r % 4 == 0 || sh <= 2 * PROBE_ROWS {
-                        sample.extend_from_slice(rows);
+                        self.sample.extend_from_slice(rows);
                     }
                 }
             }
-            to_bytes(&sample, bits, &mut bytes);
-            let probe = probe_zstd
-                .compress(&bytes)
+            to_bytes(&self.sample, bits, &mut self.bytes);
+            let probe = self
+                .probe
+                .compress(&self.bytes)
                 .map_err(|e| TileError::Compress(e.to_string()))?;
             if best.is_none_or(|(b, _)| probe.len() < b) {
                 best = Some((probe.len(), filter));
             }
         }
-        let (_, filter) = best.expect("filters is not empty");
-        filter_group(&original, &mut values, sw * sh, sw, filter, mask);
-        to_bytes(&values, bits, &mut bytes);
-        let block = final_zstd
-            .compress(&bytes)
+        let (_, filter) = best.ok_or(TileError::BadInput("no prediction filter to choose from".into()))?;
+        filter_group(original, values, sw * sh, sw, filter, mask);
+        to_bytes(values, bits, &mut self.bytes);
+        let block = self
+            .last
+            .compress(&self.bytes)
             .map_err(|e| TileError::Compress(e.to_string()))?;
-        blocks.push((group, filter, block));
+        Ok((filter, block))
     }
-    let mut header = TileHeader {
-        bits,
-        core_width: geom.core_width,
-        core_height: geom.core_height,
-        border: b,
-        groups: Vec::with_capacity(blocks.len()),
-    };
-    let mut offset = (FIXED_HEADER_LEN + GROUP_ENTRY_LEN * blocks.len()) as u64;
-    for (group, filter, block) in &blocks {
-        let length =
-            u32::try_from(block.len()).map_err(|_| TileError::Compress("block over 4 GiB".into()))?;
-        header.groups.push(GroupEntry {
-            group: *group,
-            filter: *filter,
-            offset: u32::try_from(offset).map_err(|_| TileError::Compress("tile over 4 GiB".into()))?,
-            length,
-        });
-        offset += length as u64;
+}
+
+/// Checks that a tile's geometry can be described by a header.
+fn check_geometry(geom: &TileGeometry) -> Result<(), TileError> {
+    let b = geom.border;
+    if geom.core_width == 0
+        || geom.core_height == 0
+        || geom.core_width > MAX_TILE_SIZE
+        || geom.core_height > MAX_TILE_SIZE
+        || [b.left, b.top, b.right, b.bottom].iter().any(|&v| v > MAX_BORDER)
+    {
+        return Err(TileError::BadInput(format!(
+            "tile {geom:?} cannot be described by a header"
+        )));
     }
-    let mut out = Vec::with_capacity(offset as usize);
-    header.write(&mut out);
-    for (_, _, block) in &blocks {
-        out.extend_from_slice(block);
+    Ok(())
+}
+
+/// Encodes a version-2 tile (docs/FORMAT.md §5.2) from its groups' codes and
+/// plane codings, each over the stored rectangle of `geom`: groups in
+/// ascending id, once each, every group with one coding per plane and the
+/// codes of its coded planes (at most its depth's largest code). A group that
+/// codes no plane has no block. Each coded group's filter is chosen among
+/// `filters` by measured size, as in version 1.
+pub fn encode_tile_v2(
+    groups: &[GroupCodes],
+    geom: &TileGeometry,
+    zstd_level: i32,
+    filters: &[Filter],
+) -> Result<Vec<u8>, TileError> {
+    check_geometry(geom)?;
+    if groups.is_empty() {
+        return Err(TileError::NoGroups);
     }
-    Ok(out)
+    let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
+    let n = sw * sh;
+    let mut coder = GroupCompressor::new(zstd_level)?;
+    let mut blocks = Vec::with_capacity(groups.len());
+    let mut deepest = Bits::B8;
+    for (i, g) in groups.iter().enumerate() {
+        if i > 0 && g.group <= groups[i - 1].group {
+            return Err(TileError::BadInput(format!(
+                "group {} after {}: groups must be in ascending order, once each",
+                g.group.name(),
+                groups[i - 1].group.name()
+            )));
+        }
+        if g.planes.len() != g.group.planes() {
+            return Err(TileError::BadInput(format!(
+                "{} codings for the {} planes of the {} group",
+                g.planes.len(),
+                g.group.planes(),
+                g.group.name()
+            )));
+        }
+        let mut planes = [PlaneCoding::Absent; MAX_GROUP_PLANES];
+        for (slot, p) in planes.iter_mut().zip(&g.planes) {
+            let finite = match *p {
+                PlaneCoding::Coded(q) => q.scale.is_finite() && q.bias.is_finite(),
+                PlaneCoding::Constant(v) => v.is_finite(),
+                PlaneCoding::Absent => true,
+            };
+            if !finite {
+                return Err(TileError::BadInput(format!(
+                    "{} group: a plane coding {p:?} that is not finite",
+                    g.group.name()
+                )));
+            }
+            *slot = *p;
+        }
+        let coded = g.coded_planes();
+        if g.codes.len() != coded * n {
+            return Err(TileError::BadInput(format!(
+                "{} codes for {coded} coded {} planes of {n} texels",
+                g.codes.len(),
+                g.group.name()
+            )));
+        }
+        if let Some(big) = g.codes.iter().find(|&&q| q as u32 > g.bits.max_code()) {
+            return Err(TileError::BadInput(format!(
+                "{} group: code {big} does not fit {} bits",
+                g.group.name(),
+                g.bits.count()
+            )));
+        }
+        if g.bits == Bits::B16 {
+            deepest = Bits::B16;
+        }
+        let (filter, block) = if coded == 0 {
+            (Filter::None, Vec::new())
+        } else {
+            coder.compress(&g.codes, sw, sh, g.bits, filters)?
+        };
+        blocks.push((g.group, filter, g.bits, Some(planes), block));
+    }
+    assemble(VERSION_2, deepest, geom, blocks)
 }

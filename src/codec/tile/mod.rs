@@ -2,7 +2,9 @@
 //! zstd-compressed block per plane group (colour: 3 planes, coefficients: 6,
 //! residual: 1, and the capture's normals: 3, nx, ny and a confidence), each holding its planes planar after a prediction filter chosen
 //! per group by measured size. The byte layout is specified in docs/FORMAT.md;
-//! this module is its reference implementation.
+//! this module is its reference implementation. Version 1 takes one bit depth
+//! and the manifest's quantisation for every tile; version 2 (`coding`) carries
+//! each group's depth and each plane's mode and quantisation in the tile.
 //!
 //! Geometry: a tile covers its core (T × T, smaller at the right and bottom
 //! edges of the level) plus a border of B texels copied from the neighbouring
@@ -22,14 +24,19 @@
 
 use crate::model::{Bits, QuantMaps, TERMS};
 
+mod coding;
 mod decode;
 mod encode;
 mod filter;
 mod header;
 mod layout;
 
+pub use coding::{
+    GroupCodes, GroupQuant, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT, MODE_CODED,
+    MODE_CONSTANT,
+};
 pub use decode::{decode_tile, decode_tile_groups, select_groups, DecodedTile};
-pub use encode::{encode_tile, encode_tile_planes, encode_tile_with};
+pub use encode::{encode_tile, encode_tile_planes, encode_tile_v2, encode_tile_with};
 pub use filter::Filter;
 use filter::{filter_group, unfilter_planes};
 pub use header::{header_check, parse_header, GroupEntry, TileHeader};
@@ -37,12 +44,16 @@ pub use layout::{tiles_across, Borders, TileGeometry};
 
 /// First bytes of every tile payload.
 pub const MAGIC: [u8; 4] = *b"RLTL";
-/// Version of the payload layout.
-pub const VERSION: u8 = 1;
+/// Payload layout version 1: one bit depth, the manifest's quantisation.
+pub const VERSION_1: u8 = 1;
+/// Payload layout version 2: per-group depth, per-plane mode and quantisation.
+pub const VERSION_2: u8 = 2;
 /// Bytes of the fixed part of the header (the last 4 are the header check).
 pub const FIXED_HEADER_LEN: usize = 20;
-/// Bytes of one group entry in the header.
+/// Bytes of one group entry in the header (version 2 adds the plane entries).
 pub const GROUP_ENTRY_LEN: usize = 12;
+/// Bytes of one plane entry of a version-2 group entry.
+pub const PLANE_ENTRY_LEN: usize = 12;
 /// The largest core side the header can describe and the writer accepts.
 pub const MAX_TILE_SIZE: u32 = 4096;
 /// The largest border the header can describe.
@@ -64,8 +75,12 @@ pub enum TileError {
     #[error("not a relume tile payload (bad magic)")]
     BadMagic,
     /// A payload layout version this reader does not know.
-    #[error("tile payload version {0} is not supported (this reader knows version 1)")]
+    #[error("tile payload version {0} is not supported (this reader knows versions 1 and 2)")]
     UnsupportedVersion(u8),
+    /// A version-2 group whose block uses a codec this reader does not know
+    /// (ids other than 0 are reserved for a lossy transform codec).
+    #[error("{group} group uses codec {codec}, which this reader does not know (only 0, filter + zstd)")]
+    UnknownCodec { group: &'static str, codec: u8 },
     /// The header's check value does not match its bytes (a corrupted header).
     #[error("tile header check {stored:#010x} does not match its bytes ({computed:#010x})")]
     BadCheck { stored: u32, computed: u32 },

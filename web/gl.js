@@ -4,7 +4,9 @@
 // fetches; it is drawn as a quad over its core, and the fragment shader
 // relights texels with the quantised evaluator of src/model/evaluate.rs and
 // filters the relit colours bilinearly, reading across tile seams from the
-// tile's stored border.
+// tile's stored border. A version-2 tile (docs/FORMAT.md §7.5) brings its own
+// scale and bias per plane: its weights are computed per light and tile, and
+// its colour is (q − bias)·scale.
 
 const VERTEX = `#version 300 es
 precision highp float;
@@ -36,6 +38,9 @@ uniform float u_w[6];
 uniform float u_w0;
 uniform float u_colorGain;
 uniform float u_maxCode;
+uniform bool u_perTile;        // version-2 tile: colour (q − bias)·scale, u_colorGain = k
+uniform vec3 u_colorScale;
+uniform vec3 u_colorBias;
 uniform int u_mode;            // 0 relit, 1 colour map, 2 residual, 3 + j plane k_j
 uniform bool u_linear;         // value space linear: sRGB-encode for display
 out vec4 outColor;
@@ -43,7 +48,8 @@ out vec4 outColor;
 // The value one texel contributes in the current mode.
 vec3 texel(ivec2 p) {
   vec4 a = vec4(texelFetch(u_planes, ivec3(p, 0), 0));   // R, G, B, k0 codes
-  if (u_mode == 1) return a.rgb / u_maxCode;
+  vec3 base = u_perTile ? (a.rgb - u_colorBias) * u_colorScale : a.rgb;
+  if (u_mode == 1) return u_perTile ? base : a.rgb / u_maxCode;
   vec4 b = vec4(texelFetch(u_planes, ivec3(p, 1), 0));   // k1, k2, k3, k4
   vec4 c = vec4(texelFetch(u_planes, ivec3(p, 2), 0));   // k5, residual
   if (u_mode == 0) {
@@ -57,7 +63,7 @@ vec3 texel(ivec2 p) {
       + c.r * u_w[5];
     float g = u_colorGain * f;
     // clamp_value: negative (and NaN) to 0
-    return max(a.rgb * g, vec3(0.0));
+    return max(base * g, vec3(0.0));
   }
   float q = u_mode == 2 ? c.g : u_mode == 3 ? a.a : u_mode == 8 ? c.r : b[u_mode - 4];
   return vec3(q / u_maxCode);
@@ -124,6 +130,16 @@ export function evaluatorUniforms(coefParams, basisRow, k, maxCode) {
   }
   const kk = Number.isFinite(k) ? Math.max(0, Math.fround(k)) : 0;
   return { w, w0: Math.fround(w0), colorGain: Math.fround(kk / Math.fround(maxCode)) };
+}
+
+/**
+ * The uniforms of a version-2 tile (docs/FORMAT.md §7.5): the weights from
+ * its own coefficient planes (k0 … k5 follow the 3 colour planes), once per
+ * light and tile, and the gain k itself (its colour carries its own scale).
+ */
+export function tileEvaluator(tile, basisRow, k) {
+  const coef = tile.quant.slice(tile.coefLayer, tile.coefLayer + 6);
+  return evaluatorUniforms(coef, basisRow, k, 1);
 }
 
 export class Renderer {
@@ -209,16 +225,24 @@ export class Renderer {
     gl.useProgram(this.program);
     gl.bindVertexArray(this.vao);
     gl.uniform2f(L.u_canvas, frame.width, frame.height);
-    gl.uniform1fv(L.u_w, frame.eval.w);
-    gl.uniform1f(L.u_w0, frame.eval.w0);
-    gl.uniform1f(L.u_colorGain, frame.eval.colorGain);
-    gl.uniform1f(L.u_maxCode, frame.maxCode);
     gl.uniform1i(L.u_mode, frame.mode);
     gl.uniform1i(L.u_linear, frame.linear ? 1 : 0);
     gl.uniform1i(L.u_planes, 0);
     gl.activeTexture(gl.TEXTURE0);
     for (const d of frame.draws) {
       const t = d.tile;
+      // version 1: the texture's evaluator; version 2: the tile's own
+      const ev = t.quant ? tileEvaluator(t, frame.basisRow, frame.k) : frame.eval;
+      gl.uniform1fv(L.u_w, ev.w);
+      gl.uniform1f(L.u_w0, ev.w0);
+      gl.uniform1f(L.u_colorGain, ev.colorGain);
+      gl.uniform1f(L.u_maxCode, t.quant ? 2 ** t.bits - 1 : frame.maxCode);
+      gl.uniform1i(L.u_perTile, t.quant ? 1 : 0);
+      if (t.quant) {
+        const c = t.quant.slice(0, 3);
+        gl.uniform3f(L.u_colorScale, c[0].scale, c[1].scale, c[2].scale);
+        gl.uniform3f(L.u_colorBias, c[0].bias, c[1].bias, c[2].bias);
+      }
       gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.gpu.texture);
       gl.uniform4f(L.u_rect, t.coreX, t.coreY, t.coreX + t.coreW, t.coreY + t.coreH);
       gl.uniform2f(L.u_origin, d.origin[0], d.origin[1]);

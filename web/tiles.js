@@ -44,11 +44,16 @@ export function visibleTiles(manifest, level, view, width, height, dpr) {
 
 const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
 
-/** Parses a raw tile (codec::raw_tile): header fields and the planes as one typed array. */
+/**
+ * Parses a raw tile (codec::raw_tile, docs/FORMAT.md §8): header fields, the
+ * planes as one typed array, and for version 2 each plane's own {scale, bias}
+ * (`quant`, null for version 1, where the manifest's apply).
+ */
 export function parseRaw(buffer) {
   const b = new Uint8Array(buffer);
   if (b.length < 16 || String.fromCharCode(b[0], b[1], b[2], b[3]) !== "RLRW") throw new Error("not a raw tile");
-  if (b[4] !== 1) throw new Error(`raw tile version ${b[4]} is not supported`);
+  const version = b[4];
+  if (version !== 1 && version !== 2) throw new Error(`raw tile version ${version} is not supported`);
   const bits = b[5];
   const planes = b[6];
   const groups = b[7];
@@ -57,13 +62,20 @@ export function parseRaw(buffer) {
   const border = { left: b[12], top: b[13], right: b[14], bottom: b[15] };
   if (bits !== 8 && bits !== 16) throw new Error(`raw tile with ${bits} bits`);
   const n = width * height * planes;
-  if (b.length !== 16 + n * (bits / 8)) throw new Error(`raw tile of ${b.length} bytes, expected ${16 + n * (bits / 8)}`);
+  const start = version === 2 ? 16 + 8 * planes : 16;
+  if (b.length !== start + n * (bits / 8)) throw new Error(`raw tile of ${b.length} bytes, expected ${start + n * (bits / 8)}`);
+  let quant = null;
+  if (version === 2) {
+    const view = new DataView(buffer, 16, 8 * planes);
+    quant = [];
+    for (let p = 0; p < planes; p += 1) quant.push({ scale: view.getFloat32(8 * p, true), bias: view.getFloat32(8 * p + 4, true) });
+  }
   let data;
-  if (bits === 8) data = new Uint8Array(buffer, 16, n);
-  else if (LITTLE_ENDIAN) data = new Uint16Array(buffer, 16, n);
+  if (bits === 8) data = new Uint8Array(buffer, start, n);
+  else if (LITTLE_ENDIAN) data = new Uint16Array(buffer, start, n);
   else {
     data = new Uint16Array(n);
-    for (let i = 0; i < n; i += 1) data[i] = b[16 + 2 * i] | (b[17 + 2 * i] << 8);
+    for (let i = 0; i < n; i += 1) data[i] = b[start + 2 * i] | (b[start + 1 + 2 * i] << 8);
   }
   // layers: colour (3) if present, then coefficients (6), then the residual
   let layer = 0;
@@ -72,7 +84,7 @@ export function parseRaw(buffer) {
     at[name] = groups & bit ? layer : -1;
     if (groups & bit) layer += count;
   }
-  return { bits, planes, groups, width, height, border, data, colorLayer: at.color, coefLayer: at.coef, residualLayer: at.residual };
+  return { version, bits, planes, groups, width, height, border, data, quant, colorLayer: at.color, coefLayer: at.coef, residualLayer: at.residual };
 }
 
 /**
@@ -172,6 +184,8 @@ export class TileCache {
         coreH: raw.height - raw.border.top - raw.border.bottom,
         coefLayer: raw.coefLayer,
         residualLayer: raw.residualLayer,
+        bits: raw.bits,
+        quant: raw.quant,
       };
       this.tiles.set(k, entry);
       this.bytes += entry.bytes;

@@ -152,6 +152,9 @@ function frame() {
     maxCode: 2 ** manifest.bits - 1,
     linear: manifest.value_space === "linear",
     eval: evaluatorUniforms(coefParams, basis(snapLight(view.light)), view.k, 2 ** manifest.bits - 1),
+    // version-2 tiles compute their own weights from these
+    basisRow: basis(snapLight(view.light)),
+    k: view.k,
   });
   stats.tilesInView = needed.length;
   finishFrame(missing === 0, cache.inFlight, level, started);

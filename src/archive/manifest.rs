@@ -11,7 +11,13 @@ use crate::pyramid::{level_count, levels, MipFilter};
 /// Name in `Manifest::format`.
 pub const FORMAT_NAME: &str = "relume-texture";
 /// Version of the archive layout; readers refuse versions they do not know.
+/// Version 1: version-1 tiles, one quantisation (the planes' scale and bias).
 pub const FORMAT_VERSION: u32 = 1;
+/// Version 2: version-2 tiles, each with its own quantisation
+/// (docs/FORMAT.md §5.2); the manifest says `quantisation: "per_tile"`.
+pub const FORMAT_VERSION_2: u32 = 2;
+/// The `quantisation` of a version-2 manifest.
+pub const PER_TILE: &str = "per_tile";
 
 /// One mip level: its size and tile grid, and the PMTiles zoom it is stored at.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -41,6 +47,10 @@ pub struct PlaneInfo {
 pub struct Manifest {
     pub format: String,
     pub version: u32,
+    /// Version 2 only: `per_tile` (every tile carries its own quantisation;
+    /// the planes' scale and bias are then 1 and 0, unused). Absent in version 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantisation: Option<String>,
     pub title: Option<String>,
     pub width: u32,
     pub height: u32,
@@ -200,6 +210,7 @@ pub fn build_manifest(input: ManifestInput) -> Result<Manifest, ArchiveError> {
     let manifest = Manifest {
         format: FORMAT_NAME.into(),
         version: FORMAT_VERSION,
+        quantisation: None,
         title: input.title,
         width: input.width,
         height: input.height,
@@ -223,7 +234,12 @@ pub fn build_manifest(input: ManifestInput) -> Result<Manifest, ArchiveError> {
 }
 
 impl Manifest {
-    /// The bit depth of every plane.
+    /// True when every tile carries its own quantisation (version 2).
+    pub fn per_tile_quantisation(&self) -> bool {
+        self.version == FORMAT_VERSION_2
+    }
+
+    /// The bit depth of every plane (version 2: the deepest a tile's group may use).
     pub fn bit_depth(&self) -> Result<Bits, ArchiveError> {
         Bits::from_u32(self.bits).map_err(|e| ArchiveError::Corrupt(format!("manifest: {e}")))
     }
@@ -338,11 +354,20 @@ impl Manifest {
                 self.format
             )));
         }
-        if self.version != FORMAT_VERSION {
-            return Err(Foreign(format!(
-                "format version {} (this reader knows {FORMAT_VERSION})",
-                self.version
-            )));
+        match (self.version, self.quantisation.as_deref()) {
+            (FORMAT_VERSION, None) => {}
+            (FORMAT_VERSION_2, Some(PER_TILE)) => {}
+            (FORMAT_VERSION | FORMAT_VERSION_2, q) => {
+                return Err(Invalid(format!(
+                    "version {} with quantisation {q:?} (version 1 has none, version 2 '{PER_TILE}')",
+                    self.version
+                )))
+            }
+            (v, _) => {
+                return Err(Foreign(format!(
+                    "format version {v} (this reader knows {FORMAT_VERSION} and {FORMAT_VERSION_2})"
+                )))
+            }
         }
         let (w, h) = (self.width, self.height);
         if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {

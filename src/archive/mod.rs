@@ -21,6 +21,7 @@ mod directory;
 pub mod manifest;
 mod read;
 mod write;
+mod write_v2;
 
 use std::io::{Seek, Write};
 use std::ops::Range;
@@ -29,17 +30,19 @@ use pmtiles::{Compression, PmTilesWriter, TileCoord, TileId, TileType};
 use rayon::prelude::*;
 
 pub use manifest::{
-    build_manifest, LevelInfo, Manifest, ManifestInput, PlaneInfo, FORMAT_NAME, FORMAT_VERSION, NORMAL_PLANES,
+    build_manifest, LevelInfo, Manifest, ManifestInput, PlaneInfo, FORMAT_NAME, FORMAT_VERSION,
+    FORMAT_VERSION_2, NORMAL_PLANES, PER_TILE,
 };
 
 use crate::codec::tile::{self, GroupSet, TileGeometry};
 use crate::model::{CaptureNormals, QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
 pub use read::{
-    decode_checked, normal_from_xy, open, read_level, read_normals, read_region, read_tile, RangeRead,
-    StoredNormals,
+    decode_checked, normal_from_xy, open, read_level, read_normals, read_region, read_tile, read_values,
+    RangeRead, StoredNormals,
 };
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
+pub use write_v2::{write_per_tile, TileQuantiser, TileRanges};
 
 /// Errors reading or writing a texture archive.
 #[derive(Debug, thiserror::Error)]

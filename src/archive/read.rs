@@ -2,6 +2,8 @@
 //! reading (checked) tiles, regions and whole levels.
 
 use super::*;
+use crate::codec::tile::Group;
+use crate::model::{FloatMaps, PlaneQuant};
 
 /// Random-access byte source (local file, in-memory bytes). A range past the
 /// end is an `UnexpectedEof` error (which `open` and `read_tile` report as a
@@ -170,7 +172,19 @@ pub fn decode_checked(
         .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
     let decoded = tile::decode_tile_groups(payload, m.max_tile_texels(), groups, true)
         .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
-    if decoded.bits != index.quant.bits
+    if decoded.version as u32 != m.version {
+        return Err(ArchiveError::Corrupt(format!(
+            "tile {level}/{x}/{y} is a version-{} payload in a version-{} archive",
+            decoded.version, m.version
+        )));
+    }
+    // version 2: groups may be shallower than the manifest's deepest depth
+    let bits_ok = if m.per_tile_quantisation() {
+        decoded.bits.count() <= index.quant.bits.count()
+    } else {
+        decoded.bits == index.quant.bits
+    };
+    if !bits_ok
         || decoded.core_width != geom.core_width
         || decoded.core_height != geom.core_height
         || decoded.border != geom.border
@@ -191,13 +205,19 @@ pub fn decode_checked(
 }
 
 /// Reads the quantised maps of a region of one level, touching only the tiles
-/// under it. `region` is in texels of that level.
+/// under it. `region` is in texels of that level. A version-2 archive's tiles
+/// each have their own quantisation: they are dequantised ([`read_values`])
+/// and quantised again with ranges fitted to the region, at the manifest's
+/// depth, for callers that need one quantisation (the exports).
 pub fn read_region(
     index: &ArchiveIndex,
     src: &dyn RangeRead,
     level: u32,
     region: crate::model::Region,
 ) -> Result<QuantMaps, ArchiveError> {
+    if index.manifest.per_tile_quantisation() {
+        return Ok(read_values(index, src, level, region)?.quantise(index.quant.bits));
+    }
     let n = region.texels();
     let mut out = QuantMaps {
         width: region.w,
@@ -222,6 +242,47 @@ pub fn read_region(
                 }
                 for j in 0..TERMS {
                     out.coef[d * TERMS + j] = coef[j * plane + s];
+                }
+            }
+        },
+    )?;
+    Ok(out)
+}
+
+/// Reads the colour and coefficient values of a region of one level,
+/// dequantised with each tile's own quantisation (version 2) or the manifest's
+/// (version 1; colour as q / (2^bits − 1)).
+pub fn read_values(
+    index: &ArchiveIndex,
+    src: &dyn RangeRead,
+    level: u32,
+    region: crate::model::Region,
+) -> Result<FloatMaps, ArchiveError> {
+    let mut out = FloatMaps::zeros(region.w, region.h);
+    let params = index.quant;
+    for_each_run(
+        index,
+        src,
+        level,
+        region,
+        GroupSet::RELIGHT,
+        |tile, s0, d0, len| {
+            let (color, coef) = (tile.color.as_deref(), tile.coef.as_deref());
+            let (color, coef) = color.zip(coef).expect("decode_checked requires both groups");
+            let plane = tile.texels();
+            let color_q: [Option<PlaneQuant>; 3] = std::array::from_fn(|c| tile.plane_quant(Group::Color, c));
+            let coef_q: [PlaneQuant; TERMS] =
+                std::array::from_fn(|j| tile.plane_quant(Group::Coef, j).unwrap_or(params.coef[j]));
+            for (s, d) in (s0..s0 + len).zip(d0..) {
+                for c in 0..3 {
+                    let q = color[c * plane + s];
+                    out.color[d * 3 + c] = match color_q[c] {
+                        Some(cq) => cq.decode(q),
+                        None => crate::model::quantise::decode_color(q, params.bits),
+                    };
+                }
+                for j in 0..TERMS {
+                    out.coef[d * TERMS + j] = coef_q[j].decode(coef[j * plane + s]);
                 }
             }
         },
@@ -338,6 +399,9 @@ pub fn read_normals(
         |tile, s0, d0, len| {
             let codes = tile.normal.as_deref().expect("decode_checked requires the group");
             let plane = tile.texels();
+            // version 2: the tile's own quantisation
+            let q: [PlaneQuant; 3] =
+                std::array::from_fn(|i| tile.plane_quant(Group::Normal, i).unwrap_or(q[i]));
             for (s, d) in (s0..s0 + len).zip(d0..) {
                 out.normals[d] = normal_from_xy(q[0].decode(codes[s]), q[1].decode(codes[plane + s]));
                 out.confidence[d] = q[2].decode(codes[2 * plane + s]);

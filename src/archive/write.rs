@@ -251,7 +251,48 @@ fn write_file(
     opts: &WriteOptions,
 ) -> Result<WriteStats, ArchiveError> {
     let with_residual = check_write_input(manifest, levels, residual, normals, opts)?;
-    let count = levels.len();
+    let rq = manifest.residual_quant();
+    let bits = manifest.bit_depth()?;
+    write_tiles(
+        file,
+        manifest,
+        |level| {
+            // residual and normal codes of this level, quantised with the manifest's planes
+            let codes: Option<Vec<u16>> = match rq {
+                Some(q) if with_residual => {
+                    Some(residual[level].par_iter().map(|&v| q.encode(v, bits)).collect())
+                }
+                _ => None,
+            };
+            let normal: Option<Vec<u16>> = match manifest.normal_quant() {
+                Some(q) if !normals.is_empty() => Some(normal_codes(&normals[level], q, bits)),
+                _ => None,
+            };
+            (codes, normal)
+        },
+        |level, (codes, normal), geom| {
+            tile::encode_tile_planes(
+                &levels[level],
+                codes.as_deref(),
+                normal.as_deref(),
+                geom,
+                opts.zstd_level,
+                &tile::Filter::ALL,
+            )
+        },
+    )
+}
+
+/// Writes every tile of every level, zoom ascending (= tile ids ascending:
+/// the archive stays clustered), in parallel batches: `prepare(level)` once
+/// per level, then `encode(level, &prepared, geometry)` per tile.
+pub(super) fn write_tiles<P: Sync>(
+    file: &mut std::fs::File,
+    manifest: &Manifest,
+    prepare: impl Fn(usize) -> P,
+    encode: impl Fn(usize, &P, &TileGeometry) -> Result<Vec<u8>, tile::TileError> + Sync,
+) -> Result<WriteStats, ArchiveError> {
+    let count = manifest.levels.len();
     let metadata = serde_json::to_string(manifest).map_err(|e| bad(format!("manifest JSON: {e}")))?;
     let mut writer = PmTilesWriter::new(TileType::Unknown)
         .precompressed(Compression::None)
@@ -261,24 +302,10 @@ fn write_file(
         .metadata(metadata)
         .create(&mut *file)
         .map_err(pmtiles_error)?;
-    let rq = manifest.residual_quant();
-    let bits = manifest.bit_depth()?;
-    // zoom ascending = tile ids ascending: the archive stays clustered
     for z in 0..count {
         let level = count - 1 - z;
         let info = &manifest.levels[level];
-        let maps = &levels[level];
-        // residual codes of this level, quantised with the manifest's plane
-        let codes: Option<Vec<u16>> = match rq {
-            Some(q) if with_residual => {
-                Some(residual[level].par_iter().map(|&v| q.encode(v, bits)).collect())
-            }
-            _ => None,
-        };
-        let normal: Option<Vec<u16>> = match manifest.normal_quant() {
-            Some(q) if !normals.is_empty() => Some(normal_codes(&normals[level], q, bits)),
-            _ => None,
-        };
+        let prepared = prepare(level);
         let mut coords: Vec<(u64, u32, u32)> = (0..info.tiles_y)
             .flat_map(|y| (0..info.tiles_x).map(move |x| (x, y)))
             .map(|(x, y)| {
@@ -291,18 +318,16 @@ fn write_file(
             let payloads = batch
                 .par_iter()
                 .map(|&(_, x, y)| {
-                    let geom =
-                        TileGeometry::for_tile(info.width, info.height, opts.tile_size, opts.border, x, y)
-                            .expect("tile inside the grid");
-                    tile::encode_tile_planes(
-                        maps,
-                        codes.as_deref(),
-                        normal.as_deref(),
-                        &geom,
-                        opts.zstd_level,
-                        &tile::Filter::ALL,
+                    let geom = TileGeometry::for_tile(
+                        info.width,
+                        info.height,
+                        manifest.tile_size,
+                        manifest.border,
+                        x,
+                        y,
                     )
-                    .map_err(|e| bad(format!("tile {level}/{x}/{y}: {e}")))
+                    .expect("tile inside the grid");
+                    encode(level, &prepared, &geom).map_err(|e| bad(format!("tile {level}/{x}/{y}: {e}")))
                 })
                 .collect::<Result<Vec<_>, _>>()?;
             for (&(_, x, y), payload) in batch.iter().zip(&payloads) {

@@ -153,6 +153,17 @@ fn levels_from(
     level: u32,
     first: relume::model::QuantMaps,
 ) -> Result<Vec<relume::model::QuantMaps>> {
+    if index.manifest.per_tile_quantisation() {
+        // version 2: every tile has its own ranges; these formats want one
+        // per plane over all levels, so dequantise and quantise again
+        let values = index.manifest.levels[level as usize..]
+            .iter()
+            .map(|info| archive::read_values(index, file, info.level, Region::full(info.width, info.height)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let params =
+            relume::model::QuantParams::fit(values.iter().map(|v| v.coef.as_slice()), first.params.bits);
+        return Ok(values.iter().map(|v| v.quantise_with(params)).collect());
+    }
     let mut levels = vec![first];
     for info in &index.manifest.levels[level as usize + 1..] {
         levels.push(archive::read_region(

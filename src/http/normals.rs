@@ -82,6 +82,11 @@ pub async fn normal_tile(
             }
             let (_, tile) = decode_checked(&open.index, &stored.bytes, level, x, y, GroupSet::COEF)?;
             let params = open.index.quant_params();
+            // version 2: the tile's own quantisation (docs/FORMAT.md §5.2)
+            let coef_q: [crate::model::PlaneQuant; TERMS] = std::array::from_fn(|j| {
+                tile.plane_quant(crate::codec::tile::Group::Coef, j)
+                    .unwrap_or(params.coef[j])
+            });
             let coef = tile.coef.as_ref().ok_or_else(|| {
                 ArchiveError::Corrupt(format!("tile {level}/{x}/{y} has no coefficient planes"))
             })?;
@@ -96,7 +101,9 @@ pub async fn normal_tile(
                     for (j, c) in codes.iter_mut().enumerate() {
                         *c = coef[j * plane + t];
                     }
-                    params.decode_coefs(&codes, &mut k);
+                    for j in 0..TERMS {
+                        k[j] = coef_q[j].decode(codes[j]);
+                    }
                     rgb.extend_from_slice(&encode_normal_rgb8(normal_from_coefs(&k).0));
                 }
             }

@@ -115,6 +115,7 @@ pub async fn raw_tile(
     let payload = open.source.read_range_async(range).await?;
     let coding = Coding::negotiate(&headers);
     let (max_texels, bits) = (m.max_tile_texels(), open.index.quant_params().bits);
+    let (version, per_tile) = (m.version, m.per_tile_quantisation());
     // An explicit list must be there in full; by default, every group stored.
     // (`all` is every group the tile stores, as on the payload route)
     let require = asked.is_some() && groups != GroupSet::ALL;
@@ -122,7 +123,14 @@ pub async fn raw_tile(
         .cpu
         .run(move || -> Result<CachedBody, ApiError> {
             let tile = decode_tile_groups(&payload, max_texels, groups, require)?;
-            if tile.bits != bits
+            // version 2: groups may be shallower than the manifest's deepest depth
+            let bits_ok = if per_tile {
+                tile.bits.count() <= bits.count()
+            } else {
+                tile.bits == bits
+            };
+            if tile.version as u32 != version
+                || !bits_ok
                 || tile.core_width != geom.core_width
                 || tile.core_height != geom.core_height
                 || tile.border != geom.border

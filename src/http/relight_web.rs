@@ -35,6 +35,14 @@ pub const SERVED_QUALITY: u8 = 95;
 /// chain down to 1×1 (every archive relume writes).
 fn geometry(open: &OpenArchive) -> Result<DeepZoom, ApiError> {
     let m = &open.index.manifest;
+    // the web format has one range per plane; a version-2 texture has one
+    // per tile (served live it would need a pass over every tile first)
+    if m.per_tile_quantisation() {
+        return Err(ApiError::not_found(
+            "no web-format view of this texture: its tiles are quantised each on its own (format version 2); \
+             use `relume export --format relight`",
+        ));
+    }
     let dz = DeepZoom::new(m.width, m.height, m.tile_size, m.border)
         .map_err(|e| ApiError::not_found(format!("no web-format view of this texture: {e}")))?;
     if m.levels.len() != dz.top_level() as usize + 1 {

@@ -15,7 +15,7 @@
 
 use super::basis::{LightDir, TERMS};
 use super::maps::{FloatMaps, QuantMaps, Region};
-use super::quantise::QuantParams;
+use super::quantise::{PlaneQuant, QuantParams};
 use super::ModelError;
 
 /// A relit RGB image (interleaved, row 0 at the top), values ≥ 0.
@@ -26,36 +26,56 @@ pub struct RelitImage {
     pub rgb: Vec<f32>,
 }
 
-/// Per-light constants of the quantised evaluator.
+/// Per-light constants of the quantised evaluator (per light and tile for
+/// tiles that carry their own quantisation, docs/FORMAT.md §7.5).
 #[derive(Clone, Copy, Debug)]
 pub struct TexelEvaluator {
     w: [f32; TERMS],
     w0: f32,
-    /// k / (2^bits − 1): colour code → base, times brightness.
+    /// Version 1: k / (2^bits − 1), colour code → base, times brightness.
+    /// Per-tile quantisation: k itself.
     color_gain: f32,
+    /// Per-tile quantisation only: each colour plane's (scale, bias), base_c =
+    /// (q_c − bias) · scale.
+    color_quant: Option<[PlaneQuant; 3]>,
 }
 
 impl TexelEvaluator {
     pub fn new(params: &QuantParams, light: &LightDir, k: f32) -> TexelEvaluator {
-        let b = light.basis();
-        let mut w = [0f32; TERMS];
-        let mut w0 = 0f64;
-        for j in 0..TERMS {
-            let s = params.coef[j].scale as f64;
-            w[j] = (s * b[j]) as f32;
-            w0 -= params.coef[j].bias as f64 * s * b[j];
-        }
-        let k = if k.is_finite() { k.max(0.0) } else { 0.0 };
+        let (w, w0) = weights(&params.coef, light);
         TexelEvaluator {
             w,
-            w0: w0 as f32,
-            color_gain: k / params.bits.max_code() as f32,
+            w0,
+            color_gain: brightness(k) / params.bits.max_code() as f32,
+            color_quant: None,
+        }
+    }
+
+    /// The evaluator of one tile that carries its own quantisation
+    /// (docs/FORMAT.md §7.5): the same weights from the tile's coefficient
+    /// planes (constant and absent planes as their codes-and-quantisation
+    /// reading), and base_c = (q_c − bias_c) · scale_c from its colour planes.
+    pub fn for_tile(
+        color: &[PlaneQuant; 3],
+        coef: &[PlaneQuant; TERMS],
+        light: &LightDir,
+        k: f32,
+    ) -> TexelEvaluator {
+        let (w, w0) = weights(coef, light);
+        TexelEvaluator {
+            w,
+            w0,
+            color_gain: brightness(k),
+            color_quant: Some(*color),
         }
     }
 
     /// Relit RGB of one texel from its codes.
     #[inline]
     pub fn texel(&self, color: &[u16], coef: &[u16]) -> [f32; 3] {
+        if let Some(q) = &self.color_quant {
+            return self.texel_per_tile(q, color, coef);
+        }
         let w = &self.w;
         let f = self.w0
             + coef[0] as f32 * w[0]
@@ -70,6 +90,45 @@ impl TexelEvaluator {
             clamp_value(color[1] as f32 * g),
             clamp_value(color[2] as f32 * g),
         ]
+    }
+}
+
+impl TexelEvaluator {
+    /// [`TexelEvaluator::texel`] with per-tile colour quantisation.
+    #[inline]
+    fn texel_per_tile(&self, q: &[PlaneQuant; 3], color: &[u16], coef: &[u16]) -> [f32; 3] {
+        let w = &self.w;
+        let f = self.w0
+            + coef[0] as f32 * w[0]
+            + coef[1] as f32 * w[1]
+            + coef[2] as f32 * w[2]
+            + coef[3] as f32 * w[3]
+            + coef[4] as f32 * w[4]
+            + coef[5] as f32 * w[5];
+        let g = self.color_gain * f;
+        std::array::from_fn(|c| clamp_value(((color[c] as f32 - q[c].bias) * q[c].scale) * g))
+    }
+}
+
+/// w_j = f32(s_j·b_j) and W0 = f32(−Σ β_j s_j b_j), in f64 (docs/FORMAT.md §7.2).
+fn weights(coef: &[PlaneQuant; TERMS], light: &LightDir) -> ([f32; TERMS], f32) {
+    let b = light.basis();
+    let mut w = [0f32; TERMS];
+    let mut w0 = 0f64;
+    for j in 0..TERMS {
+        let s = coef[j].scale as f64;
+        w[j] = (s * b[j]) as f32;
+        w0 -= coef[j].bias as f64 * s * b[j];
+    }
+    (w, w0 as f32)
+}
+
+/// k if finite and ≥ 0, else 0.
+fn brightness(k: f32) -> f32 {
+    if k.is_finite() {
+        k.max(0.0)
+    } else {
+        0.0
     }
 }
 
@@ -126,10 +185,22 @@ impl TexelEvaluator {
                 &color[2][start..end],
             );
             let out = &mut rgb[start * 3..end * 3];
-            for (i, px) in out.chunks_exact_mut(3).enumerate() {
-                px[0] = clamp_value(r[i].value() * g[i]);
-                px[1] = clamp_value(gr[i].value() * g[i]);
-                px[2] = clamp_value(b[i].value() * g[i]);
+            match &self.color_quant {
+                None => {
+                    for (i, px) in out.chunks_exact_mut(3).enumerate() {
+                        px[0] = clamp_value(r[i].value() * g[i]);
+                        px[1] = clamp_value(gr[i].value() * g[i]);
+                        px[2] = clamp_value(b[i].value() * g[i]);
+                    }
+                }
+                Some(q) => {
+                    let base = |v: f32, c: usize| (v - q[c].bias) * q[c].scale;
+                    for (i, px) in out.chunks_exact_mut(3).enumerate() {
+                        px[0] = clamp_value(base(r[i].value(), 0) * g[i]);
+                        px[1] = clamp_value(base(gr[i].value(), 1) * g[i]);
+                        px[2] = clamp_value(base(b[i].value(), 2) * g[i]);
+                    }
+                }
             }
             start = end;
         }

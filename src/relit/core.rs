@@ -5,8 +5,8 @@
 
 use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
 use crate::codec::image_out::to_u8_into;
-use crate::codec::tile::{DecodedTile, GroupSet, TileGeometry};
-use crate::model::{Bits, Code, Region, TexelEvaluator, ValueSpace, TERMS};
+use crate::codec::tile::{DecodedTile, Group, GroupSet, TileGeometry};
+use crate::model::{Bits, Code, LightDir, PlaneQuant, Region, TexelEvaluator, ValueSpace, TERMS};
 
 /// Planes of a core: 3 colour planes then 6 coefficient planes of
 /// width × height codes each.
@@ -17,11 +17,23 @@ pub enum CorePlanes {
 }
 
 /// The decoded core of one tile.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct TileCore {
     /// Where the core lies in its level.
     pub region: Region,
     pub planes: CorePlanes,
+    /// A version-2 tile's own quantisation (docs/FORMAT.md §7.5); None for
+    /// version 1, where the manifest's applies.
+    pub quant: Option<CoreQuant>,
+}
+
+/// The per-tile quantisation of a core's colour and coefficient planes,
+/// constant and absent planes read as code 0 with scale 1 and bias −value
+/// (docs/FORMAT.md §5.2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoreQuant {
+    pub color: [PlaneQuant; 3],
+    pub coef: [PlaneQuant; TERMS],
 }
 
 /// Planes of a core: colour then coefficients.
@@ -56,7 +68,22 @@ impl TileCore {
                 &src[row..row + cw]
             })
         };
-        let planes = match tile.bits {
+        let quant = match (
+            tile.quant[Group::Color.id() as usize],
+            tile.quant[Group::Coef.id() as usize],
+        ) {
+            (Some(color), Some(coef)) => Some(CoreQuant {
+                color: std::array::from_fn(|c| color.planes[c].as_quant()),
+                coef: std::array::from_fn(|j| coef.planes[j].as_quant()),
+            }),
+            _ => None,
+        };
+        // version 2 groups may differ in depth: 8-bit only when both are
+        let bits = match (tile.group_bits(Group::Color), tile.group_bits(Group::Coef)) {
+            (Bits::B8, Bits::B8) => Bits::B8,
+            _ => Bits::B16,
+        };
+        let planes = match bits {
             Bits::B8 => {
                 let mut planes8 = Vec::with_capacity(n * CORE_PLANES);
                 for p in 0..CORE_PLANES {
@@ -84,7 +111,18 @@ impl TileCore {
                 h: geom.core_height,
             },
             planes,
+            quant,
         })
+    }
+
+    /// The evaluator for this core: `shared` (the texture's, once per light)
+    /// for a version-1 tile, else one from the tile's own quantisation (once
+    /// per light and tile, docs/FORMAT.md §7.5).
+    pub fn evaluator(&self, shared: &TexelEvaluator, light: &LightDir, k: f32) -> TexelEvaluator {
+        match &self.quant {
+            None => *shared,
+            Some(q) => TexelEvaluator::for_tile(&q.color, &q.coef, light, k),
+        }
     }
 
     /// Relights the part `part` (texels of the level, inside this core) into

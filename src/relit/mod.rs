@@ -17,7 +17,7 @@ pub mod core;
 pub mod plan;
 mod resample;
 
-pub use self::core::{decode_core, read_core, CorePlanes, Output, TileCore, CORE_PLANES};
+pub use self::core::{decode_core, read_core, CorePlanes, CoreQuant, Output, TileCore, CORE_PLANES};
 pub use plan::{
     level_region, output_size, plan, tile_core, tiles_under, RelightLimits, RelightPlan, SizeRequest,
 };
@@ -64,7 +64,7 @@ pub fn relight_cores(
     let eval = TexelEvaluator::new(params, light, k);
     for core in cores {
         if let Some(part) = overlap(core.region, region) {
-            core.relight_into(&eval, part, region, out);
+            core.relight_into(&core.evaluator(&eval, light, k), part, region, out);
         }
     }
 }
@@ -236,7 +236,11 @@ mod tests {
             Bits::B8 => CorePlanes::U8(codes.iter().map(|&c| c as u8).collect()),
             Bits::B16 => CorePlanes::U16(codes.iter().map(|&c| c as u16).collect()),
         };
-        TileCore { region, planes }
+        TileCore {
+            region,
+            planes,
+            quant: None,
+        }
     }
 
     fn codes_of(core: &TileCore, t: usize) -> [u32; 9] {

@@ -272,6 +272,7 @@ mod tests {
         Manifest {
             format: crate::archive::FORMAT_NAME.into(),
             version: crate::archive::FORMAT_VERSION,
+            quantisation: None,
             title: None,
             width,
             height,

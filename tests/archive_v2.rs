@@ -3,6 +3,9 @@
 //! relit by the one relighting path with per-tile weights, and constant and
 //! absent planes relit exactly as their implied values.
 
+// Planes are indexed c = 0 … 2 and j = 0 … 5 as in FORMAT.md.
+#![allow(clippy::needless_range_loop)]
+
 mod archive_common;
 
 use relume::archive::{self, build_manifest, ManifestInput, TileRanges, WriteOptions, FORMAT_VERSION_2};
@@ -281,6 +284,44 @@ fn relighting_uses_each_tiles_own_weights() {
                 .fold(0f32, f32::max);
             // the same numbers in another f32 order: a few ulps of values ≤ ~2
             assert!(worst <= 2e-5, "level {level}: {worst}");
+        }
+    }
+}
+
+#[test]
+fn raw_tiles_of_version_2_decode_by_their_table() {
+    use relume::codec::raw_tile::{encode_raw, parse_raw_header};
+    let ranges = TileRanges {
+        color: Bits::B8,
+        coef: Bits::B16,
+        residual: Bits::B8,
+        normal: Bits::B8,
+    };
+    let w = write_v2(ranges, Bits::B16);
+    let values = archive::read_values(&w.index, &w.file, 0, Region::full(48, 40)).unwrap();
+    let max = w.index.manifest.max_tile_texels();
+    for (tx, ty) in [(0, 0), (1, 0), (2, 1), (1, 2)] {
+        let tile = decode_tile(&archive::read_tile(&w.index, &w.file, 0, tx, ty).unwrap(), max).unwrap();
+        let raw = encode_raw(&tile);
+        let h = parse_raw_header(&raw).unwrap();
+        assert_eq!((h.version, h.planes, h.bits), (2, 10, Bits::B16));
+        let q = h.quant.clone().unwrap();
+        let (sw, sh) = (h.width as usize, h.height as usize);
+        let code = |p: usize, i: usize| {
+            let at = h.planes_offset() + 2 * (p * sw * sh + i);
+            u16::from_le_bytes([raw[at], raw[at + 1]])
+        };
+        for y in 0..sh {
+            for x in 0..sw {
+                let t = (ty as usize * T as usize + y) * 48 + tx as usize * T as usize + x;
+                let i = y * sw + x;
+                for c in 0..3 {
+                    assert_eq!(q[c].decode(code(c, i)), values.color[t * 3 + c], "tile {tx},{ty}");
+                }
+                for j in 0..TERMS {
+                    assert_eq!(q[3 + j].decode(code(3 + j, i)), values.coef[t * TERMS + j]);
+                }
+            }
         }
     }
 }

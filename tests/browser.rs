@@ -229,6 +229,14 @@ fn viewer_pixels_equal_the_server_relight_and_tile_requests_are_bounded() {
     let manifest: Value =
         serde_json::from_slice(&http1::get(&format!("{base}/v1/textures/{id}")).unwrap().body).unwrap();
     let levels = manifest["levels"].as_array().unwrap();
+    let stored: BTreeSet<&str> = manifest["planes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    // the viewer draws the residual view, and must leave out the normals
+    assert!(stored.contains("residual") && stored.contains("nx"), "{stored:?}");
 
     let mid = f64::from(SIDE) / 2.0;
     let cases = [
@@ -317,13 +325,19 @@ fn viewer_pixels_equal_the_server_relight_and_tile_requests_are_bounded() {
         let texels_per_pixel = (f64::from(1u32 << level) * case.zoom).recip().powi(2);
         assert!(texels_per_pixel <= 2.0, "{}: {texels_per_pixel}", case.name);
 
-        // tile requests: each once, exactly the tiles under the screen
+        // tile requests: each once, exactly the tiles under the screen, and
+        // only the groups the viewer draws (the texture also stores normals)
         let requested: Vec<String> = got["tiles"]
             .as_array()
             .unwrap()
             .iter()
             .map(|u| {
-                let p = u.as_str().unwrap();
+                let (p, query) = u
+                    .as_str()
+                    .unwrap()
+                    .split_once('?')
+                    .unwrap_or((u.as_str().unwrap(), ""));
+                assert_eq!(query, "planes=color,coef,residual", "{}: {u}", case.name);
                 let rest = p.split("/tiles/").nth(1).unwrap();
                 rest.trim_end_matches("/raw").to_string()
             })

@@ -1,7 +1,8 @@
 // tiles.js: which tiles a view needs and getting them: the mip level for a
 // zoom (never more than twice the texels the screen shows), the tiles of that
 // level under the canvas, the raw tile form (docs/FORMAT.md §8) fetched and
-// parsed, and a bounded LRU cache of uploaded tiles (a limit in bytes).
+// parsed (only the plane groups the viewer draws: `viewerPlanes`), and a
+// bounded LRU cache of uploaded tiles (a limit in bytes).
 
 import { withLink } from "./api.js";
 
@@ -40,6 +41,16 @@ export function visibleTiles(manifest, level, view, width, height, dpr) {
   const cy = (v0 + v1) / 2 / T - 0.5;
   tiles.sort((a, b) => Math.hypot(a.x - cx, a.y - cy) - Math.hypot(b.x - cx, b.y - cy));
   return tiles;
+}
+
+/**
+ * The `planes=` list of the raw tiles the viewer asks for: colour and
+ * coefficients, and the residual when the manifest lists it (the residual
+ * view). Never the normals, which the viewer does not draw. An explicit list
+ * must be stored in full, so the residual is asked for only when it exists.
+ */
+export function viewerPlanes(manifest) {
+  return manifest.planes.some((p) => p.name === "residual") ? "color,coef,residual" : "color,coef";
 }
 
 const LITTLE_ENDIAN = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
@@ -82,8 +93,11 @@ export function parseRaw(buffer) {
  * wanted that have not started are dropped from the queue.
  */
 export class TileCache {
-  constructor({ textureId, tileSize, upload, release, limitBytes, concurrency = 6, onChange }) {
+  constructor({ textureId, tileSize, planes, upload, release, limitBytes, concurrency = 6, onChange }) {
     this.base = `/v1/textures/${encodeURIComponent(textureId)}/tiles`;
+    // only the groups the viewer draws: a raw tile without `planes` holds
+    // every stored group, the normals too
+    this.planes = planes;
     this.tileSize = tileSize;
     this.upload = upload;
     this.release = release;
@@ -143,7 +157,7 @@ export class TileCache {
   async fetchTile(t, k) {
     this.requests += 1;
     try {
-      const r = await fetch(withLink(`${this.base}/${t.level}/${t.x}/${t.y}/raw`));
+      const r = await fetch(withLink(`${this.base}/${t.level}/${t.x}/${t.y}/raw?planes=${this.planes}`));
       if (!r.ok) {
         let message = `${r.status}`;
         try {

@@ -11,7 +11,7 @@ import { followJob, texture } from "./api.js";
 import { ServerTiles } from "./fallback.js";
 import { evaluatorUniforms, Renderer } from "./gl.js";
 import { azimuthElevation, basis, LightDisc, lightFromDisc, parseLight, snapLight } from "./light.js";
-import { chooseLevel, levelMapping, TileCache, visibleTiles } from "./tiles.js";
+import { chooseLevel, levelMapping, TileCache, viewerPlanes, visibleTiles } from "./tiles.js";
 import { formatHash, MODES, parseHash } from "./view_state.js";
 
 const CACHE_BYTES = 384 * 1024 * 1024;
@@ -356,6 +356,7 @@ async function start() {
     cache = new TileCache({
       textureId: t.id,
       tileSize: t.tile_size,
+      planes: viewerPlanes(t),
       upload: (raw) => renderer.upload(raw),
       release: (gpu) => renderer.release(gpu),
       limitBytes: CACHE_BYTES,

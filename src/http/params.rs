@@ -43,7 +43,7 @@ pub enum RequestError {
     #[error("k '{0}' must be a finite number ≥ 0")]
     BadK(String),
     /// An unknown plane group.
-    #[error("planes '{0}' must be a comma-separated list of color, coef, residual")]
+    #[error("planes '{0}' must be a comma-separated list of color, coef, residual, normal (or all)")]
     BadPlanes(String),
     /// A page size outside 1..=max, or a cursor that is not an id of the list.
     #[error("bad paging: {0}")]

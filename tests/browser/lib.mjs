@@ -38,11 +38,14 @@ export async function readPixels(page) {
   return Buffer.from(b64, "base64");
 }
 
-/** Collects the URLs of raw-tile requests a page makes. */
+/** Collects the paths and queries of the tile requests (raw or relit) a page makes. */
 export function countTiles(page) {
   const urls = [];
   page.on("request", (r) => {
-    if (/\/tiles\/\d+\/\d+\/\d+\/(raw|relit\.\w+)/.test(r.url())) urls.push(new URL(r.url()).pathname);
+    if (/\/tiles\/\d+\/\d+\/\d+\/(raw|relit\.\w+)/.test(r.url())) {
+      const u = new URL(r.url());
+      urls.push(u.pathname + u.search);
+    }
   });
   return urls;
 }

@@ -110,7 +110,7 @@ try {
     renderer: await page.evaluate(() => window.relumeViewer.stats().renderer),
     notice: await page.textContent("#notice"),
     images: await page.$$eval("#fallback img", (imgs) => imgs.filter((i) => i.complete && i.naturalWidth > 0).length),
-    tiles: relit.filter((u) => u.endsWith("/relit.jpg")).length,
+    tiles: relit.filter((u) => u.split("?")[0].endsWith("/relit.jpg")).length,
   };
   await page.screenshot({ path: `${out}/fallback.png` });
   seen.errors = errors;

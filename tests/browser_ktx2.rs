@@ -19,6 +19,12 @@
 //! Every case is drawn again through WebGPU (SwiftShader's Vulkan) with the
 //! doc's WGSL (`relume_relight`, `relume_relight_world`), to the same bound.
 //!
+//! The texture also stores normals, which the KTX2 carries in layer 2's B
+//! and A (docs/ENGINE.md §3): the renderings are unchanged by them, and the
+//! nx, ny codes the page reads from the inflated levels at the slots
+//! `relume.planes` names are the archive's at every level, decoding to its
+//! normals bit for bit.
+//!
 //! Each pixel centre is one texel centre (the camera faces the quad,
 //! NEAREST sampling), so filtering does not enter. Without chromium, node or
 //! the npm modules the test prints "SKIPPED: …" and passes, unless `CI` is
@@ -31,8 +37,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use rand::{Rng, SeedableRng};
-use relume::archive::{self, build_manifest, write_to_file, ManifestInput, WriteOptions};
-use relume::model::{tangent_light, Bits, FloatMaps, LightDir, Region, ValueSpace};
+use relume::archive::{self, build_manifest, write_with_normals, ManifestInput, WriteOptions};
+use relume::model::fit::normal_mips;
+use relume::model::{tangent_light, Bits, CaptureNormals, FloatMaps, LightDir, Region, ValueSpace};
 use relume::pipeline::{relight_archive, LevelPick};
 use relume::pyramid::{self, MipFilter};
 use serde_json::{json, Value};
@@ -111,10 +118,35 @@ fn maps(w: u32, h: u32, seed: u64) -> FloatMaps {
     m
 }
 
-/// Writes an 8-bit texture archive of `maps` with all its mip levels.
+/// Random unit normals tilted up to about 60°, as a capture's stored normals
+/// (level 0, then its mips).
+fn normals(w: u32, h: u32, seed: u64) -> Vec<CaptureNormals> {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+    let n = (w * h) as usize;
+    let level0 = CaptureNormals {
+        width: w,
+        height: h,
+        normals: (0..n)
+            .map(|_| {
+                let v = [rng.gen_range(-0.85..0.85f32), rng.gen_range(-0.85..0.85f32), 1.0];
+                let len = (v[0] * v[0] + v[1] * v[1] + 1.0).sqrt();
+                v.map(|c| c / len)
+            })
+            .collect(),
+        albedo: vec![0.5; n],
+        confidence: (0..n).map(|_| rng.gen_range(0.0..1.0)).collect(),
+        fallbacks: 0,
+    };
+    let mut levels = vec![level0.clone()];
+    levels.extend(normal_mips(&level0));
+    levels
+}
+
+/// Writes an 8-bit texture archive of `maps` with all its mip levels and
+/// stored normals (which the relighting must ignore).
 fn archive_file(path: &Path, maps: &FloatMaps) {
     let p = pyramid::build(maps, &[], MipFilter::Refactor);
-    let manifest = build_manifest(ManifestInput {
+    let mut manifest = build_manifest(ManifestInput {
         width: maps.width,
         height: maps.height,
         tile_size: 32,
@@ -142,7 +174,17 @@ fn archive_file(path: &Path, maps: &FloatMaps) {
         .truncate(true)
         .open(path)
         .unwrap();
-    write_to_file(&mut file, &manifest, &p.quantise(Bits::B8), &p.residual, &opts).unwrap();
+    manifest.add_normal_planes().unwrap();
+    let normals = normals(maps.width, maps.height, 17);
+    write_with_normals(
+        &mut file,
+        &manifest,
+        &p.quantise(Bits::B8),
+        &p.residual,
+        &normals,
+        &opts,
+    )
+    .unwrap();
 }
 
 /// Rotation by `degrees` about the unit `axis` (Rodrigues), applied to `v`.
@@ -334,6 +376,46 @@ fn a_ktx2_rendered_by_webgl2_and_webgpu_with_the_doc_shaders_equals_the_cpu_reli
     for (l, s) in sizes.iter().enumerate() {
         let want = 3 * 4 * (128u64 >> l).max(1) * (64u64 >> l).max(1);
         assert_eq!(s, &json!([want, want]), "level {l}");
+    }
+    // the stored normals, read by the page at the JSON's slots, are the archive's
+    // codes at every level, and decode by the JSON's numbers to its normals exactly
+    let json_plane = |name: &str| {
+        let p = c["planes"]["planes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == name)
+            .unwrap_or_else(|| panic!("no {name} in {c}"))
+            .clone();
+        (
+            p["scale"].as_f64().unwrap() as f32,
+            p["bias"].as_f64().unwrap() as f32,
+        )
+    };
+    let (nx, ny) = (json_plane("nx"), json_plane("ny"));
+    let page_codes = c["normalCodes"].as_array().unwrap();
+    assert_eq!(page_codes.len(), levels.len());
+    for (l, got) in page_codes.iter().enumerate() {
+        let region = Region::full(levels[l].width, levels[l].height);
+        let want = archive::read_normal_codes(&index, &f, l as u32, region).unwrap();
+        let stored = archive::read_normals(&index, &f, l as u32, region).unwrap();
+        let got: Vec<u8> = got
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as u8)
+            .collect();
+        assert_eq!(got.len(), region.texels() * 2, "level {l}");
+        for t in 0..region.texels() {
+            assert_eq!(
+                [got[2 * t], got[2 * t + 1]].map(u16::from),
+                [want[3 * t], want[3 * t + 1]],
+                "level {l} texel {t}"
+            );
+            let value = |q: u8, (scale, bias): (f32, f32)| (f32::from(q) - bias) * scale;
+            let n = archive::normal_from_xy(value(got[2 * t], nx), value(got[2 * t + 1], ny));
+            assert_eq!(n, stored.normals[t], "level {l} texel {t}");
+        }
     }
 
     let got = seen["cases"].as_array().unwrap();

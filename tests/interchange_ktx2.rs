@@ -2,14 +2,17 @@
 //! crate (a reader relume did not write) and zstd: header, DFD, key/values,
 //! every level equal to the archive's stored mip codes, relighting from the
 //! file's data by the documented formula equal to the CPU evaluator within
-//! ±1 code, and refusals that leave no file.
+//! ±1 code, the capture's stored normals in layer 2 equal to the archive's
+//! codes (and decoding to its normals bit for bit), and refusals that leave
+//! no file.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use rand::{Rng, SeedableRng};
 use relume::archive::{
-    self, build_manifest, read_region, write_to_file, ArchiveIndex, ManifestInput, WriteOptions,
+    self, build_manifest, normal_from_xy, read_normal_codes, read_normals, read_region, write_to_file,
+    ArchiveIndex, ManifestInput, WriteOptions,
 };
 use relume::interchange::ktx2::encode_ktx2;
 use relume::model::{Bits, FloatMaps, LightDir, Region, ValueSpace};
@@ -182,6 +185,8 @@ fn header_dfd_and_key_values_are_as_the_specification_says() {
         (info["pixel_width"].as_u64(), info["pixel_height"].as_u64()),
         (Some(64), Some(32))
     );
+    // a texture without stored normals: no normal entry, no nx/ny slots
+    assert!(info.get("normal").is_none(), "{info}");
     let planes = info["planes"].as_array().unwrap();
     let slots: Vec<(String, u64, String)> = planes
         .iter()
@@ -438,4 +443,124 @@ fn inconsistent_levels_are_refused_by_the_encoder() {
     assert!(msg(&[short]).contains("x.ktx2"));
     // a single level is a valid file
     assert!(encode_ktx2(&[m], ValueSpace::Encoded, 3, file).is_ok());
+}
+
+/// Runs the relume binary in `dir`; panics with its stderr on failure.
+fn relume(args: &[&str], dir: &Path) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "relume {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn the_capture_normals_in_the_ktx2_are_the_stored_codes_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // a fitted capture stores its normals (odd size: padding, partial tiles)
+    relume(
+        &[
+            "synth", "--scene", "bumps", "--size", "37", "--held", "0", "-o", "c.zip",
+        ],
+        d,
+    );
+    relume(&["fit", "c.zip", "-o", "t.relume", "--tile", "16"], d);
+    relume(&["export", "t.relume", "--format", "ktx2", "-o", "t.ktx2"], d);
+    let (index, file) = open(&d.join("t.relume"));
+    let m = &index.manifest;
+    assert!(m.has_normals());
+    let bytes = std::fs::read(d.join("t.ktx2")).unwrap();
+
+    // the container is the three-layer one, with nx and ny listed in layer 2's B and A
+    let r = ktx2::Reader::new(&bytes[..]).unwrap();
+    let h = r.header();
+    assert_eq!((h.pixel_width, h.pixel_height, h.layer_count), (64, 64, 3));
+    assert_eq!(h.level_count as usize, m.levels.len());
+    let (_, json) = r.key_value_data().find(|(k, _)| *k == "relume.planes").unwrap();
+    let info: serde_json::Value = serde_json::from_slice(json.strip_suffix(b"\0").unwrap()).unwrap();
+    assert!(
+        info["normal"]
+            .as_str()
+            .unwrap()
+            .contains("sqrt(max(0, 1 − nx² − ny²))"),
+        "{info}"
+    );
+    let planes = info["planes"].as_array().unwrap();
+    assert_eq!(planes.len(), 11);
+    let quant = m.normal_quant().unwrap();
+    for (p, (name, channel, q)) in planes[9..]
+        .iter()
+        .zip([("nx", "b", quant[0]), ("ny", "a", quant[1])])
+    {
+        assert_eq!(
+            (p["name"].as_str(), p["layer"].as_u64(), p["channel"].as_str()),
+            (Some(name), Some(2), Some(channel))
+        );
+        assert_eq!(p["scale"].as_f64().unwrap() as f32, q.scale, "{name}");
+        assert_eq!(p["bias"].as_f64().unwrap() as f32, q.bias, "{name}");
+    }
+
+    let levels = decoded_levels(&bytes);
+    let mut checked = 0;
+    for (l, (pw, ph, raw)) in levels.iter().enumerate() {
+        let level = &m.levels[l];
+        let region = Region::full(level.width, level.height);
+        let codes = read_normal_codes(&index, &file, l as u32, region).unwrap();
+        let stored = read_normals(&index, &file, l as u32, region).unwrap();
+        let q = read_region(&index, &file, l as u32, region).unwrap();
+        let (cw, ch) = (level.width as usize, level.height as usize);
+        let layer2 = 2 * pw * ph * 4;
+        for y in 0..*ph {
+            for x in 0..*pw {
+                let t = y.min(ch - 1) * cw + x.min(cw - 1);
+                let px = &raw[layer2 + (y * pw + x) * 4..][..4];
+                // k5 as before, the residual slot 0, then the stored nx and ny codes
+                let want = [q.coef[t * 6 + 5], 0, codes[t * 3], codes[t * 3 + 1]].map(|v| v as u8);
+                assert_eq!(px, want, "level {l} ({x}, {y})");
+                if x < cw && y < ch {
+                    // decoded by the JSON's numbers: the archive's normal, bit for bit
+                    let value = |c: u8, p: &serde_json::Value| {
+                        (f32::from(c) - p["bias"].as_f64().unwrap() as f32)
+                            * p["scale"].as_f64().unwrap() as f32
+                    };
+                    let n = normal_from_xy(value(px[2], &planes[9]), value(px[3], &planes[10]));
+                    assert_eq!(n, stored.normals[t], "level {l} ({x}, {y})");
+                    checked += 1;
+                }
+            }
+        }
+    }
+    // 37² + 19² + 10² + 5² + 3² + 2² + 1
+    assert_eq!(checked, 1369 + 361 + 100 + 25 + 9 + 4 + 1);
+
+    // --no-normals: the same coefficients, layer 2's B and A zero, no entry
+    relume(
+        &["fit", "c.zip", "-o", "n.relume", "--tile", "16", "--no-normals"],
+        d,
+    );
+    relume(&["export", "n.relume", "--format", "ktx2", "-o", "n.ktx2"], d);
+    let plain = std::fs::read(d.join("n.ktx2")).unwrap();
+    let r = ktx2::Reader::new(&plain[..]).unwrap();
+    let (_, json) = r.key_value_data().find(|(k, _)| *k == "relume.planes").unwrap();
+    let info: serde_json::Value = serde_json::from_slice(json.strip_suffix(b"\0").unwrap()).unwrap();
+    assert!(info.get("normal").is_none());
+    assert_eq!(info["planes"].as_array().unwrap().len(), 9);
+    for ((pw, ph, with), (_, _, without)) in levels.iter().zip(decoded_levels(&plain)) {
+        assert_eq!(with.len(), without.len());
+        for (i, (a, b)) in with.iter().zip(&without).enumerate() {
+            let (layer, channel) = (i / (pw * ph * 4), i % 4);
+            if layer == 2 && channel >= 2 {
+                assert_eq!(*b, 0);
+            } else {
+                assert_eq!(a, b, "byte {i}");
+            }
+        }
+    }
 }

@@ -36,8 +36,8 @@ use crate::codec::tile::{self, GroupSet, TileGeometry};
 use crate::model::{CaptureNormals, QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
 pub use read::{
-    decode_checked, normal_from_xy, open, read_level, read_normals, read_region, read_tile, RangeRead,
-    StoredNormals,
+    decode_checked, normal_from_xy, open, read_level, read_normal_codes, read_normals, read_region,
+    read_tile, RangeRead, StoredNormals,
 };
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
 

@@ -309,6 +309,39 @@ pub fn normal_from_xy(x: f32, y: f32) -> [f32; 3] {
     }
 }
 
+/// Reads the stored normal codes of a region of one level as they are in the
+/// tiles, interleaved nx, ny, conf per texel, rows top first (for writers
+/// that carry the codes on unchanged, as the KTX2 export does);
+/// [`ArchiveError::BadInput`] when the texture stores none.
+pub fn read_normal_codes(
+    index: &ArchiveIndex,
+    src: &dyn RangeRead,
+    level: u32,
+    region: crate::model::Region,
+) -> Result<Vec<u16>, ArchiveError> {
+    if !index.manifest.has_normals() {
+        return Err(ArchiveError::BadInput("the texture stores no normals".into()));
+    }
+    let mut out = vec![0u16; region.texels() * 3];
+    for_each_run(
+        index,
+        src,
+        level,
+        region,
+        GroupSet::NORMAL,
+        |tile, s0, d0, len| {
+            let codes = tile.normal.as_deref().expect("decode_checked requires the group");
+            let plane = tile.texels();
+            for (s, d) in (s0..s0 + len).zip(d0..) {
+                for c in 0..3 {
+                    out[d * 3 + c] = codes[c * plane + s];
+                }
+            }
+        },
+    )?;
+    Ok(out)
+}
+
 /// Reads the stored normals of a region of one level (the `normal` group),
 /// touching only the tiles under it; [`ArchiveError::BadInput`] when the
 /// texture stores none (the caller falls back to normals from coefficients).

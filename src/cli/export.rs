@@ -9,7 +9,7 @@ pub(super) enum ExportFormat {
     Ptm,
     Exr,
     Png,
-    /// relight's web format: info.json + plane_0..2.jpg, or with --layout deepzoom plane_N.dzi + plane_N_files/ (OpenLIME's `rti` layer).
+    /// relight's web format: info.json + plane_0..2.jpg, or with --layout deepzoom plane_N.dzi + plane_N_files/ (OpenLIME's `rti` layer); normals.png when the texture stores normals.
     Relight,
     Ktx2,
     /// Tangent-space normals as an 8-bit RGB PNG (OpenGL, +Y up, n = 2·rgb − 1): the capture's stored normals, else from the coefficients.
@@ -69,9 +69,22 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
                     a.texture.display()
                 );
             }
+            // the capture's stored normals as relight-cli's normals.png
+            let normals = if m.has_normals() {
+                let stored =
+                    archive::read_normals(&index, &file, a.level, Region::full(info.width, info.height))?;
+                eprintln!(
+                    "{}: the stored normals",
+                    relume::interchange::relight_web::NORMALS_FILE
+                );
+                Some(stored.normals)
+            } else {
+                None
+            };
             match a.layout {
                 WebLayout::Image => relume::interchange::relight_web::write_folder(
                     &maps.dequantise(),
+                    normals.as_deref(),
                     a.quality,
                     &m.lights,
                     &a.output,
@@ -80,6 +93,7 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
                     let levels = levels_from(&index, &file, a.level, maps)?;
                     relume::interchange::relight_web::write_deepzoom_folder(
                         &levels,
+                        normals.as_deref(),
                         m.tile_size,
                         m.border,
                         a.quality,
@@ -137,8 +151,23 @@ fn export_ktx2(
     use relume::interchange::ktx2;
     ktx2::require_8_bit(first.params.bits, output)?;
     let levels = levels_from(index, file, level, first)?;
+    // the capture's stored normals ride along in layer 2 (docs/ENGINE.md §3)
+    let normals = match index.manifest.normal_quant() {
+        Some(quant) => Some(ktx2::KtxNormals {
+            levels: levels
+                .iter()
+                .enumerate()
+                .map(|(i, m)| {
+                    archive::read_normal_codes(index, file, level + i as u32, Region::full(m.width, m.height))
+                })
+                .collect::<Result<_, _>>()?,
+            quant,
+        }),
+        None => None,
+    };
     ktx2::write_ktx2(
         &levels,
+        normals.as_ref(),
         index.manifest.value_space,
         ktx2::DEFAULT_ZSTD_LEVEL,
         output,

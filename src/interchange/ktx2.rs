@@ -9,7 +9,14 @@
 //! |-------|---------|---------|---------|----|
 //! | 0     | color_r | color_g | color_b | k0 |
 //! | 1     | k1      | k2      | k3      | k4 |
-//! | 2     | k5      | 0       | 0       | 0  |
+//! | 2     | k5      | 0       | nx      | ny |
+//!
+//! nx and ny are the capture's stored normals (the archive's `normal` group,
+//! docs/FORMAT.md §1) when the texture has them, else 0 and absent from the
+//! JSON; layer 2's G is the raw tiles' residual slot, left 0, so nx and ny
+//! sit where the raw tile of `?planes=all` puts them. The layer count and
+//! sizes are the same with or without normals: a reader of the three-layer
+//! layout reads both. `conf` is not exported (it would need a fourth layer).
 //!
 //! Channels hold relume's 8-bit codes q unchanged (a sampler returns q/255);
 //! every plane's scale and bias (value = (q − bias)·scale) is in the
@@ -28,7 +35,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::{file_name, write_file, InterchangeError, MAX_TEXELS};
-use crate::model::{Bits, QuantMaps, ValueSpace, TERMS};
+use crate::model::{Bits, PlaneQuant, QuantMaps, ValueSpace, TERMS};
 
 /// The KTX 2.0 file identifier, «KTX 20»\r\n\x1A\n.
 pub const IDENTIFIER: [u8; 12] = [
@@ -60,6 +67,23 @@ pub const PLANE_SLOTS: [(&str, u32, usize); 3 + TERMS] = [
     ("k5", 2, 0),
 ];
 
+/// (plane, layer, channel index) of the stored normals' planes, when exported.
+pub const NORMAL_SLOTS: [(&str, u32, usize); 2] = [("nx", 2, 2), ("ny", 2, 3)];
+
+/// How [`PlanesInfo::normal`] says the normal is rebuilt.
+pub const NORMAL_FORMULA: &str = "n = (nx, ny, sqrt(max(0, 1 − nx² − ny²))) / |…|, nx and ny = (q − bias) · scale: \
+the capture's photometric-stereo normal in the texture's frame (x right, y up the image, z out of the surface; OpenGL convention)";
+
+/// The capture's stored normals for the export: per exported level (the
+/// same levels as the coefficient maps) the codes interleaved nx, ny, conf,
+/// as `archive::read_normal_codes` gives them, and the planes' quantisation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KtxNormals {
+    pub levels: Vec<Vec<u16>>,
+    /// nx, ny, conf.
+    pub quant: [PlaneQuant; 3],
+}
+
 const CHANNEL_NAMES: [&str; 4] = ["r", "g", "b", "a"];
 const HEADER_LEN: usize = 80;
 const LEVEL_INDEX_ENTRY: usize = 24;
@@ -80,13 +104,17 @@ pub struct PlanesInfo {
     pub pixel_height: u32,
     /// The relighting formula with the dequantisation.
     pub formula: String,
+    /// [`NORMAL_FORMULA`] when the file carries the capture's normals (then
+    /// `planes` lists `nx` and `ny`); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<String>,
     pub planes: Vec<PlaneSlot>,
 }
 
 /// Where one plane is and how its codes dequantise.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlaneSlot {
-    /// `color_r`, `color_g`, `color_b`, `k0` … `k5`.
+    /// `color_r`, `color_g`, `color_b`, `k0` … `k5`, then `nx`, `ny` when exported.
     pub name: String,
     pub layer: u32,
     /// `r`, `g`, `b` or `a`.
@@ -135,6 +163,18 @@ pub fn encode_ktx2(
     zstd_level: i32,
     file: &Path,
 ) -> Result<Vec<u8>, InterchangeError> {
+    encode_ktx2_with_normals(levels, None, value_space, zstd_level, file)
+}
+
+/// As [`encode_ktx2`], with the capture's stored normals in layer 2's B and
+/// A when `normals` is given (module docs).
+pub fn encode_ktx2_with_normals(
+    levels: &[QuantMaps],
+    normals: Option<&KtxNormals>,
+    value_space: ValueSpace,
+    zstd_level: i32,
+    file: &Path,
+) -> Result<Vec<u8>, InterchangeError> {
     let bad = |problem: String| InterchangeError::BadMaps {
         file: file_name(file),
         problem,
@@ -177,11 +217,36 @@ pub fn encode_ktx2(
             )));
         }
     }
+    if let Some(n) = normals {
+        if n.levels.len() != levels.len() {
+            return Err(bad(format!(
+                "{} levels of normals for {} levels of coefficients",
+                n.levels.len(),
+                levels.len()
+            )));
+        }
+        for (l, (codes, m)) in n.levels.iter().zip(levels).enumerate() {
+            if codes.len() != m.texels() * 3 {
+                return Err(bad(format!(
+                    "level {l} has {} normal codes for {}×{} texels (3 per texel)",
+                    codes.len(),
+                    m.width,
+                    m.height
+                )));
+            }
+            if let Some(q) = codes.iter().find(|&&q| q > 255) {
+                return Err(bad(format!(
+                    "level {l} holds normal code {q}, above the 8-bit maximum 255"
+                )));
+            }
+        }
+    }
 
     // Level images, largest first (the index order), each one zstd frame.
     let mut frames = Vec::with_capacity(levels.len());
     for (l, m) in levels.iter().enumerate() {
-        let raw = level_image(m, ktx_side(pw, l as u32), ktx_side(ph, l as u32));
+        let normal_codes = normals.map(|n| n.levels[l].as_slice());
+        let raw = level_image(m, normal_codes, ktx_side(pw, l as u32), ktx_side(ph, l as u32));
         let frame = zstd::bulk::compress(&raw, zstd_level).map_err(|source| InterchangeError::Io {
             file: file_name(file),
             source,
@@ -198,6 +263,7 @@ pub fn encode_ktx2(
         pixel_width: pw,
         pixel_height: ph,
         formula: FORMULA.into(),
+        normal: normals.map(|_| NORMAL_FORMULA.to_string()),
         planes: PLANE_SLOTS
             .iter()
             .enumerate()
@@ -208,13 +274,20 @@ pub fn encode_ktx2(
                     let p = first.params.coef[i - 3];
                     (p.scale, p.bias)
                 };
-                PlaneSlot {
-                    name: name.into(),
-                    layer,
-                    channel: CHANNEL_NAMES[channel].into(),
-                    scale,
-                    bias,
-                }
+                (name, layer, channel, scale, bias)
+            })
+            .chain(normals.into_iter().flat_map(|n| {
+                NORMAL_SLOTS
+                    .iter()
+                    .zip(n.quant)
+                    .map(|(&(name, layer, channel), q)| (name, layer, channel, q.scale, q.bias))
+            }))
+            .map(|(name, layer, channel, scale, bias)| PlaneSlot {
+                name: name.into(),
+                layer,
+                channel: CHANNEL_NAMES[channel].into(),
+                scale,
+                bias,
             })
             .collect(),
     };
@@ -281,17 +354,19 @@ pub fn encode_ktx2(
 /// file is left.
 pub fn write_ktx2(
     levels: &[QuantMaps],
+    normals: Option<&KtxNormals>,
     value_space: ValueSpace,
     zstd_level: i32,
     path: &Path,
 ) -> Result<(), InterchangeError> {
-    let bytes = encode_ktx2(levels, value_space, zstd_level, path)?;
+    let bytes = encode_ktx2_with_normals(levels, normals, value_space, zstd_level, path)?;
     write_file(path, &bytes)
 }
 
 /// One level's uncompressed image: 3 layers of pw × ph RGBA8 texels, rows top
-/// first, the content repeated past its last column and row.
-fn level_image(m: &QuantMaps, pw: u32, ph: u32) -> Vec<u8> {
+/// first, the content repeated past its last column and row; `normals` (nx,
+/// ny, conf per texel) fill the [`NORMAL_SLOTS`].
+fn level_image(m: &QuantMaps, normals: Option<&[u16]>, pw: u32, ph: u32) -> Vec<u8> {
     let (pw, ph, w, h) = (pw as usize, ph as usize, m.width as usize, m.height as usize);
     let layer_len = pw * ph * 4;
     let mut out = vec![0u8; layer_len * LAYERS as usize];
@@ -308,6 +383,18 @@ fn level_image(m: &QuantMaps, pw: u32, ph: u32) -> Vec<u8> {
                     m.coef[t * TERMS + i - 3]
                 };
                 out[base + (y * pw + x) * 4] = q as u8;
+            }
+        }
+    }
+    if let Some(codes) = normals {
+        for (i, &(_, layer, channel)) in NORMAL_SLOTS.iter().enumerate() {
+            let base = layer as usize * layer_len + channel;
+            for y in 0..ph {
+                let row = y.min(h - 1) * w;
+                for x in 0..pw {
+                    let t = row + x.min(w - 1);
+                    out[base + (y * pw + x) * 4] = codes[t * 3 + i] as u8;
+                }
             }
         }
     }

@@ -24,7 +24,9 @@
 // written level by level (rgba8unorm, 2d-array, nearest filters), read back
 // with copyTextureToBuffer to OUT/<name>.webgpu.rgba.
 //
-// Prints one JSON object: the container as ktx-parse read it, per case its
+// Prints one JSON object: the container as ktx-parse read it (with, when
+// `relume.planes` lists nx and ny, each level's content nx, ny codes read
+// from the inflated level at the slots the JSON gives), per case its
 // size, and everything that failed (page errors, shader logs, GL and WebGPU
 // errors).
 // Usage: node ktx2.mjs FILE.ktx2 LIBRARY.glsl LIBRARY.wgsl CASES.json OUT
@@ -148,12 +150,29 @@ async function render(cases) {
   gl.texStorage3D(gl.TEXTURE_2D_ARRAY, ktx.levels.length, gl.RGBA8, ktx.pixelWidth, ktx.pixelHeight, ktx.layerCount);
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
   container.levelBytes = [];
+  // the capture's normals, when the JSON lists them (docs/ENGINE.md §3)
+  const normalSlots = ["nx", "ny"].map((n) => planes.planes.find((p) => p.name === n)).filter(Boolean);
+  container.normalCodes = [];
   ktx.levels.forEach((level, l) => {
     const w = Math.max(1, ktx.pixelWidth >> l);
     const h = Math.max(1, ktx.pixelHeight >> l);
     const data = decompress(level.levelData);
     container.levelBytes.push([data.length, level.uncompressedByteLength]);
     if (data.length !== w * h * 4 * ktx.layerCount) errors.push(`level ${l}: ${data.length} bytes for ${w}×${h}`);
+    if (normalSlots.length === 2) {
+      // the content texels' nx, ny codes, interleaved, from the slots the JSON names
+      const cw = Math.ceil(planes.content_width / 2 ** l);
+      const ch = Math.ceil(planes.content_height / 2 ** l);
+      const codes = new Uint8Array(cw * ch * 2);
+      for (let y = 0; y < ch; y += 1) {
+        for (let x = 0; x < cw; x += 1) {
+          normalSlots.forEach((p, i) => {
+            codes[(y * cw + x) * 2 + i] = data[(p.layer * w * h + y * w + x) * 4 + "rgba".indexOf(p.channel)];
+          });
+        }
+      }
+      container.normalCodes.push(Array.from(codes));
+    }
     gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, l, 0, 0, 0, w, h, ktx.layerCount, gl.RGBA, gl.UNSIGNED_BYTE, data);
   });
   gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_MIN_FILTER, gl.NEAREST_MIPMAP_NEAREST);

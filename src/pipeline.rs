@@ -127,6 +127,19 @@ pub struct FittedTexture {
     pub report: Option<FitReport>,
 }
 
+/// Stores `level0` (unit normals of level 0, z ≥ 0 as the archive keeps
+/// them) and its renormalised block-average mips as the texture's `normal`
+/// group: the capture's normals after a fit, or imported ones.
+pub fn attach_normals(fitted: &mut FittedTexture, level0: CaptureNormals) -> Result<(), PipelineError> {
+    let mut levels = Vec::with_capacity(pyramid::level_count(level0.width, level0.height) as usize);
+    let mips = normal_mips(&level0);
+    levels.push(level0);
+    levels.extend(mips);
+    fitted.manifest.add_normal_planes()?;
+    fitted.normals = levels;
+    Ok(())
+}
+
 /// Fits the capture at `capture` (directory or archive file) and writes the
 /// texture archive to `out`. Returns the manifest written and the fit report.
 pub fn fit_to_archive(
@@ -470,16 +483,6 @@ pub fn fit_capture(
         report.warnings.extend(d.warnings.iter().cloned());
         report.light_detection = Some(d.clone());
     }
-    let normals = match result.normals {
-        Some(level0) => {
-            let mut levels = Vec::with_capacity(pyramid::level_count(level0.width, level0.height) as usize);
-            let mips = normal_mips(&level0);
-            levels.push(level0);
-            levels.extend(mips);
-            levels
-        }
-        None => Vec::new(),
-    };
     let pyr = pyramid::build_from(result.maps, result.residual, opts.mip_filter);
     let mut fitted = quantise_pyramid(
         pyr,
@@ -492,9 +495,8 @@ pub fn fit_capture(
             imported_from: None,
         },
     )?;
-    if !normals.is_empty() {
-        fitted.manifest.add_normal_planes()?;
-        fitted.normals = normals;
+    if let Some(level0) = result.normals {
+        attach_normals(&mut fitted, level0)?;
     }
     tracing::debug!(
         seconds = started.elapsed().as_secs_f64(),

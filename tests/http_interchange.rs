@@ -1,6 +1,7 @@
 //! Interchange over HTTP. The relight web format served live
 //! (`/v1/textures/{id}/relight/...`, Deep Zoom layout): every file equals the folder `relume export --format relight
-//! --layout deepzoom` writes from the same stored archive, byte for byte;
+//! --layout deepzoom` writes from the same stored archive, byte for byte
+//! (but its `normals.png`, a whole-texture image not served live);
 //! a level that is not a number is a 400, unknown planes, levels and tiles 404; answers carry a strong ETag
 //! and a matching `If-None-Match` gets 304. The relight API's `frame=`: a
 //! world light with a tangent frame relights as the tangent-space light.
@@ -94,6 +95,12 @@ async fn the_live_folder_equals_the_deepzoom_export() {
     assert!(files.len() > 4 + 3 * 7, "{}", files.len());
     for (rel, path) in &files {
         let r = s.get(&format!("/v1/textures/{id}/relight/{rel}")).await;
+        if rel == "normals.png" {
+            // the export's one whole-texture image of the stored normals is
+            // not served live (the tiled normals route serves them)
+            assert_eq!(r.status, StatusCode::NOT_FOUND, "{rel}");
+            continue;
+        }
         assert_eq!(r.status, StatusCode::OK, "{rel}: {}", r.text());
         assert!(
             r.body[..] == std::fs::read(path).unwrap()[..],

@@ -2,6 +2,8 @@
 //! texture exported with `relume export --format relight`, read back with the
 //! format's own formula written here from its description (docs/INTERCHANGE.md,
 //! not relume's evaluator), and imported again; bad folders refused by name.
+//! The stored normals go out as relight-cli's `normals.png` (both layouts)
+//! and come back in on import.
 
 use std::path::Path;
 
@@ -98,7 +100,7 @@ fn export(tex: &Path, out: &Path, quality: u8) {
     let file = std::fs::File::open(tex).unwrap();
     let index = archive::open(&file).unwrap();
     let maps = archive::read_region(&index, &file, 0, Region::full(SIZE, SIZE)).unwrap();
-    relight_web::write_folder(&maps.dequantise(), quality, &index.manifest.lights, out).unwrap();
+    relight_web::write_folder(&maps.dequantise(), None, quality, &index.manifest.lights, out).unwrap();
 }
 
 const LIGHTS: [[f64; 3]; 4] = [
@@ -254,14 +256,14 @@ fn bad_folders_are_refused_by_name_and_export_leaves_nothing() {
     let maps = archive::read_region(&index, &file, 0, Region::full(SIZE, SIZE))
         .unwrap()
         .dequantise();
-    let e = relight_web::write_folder(&maps, 95, &[], &junk).unwrap_err();
+    let e = relight_web::write_folder(&maps, None, 95, &[], &junk).unwrap_err();
     assert!(e.to_string().contains("not empty"), "{e}");
     assert_eq!(std::fs::read(junk.join("info.json")).unwrap(), b"{\"width\": ");
     // non-finite maps: refused, nothing written, no temporary folder left
     let mut bad = maps.clone();
     bad.coef[7] = f32::NAN;
     let target = tmp.path().join("never");
-    assert!(relight_web::write_folder(&bad, 95, &[], &target).is_err());
+    assert!(relight_web::write_folder(&bad, None, 95, &[], &target).is_err());
     assert!(!target.exists());
     let leftovers: Vec<_> = std::fs::read_dir(tmp.path())
         .unwrap()
@@ -269,4 +271,155 @@ fn bad_folders_are_refused_by_name_and_export_leaves_nothing() {
         .filter(|e| e.file_name().to_string_lossy().starts_with(".relume-web-"))
         .collect();
     assert!(leftovers.is_empty());
+}
+
+/// Runs the relume binary in `dir`: its stderr, and whether it succeeded.
+fn relume(args: &[&str], dir: &Path) -> (bool, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn angle_deg(a: [f32; 3], b: [f32; 3]) -> f64 {
+    let dot: f64 = (0..3).map(|i| f64::from(a[i]) * f64::from(b[i])).sum();
+    let len = |v: [f32; 3]| v.iter().map(|&c| f64::from(c).powi(2)).sum::<f64>().sqrt();
+    (dot / (len(a) * len(b))).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+fn stored_normals(tex: &Path, level: u32) -> archive::StoredNormals {
+    let file = std::fs::File::open(tex).unwrap();
+    let index = archive::open(&file).unwrap();
+    let info = index.manifest.level(level).unwrap();
+    archive::read_normals(&index, &file, level, Region::full(info.width, info.height)).unwrap()
+}
+
+/// `export --format relight` writes the stored normals as normals.png (8-bit
+/// RGB, rgb = round(255·(n + 1)/2), exactly the stored normals' encoding) in
+/// both layouts; `import` of the folder stores them as the texture's normals,
+/// within the two 8-bit roundings (PNG, then the archive's codes) of the
+/// original. Measured: mean 0.19°, worst 0.55°.
+#[test]
+fn the_stored_normals_go_out_as_normals_png_and_come_back_in() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let tex = fitted(d);
+    let stored = stored_normals(&tex, 0);
+    let (ok, printed) = relume(&["export", "t.relume", "--format", "relight", "-o", "web"], d);
+    assert!(ok, "{printed}");
+    assert!(printed.contains("normals.png: the stored normals"), "{printed}");
+    let png = image::open(d.join("web/normals.png")).unwrap();
+    assert_eq!(png.color(), image::ColorType::Rgb8);
+    let want: Vec<u8> = stored
+        .normals
+        .iter()
+        .flat_map(|&n| relume::model::normals::encode_normal_rgb8(n))
+        .collect();
+    assert_eq!(png.to_rgb8().into_raw(), want);
+    // info.json is relight's, with no entry for the normals
+    let info: Value = serde_json::from_slice(&std::fs::read(d.join("web/info.json")).unwrap()).unwrap();
+    assert!(!info.to_string().contains("normal"), "{info}");
+
+    // the Deep Zoom layout at level 1: one normals.png of that level
+    let (ok, printed) = relume(
+        &[
+            "export", "t.relume", "--format", "relight", "--layout", "deepzoom", "--level", "1", "-o", "dz",
+        ],
+        d,
+    );
+    assert!(ok, "{printed}");
+    let level1: Vec<u8> = stored_normals(&tex, 1)
+        .normals
+        .iter()
+        .flat_map(|&n| relume::model::normals::encode_normal_rgb8(n))
+        .collect();
+    let png = image::open(d.join("dz/normals.png")).unwrap();
+    assert_eq!((png.width(), png.height()), (SIZE / 2, SIZE / 2));
+    assert_eq!(png.to_rgb8().into_raw(), level1);
+
+    // imported again: the normal group holds them, and the export says so
+    let (ok, printed) = relume(&["import", "web", "-o", "back.relume"], d);
+    assert!(ok, "{printed}");
+    assert!(
+        printed.contains("normals.png: stored as the texture's normals"),
+        "{printed}"
+    );
+    let back = stored_normals(&d.join("back.relume"), 0);
+    let e: Vec<f64> = back
+        .normals
+        .iter()
+        .zip(&stored.normals)
+        .map(|(a, b)| angle_deg(*a, *b))
+        .collect();
+    let mean = e.iter().sum::<f64>() / e.len() as f64;
+    let worst = e.iter().copied().fold(0.0, f64::max);
+    eprintln!("normals.png round trip: mean {mean:.3}°, worst {worst:.3}°");
+    assert!(mean <= 0.3 && worst <= 0.8, "mean {mean}°, worst {worst}°");
+    assert!(back.confidence.iter().all(|&c| c == 1.0));
+    let (ok, printed) = relume(
+        &["export", "back.relume", "--format", "normals", "-o", "n.png"],
+        d,
+    );
+    assert!(ok && printed.contains("normals from the capture"), "{printed}");
+    // and the Deep Zoom folder imports with its normals too (level 1's size)
+    let (ok, printed) = relume(&["import", "dz", "-o", "dz.relume"], d);
+    assert!(ok, "{printed}");
+    assert_eq!(stored_normals(&d.join("dz.relume"), 0).width, SIZE / 2);
+
+    // without normals.png: a texture without normals, as before
+    std::fs::remove_file(d.join("web/normals.png")).unwrap();
+    let (ok, printed) = relume(&["import", "web", "-o", "plain.relume"], d);
+    assert!(ok && !printed.contains("normals.png"), "{printed}");
+    let file = std::fs::File::open(d.join("plain.relume")).unwrap();
+    assert!(!archive::open(&file).unwrap().manifest.has_normals());
+}
+
+/// A normals.png of the wrong size, a grey one or one with a zero normal is
+/// refused by name, and nothing is written.
+#[test]
+fn a_bad_normals_png_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let tex = fitted(d);
+    export(&tex, &d.join("web"), 95);
+    let cases: [(&str, image::DynamicImage, &str); 3] = [
+        (
+            "wrong size",
+            image::DynamicImage::ImageRgb8(image::RgbImage::from_pixel(
+                SIZE,
+                SIZE + 1,
+                image::Rgb([128, 128, 255]),
+            )),
+            "it is 64×65, info.json says 64×64",
+        ),
+        (
+            "grey",
+            image::DynamicImage::ImageLuma8(image::GrayImage::from_pixel(SIZE, SIZE, image::Luma([200]))),
+            "normals.png",
+        ),
+        (
+            "zero normal",
+            {
+                let mut img = image::RgbImage::from_pixel(SIZE, SIZE, image::Rgb([128, 128, 255]));
+                img.put_pixel(3, 5, image::Rgb([128, 128, 128]));
+                image::DynamicImage::ImageRgb8(img)
+            },
+            "(3, 5)",
+        ),
+    ];
+    for (what, img, says) in cases {
+        img.save(d.join("web/normals.png")).unwrap();
+        let (ok, printed) = relume(&["import", "web", "-o", "x.relume"], d);
+        assert!(!ok, "{what}: {printed}");
+        assert!(
+            printed.contains("normals.png") && printed.contains(says),
+            "{what}: {printed}"
+        );
+        assert!(!d.join("x.relume").exists(), "{what}");
+    }
 }

@@ -105,6 +105,7 @@ pub(super) fn from_normals(a: FromNormalsArgs) -> Result<()> {
         "normals".to_string(),
         None,
         converted.value_space,
+        None,
         &a.output,
     )
 }

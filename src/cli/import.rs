@@ -1,5 +1,6 @@
 //! `relume import`: an HP .ptm (every variant), a relight web-format
-//! folder (type ptm, colorspace lrgb) or an RTIBuilder HSH `.rti` (resampled
+//! folder (type ptm, colorspace lrgb; its `normals.png`, when it has one,
+//! stored as the texture's normals) or an RTIBuilder HSH `.rti` (resampled
 //! into the biquadratic; its RMSE is printed and kept in the manifest's
 //! `import_rmse`) as a texture archive (no fit report, no residual; the
 //! manifest's `imported_from` names the source format).
@@ -27,6 +28,8 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         && (a.input.extension().is_some_and(|e| e.eq_ignore_ascii_case("rti")) || starts_like_rti(&a.input));
     // the resampling RMSE of an .rti, for the manifest's `import_rmse`
     let mut import_rmse = None;
+    // normals that come with the source (a web folder's normals.png)
+    let mut normals = None;
     // (maps, the source format for the manifest's `imported_from`, a title)
     let (maps, origin, title) = if is_rti {
         // its message already names the file and the problem; `{:#}` would
@@ -49,7 +52,14 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         } else {
             a.input.parent().map(Path::to_path_buf).unwrap_or_default()
         };
-        let maps = relume::interchange::relight_web::read_folder(&a.input)?;
+        let (maps, web_normals) = relume::interchange::relight_web::read_folder_with_normals(&a.input)?;
+        if web_normals.is_some() {
+            eprintln!(
+                "{}: stored as the texture's normals",
+                relume::interchange::relight_web::NORMALS_FILE
+            );
+        }
+        normals = web_normals;
         let title = folder.file_name().map(|s| s.to_string_lossy().into_owned());
         (maps, "relight:ptm/lrgb".to_string(), title)
     } else {
@@ -64,32 +74,39 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         tile_size: a.tile,
         ..FitOptions::default()
     };
-    write_imported(maps, &opts, title, origin, import_rmse, &a.output)
-}
-
-/// Writes imported maps (no fit: no residual, no report) as a texture at
-/// `output`, recording what they came from; shared by `import` and
-/// `from-normals`.
-pub(super) fn write_imported(
-    maps: relume::model::FloatMaps,
-    opts: &FitOptions,
-    title: Option<String>,
-    origin: String,
-    import_rmse: Option<f64>,
-    output: &Path,
-) -> Result<()> {
+    let normals = normals.map(|n| imported_normals(maps.width, maps.height, n));
     write_imported_in(
         maps,
-        opts,
+        &opts,
         title,
         origin,
         import_rmse,
         ValueSpace::Encoded,
-        output,
+        normals,
+        &a.output,
     )
 }
 
-/// [`write_imported`] for maps whose values live in `value_space`.
+/// Imported unit normals as the archive's normal group: z made ≥ 0 (the
+/// archive stores nx, ny and rebuilds z ≥ 0), confidence 1 (no stereo
+/// behind them to grade), no albedo.
+fn imported_normals(width: u32, height: u32, normals: Vec<[f32; 3]>) -> relume::model::CaptureNormals {
+    let n = normals.len();
+    relume::model::CaptureNormals {
+        width,
+        height,
+        normals: normals.into_iter().map(|v| [v[0], v[1], v[2].abs()]).collect(),
+        albedo: vec![0.0; n],
+        confidence: vec![1.0; n],
+        fallbacks: 0,
+    }
+}
+
+/// Writes imported maps (no fit: no residual, no report) whose values live
+/// in `value_space` as a texture at `output`, recording what they came from,
+/// with the level-0 `normals` stored when given; shared by `import` and
+/// `from-normals`.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn write_imported_in(
     maps: relume::model::FloatMaps,
     opts: &FitOptions,
@@ -97,6 +114,7 @@ pub(super) fn write_imported_in(
     origin: String,
     import_rmse: Option<f64>,
     value_space: ValueSpace,
+    normals: Option<relume::model::CaptureNormals>,
     output: &Path,
 ) -> Result<()> {
     let mut fitted = pipeline::maps_to_texture(
@@ -111,6 +129,9 @@ pub(super) fn write_imported_in(
         },
     )?;
     fitted.manifest.import_rmse = import_rmse;
+    if let Some(level0) = normals {
+        pipeline::attach_normals(&mut fitted, level0)?;
+    }
     write_atomically(output, |f| {
         let mut out = std::io::BufWriter::new(f);
         pipeline::write_texture(&fitted, opts, &mut out)?;

@@ -26,6 +26,13 @@
 //! `plane_N.dzi` and its `plane_N_files/{level}/{x}_{y}.jpg` tiles, Deep Zoom
 //! level 0 being 1×1: relume's mip chain read upside down, with relume's tile
 //! side as TileSize and its border as Overlap; [`DeepZoom`]).
+//!
+//! Normals: relight-cli writes the photometric-stereo normals it computes as
+//! [`NORMALS_FILE`] beside the planes (not listed in info.json), an 8-bit RGB
+//! PNG, rgb = 255·(n + 1)/2, rows top-down, in the frame of its lights (y up
+//! the image: OpenGL). relume writes a texture's stored normals there, in
+//! either layout (one image at the exported level's size), and reads the
+//! file back when a folder has one ([`read_folder_with_normals`]).
 
 use std::path::{Path, PathBuf};
 
@@ -49,6 +56,9 @@ const MAX_PLANE_BYTES: u64 = 1 << 30;
 
 /// The largest `info.json` read.
 const MAX_INFO_BYTES: u64 = 16 << 20;
+
+/// The normal map of a web-format folder, as relight-cli names it.
+pub const NORMALS_FILE: &str = "normals.png";
 
 /// What a web-format folder can be refused for.
 #[derive(Debug, thiserror::Error)]
@@ -80,6 +90,10 @@ pub enum RelightWebError {
     /// Deep Zoom levels that are not the 2×2 reductions of the first one down to 1×1.
     #[error("{0}")]
     BadLevels(String),
+    /// A `normals.png` that is not a normal map of info.json's size (its
+    /// message names the file and the problem).
+    #[error("{0}")]
+    BadNormals(String),
 }
 
 /// `info.json` of the web format (the fields relume writes and reads;
@@ -570,6 +584,61 @@ pub fn encode_deepzoom(
     })
 }
 
+/// `normals.png` of unit normals (`width`×`height`, rows top first): 8-bit
+/// RGB, rgb = round(255·(n + 1)/2), as `relume export --format normals`.
+pub fn encode_normals_png(normals: &[[f32; 3]], width: u32, height: u32) -> Result<Vec<u8>, RelightWebError> {
+    use image::ImageEncoder;
+    if normals.len() as u64 != u64::from(width) * u64::from(height) || normals.is_empty() {
+        return Err(RelightWebError::BadSize {
+            width: width.into(),
+            height: height.into(),
+        });
+    }
+    if normals.iter().flatten().any(|c| !c.is_finite()) {
+        return Err(RelightWebError::NonFinite);
+    }
+    let rgb: Vec<u8> = normals
+        .iter()
+        .flat_map(|&n| crate::model::normals::encode_normal_rgb8(n))
+        .collect();
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(&rgb, width, height, image::ExtendedColorType::Rgb8)
+        .map_err(|e| RelightWebError::Encode(e.to_string()))?;
+    Ok(out)
+}
+
+/// Adds `normals.png` of `normals` (the size of the folder's info.json) to an
+/// encoded folder.
+pub fn add_normals(folder: &mut RelightFolder, normals: &[[f32; 3]]) -> Result<(), RelightWebError> {
+    let (w, h) = (folder.info.width as u32, folder.info.height as u32);
+    folder
+        .files
+        .push((NORMALS_FILE.into(), encode_normals_png(normals, w, h)?));
+    Ok(())
+}
+
+/// The unit normals of a folder's `normals.png` bytes, which must be a
+/// `width`×`height` RGB(A) PNG (8 or 16 bits) decoding, by n = 2·rgb − 1
+/// (OpenGL convention), to vectors of length ≥ 0.5 before normalising
+/// (interchange::normal_maps' reader and checks).
+pub fn decode_normals_png(bytes: &[u8], width: u32, height: u32) -> Result<Vec<[f32; 3]>, RelightWebError> {
+    use super::normal_maps::{self as nm, NormalConvention, NormalEncoding};
+    let problem = |e: nm::NormalMapError| RelightWebError::BadNormals(e.to_string());
+    let header = nm::map_header(bytes, NORMALS_FILE).map_err(problem)?;
+    if header.format != nm::MapFormat::Png {
+        return Err(RelightWebError::BadNormals(format!("{NORMALS_FILE}: not a PNG")));
+    }
+    if (header.width, header.height) != (width, height) {
+        return Err(RelightWebError::BadNormals(format!(
+            "{NORMALS_FILE}: it is {}×{}, info.json says {width}×{height}",
+            header.width, header.height
+        )));
+    }
+    let map = nm::read_map(bytes, NORMALS_FILE, MAX_TEXELS).map_err(problem)?;
+    nm::decode_normals(&map, NORMALS_FILE, NormalConvention::Gl, NormalEncoding::Unsigned).map_err(problem)
+}
+
 /// Reads a file of a web-format folder by name, at most the given bytes.
 pub type ReadFolderFile<'a> = dyn FnMut(&str, u64) -> Result<Vec<u8>, InterchangeError> + 'a;
 
@@ -803,6 +872,29 @@ fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>, InterchangeError> {
 
 /// Reads a web-format folder (the folder, or its `info.json`).
 pub fn read_folder(path: &Path) -> Result<FloatMaps, InterchangeError> {
+    read_folder_with_normals(path).map(|(maps, _)| maps)
+}
+
+/// Reads a web-format folder (the folder, or its `info.json`) and its
+/// `normals.png` when it has one: the maps and the unit normals.
+pub fn read_folder_with_normals(path: &Path) -> Result<(FloatMaps, Option<Vec<[f32; 3]>>), InterchangeError> {
+    let dir = if path.is_dir() {
+        path.to_path_buf()
+    } else {
+        path.parent().unwrap_or(Path::new(".")).to_path_buf()
+    };
+    let maps = read_planes(path)?;
+    let file = dir.join(NORMALS_FILE);
+    if !file.exists() {
+        return Ok((maps, None));
+    }
+    let bytes = read_limited(&file, MAX_PLANE_BYTES)?;
+    let normals = decode_normals_png(&bytes, maps.width, maps.height).map_err(web(&dir))?;
+    Ok((maps, Some(normals)))
+}
+
+/// The maps of a web-format folder's planes (either layout).
+fn read_planes(path: &Path) -> Result<FloatMaps, InterchangeError> {
     let (dir, info_path): (PathBuf, PathBuf) = if path.is_dir() {
         (path.to_path_buf(), path.join("info.json"))
     } else {
@@ -831,27 +923,37 @@ pub fn read_folder(path: &Path) -> Result<FloatMaps, InterchangeError> {
 /// Writes the web-format folder of `maps` to `dir`, which must not exist or
 /// be empty: written into a temporary folder beside it (files 0644 under the
 /// umask, the folder 0755), then renamed, so a failed export leaves nothing.
+/// With `normals` (unit, the size of `maps`), `normals.png` too.
 pub fn write_folder(
     maps: &FloatMaps,
+    normals: Option<&[[f32; 3]]>,
     quality: u8,
     lights: &[crate::model::LightDir],
     dir: &Path,
 ) -> Result<(), InterchangeError> {
-    let folder = encode(maps, quality, lights).map_err(web(dir))?;
+    let mut folder = encode(maps, quality, lights).map_err(web(dir))?;
+    if let Some(n) = normals {
+        add_normals(&mut folder, n).map_err(web(dir))?;
+    }
     write_encoded(&folder, dir)
 }
 
 /// Writes the Deep Zoom folder of a stored mip chain (see [`encode_deepzoom`])
-/// to `dir`, as [`write_folder`] does.
+/// to `dir`, as [`write_folder`] does; `normals` (unit, the size of
+/// `levels[0]`) as one `normals.png`.
 pub fn write_deepzoom_folder(
     levels: &[crate::model::QuantMaps],
+    normals: Option<&[[f32; 3]]>,
     tile_size: u32,
     overlap: u32,
     quality: u8,
     lights: &[crate::model::LightDir],
     dir: &Path,
 ) -> Result<(), InterchangeError> {
-    let folder = encode_deepzoom(levels, tile_size, overlap, quality, lights).map_err(web(dir))?;
+    let mut folder = encode_deepzoom(levels, tile_size, overlap, quality, lights).map_err(web(dir))?;
+    if let Some(n) = normals {
+        add_normals(&mut folder, n).map_err(web(dir))?;
+    }
     write_encoded(&folder, dir)
 }
 

@@ -1,6 +1,6 @@
 //! Batch upload end to end (issue 8): `relume upload` against a server on a
-//! real socket (a batch with skipping and one corrupt capture; an upload cut
-//! off halfway, then sent again), the `hash` and job listings, and the memory
+//! real socket (a batch with skipping and one corrupt capture; `--no-normals`;
+//! an upload cut off halfway, then sent again), the `hash` and job listings, and the memory
 //! of a `relume serve` child process receiving a 1 GiB archive.
 
 mod common;
@@ -260,6 +260,85 @@ async fn a_batch_is_fitted_then_skipped_and_a_corrupt_capture_fails_alone() {
     .await;
     assert_eq!(unknown.status, 1);
     assert!(unknown.stderr.contains("not_found"), "{}", unknown.stderr);
+    s.stop().await;
+}
+
+/// The names of a manifest's planes.
+fn plane_names(manifest: &Value) -> Vec<String> {
+    manifest["planes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap().to_string())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_normals_fits_without_the_normal_planes_and_is_its_own_texture() {
+    let s = NetServer::start(|_| {}).await;
+    let work = tempfile::tempdir().unwrap();
+    let dir = work.path().join("capture");
+    capture_dir(&dir, 24, 24, 9);
+    let path = dir.display().to_string();
+    let upload = |extra: &'static [&'static str]| {
+        let base = s.base.clone();
+        let path = path.clone();
+        async move {
+            let mut args = vec!["upload", "--server", &base, "--json"];
+            args.extend_from_slice(extra);
+            args.push(&path);
+            let run = relume(&args).await;
+            assert_eq!(run.status, 0, "{extra:?}: {}\n{}", run.stdout, run.stderr);
+            let results = run.results();
+            assert_eq!(results.len(), 1);
+            results[0].clone()
+        }
+    };
+
+    let off = upload(&["--no-normals"]).await;
+    assert_eq!(
+        (off["state"].as_str(), off["uploaded"].as_bool()),
+        (Some("succeeded"), Some(true)),
+        "{off}"
+    );
+    let off_id = off["texture_id"].as_str().unwrap().to_string();
+    let manifest = s.get(&format!("/v1/textures/{off_id}")).await;
+    let names = plane_names(&manifest);
+    assert!(!names.iter().any(|n| n == "nx" || n == "conf"), "{names:?}");
+    // the normals route falls back to the coefficients
+    let r = reqwest::get(format!("{}/v1/textures/{off_id}/normals/0/0/0.png", s.base))
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["x-relume-normals"], "coefficients");
+
+    // the default stores them: another texture, uploaded again
+    let on = upload(&[]).await;
+    assert_eq!(
+        (on["state"].as_str(), on["uploaded"].as_bool()),
+        (Some("succeeded"), Some(true)),
+        "{on}"
+    );
+    let on_id = on["texture_id"].as_str().unwrap().to_string();
+    assert_ne!(on_id, off_id);
+    let names = plane_names(&s.get(&format!("/v1/textures/{on_id}")).await);
+    assert_eq!(&names[names.len() - 3..], ["nx", "ny", "conf"]);
+
+    // each option finds its own texture: skipped, nothing sent
+    for (extra, id) in [(&["--no-normals"][..], &off_id), (&[][..], &on_id)] {
+        let again = upload(extra).await;
+        assert_eq!(again["state"], "skipped", "{extra:?}: {again}");
+        assert_eq!(again["texture_id"].as_str(), Some(id.as_str()));
+    }
+    let sha = off["sha256"].as_str().unwrap();
+    let found = s.get(&format!("/v1/textures?hash={sha}&normals=off")).await;
+    let ids: Vec<&str> = found["textures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, [off_id.as_str()]);
     s.stop().await;
 }
 

@@ -31,6 +31,10 @@ pub(super) struct UploadArgs {
     /// Tile size (default 256).
     #[arg(long)]
     tile: Option<u32>,
+    /// Store no normals: sends normals=off (the server stores the capture's
+    /// photometric-stereo normals by default).
+    #[arg(long)]
+    no_normals: bool,
     /// Attempts per request for transient failures (connection errors, 502/503/504).
     #[arg(long, default_value_t = 5)]
     attempts: u32,
@@ -51,6 +55,7 @@ pub(super) fn upload(a: UploadArgs) -> Result<()> {
         bits: a.bits,
         color: a.color,
         tile: a.tile,
+        no_normals: a.no_normals,
         retry: relume::client::RetryPolicy {
             attempts: a.attempts.max(1),
             ..Default::default()

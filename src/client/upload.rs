@@ -1,7 +1,7 @@
 //! `relume upload`: every capture the paths name, in parallel up to
 //! `--jobs`: hash the bytes that would be sent (SHA-256), ask the server
 //! whether it has them with the same fit options
-//! (`GET /v1/textures?hash=…&bits=…&color=…&tile=…`), upload if not (or with
+//! (`GET /v1/textures?hash=…&bits=…&color=…&tile=…[&normals=off]`), upload if not (or with
 //! `--force`), then follow the fit job until it ends and read the training
 //! RMSE from the manifest's fit report. A failed capture does not stop the
 //! batch; each one gives one [`CaptureResult`].
@@ -38,6 +38,8 @@ pub struct UploadOptions {
     pub bits: Option<u32>,
     pub color: Option<String>,
     pub tile: Option<u32>,
+    /// Store no normals (`normals=off`); the server's default stores them.
+    pub no_normals: bool,
     pub retry: RetryPolicy,
 }
 
@@ -132,11 +134,15 @@ fn fit_query(opts: &UploadOptions) -> Result<String, ClientError> {
     let tile = opts.tile.map(|t| t.to_string());
     let p = crate::jobs::params::parse(bits.as_deref(), opts.color.as_deref(), tile.as_deref())
         .map_err(|e| ClientError::Protocol(format!("fit options: {e}")))?;
-    Ok(url::form_urlencoded::Serializer::new(String::new())
-        .append_pair("bits", &p.bits.count().to_string())
+    let mut q = url::form_urlencoded::Serializer::new(String::new());
+    q.append_pair("bits", &p.bits.count().to_string())
         .append_pair("color", p.color.as_str())
-        .append_pair("tile", &p.tile_size.to_string())
-        .finish())
+        .append_pair("tile", &p.tile_size.to_string());
+    // only when off, as the server's texture key adds it only then
+    if opts.no_normals {
+        q.append_pair("normals", "off");
+    }
+    Ok(q.finish())
 }
 
 /// Counts the bytes of a body into the capture's bar.
@@ -433,6 +439,7 @@ mod tests {
             bits: None,
             color: None,
             tile: None,
+            no_normals: false,
             retry: RetryPolicy::default(),
         }
     }
@@ -447,6 +454,11 @@ mod tests {
             ..opts()
         };
         assert_eq!(fit_query(&o).unwrap(), "bits=16&color=fit&tile=512");
+        let off = UploadOptions {
+            no_normals: true,
+            ..opts()
+        };
+        assert_eq!(fit_query(&off).unwrap(), "bits=8&color=auto&tile=256&normals=off");
         let bad = UploadOptions {
             tile: Some(100),
             ..opts()

@@ -1,6 +1,6 @@
 //! The settings sweep (issue 5, `relume bench sweep`): what each setting costs
 //! (time or bytes) against what it loses (error on analytic ground truth), in
-//! five sections, written as `results.csv`, `results.md` and PNG plots with the
+//! six sections, written as `results.csv`, `results.md` and PNG plots with the
 //! Pareto fronts marked.
 //!
 //! - **fit**: colour mode × value space × bits × light count × size on the synth
@@ -22,6 +22,9 @@
 //!   400 lights) on an exactly rank-1 (Lambert) float capture: condition
 //!   number, rank used, and the f32 fit's held-out error against an
 //!   independent f64 per-texel least squares.
+//! - **normals**: the angular error of the stored capture normals and of the
+//!   normals from the 8-bit coefficients against the scenes' analytic
+//!   normals, per scene and light count of the first grid (`normals.rs`).
 //!
 //! Times are medians of `reps` repetitions; nothing here asserts a time.
 
@@ -52,6 +55,7 @@ use crate::synth::{
 
 mod fit;
 mod mip;
+mod normals;
 mod output;
 mod plots;
 mod serving;
@@ -60,6 +64,8 @@ mod storage;
 
 use fit::fit_section;
 use mip::mip_section;
+use normals::normals_section;
+pub use normals::{angular_error, as_stored};
 pub use output::{csv, markdown, pareto_groups, CSV_COLUMNS};
 use plots::write_plots;
 use serving::serve_section;
@@ -195,6 +201,10 @@ pub struct Row {
     pub rank: f64,
     /// Held-out RMSE against the analytic truth (stability section).
     pub truth_rmse: f64,
+    /// Mean and 95th-percentile angle to the analytic normals, degrees
+    /// (normals section).
+    pub normal_mean_deg: f64,
+    pub normal_p95_deg: f64,
     pub reps: usize,
     /// On the Pareto front of its group (see [`pareto_groups`]).
     pub pareto: bool,
@@ -219,6 +229,8 @@ impl Row {
             condition: f64::NAN,
             rank: f64::NAN,
             truth_rmse: f64::NAN,
+            normal_mean_deg: f64::NAN,
+            normal_p95_deg: f64::NAN,
             reps: 0,
             pareto: false,
         }
@@ -418,6 +430,7 @@ pub fn run(o: &SweepOptions, log: &dyn Fn(&str)) -> Result<SweepReport> {
     let mut rows = Vec::new();
     let mut refs = Vec::new();
     fit_section(o, &mut rows, &mut refs, log)?;
+    normals_section(o, &mut rows, log)?;
     let reference = refs
         .iter()
         .find(|r| r.scene == Scene::Bumps)

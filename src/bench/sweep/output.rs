@@ -4,7 +4,7 @@
 use super::*;
 
 /// The CSV columns, in order.
-pub const CSV_COLUMNS: [&str; 18] = [
+pub const CSV_COLUMNS: [&str; 20] = [
     "section",
     "scene",
     "size",
@@ -23,6 +23,8 @@ pub const CSV_COLUMNS: [&str; 18] = [
     "truth_rmse",
     "reps",
     "pareto",
+    "normal_mean_deg",
+    "normal_p95_deg",
 ];
 
 fn csv_number(v: f64) -> String {
@@ -59,6 +61,8 @@ pub fn csv(rows: &[Row]) -> String {
             csv_number(r.truth_rmse),
             r.reps.to_string(),
             r.pareto.to_string(),
+            csv_number(r.normal_mean_deg),
+            csv_number(r.normal_p95_deg),
         ];
         s += &fields.join(",");
         s.push('\n');
@@ -244,6 +248,30 @@ pub fn markdown(rep: &SweepReport) -> String {
             r.rmse,
             fmt_num(r.truth_rmse, 3),
             fmt_num(r.train_rmse, 3)
+        );
+    }
+    s += "\n### Normals\n\nAngle to the scene's analytic normals, per texel of level 0 (mean and 95th \
+          percentile, degrees). capture: the fit's photometric stereo (robust passes included) as \
+          the archive stores it, 8-bit nx, ny codes; time: the fit with normals, floor: the same fit \
+          without. coefficients: the normals of the 8-bit coefficient maps (`model::normals`, served \
+          for textures without stored normals); time: deriving them, floor: one relight of the same \
+          maps.\n\n\
+          | scene | size | lights | source | mean ° | p95 ° | time | floor | ratio |\n|---|---|---|---|---|---|---|---|---|\n";
+    for r in rows.iter().filter(|r| r.section == "normals") {
+        let _ = writeln!(
+            s,
+            "| {} | {}² | {} | {} | {} | {} | {} | {} | {} |",
+            r.scene,
+            r.size,
+            r.lights,
+            r.setting
+                .trim_start_matches("source=")
+                .trim_end_matches(" bits=8"),
+            fmt_num(r.normal_mean_deg, 3),
+            fmt_num(r.normal_p95_deg, 2),
+            fmt_time(r.time_s),
+            fmt_time(r.floor_s),
+            fmt_num(r.ratio, 2)
         );
     }
     if !rep.plots.is_empty() {

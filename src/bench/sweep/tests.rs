@@ -142,7 +142,7 @@ fn tiny_sweep_writes_csv_markdown_and_plots() {
     let dir = tempfile::tempdir().unwrap();
     let o = SweepOptions::tiny(32, dir.path().join("work"), dir.path().join("out"));
     let rep = run(&o, &|_| {}).unwrap();
-    for section in ["fit", "storage", "mip", "serve", "stability"] {
+    for section in ["fit", "storage", "mip", "serve", "stability", "normals"] {
         assert!(rep.rows.iter().any(|r| r.section == section), "{section}");
     }
     // 2 scenes × 1 light count × 2 modes × 2 spaces × 2 bits.
@@ -176,4 +176,73 @@ fn tiny_sweep_writes_csv_markdown_and_plots() {
         .unwrap();
     assert!(uniform.rmse < 0.05, "{}", uniform.rmse);
     assert_eq!(uniform.rank, 6.0);
+    // Normals: 2 scenes × 1 light count × 2 sources, each with its angles;
+    // on the Lambertian scene the stored capture normals are within the
+    // issue's 1°, the coefficients' within its 3°.
+    let normals: Vec<&Row> = rep.rows.iter().filter(|r| r.section == "normals").collect();
+    assert_eq!(normals.len(), 4);
+    for r in &normals {
+        assert!(
+            r.normal_mean_deg <= r.normal_p95_deg && r.normal_p95_deg < 90.0,
+            "{r:?}"
+        );
+    }
+    let lambert = |source: &str| {
+        normals
+            .iter()
+            .find(|r| r.scene == "lambert" && r.setting.starts_with(source))
+            .unwrap()
+            .normal_mean_deg
+    };
+    assert!(lambert("source=capture") <= 1.0, "{}", lambert("source=capture"));
+    assert!(
+        lambert("source=coefficients") <= 3.0,
+        "{}",
+        lambert("source=coefficients")
+    );
+    assert!(md.contains("### Normals"));
+}
+
+#[test]
+fn angular_error_is_the_mean_and_95th_percentile_of_the_texel_angles() {
+    let scene = SceneData::new(Scene::Lambert, 20, 1, SEED);
+    let truth: Vec<[f32; 3]> = (0..20).map(|x| scene.normal(x, 0)).collect();
+    assert_eq!(angular_error(&scene, &truth), (0.0, 0.0));
+    // one texel in twenty turned by 90°: mean 4.5°, p95 (the 19th of 20 sorted) 90°
+    let mut turned = truth.clone();
+    let n = truth[7];
+    let other = if n[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    // n × other is perpendicular to n
+    turned[7] = [
+        n[1] * other[2] - n[2] * other[1],
+        n[2] * other[0] - n[0] * other[2],
+        n[0] * other[1] - n[1] * other[0],
+    ];
+    let (mean, p95) = angular_error(&scene, &turned);
+    assert!(
+        (mean - 4.5).abs() < 1e-4 && (p95 - 90.0).abs() < 1e-3,
+        "{mean} {p95}"
+    );
+}
+
+#[test]
+fn stored_normals_are_within_half_a_code_of_the_input() {
+    // 8-bit codes: one step of nx or ny is 2/255, so |Δ| ≤ 1/255 before z is rebuilt
+    let input = [
+        [0.0f32, 0.0, 1.0],
+        [0.6, 0.0, 0.8],
+        [-0.3, 0.4, (1.0f32 - 0.25).sqrt()],
+    ];
+    for (a, b) in input.iter().zip(as_stored(&input, Bits::B8)) {
+        assert!(
+            (a[0] - b[0]).abs() <= 1.01 / 255.0 && (a[1] - b[1]).abs() <= 1.01 / 255.0,
+            "{a:?} {b:?}"
+        );
+        let len = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
+        assert!((len - 1.0).abs() < 1e-6);
+    }
 }

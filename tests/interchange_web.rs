@@ -301,9 +301,9 @@ fn stored_normals(tex: &Path, level: u32) -> archive::StoredNormals {
 
 /// `export --format relight` writes the stored normals as normals.png (8-bit
 /// RGB, rgb = round(255·(n + 1)/2), exactly the stored normals' encoding) in
-/// both layouts; `import` of the folder stores them as the texture's normals,
-/// within the two 8-bit roundings (PNG, then the archive's codes) of the
-/// original. Measured: mean 0.19°, worst 0.55°.
+/// both layouts; `import` of the folder stores them as the texture's normals:
+/// the same nx, ny codes as the original (the PNG's 8-bit grid, rgb =
+/// round(255·(n + 1)/2), is the archive's code grid), so the same normals.
 #[test]
 fn the_stored_normals_go_out_as_normals_png_and_come_back_in() {
     let tmp = tempfile::tempdir().unwrap();
@@ -358,8 +358,18 @@ fn the_stored_normals_go_out_as_normals_png_and_come_back_in() {
         .collect();
     let mean = e.iter().sum::<f64>() / e.len() as f64;
     let worst = e.iter().copied().fold(0.0, f64::max);
-    eprintln!("normals.png round trip: mean {mean:.3}°, worst {worst:.3}°");
-    assert!(mean <= 0.3 && worst <= 0.8, "mean {mean}°, worst {worst}°");
+    eprintln!("normals.png round trip: mean {mean:.2e}°, worst {worst:.2e}°");
+    let codes = |tex: &Path| {
+        let file = std::fs::File::open(tex).unwrap();
+        let index = archive::open(&file).unwrap();
+        let all = archive::read_normal_codes(&index, &file, 0, Region::full(SIZE, SIZE)).unwrap();
+        all.chunks_exact(3).map(|c| [c[0], c[1]]).collect::<Vec<_>>()
+    };
+    assert!(
+        codes(&d.join("back.relume")) == codes(&tex),
+        "nx, ny codes differ"
+    );
+    assert_eq!(back.normals, stored.normals);
     assert!(back.confidence.iter().all(|&c| c == 1.0));
     let (ok, printed) = relume(
         &["export", "back.relume", "--format", "normals", "-o", "n.png"],

@@ -60,6 +60,9 @@ const MAX_INFO_BYTES: u64 = 16 << 20;
 /// The normal map of a web-format folder, as relight-cli names it.
 pub const NORMALS_FILE: &str = "normals.png";
 
+/// Unit normals, one per texel, rows top first.
+pub type UnitNormals = Vec<[f32; 3]>;
+
 /// What a web-format folder can be refused for.
 #[derive(Debug, thiserror::Error)]
 pub enum RelightWebError {
@@ -877,7 +880,7 @@ pub fn read_folder(path: &Path) -> Result<FloatMaps, InterchangeError> {
 
 /// Reads a web-format folder (the folder, or its `info.json`) and its
 /// `normals.png` when it has one: the maps and the unit normals.
-pub fn read_folder_with_normals(path: &Path) -> Result<(FloatMaps, Option<Vec<[f32; 3]>>), InterchangeError> {
+pub fn read_folder_with_normals(path: &Path) -> Result<(FloatMaps, Option<UnitNormals>), InterchangeError> {
     let dir = if path.is_dir() {
         path.to_path_buf()
     } else {

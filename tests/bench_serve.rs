@@ -4,14 +4,34 @@
 //! report carries the settings it was given, and the Markdown shows each
 //! figure. Whether a target is met depends on the machine, so no verdict is
 //! asserted here (the verdict rule itself is tested on fixed reports in
-//! `src/bench/serve.rs`).
+//! `src/bench/serve.rs`). It runs once with the in-process clients and once
+//! with wrk, the external load generator (`.ci/run` installs it; with `CI`
+//! set a missing wrk fails the test instead of skipping it).
+
+use relume::bench::serve::LoadGenerator;
 
 fn positive(name: &str, v: f64) {
     assert!(v.is_finite() && v > 0.0, "{name} = {v}");
 }
 
 #[test]
-fn the_serving_benchmark_runs_on_a_tiny_texture() {
+fn the_serving_benchmark_runs_on_a_tiny_texture_with_in_process_clients() {
+    run_tiny(LoadGenerator::InProcess);
+}
+
+#[test]
+fn the_serving_benchmark_runs_on_a_tiny_texture_with_wrk() {
+    match LoadGenerator::detect() {
+        LoadGenerator::InProcess if std::env::var_os("CI").is_some() => {
+            panic!("CI is set but wrk is not on the PATH (apt-get install wrk)")
+        }
+        LoadGenerator::InProcess => eprintln!("SKIPPED: no wrk on the PATH"),
+        wrk => run_tiny(wrk),
+    }
+}
+
+fn run_tiny(load: LoadGenerator) {
+    let wrk = load != LoadGenerator::InProcess;
     let work = tempfile::tempdir().unwrap();
     let bench = relume::bench::serve::ServeBench {
         size: 64,
@@ -22,8 +42,10 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
         lights: 6,
         quality: 90,
         phase: std::time::Duration::from_millis(300),
+        cold_preview_width: 64,
         clients: 3,
         work: work.path().to_path_buf(),
+        load,
     };
     let r = relume::bench::serve::run(&bench).unwrap();
     for (phase, l) in [
@@ -45,6 +67,7 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
         ("relight8", r.relight8_ms),
         ("preview large", r.preview_large_ms),
         ("preview small", r.preview_small_ms),
+        ("cold preview", r.cold_preview_ms),
         ("floor throughput", r.floor_throughput),
     ] {
         positive(name, v);
@@ -72,13 +95,18 @@ fn the_serving_benchmark_runs_on_a_tiny_texture() {
         assert!(md.contains(&row), "missing {row}\n{md}");
     }
     let targets = relume::bench::serve::targets(&r);
-    assert_eq!(targets.len(), 4);
+    assert_eq!(targets.len(), 5);
+    assert_eq!(r.load_generator.starts_with("wrk"), wrk, "{}", r.load_generator);
     for t in &targets {
         assert!(
             md.contains(&format!("| {} | {} | {} |", t.name, t.measured, t.limit)),
             "{md}"
         );
     }
-    // The captures were written to the work folder (reused by later runs).
-    assert_eq!(std::fs::read_dir(work.path()).unwrap().count(), 3);
+    // The captures were written to the work folder (reused by later runs),
+    // and wrk's script beside them.
+    assert_eq!(
+        std::fs::read_dir(work.path()).unwrap().count(),
+        if wrk { 4 } else { 3 }
+    );
 }

@@ -387,7 +387,8 @@ pub fn read_normal_codes(
         // The codes of a version-2 tile mean its own scale and bias, so codes
         // of different tiles cannot be put side by side (read_normals instead).
         return Err(ArchiveError::BadInput(
-            "the normals' codes of a per-tile-quantised (version 2) texture differ in meaning between tiles".into(),
+            "the normals' codes of a per-tile-quantised (version 2) texture differ in meaning between tiles"
+                .into(),
         ));
     }
     let mut out = vec![0u16; region.texels() * 3];

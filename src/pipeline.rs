@@ -2,13 +2,15 @@
 //! CLI and the job workers share. Synchronous; async callers run it on a
 //! blocking thread.
 //!
-//! The fit streams: images are decoded a batch at a time (in parallel) and the
-//! batch is accumulated, so peak memory is the accumulator (76 bytes per texel,
-//! 112 with the photometric-stereo sums), one batch of decoded images and, at
-//! the end, the float maps and their pyramid — independent of the number of
-//! lights. With normals (the default when the lights span three directions)
-//! the capture is decoded [`STEREO_REFINEMENTS`] more times for the robust
-//! stereo passes, after the fit.
+//! The fit streams a band of rows at a time ([`fit_maps`]): every photo is
+//! read by its own band reader (`Capture::photo_rows`), the readers spread
+//! over one thread per core; each band's rows of all photos are accumulated,
+//! solved and, with normals, refined by the robust stereo passes
+//! ([`BandedFit`]) before the next band is read. So every photo is decoded
+//! once, and besides the output maps (40 bytes per texel, 60 with normals)
+//! only the band is alive: about [`BAND_BUDGET_BYTES`] of photo rows and
+//! their accumulators, whatever the photo count or size. Photos that cannot
+//! stream are decoded whole (see `capture::bands`).
 
 use std::io::Write;
 use std::path::Path;
@@ -16,7 +18,7 @@ use std::path::Path;
 use crate::archive::{self, ArchiveError, ArchiveIndex, Manifest, RangeRead};
 use crate::capture::sphere::SphereOptions;
 use crate::capture::{Capture, CaptureError, CaptureLimits};
-use crate::model::fit::{normal_mips, normals_possible, StereoRefiner, STEREO_REFINEMENTS};
+use crate::model::fit::{normal_mips, normals_possible, BandedFit, StereoRefiner, STEREO_REFINEMENTS};
 use crate::model::image::SampleKind;
 use crate::model::{
     Accumulator, Bits, CaptureNormals, ColorMode, FitReport, FitResult, Image, LightSolver, ModelError,
@@ -69,9 +71,13 @@ pub struct FitOptions {
     pub title: Option<String>,
     pub source_sha256: Option<String>,
     pub limits: CaptureLimits,
-    /// Images decoded per accumulation pass (memory: one batch is alive; each
-    /// pass reads and writes the whole accumulator once).
+    /// Images decoded per accumulation pass of [`fit_maps_whole`] (memory:
+    /// one batch is alive; each pass reads and writes the whole accumulator once).
     pub batch: usize,
+    /// Bytes a band of the band-streamed fit holds at most, all photos' rows
+    /// and the band's accumulators ([`fit_maps`]; at least 8 rows are read
+    /// at a time).
+    pub band_bytes: usize,
     /// Spheres, camera and masking for captures without a light file
     /// (override capture.json; docs/CAPTURES.md).
     pub spheres: SphereOptions,
@@ -95,6 +101,7 @@ impl Default for FitOptions {
             source_sha256: None,
             limits: CaptureLimits::default(),
             batch: 4,
+            band_bytes: BAND_BUDGET_BYTES,
             spheres: SphereOptions::default(),
             normals: true,
         }
@@ -147,7 +154,9 @@ pub fn fit_to_archive(
         return Err(PipelineError::Cancelled);
     }
     let started = std::time::Instant::now();
+    let mut clock = stage_cpu::Clock::new();
     write_texture(&fitted, opts, out)?;
+    clock.lap("write");
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "archive written");
     progress.report("done", 1.0);
     Ok((fitted.manifest, report))
@@ -362,9 +371,189 @@ pub fn write_texture(
     .bytes)
 }
 
-/// Decodes and accumulates every image of an opened capture and solves every
-/// texel: the float maps, the residual map and the report.
+/// Bytes one band holds at most by default: all photos' rows and the band's
+/// accumulators ([`FitOptions::band_bytes`]; the band's height is this over
+/// a row's bytes, in whole [`BandedFit`] steps of 8 rows): 24 rows of 40
+/// 8-bit RGB photos 2048 wide, 16 of 160.
+pub const BAND_BUDGET_BYTES: usize = 16 << 20;
+
+/// A band's rows of the photos one decoding thread owns, or the error that
+/// stopped it.
+type DecodedBand = Result<Vec<(usize, Image)>, CaptureError>;
+
+/// Decodes and accumulates every image of an opened capture a band of rows at
+/// a time and solves every texel: the float maps, the residual map, the
+/// normals and the report (module docs). The result is the same, bit for
+/// bit, as [`fit_maps_whole`]'s for photos both decode alike (PNG, TIFF,
+/// OpenEXR; a JPEG through libjpeg here and `image`'s decoder there differs
+/// by the decoders' rounding).
 pub fn fit_maps(
+    cap: &Capture,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+) -> Result<FitResult, PipelineError> {
+    let lights = cap.lights();
+    let solver = LightSolver::new(lights, opts.rcond)?;
+    let (width, height) = (cap.width(), cap.height());
+    let with_normals = opts.normals && normals_possible(lights);
+    // n·l is linear in radiance: the stereo sums take linear samples whatever
+    // the fit's value space (the fit itself is unchanged). sRGB photos are
+    // linearised; photos declared linear (capture.json) are taken as they are.
+    let stereo_space = if cap.linear_photos() {
+        ValueSpace::Encoded
+    } else {
+        ValueSpace::Linear
+    };
+    let with_ambient = opts.color != ColorMode::Fit && cap.ambient_name().is_some();
+    let photos = lights.len() + with_ambient as usize;
+    let sample_bytes = match cap.sample_kind() {
+        SampleKind::U8 => 1,
+        SampleKind::U16 => 2,
+        SampleKind::F32 => 4,
+    };
+    let row_bytes = width as usize * (3 * sample_bytes * photos + crate::model::fit::BAND_BYTES_PER_TEXEL);
+    let band_rows = (opts.band_bytes / row_bytes.max(1)).clamp(1, height as usize) as u32;
+    let mut fit = BandedFit::new(
+        &solver,
+        width,
+        height,
+        opts.space_for(cap.sample_kind()),
+        with_normals.then_some(stereo_space),
+        opts.color,
+        band_rows,
+    )?;
+    if !progress.report("decode", 0.0) {
+        return Err(PipelineError::Cancelled);
+    }
+    let threads = rayon::current_num_threads().clamp(1, photos);
+    let started = std::time::Instant::now();
+    std::thread::scope(|scope| -> Result<(), PipelineError> {
+        use std::sync::mpsc;
+        let (done_tx, done_rx) = mpsc::channel::<(usize, DecodedBand)>();
+        let mut jobs = Vec::with_capacity(threads);
+        let mut workers = Vec::with_capacity(threads);
+        for t in 0..threads {
+            let (job_tx, job_rx) = mpsc::channel::<(u32, Vec<Image>)>();
+            jobs.push(job_tx);
+            let done = done_tx.clone();
+            let mine: Vec<usize> = (t..photos).step_by(threads).collect();
+            workers.push(scope.spawn(move || decode_rows(cap, t, &mine, job_rx, done)));
+        }
+        drop(done_tx);
+        // Waits for one answer per thread; a thread that ended without one
+        // panicked (the scope re-raises the panic once this returns).
+        let collect = |band: &mut Vec<Option<Image>>| -> Result<(), PipelineError> {
+            let mut answered = vec![false; threads];
+            while answered.iter().any(|a| !a) {
+                match done_rx.recv_timeout(std::time::Duration::from_millis(200)) {
+                    Ok((t, decoded)) => {
+                        for (p, img) in decoded? {
+                            band[p] = Some(img);
+                        }
+                        answered[t] = true;
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout)
+                        if !workers.iter().zip(&answered).any(|(w, a)| !a && w.is_finished()) => {}
+                    Err(_) => return Err(PipelineError::Cancelled),
+                }
+            }
+            Ok(())
+        };
+        let mut spare: Vec<Vec<Image>> = (0..threads).map(|_| Vec::new()).collect();
+        let mut band: Vec<Option<Image>> = (0..photos).map(|_| None).collect();
+        loop {
+            let rows = fit.next_rows();
+            for (job, spare) in jobs.iter().zip(spare.iter_mut()) {
+                // a thread that stopped has sent its error, which collect returns
+                let _ = job.send((rows, std::mem::take(spare)));
+            }
+            collect(&mut band)?;
+            if rows == 0 {
+                break; // the readers checked what follows their last row
+            }
+            {
+                let image = |p: usize| band[p].as_ref().expect("every photo's band was decoded");
+                let refs: Vec<(usize, &Image)> = (0..lights.len()).map(|i| (i, image(i))).collect();
+                let mut clock = stage_cpu::Clock::new();
+                fit.add_band_with(&refs, with_ambient.then(|| image(lights.len())), &mut |phase| {
+                    clock.lap(phase)
+                })?;
+            }
+            for (p, img) in band.iter_mut().enumerate() {
+                spare[p % threads].extend(img.take());
+            }
+            if !progress.report("fit", 0.85 * fit.rows_done() as f64 / height as f64) {
+                return Err(PipelineError::Cancelled);
+            }
+        }
+        Ok(())
+    })?;
+    tracing::debug!(
+        seconds = started.elapsed().as_secs_f64(),
+        band_rows,
+        threads,
+        "decoded and fitted in bands"
+    );
+    let unit = match cap.sample_kind() {
+        SampleKind::F32 => 1.0,
+        _ => 255.0,
+    };
+    Ok(fit.finish(unit)?)
+}
+
+/// One decoding thread: opens the band readers of its photos (here, as a
+/// libjpeg reader must stay on its thread), then for every band asked for
+/// (its rows and spare images to decode into) sends the photos' rows back;
+/// 0 rows: every row was read, the readers are finished.
+fn decode_rows(
+    cap: &Capture,
+    thread: usize,
+    mine: &[usize],
+    jobs: std::sync::mpsc::Receiver<(u32, Vec<Image>)>,
+    done: std::sync::mpsc::Sender<(usize, DecodedBand)>,
+) {
+    let mut readers = Vec::with_capacity(mine.len());
+    while let Ok((rows, mut spare)) = jobs.recv() {
+        let mut band = || -> DecodedBand {
+            if readers.is_empty() {
+                for &p in mine {
+                    readers.push(cap.photo_rows(p)?);
+                }
+            }
+            if rows == 0 {
+                for r in readers.drain(..) {
+                    r.finish()?;
+                }
+                return Ok(Vec::new());
+            }
+            let mut out = Vec::with_capacity(mine.len());
+            for (r, &p) in readers.iter_mut().zip(mine) {
+                let mut img = spare.pop().unwrap_or(Image {
+                    width: 0,
+                    height: 0,
+                    channels: 3,
+                    data: crate::model::image::PixelData::U8(Vec::new()),
+                });
+                r.read_band(rows, &mut img)?;
+                out.push((p, img));
+            }
+            Ok(out)
+        };
+        let cpu = stage_cpu::thread_ns();
+        let result = band();
+        stage_cpu::add("decode", stage_cpu::thread_ns().saturating_sub(cpu));
+        let failed = result.is_err() || rows == 0;
+        if done.send((thread, result)).is_err() || failed {
+            return;
+        }
+    }
+}
+
+/// The whole-image fit [`fit_maps`] replaced, kept as its reference: the
+/// photos decoded whole a batch at a time into an accumulator of the whole
+/// image, and with normals the capture decoded [`STEREO_REFINEMENTS`] more
+/// times for the robust stereo passes.
+pub fn fit_maps_whole(
     cap: &Capture,
     opts: &FitOptions,
     progress: &dyn Progress,
@@ -462,6 +651,7 @@ pub fn fit_capture(
     let result = fit_maps(cap, opts, progress)?;
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "decoded and fitted");
     let started = std::time::Instant::now();
+    let mut clock = stage_cpu::Clock::new();
     if !progress.report("pyramid", 0.88) {
         return Err(PipelineError::Cancelled);
     }
@@ -496,6 +686,7 @@ pub fn fit_capture(
         fitted.manifest.add_normal_planes()?;
         fitted.normals = normals;
     }
+    clock.lap("pyramid");
     tracing::debug!(
         seconds = started.elapsed().as_secs_f64(),
         "pyramid built and quantised"
@@ -604,6 +795,79 @@ pub fn relight_archive(
         height: pick.region.h,
     };
     crate::relit::render(index, src, &plan, light, k)
+}
+
+/// CPU time by stage of the fits this process ran, for `relume fit --stats`
+/// and `relume bench fit`: nanoseconds from the kernel's per-thread
+/// accounting (`/proc/.../schedstat`, Linux; nothing is counted elsewhere).
+pub mod stage_cpu {
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    /// The stages, in the order they run (`write` is the tiles' compression
+    /// and the archive's writing, one step of the archive writer).
+    pub const STAGES: [&str; 6] = ["decode", "accumulate", "solve", "normals", "pyramid", "write"];
+    static NS: [AtomicU64; 6] = [const { AtomicU64::new(0) }; 6];
+
+    /// Adds `ns` to `stage` (a name of [`STAGES`]; others are ignored).
+    pub fn add(stage: &str, ns: u64) {
+        if let Some(i) = STAGES.iter().position(|s| *s == stage) {
+            NS[i].fetch_add(ns, Ordering::Relaxed);
+        }
+    }
+
+    /// Seconds per stage so far.
+    pub fn seconds() -> Vec<(&'static str, f64)> {
+        STAGES
+            .iter()
+            .zip(&NS)
+            .map(|(s, n)| (*s, n.load(Ordering::Relaxed) as f64 / 1e9))
+            .collect()
+    }
+
+    fn schedstat_ns(path: &str) -> u64 {
+        std::fs::read_to_string(path)
+            .ok()
+            .and_then(|t| t.split_whitespace().next()?.parse().ok())
+            .unwrap_or(0)
+    }
+
+    /// CPU time of the calling thread.
+    pub fn thread_ns() -> u64 {
+        schedstat_ns("/proc/thread-self/schedstat")
+    }
+
+    /// CPU time of every thread of the process.
+    pub fn process_ns() -> u64 {
+        let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+            return 0;
+        };
+        tasks
+            .flatten()
+            .map(|t| schedstat_ns(&format!("{}/schedstat", t.path().display())))
+            .sum()
+    }
+
+    /// Counts the process's CPU time since the last call (or since `new`)
+    /// against a stage.
+    pub struct Clock(u64);
+
+    impl Clock {
+        pub fn new() -> Clock {
+            Clock(process_ns())
+        }
+
+        pub fn lap(&mut self, stage: &str) {
+            let now = process_ns();
+            add(stage, now.saturating_sub(self.0));
+            self.0 = now;
+        }
+    }
+
+    impl Default for Clock {
+        fn default() -> Self {
+            Clock::new()
+        }
+    }
 }
 
 #[cfg(test)]

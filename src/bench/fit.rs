@@ -1,7 +1,8 @@
-//! Fit benchmark (issue 2): a synthetic capture of N JPEG photos; fit wall time
-//! and peak RSS of `relume fit` (run as a child process so its memory is its
-//! own), against the floor of only decoding the same images with the same
-//! decoder on all cores, in the same run.
+//! Fit benchmark (issues 2 and 16): a synthetic capture of N JPEG photos; fit
+//! wall time, peak RSS and CPU seconds by stage of `relume fit` (run as a
+//! child process so its memory is its own), against the floor of only
+//! decoding the same photos with the same band readers, on all cores and on
+//! one, in the same run.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -32,10 +33,18 @@ pub struct FitBenchRow {
     pub size: u32,
     pub lights: usize,
     pub capture_mb: f64,
+    /// Decoding every photo with the fit's band readers, on all cores.
     pub decode_only_s: f64,
+    /// The same on one core.
+    pub decode_one_core_s: f64,
     pub fit_wall_s: f64,
+    /// fit wall / decode-only on all cores.
     pub ratio: f64,
+    /// fit wall / decode-only on one core.
+    pub ratio_one_core: f64,
     pub peak_rss_mb: f64,
+    /// Median CPU seconds of each stage of the fit (`fit --stats`).
+    pub cpu_s: Vec<(String, f64)>,
     pub runs: usize,
 }
 
@@ -61,8 +70,8 @@ pub fn capture_for(work: &Path, size: u32, lights: usize, quality: u8) -> Result
     Ok(path)
 }
 
-/// Decodes every image of the capture on all cores and drops it: the floor.
-pub fn decode_only(capture: &Path) -> Result<Duration> {
+/// Decodes every image of the capture whole on all cores and drops it.
+pub fn decode_whole(capture: &Path) -> Result<Duration> {
     let cap = Capture::open(capture, &CaptureLimits::default())?;
     let start = Instant::now();
     let checksum: u64 = (0..cap.lights().len())
@@ -78,8 +87,58 @@ pub fn decode_only(capture: &Path) -> Result<Duration> {
     Ok(elapsed)
 }
 
-/// Runs `relume fit --stats` once; returns its wall time and peak RSS.
-pub fn fit_once(exe: &Path, capture: &Path, out: &Path) -> Result<(Duration, u64)> {
+/// The floor: every photo read to its end with the fit's band readers
+/// (`Capture::photo_rows`, 64 rows at a time, all of a thread's readers open
+/// at once as in the fit), the photos spread over `threads` threads.
+pub fn decode_only(capture: &Path, threads: usize) -> Result<Duration> {
+    let cap = Capture::open(capture, &CaptureLimits::default())?;
+    let n = cap.lights().len();
+    let threads = threads.clamp(1, n.max(1));
+    let start = Instant::now();
+    let rows: Vec<Result<u64, crate::capture::CaptureError>> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..threads)
+            .map(|t| {
+                let cap = &cap;
+                s.spawn(move || -> Result<u64, crate::capture::CaptureError> {
+                    let mut readers = (t..n)
+                        .step_by(threads)
+                        .map(|i| cap.photo_rows(i))
+                        .collect::<Result<Vec<_>, _>>()?;
+                    let mut band = crate::model::Image {
+                        width: 0,
+                        height: 0,
+                        channels: 3,
+                        data: crate::model::image::PixelData::U8(Vec::new()),
+                    };
+                    let mut texels = 0u64;
+                    let mut left = cap.height();
+                    while left > 0 {
+                        for r in readers.iter_mut() {
+                            r.read_band(64, &mut band)?;
+                            texels += band.texels() as u64;
+                        }
+                        left -= 64.min(left);
+                    }
+                    Ok(texels)
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().expect("decode thread"))
+            .collect()
+    });
+    let elapsed = start.elapsed();
+    let texels: u64 = rows.into_iter().sum::<Result<u64, _>>()?;
+    if texels == 0 {
+        bail!("decoded nothing");
+    }
+    Ok(elapsed)
+}
+
+/// Runs `relume fit --stats` once; returns its wall time, peak RSS and CPU
+/// seconds by stage.
+pub fn fit_once(exe: &Path, capture: &Path, out: &Path) -> Result<(Duration, u64, Vec<(String, f64)>)> {
     let start = Instant::now();
     let output = std::process::Command::new(exe)
         .arg("fit")
@@ -98,7 +157,21 @@ pub fn fit_once(exe: &Path, capture: &Path, out: &Path) -> Result<(Duration, u64
     let rss = stats["peak_rss_bytes"]
         .as_u64()
         .context("no peak_rss_bytes in fit --stats")?;
-    Ok((wall, rss))
+    let cpu = crate::pipeline::stage_cpu::STAGES
+        .iter()
+        .map(|s| (s.to_string(), stats["cpu_s"][s].as_f64().unwrap_or(0.0)))
+        .collect();
+    Ok((wall, rss, cpu))
+}
+
+/// The median of some numbers.
+fn median_f64(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
 }
 
 pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
@@ -107,26 +180,39 @@ pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
         let capture = capture_for(&b.work, b.size, n, b.quality)?;
         let out = b.work.join(format!("fit_{}_{n}.relume", b.size));
         let mut decode = Vec::new();
+        let mut one_core = Vec::new();
         let mut fit = Vec::new();
+        let mut cpu: Vec<Vec<(String, f64)>> = Vec::new();
         let mut rss = 0u64;
         for _ in 0..b.runs.max(1) {
-            decode.push(decode_only(&capture)?);
-            let (wall, peak) = fit_once(&b.exe, &capture, &out)?;
+            decode.push(decode_only(&capture, rayon::current_num_threads())?);
+            one_core.push(decode_only(&capture, 1)?);
+            let (wall, peak, stages) = fit_once(&b.exe, &capture, &out)?;
             fit.push(wall);
+            cpu.push(stages);
             rss = rss.max(peak);
         }
-        let (d, f) = (
+        let (d, d1, f) = (
             super::median(decode).as_secs_f64(),
+            super::median(one_core).as_secs_f64(),
             super::median(fit).as_secs_f64(),
         );
+        let cpu_s = crate::pipeline::stage_cpu::STAGES
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.to_string(), median_f64(cpu.iter().map(|r| r[i].1).collect())))
+            .collect();
         rows.push(FitBenchRow {
             size: b.size,
             lights: n,
             capture_mb: std::fs::metadata(&capture)?.len() as f64 / 1e6,
             decode_only_s: d,
+            decode_one_core_s: d1,
             fit_wall_s: f,
             ratio: f / d,
+            ratio_one_core: f / d1,
             peak_rss_mb: rss as f64 / 1e6,
+            cpu_s,
             runs: b.runs.max(1),
         });
     }
@@ -135,14 +221,26 @@ pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
 
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[FitBenchRow], machine: &str) -> String {
+    let stages = crate::pipeline::stage_cpu::STAGES;
     let mut s = format!(
-        "Machine: {machine}. Medians of {} runs.\n\n| size | lights | capture MB | decode-only s | fit wall s | fit / decode | peak RSS MB |\n|---|---|---|---|---|---|---|\n",
-        rows.first().map(|r| r.runs).unwrap_or(0)
+        "Machine: {machine}. Medians of {} runs.\n\n| size | lights | capture MB | decode-only s (all cores) | decode-only s (1 core) | fit wall s | fit / decode | fit / 1-core decode | peak RSS MB | CPU s: {} |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        rows.first().map(|r| r.runs).unwrap_or(0),
+        stages.join(" / ")
     );
     for r in rows {
+        let cpu: Vec<String> = r.cpu_s.iter().map(|(_, v)| format!("{v:.2}")).collect();
         s += &format!(
-            "| {0}×{0} | {1} | {2:.1} | {3:.3} | {4:.3} | {5:.2} | {6:.0} |\n",
-            r.size, r.lights, r.capture_mb, r.decode_only_s, r.fit_wall_s, r.ratio, r.peak_rss_mb
+            "| {0}×{0} | {1} | {2:.1} | {3:.3} | {4:.3} | {5:.3} | {6:.2} | {7:.2} | {8:.0} | {9} |\n",
+            r.size,
+            r.lights,
+            r.capture_mb,
+            r.decode_only_s,
+            r.decode_one_core_s,
+            r.fit_wall_s,
+            r.ratio,
+            r.ratio_one_core,
+            r.peak_rss_mb,
+            cpu.join(" / ")
         );
     }
     s

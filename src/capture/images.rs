@@ -400,7 +400,7 @@ pub(crate) fn decode(
 /// the structure: an end-of-image marker must follow the first scan. (Inside
 /// entropy-coded data 0xFF is always stuffed, so FF D9 there is the real EOI;
 /// segments are skipped by length so an EXIF thumbnail's EOI does not count.)
-fn check_jpeg_complete(name: &str, bytes: &[u8]) -> Result<(), CaptureError> {
+pub(crate) fn check_jpeg_complete(name: &str, bytes: &[u8]) -> Result<(), CaptureError> {
     let scan_start = || -> Option<usize> {
         let mut i = 2;
         loop {

@@ -35,6 +35,7 @@
 //!   Tar and directory names must be UTF-8; zip names without the UTF-8 flag are
 //!   read as CP437, as the zip format specifies.
 
+mod bands;
 mod dome;
 mod error;
 mod images;
@@ -52,6 +53,7 @@ use serde::Deserialize;
 
 use crate::model::image::SampleKind;
 use crate::model::{Image, LightDir};
+pub use bands::PhotoRows;
 pub use error::CaptureError;
 pub(crate) use images::has_image_extension;
 use images::Header;

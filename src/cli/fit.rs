@@ -89,9 +89,14 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
     })?;
     drop(progress);
     if a.stats {
+        let cpu: serde_json::Map<String, serde_json::Value> = pipeline::stage_cpu::seconds()
+            .into_iter()
+            .map(|(stage, s)| (stage.to_string(), s.into()))
+            .collect();
         let stats = serde_json::json!({
             "wall_s": started.elapsed().as_secs_f64(),
             "peak_rss_bytes": relume::bench::peak_rss_bytes(),
+            "cpu_s": cpu,
         });
         println!("{stats}");
     } else if a.json {

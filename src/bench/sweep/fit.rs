@@ -34,7 +34,10 @@ pub(super) fn fit_section(
                     // see the same machine state.
                     let (mut floor, mut fit_times, mut last) = (Vec::new(), Vec::new(), None);
                     for _ in 0..o.reps.max(1) {
-                        floor.push(crate::bench::fit::decode_only(&path)?);
+                        floor.push(crate::bench::fit::decode_only(
+                            &path,
+                            rayon::current_num_threads(),
+                        )?);
                         let start = Instant::now();
                         let r = pipeline::fit_maps(&cap, &opts, &NoProgress)?;
                         fit_times.push(start.elapsed());

@@ -18,6 +18,7 @@ mod list;
 mod read;
 
 use list::{inflate_to_temp, list_dir, list_tar, list_zip};
+pub(crate) use read::EntryStream;
 use read::{read_exact_at, read_prefix, Region};
 
 /// What a file's first bytes say it is.

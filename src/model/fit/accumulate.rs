@@ -4,10 +4,33 @@ use super::*;
 
 impl Accumulator {
     pub fn new(width: u32, height: u32, lights: usize, space: ValueSpace) -> Result<Self, ModelError> {
-        if width == 0 || height == 0 {
+        Self::for_rows(width, height, 0, height, lights, space)
+    }
+
+    /// Accumulators for rows `y0 .. y0 + rows` of a `width × height` image:
+    /// images added are those rows only (`width × rows`). The per-light
+    /// samples are the whole image's that fall in the band, so bands solved
+    /// one after the other give the whole image's fit ([`super::BandedFit`]).
+    pub fn for_rows(
+        width: u32,
+        height: u32,
+        y0: u32,
+        rows: u32,
+        lights: usize,
+        space: ValueSpace,
+    ) -> Result<Self, ModelError> {
+        if width == 0 || height == 0 || rows == 0 {
             return Err(ModelError::EmptyImage);
         }
-        let texels = width as usize * height as usize;
+        if y0.checked_add(rows).is_none_or(|end| end > height) {
+            return Err(ModelError::SizeMismatch {
+                expected: (width, height - y0.min(height)),
+                found: (width, rows),
+            });
+        }
+        let image_texels = width as usize * height as usize;
+        let first_texel = y0 as usize * width as usize;
+        let texels = width as usize * rows as usize;
         let band_texels = BAND_ROWS * width as usize;
         // Zeroed by writing, not by calloc: calloc's pages start as the shared
         // zero page, so the first accumulation (which reads before it writes)
@@ -22,18 +45,20 @@ impl Accumulator {
                 band
             })
             .collect();
-        let per_light = (SAMPLE_VALUES / (3 * lights.max(1))).max(1);
-        let sample_stride = texels.div_ceil(per_light).max(1);
-        let n_samples = texels.div_ceil(sample_stride);
+        let sample_stride = sample_stride(image_texels, lights);
+        let first_sample = first_texel.div_ceil(sample_stride);
+        let n_samples = (first_texel + texels).div_ceil(sample_stride) - first_sample;
         Ok(Accumulator {
             width,
-            height,
+            height: rows,
             lights,
             bands,
             map: ValueMap::new(space),
             space,
             added: vec![false; lights],
+            first_texel,
             sample_stride,
+            first_sample,
             samples: (0..lights).map(|_| vec![0f32; n_samples * 3]).collect(),
             stereo: None,
             stereo_map: None,
@@ -63,12 +88,6 @@ impl Accumulator {
 
     /// Adds a batch of images, each with its index in the light set, in one pass.
     pub fn add_batch(&mut self, solver: &LightSolver, batch: &[(usize, &Image)]) -> Result<(), ModelError> {
-        if batch.len() > MAX_BATCH {
-            for part in batch.chunks(MAX_BATCH) {
-                self.add_batch(solver, part)?;
-            }
-            return Ok(());
-        }
         for &(i, img) in batch {
             if i >= self.lights {
                 return Err(ModelError::LightIndex(i));
@@ -104,13 +123,14 @@ impl Accumulator {
 
         // Each band is planar (ACC planes of its texels) so every update runs
         // over contiguous floats, which the compiler vectorises. The band is
-        // walked in chunks of CHUNK texels so the planes' chunks and the batch's
-        // converted values stay in L1/L2 while every image of the batch is added:
-        // the band itself is then read from memory once per batch. The scratch is
-        // reused across bands (a fresh allocation per band and batch showed up
-        // as page faults and TLB shootdowns).
+        // walked in chunks of CHUNK texels, and every image of the call is
+        // added to a chunk, MAX_BATCH at a time, before the next chunk: the
+        // planes' chunks and the converted values stay in L1/L2, so the band is
+        // read from memory once per call however many images it adds (each
+        // texel's sums still take the images in order, as batch by batch).
+        // The scratch is reused across bands (a fresh allocation per band and
+        // batch showed up as page faults and TLB shootdowns).
         const CHUNK: usize = 1024;
-        let images = batch.len();
         self.bands
             .par_iter_mut()
             .zip(stereo_bands.into_par_iter())
@@ -120,62 +140,69 @@ impl Accumulator {
                 |(y, ys2), (b, (band, mut stereo_band))| {
                     let start = b * band_texels;
                     let n = band.len() / ACC;
-                    y.resize(images * 3 * CHUNK, 0f32);
+                    y.resize(MAX_BATCH * 3 * CHUNK, 0f32);
                     for t0 in (0..n).step_by(CHUNK) {
                         let m = CHUNK.min(n - t0);
-                        for (i, &(_, img)) in batch.iter().enumerate() {
-                            map.rgb_planes_into(
-                                img,
-                                start + t0,
-                                &mut y[i * 3 * CHUNK..i * 3 * CHUNK + 3 * m],
-                            );
-                        }
-                        for c in 0..3 {
-                            for j in 0..TERMS {
-                                let p = (c * TERMS + j) * n + t0;
-                                let coefs: [f32; MAX_BATCH] =
-                                    std::array::from_fn(|i| rows.get(i).map_or(0.0, |a| a[j]));
-                                let ys: [&[f32]; MAX_BATCH] = std::array::from_fn(|i| {
-                                    let o = (i % images) * 3 * CHUNK + c * m;
-                                    &y[o..o + m]
-                                });
-                                add_products(&mut band[p..p + m], &coefs[..images], &ys[..images]);
+                        for (g, group) in batch.chunks(MAX_BATCH).enumerate() {
+                            let images = group.len();
+                            let rows = &rows[g * MAX_BATCH..g * MAX_BATCH + images];
+                            let light_dirs = &light_dirs[g * MAX_BATCH..g * MAX_BATCH + images];
+                            for (i, &(_, img)) in group.iter().enumerate() {
+                                map.rgb_planes_into(
+                                    img,
+                                    start + t0,
+                                    &mut y[i * 3 * CHUNK..i * 3 * CHUNK + 3 * m],
+                                );
                             }
-                        }
-                        let p = (ACC - 1) * n + t0;
-                        let yy = &mut band[p..p + m];
-                        for i in 0..images {
-                            let yi = &y[i * 3 * CHUNK..i * 3 * CHUNK + 3 * m];
-                            let (yr, rest) = yi.split_at(m);
-                            let (yg, yb) = rest.split_at(m);
-                            for (d, ((r, g), b)) in yy.iter_mut().zip(yr.iter().zip(yg).zip(yb)) {
-                                *d += r * r + g * g + b * b;
-                            }
-                        }
-                        if let Some(sb) = stereo_band.as_deref_mut() {
-                            let ns = sb.len() / stereo::SUMS;
-                            let samples: &[f32] = match stereo_map {
-                                Some(smap) => {
-                                    ys2.resize(images * 3 * CHUNK, 0f32);
-                                    for (i, &(_, img)) in batch.iter().enumerate() {
-                                        let o = i * 3 * CHUNK;
-                                        smap.rgb_planes_into(img, start + t0, &mut ys2[o..o + 3 * m]);
-                                    }
-                                    ys2
+                            for c in 0..3 {
+                                for j in 0..TERMS {
+                                    let p = (c * TERMS + j) * n + t0;
+                                    let coefs: [f32; MAX_BATCH] =
+                                        std::array::from_fn(|i| rows.get(i).map_or(0.0, |a| a[j]));
+                                    let ys: [&[f32]; MAX_BATCH] = std::array::from_fn(|i| {
+                                        let o = (i % images) * 3 * CHUNK + c * m;
+                                        &y[o..o + m]
+                                    });
+                                    add_products(&mut band[p..p + m], &coefs[..images], &ys[..images]);
                                 }
-                                None => y,
-                            };
-                            stereo::add_chunk(sb, ns, t0, m, samples, 3 * CHUNK, &light_dirs, None);
+                            }
+                            let p = (ACC - 1) * n + t0;
+                            let yy = &mut band[p..p + m];
+                            for i in 0..images {
+                                let yi = &y[i * 3 * CHUNK..i * 3 * CHUNK + 3 * m];
+                                let (yr, rest) = yi.split_at(m);
+                                let (yg, yb) = rest.split_at(m);
+                                for (d, ((r, g), b)) in yy.iter_mut().zip(yr.iter().zip(yg).zip(yb)) {
+                                    *d += r * r + g * g + b * b;
+                                }
+                            }
+                            if let Some(sb) = stereo_band.as_deref_mut() {
+                                let ns = sb.len() / stereo::SUMS;
+                                let samples: &[f32] = match stereo_map {
+                                    Some(smap) => {
+                                        ys2.resize(MAX_BATCH * 3 * CHUNK, 0f32);
+                                        for (i, &(_, img)) in group.iter().enumerate() {
+                                            let o = i * 3 * CHUNK;
+                                            smap.rgb_planes_into(img, start + t0, &mut ys2[o..o + 3 * m]);
+                                        }
+                                        ys2
+                                    }
+                                    None => y,
+                                };
+                                stereo::add_chunk(sb, ns, t0, m, samples, 3 * CHUNK, light_dirs, None);
+                            }
                         }
                     }
                 },
             );
         let stride = self.sample_stride;
+        let (first_sample, first_texel) = (self.first_sample, self.first_texel);
         for &(i, img) in batch {
             let samples = &mut self.samples[i];
             let mut rgb = [0f32; 3];
             for (s, out) in samples.chunks_exact_mut(3).enumerate() {
-                self.map.rgb_into(img, s * stride, &mut rgb);
+                self.map
+                    .rgb_into(img, (first_sample + s) * stride - first_texel, &mut rgb);
                 out.copy_from_slice(&rgb);
             }
             self.added[i] = true;
@@ -184,7 +211,15 @@ impl Accumulator {
     }
 }
 
-/// Images a batch may hold ([`Accumulator::add_batch`] splits longer ones).
+/// Texels between the per-light samples of a `texels`-texel image fitted
+/// from `lights` lights: at most [`SAMPLE_VALUES`] values are kept.
+pub(super) fn sample_stride(texels: usize, lights: usize) -> usize {
+    let per_light = (SAMPLE_VALUES / (3 * lights.max(1))).max(1);
+    texels.div_ceil(per_light).max(1)
+}
+
+/// Images added to a chunk of texels at once ([`Accumulator::add_batch`]
+/// takes longer batches this many at a time).
 pub(super) const MAX_BATCH: usize = 8;
 
 /// dst += Σᵢ aᵢ · xᵢ over up to [`MAX_BATCH`] images, in blocks of 16 floats

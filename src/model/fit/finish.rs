@@ -3,6 +3,30 @@
 
 use super::*;
 
+/// What solving an accumulator's texels gives, for a whole image or a band
+/// of its rows: [`assemble`] makes the fit's result of a whole image's parts.
+pub(super) struct Solved {
+    /// The colour mode applied (`ambient` or `fit`).
+    pub mode: ColorMode,
+    pub maps: FloatMaps,
+    pub residual: Vec<f32>,
+    /// Per [`BAND_ROWS`]-row band, in order: (ambient fallbacks, Σ RSS).
+    pub parts: Vec<(u64, f64)>,
+    /// The per-light samples the accumulator held (its `first_sample` on).
+    pub samples: Vec<Vec<f32>>,
+    /// The first-pass normals; None without stereo sums or lights for them.
+    pub normals: Option<CaptureNormals>,
+}
+
+/// The colour mode a fit applies given whether there is an ambient photo.
+pub(super) fn resolve_mode(mode: ColorMode, has_ambient: bool) -> Result<ColorMode, ModelError> {
+    Ok(match (mode, has_ambient) {
+        (ColorMode::Auto, true) | (ColorMode::Ambient, true) => ColorMode::Ambient,
+        (ColorMode::Ambient, false) => return Err(ModelError::NoAmbient),
+        (_, _) => ColorMode::Fit,
+    })
+}
+
 impl Accumulator {
     /// Solves every texel. `ambient` is the ambient photo (same size) when the
     /// mode is `ambient` (or `auto` with a photo).
@@ -13,14 +37,34 @@ impl Accumulator {
         ambient: Option<&Image>,
         rmse_unit: f64,
     ) -> Result<FitResult, ModelError> {
+        let (width, height, space, stride) = (self.width, self.height, self.space, self.sample_stride);
+        let stereo_asked = self.stereo.is_some();
+        let s = self.solve(solver, mode, ambient)?;
+        Ok(assemble(
+            Whole {
+                width,
+                height,
+                space,
+                sample_stride: stride,
+                stereo_asked,
+                rmse_unit,
+            },
+            solver,
+            s,
+        ))
+    }
+
+    /// Solves every accumulated texel (every image must have been added).
+    pub(super) fn solve(
+        self,
+        solver: &LightSolver,
+        mode: ColorMode,
+        ambient: Option<&Image>,
+    ) -> Result<Solved, ModelError> {
         if let Some(missing) = self.added.iter().position(|a| !a) {
             return Err(ModelError::MissingImage(missing));
         }
-        let mode = match (mode, ambient) {
-            (ColorMode::Auto, Some(_)) | (ColorMode::Ambient, Some(_)) => ColorMode::Ambient,
-            (ColorMode::Ambient, None) => return Err(ModelError::NoAmbient),
-            (_, _) => ColorMode::Fit,
-        };
+        let mode = resolve_mode(mode, ambient.is_some())?;
         if let Some(a) = ambient {
             if a.width != self.width || a.height != self.height {
                 return Err(ModelError::SizeMismatch {
@@ -46,7 +90,7 @@ impl Accumulator {
         let mut residual = vec![0f32; texels];
         let map = &self.map;
         let ambient_mode = mode == ColorMode::Ambient;
-        let (fallback, rss_total): (u64, f64) = self
+        let parts: Vec<(u64, f64)> = self
             .bands
             .into_par_iter()
             .zip(maps.color.par_chunks_mut(band_texels * 3))
@@ -98,74 +142,117 @@ impl Accumulator {
                 }
                 (fallback, rss_sum)
             })
-            .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-
-        // per-light RMSE on the sample, with the final model
-        let stride = self.sample_stride;
-        let n_samples = texels.div_ceil(stride);
-        let lights = solver.lights();
-        let per_light: Vec<f64> = (0..self.lights)
-            .into_par_iter()
-            .map(|i| {
-                let b = lights[i].basis_f32();
-                let mut sum = 0f64;
-                for s in 0..n_samples {
-                    let t = s * stride;
-                    let f = crate::model::basis::eval_f32(&maps.coef[t * TERMS..t * TERMS + TERMS], &b);
-                    for c in 0..3 {
-                        let d = self.samples[i][s * 3 + c] - maps.color[t * 3 + c] * f;
-                        sum += (d as f64).powi(2);
-                    }
-                }
-                (sum / (3 * n_samples) as f64).sqrt() * rmse_unit
-            })
             .collect();
+        Ok(Solved {
+            mode,
+            maps,
+            residual,
+            parts,
+            samples: self.samples,
+            normals,
+        })
+    }
+}
 
-        let mut warnings = Vec::new();
-        let cond = solver.conditioning().clone();
-        if cond.rank < TERMS {
-            warnings.push(format!(
+/// What [`assemble`] needs to know of the whole image.
+pub(super) struct Whole {
+    pub width: u32,
+    pub height: u32,
+    pub space: ValueSpace,
+    pub sample_stride: usize,
+    /// Whether the stereo sums were accumulated (normals asked for).
+    pub stereo_asked: bool,
+    pub rmse_unit: f64,
+}
+
+/// The fit's result from the whole image's solved parts (`s`, its bands'
+/// parts in order): the per-light RMSE on the samples and the report. The
+/// totals are summed in band order, so the same parts give the same bits
+/// however they were computed.
+pub(super) fn assemble(whole: Whole, solver: &LightSolver, s: Solved) -> FitResult {
+    let Whole {
+        width,
+        height,
+        space,
+        sample_stride: stride,
+        stereo_asked,
+        rmse_unit,
+    } = whole;
+    let Solved {
+        mode,
+        maps,
+        residual,
+        parts,
+        samples,
+        normals,
+    } = s;
+    let n_lights = samples.len();
+    let texels = width as usize * height as usize;
+    let values_per_texel = (3 * n_lights) as f64;
+    let (fallback, rss_total) = parts.iter().fold((0u64, 0f64), |a, b| (a.0 + b.0, a.1 + b.1));
+    // per-light RMSE on the sample, with the final model
+    let n_samples = texels.div_ceil(stride);
+    let lights = solver.lights();
+    let per_light: Vec<f64> = (0..n_lights)
+        .into_par_iter()
+        .map(|i| {
+            let b = lights[i].basis_f32();
+            let mut sum = 0f64;
+            for s in 0..n_samples {
+                let t = s * stride;
+                let f = crate::model::basis::eval_f32(&maps.coef[t * TERMS..t * TERMS + TERMS], &b);
+                for c in 0..3 {
+                    let d = samples[i][s * 3 + c] - maps.color[t * 3 + c] * f;
+                    sum += (d as f64).powi(2);
+                }
+            }
+            (sum / (3 * n_samples) as f64).sqrt() * rmse_unit
+        })
+        .collect();
+
+    let mut warnings = Vec::new();
+    let cond = solver.conditioning().clone();
+    if cond.rank < TERMS {
+        warnings.push(format!(
                 "the light set supports rank {} of {TERMS}: terms {} are not separable and were fitted minimum-norm",
                 cond.rank,
                 cond.dropped_terms.join(", ")
             ));
-        }
-        if self.lights < TERMS {
-            warnings.push(format!(
-                "{} lights: the full biquadratic needs at least {TERMS}; only the supported terms were fitted",
-                self.lights
+    }
+    if n_lights < TERMS {
+        warnings.push(format!(
+                "{n_lights} lights: the full biquadratic needs at least {TERMS}; only the supported terms were fitted"
             ));
-        }
-        if self.stereo.is_some() && normals.is_none() {
-            warnings.push(
-                "the lights span fewer than three directions: no normals could be estimated from the capture"
-                    .to_string(),
-            );
-        }
-        if fallback > 0 {
-            warnings.push(format!(
-                "{fallback} texels are black in the ambient photo; their colour was fitted from the captures"
-            ));
-        }
-        let report = FitReport {
-            width,
-            height,
-            color_mode: mode,
-            value_space: self.space,
-            conditioning: cond,
-            rmse_unit,
-            training_rmse: (rss_total.max(0.0) / (texels as f64 * values_per_texel)).sqrt() * rmse_unit,
-            training_rmse_per_light: per_light,
-            per_light_sample_texels: n_samples,
-            ambient_fallback_texels: fallback,
-            warnings,
-            light_detection: None,
-        };
-        Ok(FitResult {
-            maps,
-            residual,
-            report,
-            normals,
-        })
+    }
+    if stereo_asked && normals.is_none() {
+        warnings.push(
+            "the lights span fewer than three directions: no normals could be estimated from the capture"
+                .to_string(),
+        );
+    }
+    if fallback > 0 {
+        warnings.push(format!(
+            "{fallback} texels are black in the ambient photo; their colour was fitted from the captures"
+        ));
+    }
+    let report = FitReport {
+        width,
+        height,
+        color_mode: mode,
+        value_space: space,
+        conditioning: cond,
+        rmse_unit,
+        training_rmse: (rss_total.max(0.0) / (texels as f64 * values_per_texel)).sqrt() * rmse_unit,
+        training_rmse_per_light: per_light,
+        per_light_sample_texels: n_samples,
+        ambient_fallback_texels: fallback,
+        warnings,
+        light_detection: None,
+    };
+    FitResult {
+        maps,
+        residual,
+        report,
+        normals,
     }
 }

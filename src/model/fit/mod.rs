@@ -51,9 +51,12 @@ use super::maps::FloatMaps;
 use super::ModelError;
 
 mod accumulate;
+mod band;
 mod finish;
 mod solve;
 mod stereo;
+
+pub use band::{BandedFit, BAND_BYTES_PER_TEXEL};
 
 use solve::solve_lanes;
 pub(crate) use solve::{refactor_lanes, top_eigenvector, LANES};
@@ -153,18 +156,25 @@ pub struct FitResult {
     pub normals: Option<CaptureNormals>,
 }
 
-/// Per-texel accumulators for one capture, in bands of [`BAND_ROWS`] rows, each
-/// band planar: ACC planes (b_R0..5, b_G0..5, b_B0..5, Σy²) of its texels.
+/// Per-texel accumulators for one capture, or for a band of its rows
+/// ([`Accumulator::for_rows`]), in bands of [`BAND_ROWS`] rows, each band
+/// planar: ACC planes (b_R0..5, b_G0..5, b_B0..5, Σy²) of its texels.
 pub struct Accumulator {
     width: u32,
+    /// Rows accumulated (the image's height, or the band's).
     height: u32,
     lights: usize,
     bands: Vec<Vec<f32>>,
     map: ValueMap,
     space: ValueSpace,
     added: Vec<bool>,
+    /// The image's texel index of the first accumulated texel (0 for a whole image).
+    first_texel: usize,
+    /// Texels between per-light samples, over the whole image.
     sample_stride: usize,
-    /// samples[light][s * 3 + c]
+    /// The image's index of the first sample held (0 for a whole image).
+    first_sample: usize,
+    /// samples[light][s * 3 + c], s counted from `first_sample`
     samples: Vec<Vec<f32>>,
     /// Photometric-stereo sums, banded like `bands` (stereo::SUMS planes).
     stereo: Option<Vec<Vec<f32>>>,

@@ -129,7 +129,7 @@ impl Capture {
             }
             images::check_jpeg_complete(name, &bytes)?;
         }
-        let stream = BufReader::with_capacity(64 << 10, self.source.stream(entry)?);
+        let stream = BufReader::with_capacity(16 << 10, self.source.stream(entry)?);
         let started = catch_unwind(AssertUnwindSafe(|| {
             let d = mozjpeg::Decompress::builder().from_reader(stream)?;
             if (d.width(), d.height()) != (image.header.width as usize, image.header.height as usize) {
@@ -155,7 +155,7 @@ impl Capture {
     fn png_rows(&self, image: &ImageRef) -> Result<Option<Reader<'_>>, CaptureError> {
         let entry = &self.entries[image.entry];
         let name = &entry.name;
-        let stream = BufReader::with_capacity(64 << 10, self.source.stream(entry)?);
+        let stream = BufReader::with_capacity(16 << 10, self.source.stream(entry)?);
         let mut decoder = png::Decoder::new(stream);
         decoder.set_transformations(png::Transformations::EXPAND);
         let png_error = |e: png::DecodingError| corrupt(name, format!("PNG: {e}"));

@@ -136,9 +136,12 @@ pub fn decode_only(capture: &Path, threads: usize) -> Result<Duration> {
     Ok(elapsed)
 }
 
+/// CPU seconds by stage, in the order of `pipeline::stage_cpu::STAGES`.
+pub type StageSeconds = Vec<(String, f64)>;
+
 /// Runs `relume fit --stats` once; returns its wall time, peak RSS and CPU
 /// seconds by stage.
-pub fn fit_once(exe: &Path, capture: &Path, out: &Path) -> Result<(Duration, u64, Vec<(String, f64)>)> {
+pub fn fit_once(exe: &Path, capture: &Path, out: &Path) -> Result<(Duration, u64, StageSeconds)> {
     let start = Instant::now();
     let output = std::process::Command::new(exe)
         .arg("fit")

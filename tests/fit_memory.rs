@@ -106,8 +106,9 @@ fn the_decode_side_does_not_grow_with_the_photo_count() {
     // state (to be cut: the bound it proves is per photo, not per texel).
     let growth = peaks[1].saturating_sub(peaks[0]);
     assert!(growth / 60 < photo, "60 more photos took {growth} bytes more");
-    // the band (photo rows, its accumulators and sums) within 3 band budgets
-    for peak in &peaks {
-        assert!(*peak < outputs + 3 * opts.band_bytes, "{peak}");
+    // the band (photo rows, its accumulators and sums) within 3 band
+    // budgets, plus each photo's reader state (measured 0.34 MB, bound 0.4)
+    for (peak, lights) in peaks.iter().zip([20, 80]) {
+        assert!(*peak < outputs + 3 * opts.band_bytes + lights * 400_000, "{peak}");
     }
 }

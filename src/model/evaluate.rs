@@ -76,15 +76,7 @@ impl TexelEvaluator {
         if let Some(q) = &self.color_quant {
             return self.texel_per_tile(q, color, coef);
         }
-        let w = &self.w;
-        let f = self.w0
-            + coef[0] as f32 * w[0]
-            + coef[1] as f32 * w[1]
-            + coef[2] as f32 * w[2]
-            + coef[3] as f32 * w[3]
-            + coef[4] as f32 * w[4]
-            + coef[5] as f32 * w[5];
-        let g = self.color_gain * f;
+        let g = self.color_gain * self.luminance(coef);
         [
             clamp_value(color[0] as f32 * g),
             clamp_value(color[1] as f32 * g),
@@ -94,18 +86,24 @@ impl TexelEvaluator {
 }
 
 impl TexelEvaluator {
-    /// [`TexelEvaluator::texel`] with per-tile colour quantisation.
+    /// f of docs/FORMAT.md §7.2 from the coefficient codes, summed in the
+    /// documented order (both colour quantisations share it).
     #[inline]
-    fn texel_per_tile(&self, q: &[PlaneQuant; 3], color: &[u16], coef: &[u16]) -> [f32; 3] {
+    fn luminance(&self, coef: &[u16]) -> f32 {
         let w = &self.w;
-        let f = self.w0
+        self.w0
             + coef[0] as f32 * w[0]
             + coef[1] as f32 * w[1]
             + coef[2] as f32 * w[2]
             + coef[3] as f32 * w[3]
             + coef[4] as f32 * w[4]
-            + coef[5] as f32 * w[5];
-        let g = self.color_gain * f;
+            + coef[5] as f32 * w[5]
+    }
+
+    /// [`TexelEvaluator::texel`] with per-tile colour quantisation.
+    #[inline]
+    fn texel_per_tile(&self, q: &[PlaneQuant; 3], color: &[u16], coef: &[u16]) -> [f32; 3] {
+        let g = self.color_gain * self.luminance(coef);
         std::array::from_fn(|c| clamp_value(((color[c] as f32 - q[c].bias) * q[c].scale) * g))
     }
 }

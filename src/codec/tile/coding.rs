@@ -410,12 +410,12 @@ mod tests {
             q[at..at + bytes.len()].copy_from_slice(bytes);
             reseal(q, header_len)
         };
-        // an unknown codec (reserved for a lossy transform codec)
+        // an unknown codec (2 and above are reserved)
         assert_eq!(
-            decode_tile(&edit(coef_at + 3, &[1]), MAX),
+            decode_tile(&edit(coef_at + 3, &[2]), MAX),
             Err(TileError::UnknownCodec {
                 group: "coef",
-                codec: 1
+                codec: 2
             })
         );
         let header = |q: &[u8]| matches!(decode_tile(q, MAX), Err(TileError::BadHeader(_)));

@@ -121,28 +121,35 @@ pub fn decode_tile_groups(
         } else {
             let expected = coded * n * e.bits.bytes();
             let block = &payload[e.offset as usize..e.offset as usize + e.length as usize];
-            // bulk decompression into a buffer of exactly the size the planes
-            // need: a frame claiming more fails instead of allocating it.
-            let raw = zstd::bulk::decompress(block, expected).map_err(|err| TileError::Decompress {
-                group: e.group.name(),
-                message: err.to_string(),
-            })?;
-            if raw.len() != expected {
-                return Err(TileError::WrongLength {
+            if e.codec == dct::CODEC_ID {
+                // the transform codec decodes straight to codes (no filter)
+                let mut values = vec![0u16; coded * n];
+                dct::decode_planes(block, coded, w, h, e.bits, e.group.name(), &mut values)?;
+                values
+            } else {
+                // bulk decompression into a buffer of exactly the size the planes
+                // need: a frame claiming more fails instead of allocating it.
+                let raw = zstd::bulk::decompress(block, expected).map_err(|err| TileError::Decompress {
                     group: e.group.name(),
-                    expected,
-                    found: raw.len(),
-                });
+                    message: err.to_string(),
+                })?;
+                if raw.len() != expected {
+                    return Err(TileError::WrongLength {
+                        group: e.group.name(),
+                        expected,
+                        found: raw.len(),
+                    });
+                }
+                let mut values: Vec<u16> = match e.bits {
+                    Bits::B8 => raw.iter().map(|&b| b as u16).collect(),
+                    Bits::B16 => raw
+                        .chunks_exact(2)
+                        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                        .collect(),
+                };
+                unfilter_planes(&mut values, n, w, e.filter, e.bits.max_code() as u16);
+                values
             }
-            let mut values: Vec<u16> = match e.bits {
-                Bits::B8 => raw.iter().map(|&b| b as u16).collect(),
-                Bits::B16 => raw
-                    .chunks_exact(2)
-                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                    .collect(),
-            };
-            unfilter_planes(&mut values, n, w, e.filter, e.bits.max_code() as u16);
-            values
         };
         if let Some(codings) = e.planes {
             tile.quant[e.group.id() as usize] = Some(GroupQuant {

@@ -160,7 +160,7 @@ pub fn encode_tile_planes(
     }
     let blocks = blocks
         .into_iter()
-        .map(|(group, filter, block)| (group, filter, bits, None, block))
+        .map(|(group, filter, block)| (group, filter, bits, None, CODEC_FILTER_ZSTD, block))
         .collect();
     assemble(VERSION_1, bits, geom, blocks)
 }
@@ -171,6 +171,7 @@ type Block = (
     Filter,
     Bits,
     Option<[PlaneCoding; MAX_GROUP_PLANES]>,
+    u8,
     Vec<u8>,
 );
 
@@ -184,13 +185,14 @@ fn assemble(version: u8, bits: Bits, geom: &TileGeometry, blocks: Vec<Block>) ->
         border: geom.border,
         groups: Vec::with_capacity(blocks.len()),
     };
-    for (group, filter, bits, planes, _) in &blocks {
+    for (group, filter, bits, planes, codec, _) in &blocks {
         header.groups.push(GroupEntry {
             group: *group,
             filter: *filter,
             bits: *bits,
             offset: 0,
             length: 0,
+            codec: *codec,
             planes: *planes,
         });
     }
@@ -307,6 +309,22 @@ pub fn encode_tile_v2(
     zstd_level: i32,
     filters: &[Filter],
 ) -> Result<Vec<u8>, TileError> {
+    encode_tile_v2_with(groups, &[], geom, zstd_level, filters)
+}
+
+/// [`encode_tile_v2`] where `transform[i]`, when given, is group i's block
+/// made by the transform codec ([`dct::encode_planes`] of the group's coded
+/// planes, in plane order, over the stored rectangle): it is stored as it is
+/// with codec id [`dct::CODEC_ID`] and no filter, and that group's `codes`
+/// are not used (they may be empty). `transform` may be shorter than
+/// `groups` (the rest are filter + zstd).
+pub fn encode_tile_v2_with(
+    groups: &[GroupCodes],
+    transform: &[Option<Vec<u8>>],
+    geom: &TileGeometry,
+    zstd_level: i32,
+    filters: &[Filter],
+) -> Result<Vec<u8>, TileError> {
     check_geometry(geom)?;
     if groups.is_empty() {
         return Err(TileError::NoGroups);
@@ -348,6 +366,26 @@ pub fn encode_tile_v2(
             *slot = *p;
         }
         let coded = g.coded_planes();
+        if let Some(Some(block)) = transform.get(i) {
+            if coded == 0 || block.is_empty() {
+                return Err(TileError::BadInput(format!(
+                    "{} group: a transform block for {coded} coded planes",
+                    g.group.name()
+                )));
+            }
+            if g.bits == Bits::B16 {
+                deepest = Bits::B16;
+            }
+            blocks.push((
+                g.group,
+                Filter::None,
+                g.bits,
+                Some(planes),
+                dct::CODEC_ID,
+                block.clone(),
+            ));
+            continue;
+        }
         if g.codes.len() != coded * n {
             return Err(TileError::BadInput(format!(
                 "{} codes for {coded} coded {} planes of {n} texels",
@@ -370,7 +408,7 @@ pub fn encode_tile_v2(
         } else {
             coder.compress(&g.codes, sw, sh, g.bits, filters)?
         };
-        blocks.push((g.group, filter, g.bits, Some(planes), block));
+        blocks.push((g.group, filter, g.bits, Some(planes), CODEC_FILTER_ZSTD, block));
     }
     assemble(VERSION_2, deepest, geom, blocks)
 }

@@ -13,6 +13,9 @@ pub struct GroupEntry {
     pub offset: u32,
     /// Length of the zstd block (version 2: 0 when no plane is coded).
     pub length: u32,
+    /// Version 2: how the block codes the planes, [`CODEC_FILTER_ZSTD`] or
+    /// [`dct::CODEC_ID`] (version 1: always the former).
+    pub codec: u8,
     /// Version 2 only: the planes' modes and per-tile quantisation (the first
     /// `group.planes()` entries). Version 1 takes the manifest's.
     pub planes: Option<[PlaneCoding; MAX_GROUP_PLANES]>,
@@ -93,12 +96,9 @@ impl TileHeader {
         for e in &self.groups {
             match e.codings() {
                 None => out.extend_from_slice(&[e.group.id(), e.filter as u8, 0, 0]),
-                Some(_) => out.extend_from_slice(&[
-                    e.group.id(),
-                    e.filter as u8,
-                    e.bits.count() as u8,
-                    CODEC_FILTER_ZSTD,
-                ]),
+                Some(_) => {
+                    out.extend_from_slice(&[e.group.id(), e.filter as u8, e.bits.count() as u8, e.codec])
+                }
             }
             out.extend_from_slice(&e.offset.to_le_bytes());
             out.extend_from_slice(&e.length.to_le_bytes());
@@ -234,7 +234,7 @@ pub fn parse_header(payload: &[u8]) -> Result<TileHeader, TileError> {
         }
         let filter =
             Filter::from_id(e[1]).ok_or_else(|| TileError::BadHeader(format!("filter id {}", e[1])))?;
-        let (bits, planes) = match header_bits {
+        let (bits, planes, codec) = match header_bits {
             Some(bits) => {
                 if e[2] != 0 || e[3] != 0 {
                     return Err(TileError::BadHeader(format!(
@@ -242,15 +242,23 @@ pub fn parse_header(payload: &[u8]) -> Result<TileHeader, TileError> {
                         group.name()
                     )));
                 }
-                (bits, None)
+                (bits, None, CODEC_FILTER_ZSTD)
             }
             None => {
                 let bits = bits_of(e[2], &format!("{} group: ", group.name()))?;
-                if e[3] != CODEC_FILTER_ZSTD {
+                if e[3] != CODEC_FILTER_ZSTD && e[3] != dct::CODEC_ID {
                     return Err(TileError::UnknownCodec {
                         group: group.name(),
                         codec: e[3],
                     });
+                }
+                // the transform codec has no prediction filter
+                if e[3] == dct::CODEC_ID && filter != Filter::None {
+                    return Err(TileError::BadHeader(format!(
+                        "{} group: the transform codec with filter {} (it takes none)",
+                        group.name(),
+                        filter as u8
+                    )));
                 }
                 let mut planes = [PlaneCoding::Absent; MAX_GROUP_PLANES];
                 for (i, p) in planes.iter_mut().take(group.planes()).enumerate() {
@@ -260,7 +268,7 @@ pub fn parse_header(payload: &[u8]) -> Result<TileHeader, TileError> {
                         &format!("plane {i} of the {} group", group.name()),
                     )?;
                 }
-                (bits, Some(planes))
+                (bits, Some(planes), e[3])
             }
         };
         let offset = u32_at(e, 4);
@@ -271,6 +279,7 @@ pub fn parse_header(payload: &[u8]) -> Result<TileHeader, TileError> {
             bits,
             offset,
             length,
+            codec,
             planes,
         };
         if offset as u64 != expected_offset {

@@ -25,6 +25,7 @@
 use crate::model::{Bits, QuantMaps, TERMS};
 
 mod coding;
+pub mod dct;
 mod decode;
 mod encode;
 mod filter;
@@ -36,7 +37,7 @@ pub use coding::{
     MODE_CONSTANT,
 };
 pub use decode::{decode_tile, decode_tile_groups, select_groups, DecodedTile};
-pub use encode::{encode_tile, encode_tile_planes, encode_tile_v2, encode_tile_with};
+pub use encode::{encode_tile, encode_tile_planes, encode_tile_v2, encode_tile_v2_with, encode_tile_with};
 pub use filter::Filter;
 use filter::{filter_group, unfilter_planes};
 pub use header::{header_check, parse_header, GroupEntry, TileHeader};
@@ -78,8 +79,8 @@ pub enum TileError {
     #[error("tile payload version {0} is not supported (this reader knows versions 1 and 2)")]
     UnsupportedVersion(u8),
     /// A version-2 group whose block uses a codec this reader does not know
-    /// (ids other than 0 are reserved for a lossy transform codec).
-    #[error("{group} group uses codec {codec}, which this reader does not know (only 0, filter + zstd)")]
+    /// (0 is filter + zstd, 1 the transform codec; others are reserved).
+    #[error("{group} group uses codec {codec}, which this reader does not know (0, filter + zstd, or 1, the transform codec)")]
     UnknownCodec { group: &'static str, codec: u8 },
     /// The header's check value does not match its bytes (a corrupted header).
     #[error("tile header check {stored:#010x} does not match its bytes ({computed:#010x})")]

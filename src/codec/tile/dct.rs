@@ -1,0 +1,849 @@
+//! Codec 1 of a version-2 group block (docs/FORMAT.md §5.3): a lossy
+//! transform codec for the planes of a group. Each coded plane, in code units,
+//! is cut into 8 × 8 blocks (the last blocks padded by repeating the edge),
+//! transformed by the orthonormal 8 × 8 DCT-II, and every coefficient divided
+//! by the plane's step and rounded; the integers are stored frequency by
+//! frequency (all blocks' DC, predicted from the previous block, then every
+//! block's first AC coefficient, …) as zigzag varints in one zstd frame, so the
+//! long runs of zeros of the high frequencies cost almost nothing.
+//!
+//! Why our own coder and not JPEG planes: measured on relume's synthetic bumps
+//! and slippery maps (1024², 40 lights) at the same added error in the
+//! relighting metric, this coder needed 10–30 % fewer bytes than libjpeg-turbo
+//! grayscale planes whose quality was searched per plane, its error is exact
+//! in that metric (the transform is orthonormal, so a step bounds the error
+//! by Parseval before the final rounding to codes, and the encoder measures
+//! the decoded result), and its decoder is a few vectorised loops.
+//!
+//! The decoder's arithmetic is fixed (f32, sums in index order, the basis from
+//! the literal constants of [`COS`]) so every reader following docs/FORMAT.md
+//! reconstructs the same codes.
+
+use super::TileError;
+use crate::model::Bits;
+
+/// The codec id of a group entry whose block this module codes.
+pub const CODEC_ID: u8 = 1;
+
+/// cos(kπ/16) for k = 0 … 8, the literals the basis is built from.
+pub const COS: [f64; 9] = [
+    1.0,
+    0.980_785_280_403_230_4,
+    0.923_879_532_511_286_7,
+    0.831_469_612_302_545_2,
+    std::f64::consts::FRAC_1_SQRT_2,
+    0.555_570_233_019_602_2,
+    0.382_683_432_365_089_8,
+    0.195_090_322_016_128_3,
+    0.0,
+];
+
+/// The smallest step a plane may have: every quantised coefficient of a
+/// 16-bit plane then fits the 21 bits a 3-byte varint carries.
+pub const MIN_STEP: f32 = 0.5;
+/// The largest |quantised coefficient|: 2²⁰ − 1.
+const MAX_LEVEL: i32 = (1 << 20) - 1;
+
+/// The orthonormal DCT-II basis: `basis()[u][x]` = c(u) · cos((2x + 1)uπ/16),
+/// c(0) = √(1/8), c(u > 0) = √(2/8) = 1/2, as f32.
+pub fn basis() -> [[f32; 8]; 8] {
+    let mut m = [[0f32; 8]; 8];
+    for (u, row) in m.iter_mut().enumerate() {
+        for (x, v) in row.iter_mut().enumerate() {
+            // cos((2x+1)uπ/16) by symmetry from the table: angle index a mod 32
+            let a = ((2 * x + 1) * u) % 32;
+            let (k, sign) = match a {
+                0..=8 => (a, 1.0),
+                9..=16 => (16 - a, -1.0),
+                17..=24 => (a - 16, -1.0),
+                _ => (32 - a, 1.0),
+            };
+            let c = if u == 0 { (1.0f64 / 8.0).sqrt() } else { 0.5 };
+            *v = (c * sign * COS[k]) as f32;
+        }
+    }
+    m
+}
+
+/// Frequencies in storage order: by u + v, then by u (row index).
+pub fn frequency_order() -> [(usize, usize); 64] {
+    let mut order = [(0usize, 0usize); 64];
+    let mut i = 0;
+    for s in 0..15 {
+        for u in 0..8 {
+            if s >= u && s - u < 8 {
+                order[i] = (u, s - u);
+                i += 1;
+            }
+        }
+    }
+    order
+}
+
+fn blocks_of(w: usize, h: usize) -> (usize, usize) {
+    (w.div_ceil(8), h.div_ceil(8))
+}
+
+/// The largest number of bytes a block's frame may decompress to for
+/// `planes` planes of w × h: 5 bytes of step and width and at most 3 bytes
+/// per coefficient each.
+pub fn max_stream_len(planes: usize, w: usize, h: usize) -> usize {
+    let (bx, by) = blocks_of(w, h);
+    planes * (PLANE_HEADER + bx * by * 64 * 3)
+}
+
+/// Bytes of a plane's entry at the start of the stream: f32 step, u8 width.
+const PLANE_HEADER: usize = 5;
+
+/// The quantised coefficients of one plane (`values` w × h in code units,
+/// row-major), in storage order, DC already predicted.
+fn forward(values: &[f32], w: usize, h: usize, step: f32, m: &[[f32; 8]; 8]) -> Vec<i32> {
+    let (bx, by) = blocks_of(w, h);
+    let order = frequency_order();
+    let mut levels = vec![0i32; bx * by * 64];
+    let nb = bx * by;
+    let mut above = 0i32;
+    for j in 0..by {
+        let mut left = 0i32;
+        for i in 0..bx {
+            let mut block = [[0f64; 8]; 8];
+            for (y, row) in block.iter_mut().enumerate() {
+                let sy = (j * 8 + y).min(h - 1);
+                for (x, v) in row.iter_mut().enumerate() {
+                    let sx = (i * 8 + x).min(w - 1);
+                    *v = values[sy * w + sx] as f64;
+                }
+            }
+            // F[u][v] = Σ_y Σ_x M[u][y] M[v][x] b[y][x] (u along y, v along x)
+            let mut t = [[0f64; 8]; 8];
+            for y in 0..8 {
+                for v in 0..8 {
+                    t[y][v] = (0..8).map(|x| m[v][x] as f64 * block[y][x]).sum();
+                }
+            }
+            let b = j * bx + i;
+            for (f, &(u, v)) in order.iter().enumerate() {
+                let c: f64 = (0..8).map(|y| m[u][y] as f64 * t[y][v]).sum();
+                let q = (c / step as f64)
+                    .round()
+                    .clamp(-(MAX_LEVEL as f64), MAX_LEVEL as f64) as i32;
+                levels[f * nb + b] = q;
+            }
+            // the DC predicted from the block to the left (the block above for
+            // the first of a row; 0 for the very first)
+            let dc = levels[b];
+            let pred = if i == 0 { above } else { left };
+            if i == 0 {
+                above = dc;
+            }
+            left = dc;
+            levels[b] = dc - pred;
+        }
+    }
+    levels
+}
+
+/// The zigzag map of a level: 0, −1, 1, −2, … → 0, 1, 2, 3, …
+fn zigzag(q: i32) -> u32 {
+    ((q << 1) ^ (q >> 31)) as u32
+}
+
+/// Bytes per coefficient of a plane whose largest zigzag value is `z`.
+fn width_of(z: u32) -> u8 {
+    match z {
+        0..=0xff => 1,
+        0x100..=0xffff => 2,
+        _ => 3,
+    }
+}
+
+/// Encodes `planes` planes (`values`: planar, w × h each, in code units:
+/// the value the decoder should reproduce before rounding to a code) with one
+/// step each, as the zstd frame of a codec-1 block.
+pub fn encode_planes(
+    values: &[f32],
+    w: usize,
+    h: usize,
+    steps: &[f32],
+    zstd_level: i32,
+) -> Result<Vec<u8>, TileError> {
+    let n = w * h;
+    if n == 0 || steps.is_empty() || values.len() != steps.len() * n {
+        return Err(TileError::BadInput(format!(
+            "{} values for {} transform-coded planes of {w}×{h}",
+            values.len(),
+            steps.len()
+        )));
+    }
+    if let Some(s) = steps.iter().find(|s| !(s.is_finite() && **s >= MIN_STEP)) {
+        return Err(TileError::BadInput(format!(
+            "transform step {s} is not a finite number ≥ {MIN_STEP}"
+        )));
+    }
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err(TileError::BadInput(
+            "a transform-coded value is not finite".into(),
+        ));
+    }
+    let m = basis();
+    let mut stream = Vec::with_capacity(n * steps.len() / 2);
+    let planes: Vec<Vec<u32>> = steps
+        .iter()
+        .enumerate()
+        .map(|(p, &step)| {
+            forward(&values[p * n..(p + 1) * n], w, h, step, &m)
+                .into_iter()
+                .map(zigzag)
+                .collect()
+        })
+        .collect();
+    let widths: Vec<u8> = planes
+        .iter()
+        .map(|z| width_of(z.iter().copied().max().unwrap_or(0)))
+        .collect();
+    for (s, &width) in steps.iter().zip(&widths) {
+        stream.extend_from_slice(&s.to_le_bytes());
+        stream.push(width);
+    }
+    // byte planes, low byte first: the high bytes are almost all zero and
+    // cost zstd next to nothing, and the decoder reads them without a
+    // dependency from one coefficient to the next
+    for (z, &width) in planes.iter().zip(&widths) {
+        for byte in 0..width as u32 {
+            stream.extend(z.iter().map(|&v| (v >> (8 * byte)) as u8));
+        }
+    }
+    let mut c = zstd::bulk::Compressor::new(zstd_level).map_err(|e| TileError::Compress(e.to_string()))?;
+    c.include_checksum(true)
+        .map_err(|e| TileError::Compress(e.to_string()))?;
+    c.compress(&stream)
+        .map_err(|e| TileError::Compress(e.to_string()))
+}
+
+/// The inverse of [`zigzag`].
+#[inline(always)]
+fn unzigzag(z: u32) -> i32 {
+    ((z >> 1) as i32) ^ -((z & 1) as i32)
+}
+
+/// One block's inverse transform, in the order docs/FORMAT.md §5.3 fixes:
+/// T[u][x] = Σ_v F[u][v] M[v][x], then b[y][x] = Σ_u M[u][y] T[u][x], each
+/// sum in increasing index from 0.
+#[inline(always)]
+fn inverse(f: &[[f32; 8]; 8], m: &[[f32; 8]; 8], out: &mut [[f32; 8]; 8]) {
+    let mut t = [[0f32; 8]; 8];
+    for u in 0..8 {
+        let mut acc = [0f32; 8];
+        for v in 0..8 {
+            let c = f[u][v];
+            for x in 0..8 {
+                acc[x] += c * m[v][x];
+            }
+        }
+        t[u] = acc;
+    }
+    for (y, row) in out.iter_mut().enumerate() {
+        let mut acc = [0f32; 8];
+        for u in 0..8 {
+            let c = m[u][y];
+            for x in 0..8 {
+                acc[x] += c * t[u][x];
+            }
+        }
+        *row = acc;
+    }
+}
+
+/// Decodes a codec-1 block of `planes` planes of w × h into codes of `bits`
+/// (`out`: planar, `planes × w × h`): each texel round(value) clamped to
+/// [0, 2^bits − 1], rounding halves up.
+pub fn decode_planes(
+    block: &[u8],
+    planes: usize,
+    w: usize,
+    h: usize,
+    bits: Bits,
+    group: &'static str,
+    out: &mut [u16],
+) -> Result<(), TileError> {
+    let n = w * h;
+    if out.len() != planes * n || n == 0 {
+        return Err(TileError::BadInput(format!(
+            "{} codes for {planes} planes of {w}×{h}",
+            out.len()
+        )));
+    }
+    let limit = max_stream_len(planes, w, h);
+    let stream = zstd::bulk::decompress(block, limit).map_err(|e| TileError::Decompress {
+        group,
+        message: e.to_string(),
+    })?;
+    let bad = |m: String| TileError::BadLayout(format!("{group} block (transform codec): {m}"));
+    if stream.len() < PLANE_HEADER * planes {
+        return Err(bad(format!(
+            "{} bytes cannot hold {planes} plane entries",
+            stream.len()
+        )));
+    }
+    let (bx, by) = blocks_of(w, h);
+    let nb = bx * by;
+    let mut entries = Vec::with_capacity(planes);
+    let mut expected = PLANE_HEADER * planes;
+    for e in stream[..PLANE_HEADER * planes].chunks_exact(PLANE_HEADER) {
+        let step = f32::from_le_bytes([e[0], e[1], e[2], e[3]]);
+        if !(step.is_finite() && step >= MIN_STEP) {
+            return Err(bad(format!("step {step} is not a finite number ≥ {MIN_STEP}")));
+        }
+        if !(1..=3).contains(&e[4]) {
+            return Err(bad(format!("{} bytes per coefficient (1, 2 or 3)", e[4])));
+        }
+        entries.push((step, e[4] as usize));
+        expected += e[4] as usize * nb * 64;
+    }
+    if stream.len() != expected {
+        return Err(bad(format!(
+            "{} bytes of coefficients, the planes' widths need {}",
+            stream.len() - PLANE_HEADER * planes,
+            expected - PLANE_HEADER * planes
+        )));
+    }
+    let m = basis();
+    let order = frequency_order();
+    let top = bits.max_code() as f32;
+    let count = nb * 64;
+    // frequency-major levels of one plane: level k of block b at k·nb + b
+    let mut levels = vec![0i32; count];
+    let mut at = PLANE_HEADER * planes;
+    for (p, &(step, width)) in entries.iter().enumerate() {
+        let bytes = &stream[at..at + width * count];
+        at += width * count;
+        match width {
+            1 => levels
+                .iter_mut()
+                .zip(bytes)
+                .for_each(|(l, &b0)| *l = unzigzag(b0 as u32)),
+            2 => {
+                let (lo, hi) = bytes.split_at(count);
+                for ((l, &b0), &b1) in levels.iter_mut().zip(lo).zip(hi) {
+                    *l = unzigzag(b0 as u32 | (b1 as u32) << 8);
+                }
+            }
+            _ => {
+                let (lo, rest) = bytes.split_at(count);
+                let (mid, hi) = rest.split_at(count);
+                for (((l, &b0), &b1), &b2) in levels.iter_mut().zip(lo).zip(mid).zip(hi) {
+                    *l = unzigzag(b0 as u32 | (b1 as u32) << 8 | (b2 as u32) << 16);
+                }
+            }
+        }
+        // undo the DC prediction in raster order of the blocks
+        let mut above = 0i32;
+        for j in 0..by {
+            let mut left = 0i32;
+            for i in 0..bx {
+                let b = j * bx + i;
+                let pred = if i == 0 { above } else { left };
+                let dc = levels[b] + pred; // both ≤ 2²¹ in magnitude: no overflow
+                if dc.abs() > MAX_LEVEL {
+                    return Err(bad("a DC coefficient out of range".into()));
+                }
+                levels[b] = dc;
+                if i == 0 {
+                    above = dc;
+                }
+                left = dc;
+            }
+        }
+        let plane = &mut out[p * n..(p + 1) * n];
+        let mut f = [[0f32; 8]; 8];
+        let mut b8 = [[0f32; 8]; 8];
+        for j in 0..by {
+            for i in 0..bx {
+                let b = j * bx + i;
+                let mut any_ac = 0i32;
+                for (k, &(u, v)) in order.iter().enumerate() {
+                    let q = levels[k * nb + b];
+                    any_ac |= q * (k > 0) as i32;
+                    f[u][v] = q as f32 * step;
+                }
+                if any_ac != 0 {
+                    inverse(&f, &m, &mut b8);
+                } else {
+                    // the same sums with only F[0][0] non-zero: every other
+                    // term is an exact zero, so this is bit-identical
+                    let dc = f[0][0];
+                    for (y, row) in b8.iter_mut().enumerate() {
+                        for (x, v) in row.iter_mut().enumerate() {
+                            *v = 0.0 + m[0][y] * (0.0 + dc * m[0][x]);
+                        }
+                    }
+                }
+                // round(v) clamped to the codes: floor(clamp(v) + ½), the
+                // same as clamping floor(v + ½) since the bounds are integers
+                let code = |v: f32| (v.clamp(0.0, top) + 0.5) as i32 as u16;
+                let rows = 8.min(h - j * 8);
+                let cols = 8.min(w - i * 8);
+                for (y, row) in b8.iter().enumerate().take(rows) {
+                    let dst = &mut plane[(j * 8 + y) * w + i * 8..][..cols];
+                    if let Ok(dst) = <&mut [u16; 8]>::try_from(&mut *dst) {
+                        for (d, &v) in dst.iter_mut().zip(row) {
+                            *d = code(v);
+                        }
+                    } else {
+                        for (d, &v) in dst.iter_mut().zip(row) {
+                            *d = code(v);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A group's block within an error budget: the block and the weighted error
+/// it measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WithinBudget {
+    pub block: Vec<u8>,
+    /// Σ over planes and texels of weight · (decoded code − value)².
+    pub error: f64,
+    /// The step of each plane.
+    pub steps: Vec<f32>,
+}
+
+/// The weighted squared error of decoded codes against the values.
+fn weighted_error(values: &[f32], weights: &[f32], codes: &[u16]) -> f64 {
+    values
+        .iter()
+        .zip(weights)
+        .zip(codes)
+        .map(|((&v, &w), &q)| {
+            let d = q as f64 - v as f64;
+            w as f64 * d * d
+        })
+        .sum()
+}
+
+/// Encodes planes with the coarsest steps whose decoded codes stay within
+/// `budget`, a bound on Σ weight · (decoded − value)² (`weights`: one per
+/// value, the cost of a squared code error at that texel, e.g. the relighting
+/// metric of docs/FORMAT.md §8 times scale²). The steps keep the ratio of
+/// the classic allocation for independent quantisers (step_p² · mean weight_p
+/// equal across planes); their common factor is searched on the measured
+/// error of the real decoder, so the bound holds exactly. None when even the
+/// finest step misses the budget (the caller stores the planes losslessly).
+pub fn encode_within(
+    values: &[f32],
+    weights: &[f32],
+    w: usize,
+    h: usize,
+    bits: Bits,
+    budget: f64,
+    zstd_level: i32,
+) -> Result<Option<WithinBudget>, TileError> {
+    let n = w * h;
+    if n == 0 || values.len() % n != 0 || weights.len() != values.len() {
+        return Err(TileError::BadInput(format!(
+            "{} values and {} weights for planes of {w}×{h}",
+            values.len(),
+            weights.len()
+        )));
+    }
+    let planes = values.len() / n;
+    let mean_w: Vec<f64> = weights
+        .chunks_exact(n)
+        .map(|c| (c.iter().map(|&x| x as f64).sum::<f64>() / n as f64).max(1e-30))
+        .collect();
+    let steps_for = |s: f64| -> Vec<f32> {
+        mean_w
+            .iter()
+            .map(|&m| ((s / m.sqrt()) as f32).clamp(MIN_STEP, 1e6))
+            .collect()
+    };
+    let mut codes = vec![0u16; values.len()];
+    let mut trial = |s: f64| -> Result<WithinBudget, TileError> {
+        let steps = steps_for(s);
+        let block = encode_planes(values, w, h, &steps, zstd_level)?;
+        decode_planes(&block, planes, w, h, bits, "group", &mut codes)?;
+        Ok(WithinBudget {
+            error: weighted_error(values, weights, &codes),
+            block,
+            steps,
+        })
+    };
+    // the high-rate estimate (error step²/12 per texel) as the first guess
+    let guess = (12.0 * budget / (planes * n) as f64).sqrt();
+    let (mut pass, mut fail): (Option<(f64, WithinBudget)>, Option<f64>) = (None, None);
+    let mut s = guess;
+    for _ in 0..40 {
+        let t = trial(s)?;
+        if t.error <= budget {
+            let coarsest = t.steps.iter().all(|&x| x >= 1e6);
+            pass = Some((s, t));
+            if fail.is_some() || coarsest {
+                break;
+            }
+            s *= 2.0;
+        } else {
+            fail = Some(s);
+            if pass.is_some() {
+                break;
+            }
+            if steps_for(s).iter().all(|&x| x <= MIN_STEP) {
+                return Ok(None);
+            }
+            s /= 2.0;
+        }
+    }
+    let Some((mut lower, mut best)) = pass else {
+        return Ok(None);
+    };
+    // a few bisections between the last passing and the first failing factor
+    if let Some(mut upper) = fail {
+        for _ in 0..4 {
+            let mid = 0.5 * (lower + upper);
+            let t = trial(mid)?;
+            if t.error <= budget {
+                lower = mid;
+                if t.block.len() <= best.block.len() {
+                    best = t;
+                }
+            } else {
+                upper = mid;
+            }
+        }
+    }
+    Ok(Some(best))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn basis_is_orthonormal() {
+        let m = basis();
+        for a in 0..8 {
+            for b in 0..8 {
+                let dot: f64 = (0..8).map(|x| m[a][x] as f64 * m[b][x] as f64).sum();
+                let want = if a == b { 1.0 } else { 0.0 };
+                assert!((dot - want).abs() < 1e-6, "rows {a}, {b}: {dot}");
+            }
+        }
+        let order = frequency_order();
+        let mut seen = [false; 64];
+        for &(u, v) in &order {
+            assert!(!seen[u * 8 + v]);
+            seen[u * 8 + v] = true;
+        }
+        assert_eq!(order[0], (0, 0));
+        assert_eq!(order[1], (0, 1));
+        assert_eq!(order[2], (1, 0));
+        assert_eq!(order[63], (7, 7));
+    }
+
+    /// The error of every texel stays within what the steps allow: by
+    /// Parseval, Σ (decoded − value)² ≤ Σ_coefficients (step/2)² before the
+    /// final rounding, which adds at most ½ code per texel.
+    #[test]
+    fn round_trip_error_is_bounded_by_the_steps() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        for &(w, h) in &[(1, 1), (1, 13), (13, 1), (8, 8), (17, 9), (258, 258), (130, 67)] {
+            for &(bits, step) in &[
+                (Bits::B8, 0.5f32),
+                (Bits::B8, 4.0),
+                (Bits::B16, 0.5),
+                (Bits::B16, 300.0),
+            ] {
+                let top = bits.max_code() as f32;
+                let n = w * h;
+                // a smooth field plus noise, in code units
+                let values: Vec<f32> = (0..2 * n)
+                    .map(|i| {
+                        let (x, y) = ((i % n) % w, (i % n) / w);
+                        let s = (x as f32 * 0.1).sin() * (y as f32 * 0.07).cos();
+                        (top * (0.5 + 0.4 * s) + rng.gen_range(-2.0..2.0)).clamp(0.0, top)
+                    })
+                    .collect();
+                let block = encode_planes(&values, w, h, &[step, step * 2.0], 3).unwrap();
+                let mut out = vec![0u16; 2 * n];
+                decode_planes(&block, 2, w, h, bits, "coef", &mut out).unwrap();
+                for p in 0..2 {
+                    let s = step * (1 + p) as f32;
+                    let (bx, by) = blocks_of(w, h);
+                    let coefficients = (bx * by * 64) as f64;
+                    let sse: f64 = (0..n)
+                        .map(|t| {
+                            let d = out[p * n + t] as f64 - values[p * n + t] as f64;
+                            d * d
+                        })
+                        .sum();
+                    // rounding to codes: at most ½ per texel on top of the transform's error
+                    let bound = (coefficients * (s as f64 / 2.0).powi(2)).sqrt() + 0.5 * (n as f64).sqrt();
+                    assert!(
+                        sse.sqrt() <= bound + 1e-3,
+                        "{w}×{h} {bits:?} step {s}: error {} > {bound}",
+                        sse.sqrt()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn constant_and_extreme_planes_decode_exactly() {
+        for &bits in &[Bits::B8, Bits::B16] {
+            let top = bits.max_code() as f32;
+            for &v in &[0.0, top, 1.0, (top / 3.0).round()] {
+                let (w, h) = (19, 11);
+                let values = vec![v; w * h];
+                let block = encode_planes(&values, w, h, &[MIN_STEP], 1).unwrap();
+                let mut out = vec![7u16; w * h];
+                decode_planes(&block, 1, w, h, bits, "color", &mut out).unwrap();
+                assert!(
+                    out.iter().all(|&q| q as f32 == v),
+                    "{bits:?} {v}: {:?}",
+                    &out[..4]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn coarse_steps_cost_fewer_bytes() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let (w, h) = (258, 258);
+        let values: Vec<f32> = (0..w * h)
+            .map(|i| 128.0 + 60.0 * ((i % w) as f32 * 0.05).sin() + rng.gen_range(-3.0..3.0))
+            .collect();
+        let sizes: Vec<usize> = [0.5f32, 2.0, 8.0, 32.0]
+            .iter()
+            .map(|&s| encode_planes(&values, w, h, &[s], 3).unwrap().len())
+            .collect();
+        assert!(sizes.windows(2).all(|p| p[1] < p[0]), "{sizes:?}");
+    }
+
+    #[test]
+    fn hostile_blocks_are_refused() {
+        let (w, h) = (16, 16);
+        let values: Vec<f32> = (0..w * h).map(|i| (i % 200) as f32).collect();
+        let block = encode_planes(&values, w, h, &[1.0], 1).unwrap();
+        let mut out = vec![0u16; w * h];
+        // truncated frame, flipped bytes, wrong plane count or size
+        assert!(decode_planes(&block[..block.len() - 3], 1, w, h, Bits::B8, "coef", &mut out).is_err());
+        let mut flipped = block.clone();
+        let mid = flipped.len() / 2;
+        flipped[mid] ^= 0x55;
+        assert!(decode_planes(&flipped, 1, w, h, Bits::B8, "coef", &mut out).is_err());
+        let mut two = vec![0u16; 2 * w * h];
+        assert!(decode_planes(&block, 2, w, h, Bits::B8, "coef", &mut two).is_err());
+        let mut small = vec![0u16; 8 * 8];
+        assert!(decode_planes(&block, 1, 8, 8, Bits::B8, "coef", &mut small).is_err());
+        // hand-made streams: one 8×8 plane, step, width, 64 coefficient bytes
+        let stream = |step: f32, width: u8, coefficients: usize| {
+            let mut s = step.to_le_bytes().to_vec();
+            s.push(width);
+            s.extend(std::iter::repeat_n(0u8, coefficients));
+            zstd::bulk::compress(&s, 1).unwrap()
+        };
+        let mut one = vec![9u16; 64];
+        decode_planes(&stream(1.0, 1, 64), 1, 8, 8, Bits::B8, "coef", &mut one).unwrap();
+        assert!(one.iter().all(|&q| q == 0));
+        for (step, width, len) in [
+            (0.25, 1, 64),
+            (f32::INFINITY, 1, 64),
+            (1.0, 0, 0),
+            (1.0, 4, 64),
+            (1.0, 1, 65),
+            (1.0, 1, 63),
+            (1.0, 2, 64),
+        ] {
+            let e = decode_planes(&stream(step, width, len), 1, 8, 8, Bits::B8, "coef", &mut one);
+            assert!(
+                matches!(e, Err(TileError::BadLayout(_))),
+                "{step} {width} {len}: {e:?}"
+            );
+        }
+        // a frame claiming far more than the planes can need fails, not allocates
+        let huge = zstd::bulk::compress(&vec![0u8; max_stream_len(1, 8, 8) + 1], 1).unwrap();
+        assert!(decode_planes(&huge, 1, 8, 8, Bits::B8, "coef", &mut one).is_err());
+        // inputs the encoder refuses
+        assert!(encode_planes(&values, w, h, &[0.1], 1).is_err());
+        assert!(encode_planes(&values, w, h, &[f32::NAN], 1).is_err());
+        assert!(encode_planes(&values[..10], w, h, &[1.0], 1).is_err());
+    }
+
+    #[test]
+    fn encode_within_meets_the_budget_and_spends_it() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let (w, h) = (66, 40);
+        let n = w * h;
+        let values: Vec<f32> = (0..3 * n)
+            .map(|i| {
+                let t = i % n;
+                (120.0 + 80.0 * ((t % w) as f32 * 0.09 + (i / n) as f32).sin() + rng.gen_range(-4.0..4.0))
+                    .clamp(0.0, 255.0)
+            })
+            .collect();
+        let weights: Vec<f32> = (0..3 * n)
+            .map(|i| [1.0, 0.2, 3.0][i / n] * rng.gen_range(0.5..1.5))
+            .collect();
+        let mut last_len = usize::MAX;
+        for &budget in &[1.0 * n as f64, 5.0 * n as f64, 30.0 * n as f64] {
+            let got = encode_within(&values, &weights, w, h, Bits::B8, budget, 3)
+                .unwrap()
+                .expect("reachable");
+            let mut codes = vec![0u16; 3 * n];
+            decode_planes(&got.block, 3, w, h, Bits::B8, "color", &mut codes).unwrap();
+            let error = weighted_error(&values, &weights, &codes);
+            assert_eq!(error, got.error);
+            assert!(error <= budget, "{error} > {budget}");
+            // the search spends a fair share of the budget (not a lossless-sized block)
+            assert!(
+                error >= 0.25 * budget || got.steps.iter().all(|&s| s >= 1e6),
+                "{error} of {budget}"
+            );
+            assert!(got.block.len() < last_len);
+            last_len = got.block.len();
+        }
+        // a budget below the rounding to codes cannot be met
+        assert_eq!(
+            encode_within(&values, &weights, w, h, Bits::B8, 1e-9, 3).unwrap(),
+            None
+        );
+    }
+
+    /// Decode speed of a 258² six-plane 8-bit block (not a test of timing:
+    /// run with `--ignored --nocapture` to print it).
+    #[test]
+    #[ignore]
+    fn measure_decode_speed() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let (w, h, planes) = (258, 258, 6);
+        let n = w * h;
+        let values: Vec<f32> = (0..planes * n)
+            .map(|i| {
+                let t = i % n;
+                let s = ((t % w) as f32 * 0.05).sin() * ((t / w) as f32 * 0.04).cos();
+                (128.0 + 100.0 * s + rng.gen_range(-6.0..6.0)).clamp(0.0, 255.0)
+            })
+            .collect();
+        for &step in &[1.0f32, 4.0, 16.0] {
+            let block = encode_planes(&values, w, h, &vec![step; planes], 3).unwrap();
+            let mut out = vec![0u16; planes * n];
+            // CPU time of this thread (the machine is shared: wall time is not ours)
+            let cpu = || -> f64 {
+                let t = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap();
+                t.split_whitespace().next().unwrap().parse::<f64>().unwrap() / 1e9
+            };
+            let runs = 50;
+            let t0 = cpu();
+            for _ in 0..runs {
+                decode_planes(&block, planes, w, h, Bits::B8, "coef", &mut out).unwrap();
+            }
+            let decode = (cpu() - t0) / runs as f64;
+            let t0 = cpu();
+            for _ in 0..runs {
+                let raw = zstd::bulk::decompress(&block, max_stream_len(planes, w, h)).unwrap();
+                std::hint::black_box(raw);
+            }
+            let zstd_only = (cpu() - t0) / runs as f64;
+            println!(
+                "step {step}: {} bytes ({:.3} B/texel), decode {:.3} ms CPU ({:.0} MB/s of 8-bit codes), of which zstd {:.3} ms",
+                block.len(),
+                block.len() as f64 / (planes * n) as f64,
+                decode * 1e3,
+                (planes * n) as f64 / decode / 1e6,
+                zstd_only * 1e3
+            );
+        }
+    }
+
+    /// A version-2 tile whose coefficient group is transform-coded: the
+    /// header carries codec 1 and no filter, the decoder returns the
+    /// transform's codes at their places (constant and absent planes as code
+    /// 0), `?planes=` selection keeps the block and its codec, and a codec-1
+    /// entry with a filter is refused.
+    #[test]
+    fn transform_coded_groups_in_version_2_tiles() {
+        use crate::codec::tile::{
+            decode_tile, encode_tile_v2_with, parse_header, select_groups, Filter, Group, GroupCodes,
+            GroupSet, PlaneCoding, TileGeometry,
+        };
+        use crate::model::PlaneQuant;
+        let geom = TileGeometry::for_tile(40, 30, 16, 1, 1, 1).unwrap();
+        let (w, h) = (geom.stored_width() as usize, geom.stored_height() as usize);
+        let n = w * h;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(21);
+        let coded = |i: usize| i != 2 && i != 4;
+        let mut planes = vec![PlaneCoding::Coded(PlaneQuant::for_range(-1.0, 2.0, Bits::B8)); 6];
+        planes[2] = PlaneCoding::Absent;
+        planes[4] = PlaneCoding::Constant(0.75);
+        let values: Vec<f32> = (0..4 * n)
+            .map(|i| {
+                (100.0 + 50.0 * ((i % w) as f32 * 0.3).sin() + rng.gen_range(-5.0..5.0)).clamp(0.0, 255.0)
+            })
+            .collect();
+        let block = encode_planes(&values, w, h, &[2.0, 3.0, 1.0, 4.0], 3).unwrap();
+        let mut want = vec![0u16; 4 * n];
+        decode_planes(&block, 4, w, h, Bits::B8, "coef", &mut want).unwrap();
+        let color = GroupCodes {
+            group: Group::Color,
+            bits: Bits::B8,
+            planes: vec![PlaneCoding::Coded(PlaneQuant::for_range(0.0, 1.0, Bits::B8)); 3],
+            codes: (0..3 * n).map(|i| (i % 251) as u16).collect(),
+        };
+        let coef = GroupCodes {
+            group: Group::Coef,
+            bits: Bits::B8,
+            planes: planes.clone(),
+            codes: Vec::new(),
+        };
+        let payload = encode_tile_v2_with(
+            &[color.clone(), coef],
+            &[None, Some(block)],
+            &geom,
+            3,
+            &Filter::ALL,
+        )
+        .unwrap();
+        let header = parse_header(&payload).unwrap();
+        assert_eq!(header.groups[1].codec, CODEC_ID);
+        assert_eq!(header.groups[1].filter, Filter::None);
+        assert_eq!(header.groups[0].codec, 0);
+        let tile = decode_tile(&payload, 1 << 20).unwrap();
+        assert_eq!(tile.color.as_deref(), Some(&color.codes[..]));
+        let got = tile.coef.clone().unwrap();
+        let mut k = 0;
+        for i in 0..6 {
+            let plane = &got[i * n..(i + 1) * n];
+            if coded(i) {
+                assert_eq!(plane, &want[k * n..(k + 1) * n], "plane {i}");
+                k += 1;
+            } else {
+                assert!(plane.iter().all(|&q| q == 0), "plane {i}");
+            }
+            assert_eq!(tile.plane_coding(Group::Coef, i), Some(planes[i]));
+        }
+        let only = select_groups(&payload, GroupSet::of(Group::Coef)).unwrap();
+        assert_eq!(decode_tile(&only, 1 << 20).unwrap().coef.unwrap(), got);
+        // codec 1 with a filter: the entry's byte 1 of the coef group
+        let coef_at = 20 + 12 + 12 * 3;
+        let mut bad = payload.clone();
+        bad[coef_at + 1] = Filter::Up as u8;
+        let len = header.len();
+        let check = crate::codec::tile::header_check(&bad[..len]);
+        bad[16..20].copy_from_slice(&check.to_le_bytes());
+        assert!(matches!(decode_tile(&bad, 1 << 20), Err(TileError::BadHeader(_))));
+        // a transform block for a group that codes nothing is refused
+        let none = GroupCodes {
+            group: Group::Coef,
+            bits: Bits::B8,
+            planes: vec![PlaneCoding::Absent; 6],
+            codes: Vec::new(),
+        };
+        assert!(encode_tile_v2_with(&[none], &[Some(vec![1, 2, 3])], &geom, 3, &Filter::ALL).is_err());
+    }
+}

@@ -15,7 +15,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use crate::archive::{self, ArchiveError, ArchiveIndex, Manifest, RangeRead};
+use crate::archive::{self, ArchiveError, ArchiveIndex, Manifest, RangeRead, TileQuantiser};
 use crate::capture::sphere::SphereOptions;
 use crate::capture::{Capture, CaptureError, CaptureLimits};
 use crate::model::fit::{normal_mips, normals_possible, BandedFit, StereoRefiner, STEREO_REFINEMENTS};
@@ -84,6 +84,10 @@ pub struct FitOptions {
     /// Estimate the capture's normals by photometric stereo and store them
     /// (the `normal` plane group) when the lights span three directions.
     pub normals: bool,
+    /// Write a version-2 archive, every tile quantised on its own at `bits`
+    /// ([`archive::TileRanges`]), through the streamed fit
+    /// ([`fit_to_archive_streamed`]): no whole-image map is held.
+    pub per_tile: bool,
 }
 
 impl Default for FitOptions {
@@ -104,6 +108,7 @@ impl Default for FitOptions {
             band_bytes: BAND_BUDGET_BYTES,
             spheres: SphereOptions::default(),
             normals: true,
+            per_tile: false,
         }
     }
 }
@@ -207,6 +212,9 @@ pub fn upload_to_archive(
         rti_to_archive(upload, opts, progress, out)
     } else if is_normal_bundle(upload).map_err(ArchiveError::Io)? {
         normals_to_archive(upload, opts, progress, out)
+    } else if opts.per_tile {
+        let ranges = archive::TileRanges::uniform(opts.bits);
+        Ok(fit_to_archive_streamed(upload, opts, &ranges, progress, out)?.0)
     } else {
         Ok(fit_to_archive(upload, opts, progress, out)?.0)
     }
@@ -405,8 +413,38 @@ pub fn fit_maps(
     opts: &FitOptions,
     progress: &dyn Progress,
 ) -> Result<FitResult, PipelineError> {
+    let solver = LightSolver::new(cap.lights(), opts.rcond)?;
+    let mut fit = banded_fit(cap, opts, &solver, true)?;
+    run_bands(cap, opts, progress, &mut fit, &mut |fit, refs, ambient, clock| {
+        fit.add_band_with(refs, ambient, &mut |phase| clock.lap(phase))?;
+        Ok(())
+    })?;
+    Ok(fit.finish(rmse_unit(cap))?)
+}
+
+/// The per-light RMSE's unit: 255 for integer photos, 1 for float ones.
+fn rmse_unit(cap: &Capture) -> f64 {
+    match cap.sample_kind() {
+        SampleKind::F32 => 1.0,
+        _ => 255.0,
+    }
+}
+
+/// Whether the fit of `cap` takes its colour from the ambient photo.
+fn fits_with_ambient(cap: &Capture, opts: &FitOptions) -> bool {
+    opts.color != ColorMode::Fit && cap.ambient_name().is_some()
+}
+
+/// The band-streamed fit of `cap` (kept: whole maps at the end; else
+/// streamed, [`BandedFit::streamed`]), its bands as high as
+/// [`FitOptions::band_bytes`] allows.
+fn banded_fit<'s>(
+    cap: &Capture,
+    opts: &FitOptions,
+    solver: &'s LightSolver,
+    keep: bool,
+) -> Result<BandedFit<'s>, PipelineError> {
     let lights = cap.lights();
-    let solver = LightSolver::new(lights, opts.rcond)?;
     let (width, height) = (cap.width(), cap.height());
     let with_normals = opts.normals && normals_possible(lights);
     // n·l is linear in radiance: the stereo sums take linear samples whatever
@@ -417,8 +455,7 @@ pub fn fit_maps(
     } else {
         ValueSpace::Linear
     };
-    let with_ambient = opts.color != ColorMode::Fit && cap.ambient_name().is_some();
-    let photos = lights.len() + with_ambient as usize;
+    let photos = lights.len() + fits_with_ambient(cap, opts) as usize;
     let sample_bytes = match cap.sample_kind() {
         SampleKind::U8 => 1,
         SampleKind::U16 => 2,
@@ -426,15 +463,43 @@ pub fn fit_maps(
     };
     let row_bytes = width as usize * (3 * sample_bytes * photos + crate::model::fit::BAND_BYTES_PER_TEXEL);
     let band_rows = (opts.band_bytes / row_bytes.max(1)).clamp(1, height as usize) as u32;
-    let mut fit = BandedFit::new(
-        &solver,
+    let make = if keep { BandedFit::new } else { BandedFit::streamed };
+    Ok(make(
+        solver,
         width,
         height,
         opts.space_for(cap.sample_kind()),
         with_normals.then_some(stereo_space),
         opts.color,
         band_rows,
-    )?;
+    )?)
+}
+
+/// What [`run_bands`] does with each band: the fit, every light's rows, the
+/// ambient photo's rows when the colour comes from it, and a clock to lap
+/// each stage on.
+type OnBand<'a, 's> = dyn FnMut(
+        &mut BandedFit<'s>,
+        &[(usize, &Image)],
+        Option<&Image>,
+        &mut stage_cpu::Clock,
+    ) -> Result<(), PipelineError>
+    + 'a;
+
+/// The band loop of the fit: every photo read by its own band reader, the
+/// readers spread over one thread per core, and each band's rows of all
+/// photos handed to `on_band` before the next band is read.
+fn run_bands<'s>(
+    cap: &Capture,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+    fit: &mut BandedFit<'s>,
+    on_band: &mut OnBand<'_, 's>,
+) -> Result<(), PipelineError> {
+    let lights = cap.lights();
+    let height = cap.height();
+    let with_ambient = fits_with_ambient(cap, opts);
+    let photos = lights.len() + with_ambient as usize;
     if !progress.report("decode", 0.0) {
         return Err(PipelineError::Cancelled);
     }
@@ -488,9 +553,7 @@ pub fn fit_maps(
                 let image = |p: usize| band[p].as_ref().expect("every photo's band was decoded");
                 let refs: Vec<(usize, &Image)> = (0..lights.len()).map(|i| (i, image(i))).collect();
                 let mut clock = stage_cpu::Clock::new();
-                fit.add_band_with(&refs, with_ambient.then(|| image(lights.len())), &mut |phase| {
-                    clock.lap(phase)
-                })?;
+                on_band(fit, &refs, with_ambient.then(|| image(lights.len())), &mut clock)?;
             }
             for (p, img) in band.iter_mut().enumerate() {
                 spare[p % threads].extend(img.take());
@@ -503,15 +566,187 @@ pub fn fit_maps(
     })?;
     tracing::debug!(
         seconds = started.elapsed().as_secs_f64(),
-        band_rows,
         threads,
         "decoded and fitted in bands"
     );
-    let unit = match cap.sample_kind() {
-        SampleKind::F32 => 1.0,
-        _ => 255.0,
+    Ok(())
+}
+
+/// Fits the capture at `capture` and writes it as a version-2 archive
+/// (every tile quantised on its own by `quantiser`, docs/FORMAT.md §5.2) to
+/// `out`, everything after the solve streamed ([`fit_capture_streamed`]).
+/// Returns the manifest written and the fit report.
+pub fn fit_to_archive_streamed(
+    capture: &Path,
+    opts: &FitOptions,
+    quantiser: &dyn TileQuantiser,
+    progress: &dyn Progress,
+    out: &mut dyn Write,
+) -> Result<(Manifest, FitReport), PipelineError> {
+    let mut cap = Capture::open_with(capture, &opts.limits, &opts.spheres)?;
+    if cap.needs_lights() {
+        if !progress.report("lights", 0.0) {
+            return Err(PipelineError::Cancelled);
+        }
+        cap.locate_lights()?;
+    }
+    // the PMTiles writer needs to seek: into a temporary file, then copied
+    let mut tmp = tempfile::tempfile().map_err(ArchiveError::Io)?;
+    let (manifest, report, _) = fit_capture_streamed(&cap, opts, quantiser, progress, &mut tmp)?;
+    let mut clock = stage_cpu::Clock::new();
+    (|| -> std::io::Result<()> {
+        use std::io::Seek;
+        tmp.rewind()?;
+        std::io::copy(&mut tmp, out)?;
+        out.flush()
+    })()
+    .map_err(ArchiveError::Io)?;
+    clock.lap("write");
+    progress.report("done", 1.0);
+    Ok((manifest, report))
+}
+
+/// Fits an opened capture a band at a time and writes its version-2 archive
+/// to `file` as the bands are solved: each band's rows go to an
+/// [`archive::StreamWriter`], which cuts, quantises (`quantiser`) and
+/// compresses the tiles they complete and reduces them into the mips, so no
+/// whole-image map is ever held. The archive is the same to the byte as
+/// [`fit_capture_per_tile_whole`]'s. Returns the manifest, the report and
+/// what was written.
+pub fn fit_capture_streamed(
+    cap: &Capture,
+    opts: &FitOptions,
+    quantiser: &dyn TileQuantiser,
+    progress: &dyn Progress,
+    file: &mut std::fs::File,
+) -> Result<(Manifest, FitReport, archive::WriteStats), PipelineError> {
+    let solver = LightSolver::new(cap.lights(), opts.rcond)?;
+    let mut fit = banded_fit(cap, opts, &solver, false)?;
+    let wopts = write_options(opts);
+    let mut writer: Option<archive::StreamWriter> = None;
+    run_bands(cap, opts, progress, &mut fit, &mut |fit, refs, ambient, clock| {
+        let rows = fit.solve_band_with(refs, ambient, &mut |phase| clock.lap(phase))?;
+        if writer.is_none() {
+            // the normal group is stored when the fit gives normals (the
+            // lights decide, so every band gives them or none does)
+            writer = Some(archive::StreamWriter::new(
+                cap.width(),
+                cap.height(),
+                &wopts,
+                opts.mip_filter,
+                true,
+                rows.normals.is_some(),
+                opts.bits,
+                quantiser,
+            )?);
+        }
+        let w = writer.as_mut().expect("made above");
+        w.push_rows(&rows.maps, &rows.residual, rows.normals.as_ref(), &mut |phase| {
+            clock.lap(phase)
+        })?;
+        Ok(())
+    })?;
+    let mut report = fit.finish_streamed(rmse_unit(cap))?;
+    add_light_detection(cap, &mut report);
+    if !progress.report("write", 0.95) {
+        return Err(PipelineError::Cancelled);
+    }
+    let writer = writer.expect("a capture has at least one row");
+    let manifest = per_tile_manifest(cap, opts, &report, None, writer.stores_normals())?;
+    let mut clock = stage_cpu::Clock::new();
+    let stats = writer.finish(file, &manifest)?;
+    clock.lap("write");
+    Ok((manifest, report, stats))
+}
+
+/// The reference of [`fit_capture_streamed`]: the fit's whole maps
+/// ([`fit_maps`]), their pyramid ([`pyramid::build_from`]) and the normals'
+/// mips, written by [`archive::write_per_tile`]. Returns the manifest, the
+/// report and what was written.
+pub fn fit_capture_per_tile_whole(
+    cap: &Capture,
+    opts: &FitOptions,
+    quantiser: &dyn TileQuantiser,
+    progress: &dyn Progress,
+    file: &mut std::fs::File,
+) -> Result<(Manifest, FitReport, archive::WriteStats), PipelineError> {
+    let result = fit_maps(cap, opts, progress)?;
+    let mut report = result.report;
+    add_light_detection(cap, &mut report);
+    let pyr = pyramid::build_from(result.maps, result.residual, opts.mip_filter);
+    let quant = (pyr.quant_params(opts.bits), pyr.residual_quant(opts.bits));
+    let manifest = per_tile_manifest(cap, opts, &report, Some(quant), result.normals.is_some())?;
+    let normals = match result.normals {
+        Some(level0) => {
+            let mips = normal_mips(&level0);
+            std::iter::once(level0).chain(mips).collect()
+        }
+        None => Vec::new(),
     };
-    Ok(fit.finish(unit)?)
+    let stats = archive::write_per_tile(
+        file,
+        &manifest,
+        &pyr.levels,
+        &pyr.residual,
+        &normals,
+        &write_options(opts),
+        quantiser,
+    )?;
+    Ok((manifest, report, stats))
+}
+
+/// The archive writer's options of a fit.
+fn write_options(opts: &FitOptions) -> archive::WriteOptions {
+    archive::WriteOptions {
+        tile_size: opts.tile_size,
+        border: opts.border,
+        zstd_level: opts.zstd_level,
+    }
+}
+
+/// The light detection's warnings and record, added to the fit's report.
+fn add_light_detection(cap: &Capture, report: &mut FitReport) {
+    if let Some(d) = cap.light_detection() {
+        report.warnings.extend(d.warnings.iter().cloned());
+        report.light_detection = Some(d.clone());
+    }
+}
+
+/// The version-2 manifest of a fit of `cap` with a residual (and the normal
+/// group when `normals`). Version 2 keeps no global ranges (the planes'
+/// scale and bias become 1 and 0), so the whole pyramid's quantisation
+/// (`quant`, when known) changes nothing: the streamed fit passes None.
+fn per_tile_manifest(
+    cap: &Capture,
+    opts: &FitOptions,
+    report: &FitReport,
+    quant: Option<(crate::model::QuantParams, Option<crate::model::PlaneQuant>)>,
+    normals: bool,
+) -> Result<Manifest, PipelineError> {
+    let (quant, residual) = quant.unwrap_or_else(|| {
+        (
+            crate::model::QuantParams::fit(std::iter::empty(), opts.bits),
+            Some(crate::model::PlaneQuant::for_range(0.0, 0.0, opts.bits)),
+        )
+    });
+    let mut manifest = archive::build_manifest(archive::manifest::ManifestInput {
+        width: cap.width(),
+        height: cap.height(),
+        tile_size: opts.tile_size,
+        border: opts.border,
+        value_space: opts.space_for(cap.sample_kind()),
+        quant,
+        residual,
+        lights: cap.lights().to_vec(),
+        fit: Some(report.clone()),
+        title: opts.title.clone().or_else(|| cap.title().map(str::to_string)),
+        source_sha256: opts.source_sha256.clone(),
+        mip_filter: opts.mip_filter,
+    })?;
+    if normals {
+        manifest.add_normal_planes()?;
+    }
+    Ok(manifest.into_per_tile(opts.bits))
 }
 
 /// One decoding thread: opens the band readers of its photos (here, as a

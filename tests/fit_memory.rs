@@ -2,11 +2,15 @@
 //! allocator: besides the output maps, what the fit allocates does not grow
 //! with the photo count beyond each photo's reader state, and nothing
 //! photo-sized is held per photo (PNG photos: libjpeg's C allocations would
-//! not be counted).
+//! not be counted); with everything after the solve streamed too (the
+//! version-2 fit), the whole fit and archive write stays within 64 MB plus
+//! 12 bytes per texel, where the whole-image path does not. The tests take
+//! turns ([`SERIAL`]): the counts are the process's.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 
 use relume::capture::{Capture, CaptureLimits};
 use relume::pipeline::{self, FitOptions, NoProgress};
@@ -39,12 +43,19 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static COUNTING: Counting = Counting;
 
+/// One test measures at a time: the allocator's counts are the process's.
+static SERIAL: Mutex<()> = Mutex::new(());
+
 const W: u32 = 512;
 const H: u32 = 384;
 
 fn write_capture(dir: &Path, lights: usize) {
+    write_capture_sized(dir, lights, W, H);
+}
+
+fn write_capture_sized(dir: &Path, lights: usize, w: u32, h: u32) {
     std::fs::create_dir_all(dir).unwrap();
-    let scene = SceneData::new(Scene::Bumps, W, H, 5);
+    let scene = SceneData::new(Scene::Bumps, w, h, 5);
     let ls = spread_lights(lights);
     let mut lp = format!("{lights}\n");
     for (i, l) in ls.iter().enumerate() {
@@ -55,7 +66,7 @@ fn write_capture(dir: &Path, lights: usize) {
             .iter()
             .map(|&x| (x.clamp(0.0, 1.0) * 255.0).round() as u8)
             .collect();
-        image::RgbImage::from_raw(W, H, px)
+        image::RgbImage::from_raw(w, h, px)
             .unwrap()
             .save_with_format(dir.join(&name), image::ImageFormat::Png)
             .unwrap();
@@ -77,6 +88,7 @@ fn fit_peak(dir: &Path, opts: &FitOptions) -> usize {
 
 #[test]
 fn the_decode_side_does_not_grow_with_the_photo_count() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     let opts = FitOptions {
         band_bytes: 4 << 20,
@@ -111,4 +123,52 @@ fn the_decode_side_does_not_grow_with_the_photo_count() {
     for (peak, lights) in peaks.iter().zip([20, 80]) {
         assert!(*peak < outputs + 3 * opts.band_bytes + lights * 400_000, "{peak}");
     }
+}
+
+/// The side of the memory test's square capture and its photo count.
+const BIG: u32 = 2048;
+const BIG_LIGHTS: usize = 12;
+
+/// Peak bytes allocated while `fit` runs, above what was alive before.
+fn peak_of<T>(fit: impl FnOnce() -> T) -> (usize, T) {
+    let before = ALIVE.load(Ordering::Relaxed);
+    PEAK.store(before, Ordering::Relaxed);
+    let r = fit();
+    (PEAK.load(Ordering::Relaxed) - before, r)
+}
+
+#[test]
+fn the_streamed_fit_stays_within_64_mb_and_12_bytes_per_texel() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("big");
+    write_capture_sized(&dir, BIG_LIGHTS, BIG, BIG);
+    let cap = Capture::open(&dir, &CaptureLimits::default()).unwrap();
+    let opts = FitOptions {
+        per_tile: true,
+        ..FitOptions::default()
+    };
+    let ranges = relume::archive::TileRanges::uniform(opts.bits);
+    let texels = BIG as usize * BIG as usize;
+    let bound = (64 << 20) + 12 * texels;
+    let mut streamed_file = tempfile::tempfile().unwrap();
+    let (streamed, s) = peak_of(|| {
+        pipeline::fit_capture_streamed(&cap, &opts, &ranges, &NoProgress, &mut streamed_file).unwrap()
+    });
+    let mut whole_file = tempfile::tempfile().unwrap();
+    let (whole, w) = peak_of(|| {
+        pipeline::fit_capture_per_tile_whole(&cap, &opts, &ranges, &NoProgress, &mut whole_file).unwrap()
+    });
+    eprintln!(
+        "{BIG}² × {BIG_LIGHTS} photos: streamed fit peak {:.1} MB, whole-image {:.1} MB, bound {:.1} MB; archive {:.1} MB",
+        streamed as f64 / 1e6,
+        whole as f64 / 1e6,
+        bound as f64 / 1e6,
+        s.2.bytes as f64 / 1e6
+    );
+    assert!(s.0.has_normals());
+    // the same archive either way (tests/fit_stream.rs checks it to the byte)
+    assert_eq!(s.2, w.2);
+    assert!(streamed <= bound, "streamed: {streamed} bytes > {bound}");
+    assert!(whole > bound, "whole-image: {whole} bytes ≤ {bound}");
 }

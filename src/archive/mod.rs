@@ -20,6 +20,7 @@
 mod directory;
 pub mod manifest;
 mod read;
+mod stream;
 mod write;
 mod write_v2;
 
@@ -41,6 +42,7 @@ pub use read::{
     decode_checked, normal_from_xy, open, read_level, read_normal_codes, read_normals, read_region,
     read_tile, read_values, RangeRead, StoredNormals,
 };
+pub use stream::StreamWriter;
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
 pub use write_v2::{write_per_tile, TileQuantiser, TileRanges};
 

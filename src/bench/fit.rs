@@ -1,8 +1,11 @@
 //! Fit benchmark (issues 2 and 16): a synthetic capture of N JPEG photos; fit
 //! wall time, peak RSS and CPU seconds by stage of `relume fit` (run as a
-//! child process so its memory is its own), against the floor of only
-//! decoding the same photos with the same band readers, on all cores and on
-//! one, in the same run.
+//! child process so its memory is its own; `--per-tile`: the streamed
+//! version-2 fit), against the floor of only decoding the same photos with
+//! the same band readers, on all cores and on one, in the same run.
+//! Square captures are `synth::write_capture`'s; others (e.g. a 45 MP
+//! 8192 × 5464) are rendered at most 2048 texels on their longer side and
+//! upsampled ([`capture_sized`]).
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -17,7 +20,10 @@ use crate::synth::{self, ImageFormat, Scene, SynthOptions};
 /// What to measure.
 #[derive(Clone, Debug)]
 pub struct FitBench {
-    pub size: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Fit with `--per-tile`: a version-2 archive through the streamed fit.
+    pub per_tile: bool,
     pub lights: Vec<usize>,
     pub quality: u8,
     pub runs: usize,
@@ -30,7 +36,9 @@ pub struct FitBench {
 /// One row of results.
 #[derive(Clone, Debug, Serialize)]
 pub struct FitBenchRow {
-    pub size: u32,
+    pub width: u32,
+    pub height: u32,
+    pub per_tile: bool,
     pub lights: usize,
     pub capture_mb: f64,
     /// Decoding every photo with the fit's band readers, on all cores.
@@ -68,6 +76,72 @@ pub fn capture_for(work: &Path, size: u32, lights: usize, quality: u8) -> Result
         .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(path)
+}
+
+/// The longest side a non-square bench capture's scene is rendered at.
+const RENDER_SIDE: u32 = 2048;
+
+/// Makes (or reuses) a `width × height` capture of `lights` JPEG photos
+/// (a folder with `lights.lp`): the bump scene rendered at most
+/// [`RENDER_SIDE`] on its longer side, upsampled bilinearly to the full size
+/// (rendering 45 MP photos would take longer than fitting them) and encoded
+/// at `quality` (`jpeg-encoder`, 4:4:4 from quality 90).
+pub fn capture_sized(work: &Path, width: u32, height: u32, lights: usize, quality: u8) -> Result<PathBuf> {
+    if width == 0 || height == 0 || width > u16::MAX as u32 || height > u16::MAX as u32 {
+        bail!("a bench capture of {width}×{height} (each side 1 to 65535, JPEG's limit)");
+    }
+    let dir = work.join(format!("bumps_{width}x{height}_{lights}_q{quality}"));
+    let lp_path = dir.join("lights.lp");
+    if lp_path.exists() {
+        return Ok(dir);
+    }
+    std::fs::create_dir_all(&dir)?;
+    let f = width.max(height).div_ceil(RENDER_SIDE).max(1);
+    let (sw, sh) = (width.div_ceil(f), height.div_ceil(f));
+    let scene = synth::SceneData::try_new(Scene::Bumps, sw, sh, 1)?;
+    let ls = synth::spread_lights(lights);
+    (0..ls.len()).into_par_iter().try_for_each(|i| -> Result<()> {
+        let small = scene.render(&ls[i]);
+        let rgb = upsample(&small, sw, sh, width, height);
+        drop(small);
+        let path = dir.join(format!("p{i:03}.jpg"));
+        jpeg_encoder::Encoder::new_file(&path, quality)
+            .and_then(|e| e.encode(&rgb, width as u16, height as u16, jpeg_encoder::ColorType::Rgb))
+            .with_context(|| format!("writing {}", path.display()))
+    })?;
+    // the light file last: its presence says the capture is complete
+    let mut lp = format!("{}\n", ls.len());
+    for (i, l) in ls.iter().enumerate() {
+        lp.push_str(&format!("p{i:03}.jpg {} {} {}\n", l.x, l.y, l.z));
+    }
+    std::fs::write(&lp_path, lp)?;
+    Ok(dir)
+}
+
+/// Bilinear upsampling of interleaved RGB in [0, 1] from sw × sh to w × h, as 8-bit.
+fn upsample(v: &[f32], sw: u32, sh: u32, w: u32, h: u32) -> Vec<u8> {
+    let (sw, sh, w, h) = (sw as usize, sh as usize, w as usize, h as usize);
+    let mut out = vec![0u8; w * h * 3];
+    // texel centres: source coordinate of output x is (x + 0.5)·sw/w − 0.5
+    let coord = |x: usize, n: usize, m: usize| -> (usize, usize, f32) {
+        let s = ((x as f32 + 0.5) * n as f32 / m as f32 - 0.5).max(0.0);
+        let i = (s as usize).min(n - 1);
+        (i, (i + 1).min(n - 1), s - i as f32)
+    };
+    let xs: Vec<(usize, usize, f32)> = (0..w).map(|x| coord(x, sw, w)).collect();
+    for (y, row) in out.chunks_mut(w * 3).enumerate() {
+        let (y0, y1, fy) = coord(y, sh, h);
+        for (x, &(x0, x1, fx)) in xs.iter().enumerate() {
+            for c in 0..3 {
+                let at = |xx: usize, yy: usize| v[(yy * sw + xx) * 3 + c];
+                let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+                let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+                let value = top * (1.0 - fy) + bottom * fy;
+                row[x * 3 + c] = (value.clamp(0.0, 1.0) * 255.0).round() as u8;
+            }
+        }
+    }
+    out
 }
 
 /// Decodes every image of the capture whole on all cores and drops it.
@@ -139,16 +213,21 @@ pub fn decode_only(capture: &Path, threads: usize) -> Result<Duration> {
 /// CPU seconds by stage, in the order of `pipeline::stage_cpu::STAGES`.
 pub type StageSeconds = Vec<(String, f64)>;
 
-/// Runs `relume fit --stats` once; returns its wall time, peak RSS and CPU
-/// seconds by stage.
-pub fn fit_once(exe: &Path, capture: &Path, out: &Path) -> Result<(Duration, u64, StageSeconds)> {
+/// Runs `relume fit --stats` (with `--per-tile` when asked) once; returns
+/// its wall time, peak RSS and CPU seconds by stage.
+pub fn fit_once(
+    exe: &Path,
+    capture: &Path,
+    out: &Path,
+    per_tile: bool,
+) -> Result<(Duration, u64, StageSeconds)> {
     let start = Instant::now();
-    let output = std::process::Command::new(exe)
-        .arg("fit")
-        .arg(capture)
-        .arg("-o")
-        .arg(out)
-        .arg("--stats")
+    let mut cmd = std::process::Command::new(exe);
+    cmd.arg("fit").arg(capture).arg("-o").arg(out).arg("--stats");
+    if per_tile {
+        cmd.arg("--per-tile");
+    }
+    let output = cmd
         .output()
         .with_context(|| format!("running {}", exe.display()))?;
     let wall = start.elapsed();
@@ -180,8 +259,12 @@ fn median_f64(mut v: Vec<f64>) -> f64 {
 pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
     let mut rows = Vec::new();
     for &n in &b.lights {
-        let capture = capture_for(&b.work, b.size, n, b.quality)?;
-        let out = b.work.join(format!("fit_{}_{n}.relume", b.size));
+        let capture = if b.width == b.height && b.width <= synth::MAX_SIZE {
+            capture_for(&b.work, b.width, n, b.quality)?
+        } else {
+            capture_sized(&b.work, b.width, b.height, n, b.quality)?
+        };
+        let out = b.work.join(format!("fit_{}x{}_{n}.relume", b.width, b.height));
         let mut decode = Vec::new();
         let mut one_core = Vec::new();
         let mut fit = Vec::new();
@@ -190,7 +273,7 @@ pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
         for _ in 0..b.runs.max(1) {
             decode.push(decode_only(&capture, rayon::current_num_threads())?);
             one_core.push(decode_only(&capture, 1)?);
-            let (wall, peak, stages) = fit_once(&b.exe, &capture, &out)?;
+            let (wall, peak, stages) = fit_once(&b.exe, &capture, &out, b.per_tile)?;
             fit.push(wall);
             cpu.push(stages);
             rss = rss.max(peak);
@@ -206,9 +289,11 @@ pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
             .map(|(i, s)| (s.to_string(), median_f64(cpu.iter().map(|r| r[i].1).collect())))
             .collect();
         rows.push(FitBenchRow {
-            size: b.size,
+            width: b.width,
+            height: b.height,
+            per_tile: b.per_tile,
             lights: n,
-            capture_mb: std::fs::metadata(&capture)?.len() as f64 / 1e6,
+            capture_mb: bytes_of(&capture)? as f64 / 1e6,
             decode_only_s: d,
             decode_one_core_s: d1,
             fit_wall_s: f,
@@ -222,19 +307,32 @@ pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
     Ok(rows)
 }
 
+/// Bytes of a capture file, or of every file in a capture folder.
+fn bytes_of(path: &Path) -> Result<u64> {
+    if path.is_dir() {
+        let mut total = 0;
+        for e in std::fs::read_dir(path)? {
+            total += e?.metadata()?.len();
+        }
+        Ok(total)
+    } else {
+        Ok(std::fs::metadata(path)?.len())
+    }
+}
+
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[FitBenchRow], machine: &str) -> String {
     let stages = crate::pipeline::stage_cpu::STAGES;
     let mut s = format!(
-        "Machine: {machine}. Medians of {} runs.\n\n| size | lights | capture MB | decode-only s (all cores) | decode-only s (1 core) | fit wall s | fit / decode | fit / 1-core decode | peak RSS MB | CPU s: {} |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "Machine: {machine}. Medians of {} runs.\n\n| size | archive | lights | capture MB | decode-only s (all cores) | decode-only s (1 core) | fit wall s | fit / decode | fit / 1-core decode | peak RSS MB | CPU s: {} |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
         rows.first().map(|r| r.runs).unwrap_or(0),
         stages.join(" / ")
     );
     for r in rows {
         let cpu: Vec<String> = r.cpu_s.iter().map(|(_, v)| format!("{v:.2}")).collect();
         s += &format!(
-            "| {0}×{0} | {1} | {2:.1} | {3:.3} | {4:.3} | {5:.3} | {6:.2} | {7:.2} | {8:.0} | {9} |\n",
-            r.size,
+            "| {0}×{10} | {11} | {1} | {2:.1} | {3:.3} | {4:.3} | {5:.3} | {6:.2} | {7:.2} | {8:.0} | {9} |\n",
+            r.width,
             r.lights,
             r.capture_mb,
             r.decode_only_s,
@@ -243,7 +341,9 @@ pub fn markdown(rows: &[FitBenchRow], machine: &str) -> String {
             r.ratio,
             r.ratio_one_core,
             r.peak_rss_mb,
-            cpu.join(" / ")
+            cpu.join(" / "),
+            r.height,
+            if r.per_tile { "v2 streamed" } else { "v1" }
         );
     }
     s

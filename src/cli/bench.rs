@@ -12,8 +12,18 @@ pub(super) struct BenchArgs {
 pub(super) enum BenchCommand {
     /// Fit wall time and peak RSS against decode-only (issue 2's benchmark).
     Fit {
+        /// Side of a square capture (see --width, --height).
         #[arg(long, default_value_t = 2048)]
         size: u32,
+        /// Width of the capture (default: --size).
+        #[arg(long)]
+        width: Option<u32>,
+        /// Height of the capture (default: --size).
+        #[arg(long)]
+        height: Option<u32>,
+        /// Fit with `relume fit --per-tile` (the streamed version-2 fit).
+        #[arg(long)]
+        per_tile: bool,
         /// Light counts to measure, comma separated.
         #[arg(long, value_delimiter = ',', default_value = "40,160")]
         lights: Vec<usize>,
@@ -102,6 +112,9 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
     match b.which {
         BenchCommand::Fit {
             size,
+            width,
+            height,
+            per_tile,
             lights,
             quality,
             runs,
@@ -109,7 +122,9 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
         } => {
             let machine = relume::bench::machine();
             let rows = relume::bench::fit::run(&relume::bench::fit::FitBench {
-                size,
+                width: width.unwrap_or(size),
+                height: height.unwrap_or(size),
+                per_tile,
                 lights,
                 quality,
                 runs,

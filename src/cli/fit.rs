@@ -48,6 +48,11 @@ pub(super) struct FitArgs {
     /// stored by default when the lights span three directions).
     #[arg(long)]
     no_normals: bool,
+    /// Write a version-2 archive (every tile quantised on its own at --bits,
+    /// docs/FORMAT.md §5.2) through the streamed fit: tiles are cut and
+    /// compressed as their rows are solved, no whole-image map is held.
+    #[arg(long)]
+    per_tile: bool,
     /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
     #[arg(long, hide = true)]
     stats: bool,
@@ -72,6 +77,7 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
             keep_pixels: a.keep_sphere,
         },
         normals: !a.no_normals,
+        per_tile: a.per_tile,
         ..FitOptions::default()
     };
     if a.tile < 16 || a.tile > 4096 {
@@ -81,8 +87,13 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
     let progress = BarProgress::new();
     let (manifest, report) = write_atomically(&a.output, |file| {
         let mut out = std::io::BufWriter::new(file);
-        let r = pipeline::fit_to_archive(&a.capture, &opts, &progress, &mut out)
-            .with_context(|| format!("fitting {}", a.capture.display()))?;
+        let r = if opts.per_tile {
+            let ranges = relume::archive::TileRanges::uniform(opts.bits);
+            pipeline::fit_to_archive_streamed(&a.capture, &opts, &ranges, &progress, &mut out)
+        } else {
+            pipeline::fit_to_archive(&a.capture, &opts, &progress, &mut out)
+        }
+        .with_context(|| format!("fitting {}", a.capture.display()))?;
         use std::io::Write;
         out.flush()?;
         Ok(r)

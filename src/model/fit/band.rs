@@ -17,6 +17,18 @@ use super::*;
 /// sums and prior (48) and the band's solved maps, residual and normals (60).
 pub const BAND_BYTES_PER_TEXEL: usize = 76 + 36 + 48 + 60;
 
+/// One band's solved rows, as [`BandedFit::solve_band_with`] hands them out.
+pub struct SolvedRows {
+    /// The band's first row in the image.
+    pub y0: u32,
+    /// The band's colour and coefficient maps (`width × rows`).
+    pub maps: FloatMaps,
+    /// The band's residual map, one value per texel.
+    pub residual: Vec<f32>,
+    /// The band's normals after the robust passes; None without normals.
+    pub normals: Option<CaptureNormals>,
+}
+
 /// A fit fed band by band ([`BandedFit::next_rows`] says how many rows the
 /// next band must have).
 pub struct BandedFit<'s> {
@@ -30,7 +42,13 @@ pub struct BandedFit<'s> {
     band_rows: u32,
     /// Rows fitted so far.
     done: u32,
+    /// Whether the solved rows are kept in whole-image maps ([`BandedFit::new`])
+    /// or only handed out ([`BandedFit::streamed`]).
+    keep: bool,
     solved: Solved,
+    /// The colour and coefficients of the per-light sample texels, one per
+    /// sample: what the per-light RMSE needs of the maps once they are gone.
+    sampled: FloatMaps,
     sample_stride: usize,
 }
 
@@ -38,6 +56,7 @@ impl<'s> BandedFit<'s> {
     /// A fit of a `width × height` capture for `solver`'s lights, in bands of
     /// about `band_rows` rows (rounded up to a multiple of [`BAND_ROWS`]);
     /// `stereo`: the stereo samples' value space when normals are asked for.
+    /// The solved rows are kept: [`BandedFit::finish`] returns whole maps.
     pub fn new(
         solver: &'s LightSolver,
         width: u32,
@@ -47,6 +66,35 @@ impl<'s> BandedFit<'s> {
         mode: ColorMode,
         band_rows: u32,
     ) -> Result<Self, ModelError> {
+        Self::make(solver, width, height, space, stereo, mode, band_rows, true)
+    }
+
+    /// As [`BandedFit::new`], but nothing image-sized is kept: each band's
+    /// rows are handed to the caller by [`BandedFit::solve_band_with`] and
+    /// [`BandedFit::finish_streamed`] returns the report alone.
+    pub fn streamed(
+        solver: &'s LightSolver,
+        width: u32,
+        height: u32,
+        space: ValueSpace,
+        stereo: Option<ValueSpace>,
+        mode: ColorMode,
+        band_rows: u32,
+    ) -> Result<Self, ModelError> {
+        Self::make(solver, width, height, space, stereo, mode, band_rows, false)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn make(
+        solver: &'s LightSolver,
+        width: u32,
+        height: u32,
+        space: ValueSpace,
+        stereo: Option<ValueSpace>,
+        mode: ColorMode,
+        band_rows: u32,
+        keep: bool,
+    ) -> Result<Self, ModelError> {
         if width == 0 || height == 0 {
             return Err(ModelError::EmptyImage);
         }
@@ -55,6 +103,7 @@ impl<'s> BandedFit<'s> {
         let sample_stride = accumulate::sample_stride(texels, lights);
         let n_samples = texels.div_ceil(sample_stride);
         let step = BAND_ROWS as u32;
+        let (mw, mh) = if keep { (width, height) } else { (0, 0) };
         Ok(BandedFit {
             solver,
             width,
@@ -64,14 +113,16 @@ impl<'s> BandedFit<'s> {
             mode,
             band_rows: band_rows.max(1).div_ceil(step) * step,
             done: 0,
+            keep,
             solved: Solved {
                 mode,
-                maps: FloatMaps::zeros(width, height),
-                residual: vec![0f32; texels],
+                maps: FloatMaps::zeros(mw, mh),
+                residual: vec![0f32; mw as usize * mh as usize],
                 parts: Vec::new(),
                 samples: (0..lights).map(|_| vec![0f32; n_samples * 3]).collect(),
                 normals: None,
             },
+            sampled: FloatMaps::zeros(n_samples as u32, 1),
             sample_stride,
         })
     }
@@ -98,13 +149,50 @@ impl<'s> BandedFit<'s> {
     }
 
     /// As [`BandedFit::add_band`], calling `phase` as each phase ends
-    /// (`accumulate`, `solve`, `normals`): how a caller times them.
+    /// (`accumulate`, `solve`, `normals`): how a caller times them. The rows
+    /// go into the whole maps (a fit made by [`BandedFit::new`]).
     pub fn add_band_with(
         &mut self,
         images: &[(usize, &Image)],
         ambient: Option<&Image>,
         phase: &mut dyn FnMut(&'static str),
     ) -> Result<(), ModelError> {
+        let band = self.solve_band_with(images, ambient, phase)?;
+        if !self.keep {
+            return Ok(());
+        }
+        let (w, h) = (self.width, self.height);
+        let out = &mut self.solved;
+        let (t0, n) = (band.y0 as usize * w as usize, band.residual.len());
+        out.maps.color[t0 * 3..(t0 + n) * 3].copy_from_slice(&band.maps.color);
+        out.maps.coef[t0 * TERMS..(t0 + n) * TERMS].copy_from_slice(&band.maps.coef);
+        out.residual[t0..t0 + n].copy_from_slice(&band.residual);
+        if let Some(normals) = band.normals {
+            let all = out.normals.get_or_insert_with(|| CaptureNormals {
+                width: w,
+                height: h,
+                normals: vec![[0.0, 0.0, 1.0]; w as usize * h as usize],
+                albedo: vec![0.0; w as usize * h as usize],
+                confidence: vec![0.0; w as usize * h as usize],
+                fallbacks: 0,
+            });
+            all.normals[t0..t0 + n].copy_from_slice(&normals.normals);
+            all.albedo[t0..t0 + n].copy_from_slice(&normals.albedo);
+            all.confidence[t0..t0 + n].copy_from_slice(&normals.confidence);
+            all.fallbacks += normals.fallbacks;
+        }
+        Ok(())
+    }
+
+    /// Fits the next band as [`BandedFit::add_band_with`] does and returns
+    /// its solved rows; a streamed fit keeps of them only the per-light
+    /// sample texels and the report's sums.
+    pub fn solve_band_with(
+        &mut self,
+        images: &[(usize, &Image)],
+        ambient: Option<&Image>,
+        phase: &mut dyn FnMut(&'static str),
+    ) -> Result<SolvedRows, ModelError> {
         let rows = self.next_rows();
         if rows == 0 {
             return Err(ModelError::SizeMismatch {
@@ -124,60 +212,87 @@ impl<'s> BandedFit<'s> {
         let band = acc.solve(self.solver, self.mode, ambient)?;
         let out = &mut self.solved;
         out.mode = band.mode;
-        let (t0, n) = (y0 as usize * w as usize, rows as usize * w as usize);
-        out.maps.color[t0 * 3..(t0 + n) * 3].copy_from_slice(&band.maps.color);
-        out.maps.coef[t0 * TERMS..(t0 + n) * TERMS].copy_from_slice(&band.maps.coef);
-        out.residual[t0..t0 + n].copy_from_slice(&band.residual);
-        phase("solve");
+        let t0 = y0 as usize * w as usize;
         out.parts.extend_from_slice(&band.parts);
         for (all, part) in out.samples.iter_mut().zip(&band.samples) {
             all[first_sample * 3..first_sample * 3 + part.len()].copy_from_slice(part);
         }
-        if let Some(mut normals) = band.normals {
-            let space = self.stereo.unwrap_or(self.space);
-            for _ in 0..STEREO_REFINEMENTS {
-                let mut refiner = StereoRefiner::new(&normals, self.solver.lights(), space)?;
-                refiner.add_batch(images)?;
-                normals = refiner.finish()?;
-            }
-            let all = out.normals.get_or_insert_with(|| CaptureNormals {
-                width: w,
-                height: self.height,
-                normals: vec![[0.0, 0.0, 1.0]; w as usize * self.height as usize],
-                albedo: vec![0.0; w as usize * self.height as usize],
-                confidence: vec![0.0; w as usize * self.height as usize],
-                fallbacks: 0,
-            });
-            all.normals[t0..t0 + n].copy_from_slice(&normals.normals);
-            all.albedo[t0..t0 + n].copy_from_slice(&normals.albedo);
-            all.confidence[t0..t0 + n].copy_from_slice(&normals.confidence);
-            all.fallbacks += normals.fallbacks;
+        // the sample texels' maps: sample s is texel s · stride
+        let in_band = band.samples.first().map_or(0, |p| p.len() / 3);
+        for s in first_sample..first_sample + in_band {
+            let t = s * self.sample_stride - t0;
+            self.sampled.color[s * 3..s * 3 + 3].copy_from_slice(&band.maps.color[t * 3..t * 3 + 3]);
+            self.sampled.coef[s * TERMS..(s + 1) * TERMS]
+                .copy_from_slice(&band.maps.coef[t * TERMS..(t + 1) * TERMS]);
         }
+        phase("solve");
+        let normals = match band.normals {
+            Some(mut normals) => {
+                let space = self.stereo.unwrap_or(self.space);
+                for _ in 0..STEREO_REFINEMENTS {
+                    let mut refiner = StereoRefiner::new(&normals, self.solver.lights(), space)?;
+                    refiner.add_batch(images)?;
+                    normals = refiner.finish()?;
+                }
+                if !self.keep {
+                    // what the report needs to know: that there were normals
+                    let seen = out.normals.get_or_insert_with(|| CaptureNormals {
+                        width: 0,
+                        height: 0,
+                        normals: Vec::new(),
+                        albedo: Vec::new(),
+                        confidence: Vec::new(),
+                        fallbacks: 0,
+                    });
+                    seen.fallbacks += normals.fallbacks;
+                }
+                Some(normals)
+            }
+            None => None,
+        };
         phase(if self.stereo.is_some() { "normals" } else { "solve" });
         self.done += rows;
-        Ok(())
+        Ok(SolvedRows {
+            y0,
+            maps: band.maps,
+            residual: band.residual,
+            normals,
+        })
     }
 
-    /// The fit's result once every band was added; `rmse_unit` as in
-    /// [`Accumulator::finish`].
-    pub fn finish(self, rmse_unit: f64) -> Result<FitResult, ModelError> {
+    fn whole(&self, rmse_unit: f64) -> Result<Whole, ModelError> {
         if self.done < self.height {
             return Err(ModelError::SizeMismatch {
                 expected: (self.width, self.height),
                 found: (self.width, self.done),
             });
         }
-        Ok(assemble(
-            Whole {
-                width: self.width,
-                height: self.height,
-                space: self.space,
-                sample_stride: self.sample_stride,
-                stereo_asked: self.stereo.is_some(),
-                rmse_unit,
-            },
-            self.solver,
-            self.solved,
-        ))
+        Ok(Whole {
+            width: self.width,
+            height: self.height,
+            space: self.space,
+            sample_stride: self.sample_stride,
+            stereo_asked: self.stereo.is_some(),
+            rmse_unit,
+            sampled: None,
+        })
+    }
+
+    /// The fit's result once every band was added; `rmse_unit` as in
+    /// [`Accumulator::finish`]. A streamed fit's maps are empty (0 × 0).
+    pub fn finish(self, rmse_unit: f64) -> Result<FitResult, ModelError> {
+        let mut whole = self.whole(rmse_unit)?;
+        if !self.keep {
+            whole.sampled = Some(self.sampled);
+        }
+        Ok(assemble(whole, self.solver, self.solved))
+    }
+
+    /// The report of a streamed fit once every band was added (the same as
+    /// [`BandedFit::finish`]'s of a kept fit of the same bands).
+    pub fn finish_streamed(self, rmse_unit: f64) -> Result<FitReport, ModelError> {
+        let mut whole = self.whole(rmse_unit)?;
+        whole.sampled = Some(self.sampled);
+        Ok(assemble(whole, self.solver, self.solved).report)
     }
 }

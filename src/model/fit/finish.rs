@@ -48,6 +48,7 @@ impl Accumulator {
                 sample_stride: stride,
                 stereo_asked,
                 rmse_unit,
+                sampled: None,
             },
             solver,
             s,
@@ -163,6 +164,10 @@ pub(super) struct Whole {
     /// Whether the stereo sums were accumulated (normals asked for).
     pub stereo_asked: bool,
     pub rmse_unit: f64,
+    /// The sampled texels' colour and coefficients, one per sample in order,
+    /// when the solved maps are not kept whole (a streamed fit); None: they
+    /// are read from the whole maps every `sample_stride` texels.
+    pub sampled: Option<FloatMaps>,
 }
 
 /// The fit's result from the whole image's solved parts (`s`, its bands'
@@ -177,6 +182,7 @@ pub(super) fn assemble(whole: Whole, solver: &LightSolver, s: Solved) -> FitResu
         sample_stride: stride,
         stereo_asked,
         rmse_unit,
+        sampled,
     } = whole;
     let Solved {
         mode,
@@ -193,16 +199,22 @@ pub(super) fn assemble(whole: Whole, solver: &LightSolver, s: Solved) -> FitResu
     // per-light RMSE on the sample, with the final model
     let n_samples = texels.div_ceil(stride);
     let lights = solver.lights();
+    // the same values either way: the sampled texels of the whole maps, or
+    // their copies kept as the bands were solved
+    let (at, step) = match &sampled {
+        Some(s) => (s, 1),
+        None => (&maps, stride),
+    };
     let per_light: Vec<f64> = (0..n_lights)
         .into_par_iter()
         .map(|i| {
             let b = lights[i].basis_f32();
             let mut sum = 0f64;
             for s in 0..n_samples {
-                let t = s * stride;
-                let f = crate::model::basis::eval_f32(&maps.coef[t * TERMS..t * TERMS + TERMS], &b);
+                let t = s * step;
+                let f = crate::model::basis::eval_f32(&at.coef[t * TERMS..t * TERMS + TERMS], &b);
                 for c in 0..3 {
-                    let d = samples[i][s * 3 + c] - maps.color[t * 3 + c] * f;
+                    let d = samples[i][s * 3 + c] - at.color[t * 3 + c] * f;
                     sum += (d as f64).powi(2);
                 }
             }

@@ -56,7 +56,7 @@ mod finish;
 mod solve;
 mod stereo;
 
-pub use band::{BandedFit, BAND_BYTES_PER_TEXEL};
+pub use band::{BandedFit, SolvedRows, BAND_BYTES_PER_TEXEL};
 
 use solve::solve_lanes;
 pub(crate) use solve::{refactor_lanes, top_eigenvector, LANES};

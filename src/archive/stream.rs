@@ -22,21 +22,13 @@ use crate::codec::tile::{Group, TileError};
 use crate::model::{Bits, FloatMaps};
 use crate::pyramid::{self, MipFilter};
 
-/// Rows `[first, first + count)` of one level, interleaved as in the maps.
-#[derive(Default)]
-struct Window {
-    first: u32,
-    count: u32,
-    color: Vec<f32>,
-    coef: Vec<f32>,
-    residual: Vec<f32>,
-    normals: Vec<[f32; 3]>,
-    conf: Vec<f32>,
-}
-
-/// Rows of a level handed to it: from the caller (level 0) or reduced from
-/// the level below.
+/// Rows of a level handed to it, from the caller (level 0) or reduced from
+/// the level below, kept as they came: a level's window is a queue of
+/// chunks, so adding rows never moves the rows already held, and rows are
+/// freed a chunk at a time.
 struct Chunk {
+    /// The chunk's first row in its level.
+    y0: u32,
     rows: u32,
     color: Vec<f32>,
     coef: Vec<f32>,
@@ -48,6 +40,31 @@ struct Chunk {
     sums: Vec<[f64; 5]>,
 }
 
+impl Chunk {
+    fn end(&self) -> u32 {
+        self.y0 + self.rows
+    }
+}
+
+/// The rows of a level held in memory, in order.
+#[derive(Default)]
+struct Window {
+    chunks: std::collections::VecDeque<Chunk>,
+}
+
+impl Window {
+    /// The chunk holding row `y` (which must be held) and the row's first
+    /// texel in it.
+    fn row(&self, y: u32, width: usize) -> (&Chunk, usize) {
+        let c = self
+            .chunks
+            .iter()
+            .find(|c| y < c.end())
+            .expect("the row is held");
+        (c, (y - c.y0) as usize * width)
+    }
+}
+
 /// One level of the pyramid being streamed.
 struct Level {
     width: u32,
@@ -57,18 +74,12 @@ struct Level {
     rows: Window,
     /// The next row of tiles to cut.
     next_tile_row: u32,
+    /// Rows added so far.
+    have: u32,
     /// Rows already reduced into the level above (always even until the last).
     reduced: u32,
-    /// The normal sums of rows `[reduced, have)` (levels above 0 only).
-    sums: Vec<[f64; 5]>,
     /// The compressed tiles, row by row; taken by [`StreamWriter::finish`].
     payloads: Vec<Mutex<Vec<u8>>>,
-}
-
-impl Level {
-    fn have(&self) -> u32 {
-        self.rows.first + self.rows.count
-    }
 }
 
 /// A version-2 archive written from level 0's rows as they arrive (module docs).
@@ -127,8 +138,8 @@ impl<'q> StreamWriter<'q> {
                     tiles_y,
                     rows: Window::default(),
                     next_tile_row: 0,
+                    have: 0,
                     reduced: 0,
-                    sums: Vec::new(),
                     payloads: (0..tiles_x as usize * tiles_y as usize)
                         .map(|_| Mutex::new(Vec::new()))
                         .collect(),
@@ -155,7 +166,7 @@ impl<'q> StreamWriter<'q> {
 
     /// Rows of level 0 added so far.
     pub fn rows_done(&self) -> u32 {
-        self.levels[0].have()
+        self.levels[0].have
     }
 
     /// Adds the next rows of level 0: `maps` (the texture's width, any number
@@ -170,17 +181,24 @@ impl<'q> StreamWriter<'q> {
         normals: Option<&CaptureNormals>,
         phase: &mut dyn FnMut(&'static str),
     ) -> Result<(), ArchiveError> {
+        self.push_owned(maps.clone(), residual.to_vec(), normals.cloned(), phase)
+    }
+
+    /// As [`StreamWriter::push_rows`], taking the rows by value (no copy).
+    pub fn push_owned(
+        &mut self,
+        maps: FloatMaps,
+        residual: Vec<f32>,
+        normals: Option<CaptureNormals>,
+        phase: &mut dyn FnMut(&'static str),
+    ) -> Result<(), ArchiveError> {
         let level0 = &self.levels[0];
         let n = maps.texels();
         let rows = maps.height;
-        if maps.width != level0.width || rows == 0 || level0.have() + rows > level0.height {
+        if maps.width != level0.width || rows == 0 || level0.have + rows > level0.height {
             return Err(bad(format!(
                 "{}×{} rows after {} of a {}×{} texture",
-                maps.width,
-                rows,
-                level0.have(),
-                level0.width,
-                level0.height
+                maps.width, rows, level0.have, level0.width, level0.height
             )));
         }
         if maps.color.len() != n * 3 || maps.coef.len() != n * TERMS {
@@ -198,9 +216,7 @@ impl<'q> StreamWriter<'q> {
             )));
         }
         let (nv, cv) = match (self.normals, normals) {
-            (true, Some(m)) if m.normals.len() == n && m.confidence.len() == n => {
-                (m.normals.clone(), m.confidence.clone())
-            }
+            (true, Some(m)) if m.normals.len() == n && m.confidence.len() == n => (m.normals, m.confidence),
             (false, None) => (Vec::new(), Vec::new()),
             _ => {
                 return Err(bad(format!(
@@ -210,10 +226,11 @@ impl<'q> StreamWriter<'q> {
             }
         };
         let chunk = Chunk {
+            y0: level0.have,
             rows,
-            color: maps.color.clone(),
-            coef: maps.coef.clone(),
-            residual: residual.to_vec(),
+            color: maps.color,
+            coef: maps.coef,
+            residual,
             normals: nv,
             conf: cv,
             sums: Vec::new(),
@@ -221,24 +238,10 @@ impl<'q> StreamWriter<'q> {
         self.add(0, chunk, phase)
     }
 
-    fn add(
-        &mut self,
-        l: usize,
-        chunk: Chunk,
-        phase: &mut dyn FnMut(&'static str),
-    ) -> Result<(), ArchiveError> {
-        {
-            let lv = &mut self.levels[l];
-            let w = &mut lv.rows;
-            w.count += chunk.rows;
-            w.color.extend_from_slice(&chunk.color);
-            w.coef.extend_from_slice(&chunk.coef);
-            w.residual.extend_from_slice(&chunk.residual);
-            w.normals.extend_from_slice(&chunk.normals);
-            w.conf.extend_from_slice(&chunk.conf);
-            lv.sums.extend_from_slice(&chunk.sums);
-        }
-        drop(chunk);
+    fn add(&mut self, l: usize, chunk: Chunk, phase: &mut dyn FnMut(&'static str)) -> Result<(), ArchiveError> {
+        let lv = &mut self.levels[l];
+        lv.have += chunk.rows;
+        lv.rows.chunks.push_back(chunk);
         self.cut_ready(l)?;
         phase("write");
         if l + 1 < self.levels.len() {
@@ -259,7 +262,7 @@ impl<'q> StreamWriter<'q> {
         while ty < lv.tiles_y {
             let geom = self.geometry(lv, 0, ty);
             let (_, oy) = geom.stored_origin();
-            if oy + geom.stored_height() > lv.have() {
+            if oy + geom.stored_height() > lv.have {
                 break;
             }
             (0..lv.tiles_x).into_par_iter().try_for_each(|tx| {
@@ -288,9 +291,8 @@ impl<'q> StreamWriter<'q> {
     fn encode(&self, level: u32, lv: &Level, geom: &TileGeometry) -> Result<Vec<u8>, TileError> {
         let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
         let (x0, y0) = geom.stored_origin();
-        let (x0, y0, mw) = (x0 as usize, (y0 - lv.rows.first) as usize, lv.width as usize);
+        let (x0, mw) = (x0 as usize, lv.width as usize);
         let n = sw * sh;
-        let win = &lv.rows;
         let mut groups = vec![Group::Color, Group::Coef];
         if self.residual {
             groups.push(Group::Residual);
@@ -302,17 +304,18 @@ impl<'q> StreamWriter<'q> {
         for group in groups {
             let mut values = vec![0f32; group.planes() * n];
             for y in 0..sh {
+                let (c, row) = lv.rows.row(y0 + y as u32, mw);
                 for x in 0..sw {
-                    let t = (y0 + y) * mw + x0 + x;
+                    let t = row + x0 + x;
                     let at = y * sw + x;
                     match group {
-                        Group::Color => (0..3).for_each(|c| values[c * n + at] = win.color[t * 3 + c]),
-                        Group::Coef => (0..TERMS).for_each(|j| values[j * n + at] = win.coef[t * TERMS + j]),
-                        Group::Residual => values[at] = win.residual[t],
+                        Group::Color => (0..3).for_each(|k| values[k * n + at] = c.color[t * 3 + k]),
+                        Group::Coef => (0..TERMS).for_each(|j| values[j * n + at] = c.coef[t * TERMS + j]),
+                        Group::Residual => values[at] = c.residual[t],
                         Group::Normal => {
-                            values[at] = win.normals[t][0];
-                            values[n + at] = win.normals[t][1];
-                            values[2 * n + at] = win.conf[t];
+                            values[at] = c.normals[t][0];
+                            values[n + at] = c.normals[t][1];
+                            values[2 * n + at] = c.conf[t];
                         }
                     }
                 }
@@ -336,55 +339,73 @@ impl<'q> StreamWriter<'q> {
     /// once the level is complete): the next rows of level `l + 1`.
     fn reduce_ready(&mut self, l: usize) -> Option<Chunk> {
         let lv = &mut self.levels[l];
-        let have = lv.have();
+        let have = lv.have;
         let end = if have == lv.height { have } else { have & !1 };
         if end <= lv.reduced {
             return None;
         }
         let w = lv.width as usize;
-        let (a, b) = (
-            (lv.reduced - lv.rows.first) as usize * w,
-            (end - lv.rows.first) as usize * w,
-        );
         let rows = end - lv.reduced;
-        let child = FloatMaps {
+        let texels = rows as usize * w;
+        let mut child = FloatMaps {
             width: lv.width,
             height: rows,
-            color: lv.rows.color[a * 3..b * 3].to_vec(),
-            coef: lv.rows.coef[a * TERMS..b * TERMS].to_vec(),
+            color: Vec::with_capacity(texels * 3),
+            coef: Vec::with_capacity(texels * TERMS),
         };
+        let mut residual = Vec::with_capacity(if self.residual { texels } else { 0 });
+        // per texel Σn, Σconfidence and count: of the values at level 0, the
+        // kept sums above (normal_mips carries the sums up, not the means)
+        let mut sums: Vec<[f64; 5]> = Vec::with_capacity(if self.normals { texels } else { 0 });
+        for y in lv.reduced..end {
+            let (c, t) = lv.rows.row(y, w);
+            child.color.extend_from_slice(&c.color[t * 3..(t + w) * 3]);
+            child.coef.extend_from_slice(&c.coef[t * TERMS..(t + w) * TERMS]);
+            if self.residual {
+                residual.extend_from_slice(&c.residual[t..t + w]);
+            }
+            if self.normals {
+                if l == 0 {
+                    sums.extend(
+                        c.normals[t..t + w]
+                            .iter()
+                            .zip(&c.conf[t..t + w])
+                            .map(|(nv, &cf)| [nv[0] as f64, nv[1] as f64, nv[2] as f64, cf as f64, 1.0]),
+                    );
+                } else {
+                    sums.extend_from_slice(&c.sums[t..t + w]);
+                }
+            }
+        }
+        // the sums are needed for this reduction only: a level's rows are
+        // reduced as soon as they pair up, so they are not kept for the tiles
+        for c in lv.rows.chunks.iter_mut().filter(|c| c.end() <= end) {
+            c.sums = Vec::new();
+        }
         let parent = pyramid::reduce_maps(&child, self.filter);
         drop(child);
         let residual = if self.residual {
-            pyramid::reduce_residual(&lv.rows.residual[a..b], lv.width, rows)
+            pyramid::reduce_residual(&residual, lv.width, rows)
         } else {
             Vec::new()
         };
         let (pw, prow) = (w.div_ceil(2), rows.div_ceil(2) as usize);
-        let (mut normals, mut conf, mut sums) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut normals, mut conf, mut parent_sums) = (Vec::new(), Vec::new(), Vec::new());
         if self.normals {
             // the order normal_mips adds the children in: row by row, left to right
-            sums = vec![[0f64; 5]; pw * prow];
+            parent_sums = vec![[0f64; 5]; pw * prow];
             for y in 0..rows as usize {
                 for x in 0..w {
-                    let s = if l == 0 {
-                        let (nv, c) = (lv.rows.normals[a + y * w + x], lv.rows.conf[a + y * w + x]);
-                        [nv[0] as f64, nv[1] as f64, nv[2] as f64, c as f64, 1.0]
-                    } else {
-                        lv.sums[y * w + x]
-                    };
-                    let p = &mut sums[(y / 2) * pw + x / 2];
+                    let s = &sums[y * w + x];
+                    let p = &mut parent_sums[(y / 2) * pw + x / 2];
                     for k in 0..5 {
                         p[k] += s[k];
                     }
                 }
             }
-            if l > 0 {
-                lv.sums.drain(..rows as usize * w);
-            }
-            normals.reserve(sums.len());
-            conf.reserve(sums.len());
-            for p in &sums {
+            normals.reserve(parent_sums.len());
+            conf.reserve(parent_sums.len());
+            for p in &parent_sums {
                 let len = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 normals.push(if len > 1e-12 {
                     [(p[0] / len) as f32, (p[1] / len) as f32, (p[2] / len) as f32]
@@ -394,55 +415,35 @@ impl<'q> StreamWriter<'q> {
                 conf.push((p[3] / p[4]) as f32);
             }
         }
+        let y0 = lv.reduced / 2;
         lv.reduced = end;
         Some(Chunk {
+            y0,
             rows: parent.height,
             color: parent.color,
             coef: parent.coef,
             residual,
             normals,
             conf,
-            sums,
+            sums: parent_sums,
         })
     }
 
-    /// Drops the rows of level `l` that no tile still to cut and no reduction
-    /// still to run needs.
+    /// Drops the chunks of level `l` that no tile still to cut and no
+    /// reduction still to run needs.
     fn trim(&mut self, l: usize) {
         let top = l + 1 == self.levels.len();
         let lv = &self.levels[l];
-        let have = lv.have();
         let for_tiles = if lv.next_tile_row < lv.tiles_y {
             self.geometry(lv, 0, lv.next_tile_row).stored_origin().1
         } else {
-            have
+            lv.have
         };
-        let for_reduce = if top { have } else { lv.reduced };
+        let for_reduce = if top { lv.have } else { lv.reduced };
         let keep_from = for_tiles.min(for_reduce);
-        let lv = &mut self.levels[l];
-        let drop_rows = keep_from.saturating_sub(lv.rows.first);
-        if drop_rows == 0 {
-            return;
-        }
-        let t = drop_rows as usize * lv.width as usize;
-        let win = &mut lv.rows;
-        win.color.drain(..t * 3);
-        win.coef.drain(..t * TERMS);
-        if !win.residual.is_empty() {
-            win.residual.drain(..t);
-        }
-        if !win.normals.is_empty() {
-            win.normals.drain(..t);
-            win.conf.drain(..t);
-        }
-        win.first += drop_rows;
-        win.count -= drop_rows;
-        if win.count == 0 {
-            // a finished level gives its memory back
-            *win = Window {
-                first: win.first,
-                ..Window::default()
-            };
+        let chunks = &mut self.levels[l].rows.chunks;
+        while chunks.front().is_some_and(|c| c.end() <= keep_from) {
+            chunks.pop_front();
         }
     }
 
@@ -482,7 +483,7 @@ impl<'q> StreamWriter<'q> {
         {
             return Err(bad(format!(
                 "level {l} has {} of its {} rows: the texture is not complete",
-                lv.have(),
+                lv.have,
                 lv.height
             )));
         }

@@ -641,7 +641,9 @@ pub fn fit_capture_streamed(
             )?);
         }
         let w = writer.as_mut().expect("made above");
-        w.push_owned(rows.maps, rows.residual, rows.normals, &mut |phase| clock.lap(phase))?;
+        w.push_owned(rows.maps, rows.residual, rows.normals, &mut |phase| {
+            clock.lap(phase)
+        })?;
         Ok(())
     })?;
     let mut report = fit.finish_streamed(rmse_unit(cap))?;

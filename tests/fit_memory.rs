@@ -125,8 +125,15 @@ fn the_decode_side_does_not_grow_with_the_photo_count() {
     }
 }
 
-/// The side of the memory test's square capture and its photo count.
-const BIG: u32 = 2048;
+/// The side of the memory test's square capture (2048, about 12 s here;
+/// `RELUME_FIT_MEMORY_SIDE=4096` for the size, about 50 s) and its
+/// photo count.
+fn big_side() -> u32 {
+    std::env::var("RELUME_FIT_MEMORY_SIDE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2048)
+}
 const BIG_LIGHTS: usize = 12;
 
 /// Peak bytes allocated while `fit` runs, above what was alive before.
@@ -142,14 +149,15 @@ fn the_streamed_fit_stays_within_64_mb_and_12_bytes_per_texel() {
     let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("big");
-    write_capture_sized(&dir, BIG_LIGHTS, BIG, BIG);
+    let big = big_side();
+    write_capture_sized(&dir, BIG_LIGHTS, big, big);
     let cap = Capture::open(&dir, &CaptureLimits::default()).unwrap();
     let opts = FitOptions {
         per_tile: true,
         ..FitOptions::default()
     };
     let ranges = relume::archive::TileRanges::uniform(opts.bits);
-    let texels = BIG as usize * BIG as usize;
+    let texels = big as usize * big as usize;
     let bound = (64 << 20) + 12 * texels;
     let mut streamed_file = tempfile::tempfile().unwrap();
     let (streamed, s) = peak_of(|| {
@@ -160,7 +168,7 @@ fn the_streamed_fit_stays_within_64_mb_and_12_bytes_per_texel() {
         pipeline::fit_capture_per_tile_whole(&cap, &opts, &ranges, &NoProgress, &mut whole_file).unwrap()
     });
     eprintln!(
-        "{BIG}² × {BIG_LIGHTS} photos: streamed fit peak {:.1} MB, whole-image {:.1} MB, bound {:.1} MB; archive {:.1} MB",
+        "{big}² × {BIG_LIGHTS} photos: streamed fit peak {:.1} MB, whole-image {:.1} MB, bound {:.1} MB; archive {:.1} MB",
         streamed as f64 / 1e6,
         whole as f64 / 1e6,
         bound as f64 / 1e6,

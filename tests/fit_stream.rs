@@ -430,7 +430,7 @@ fn fit_to_archive_streamed_writes_the_whole_fits_per_tile_archive() {
         ..FitOptions::default()
     };
     let mut out = Vec::new();
-    let (m, _) = pipeline::fit_to_archive_streamed(
+    let (_, report) = pipeline::fit_to_archive_streamed(
         &dir,
         &opts,
         &TileRanges::uniform(opts.bits),
@@ -440,7 +440,7 @@ fn fit_to_archive_streamed_writes_the_whole_fits_per_tile_archive() {
     .unwrap();
     let cap = Capture::open(&dir, &CaptureLimits::default()).unwrap();
     let mut whole = tempfile::tempfile().unwrap();
-    pipeline::fit_capture_per_tile_whole(
+    let (_, whole_report, _) = pipeline::fit_capture_per_tile_whole(
         &cap,
         &opts,
         &TileRanges::uniform(opts.bits),
@@ -448,6 +448,8 @@ fn fit_to_archive_streamed_writes_the_whole_fits_per_tile_archive() {
         &mut whole,
     )
     .unwrap();
+    assert_eq!((report.width, report.height), (45, 38));
+    assert_eq!(report.training_rmse, whole_report.training_rmse);
     assert!(out == file_bytes(whole));
     // and it reads back: a version-2 archive with the fit's groups
     let index = archive::open(&out).unwrap();

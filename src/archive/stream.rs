@@ -56,11 +56,7 @@ impl Window {
     /// The chunk holding row `y` (which must be held) and the row's first
     /// texel in it.
     fn row(&self, y: u32, width: usize) -> (&Chunk, usize) {
-        let c = self
-            .chunks
-            .iter()
-            .find(|c| y < c.end())
-            .expect("the row is held");
+        let c = self.chunks.iter().find(|c| y < c.end()).expect("the row is held");
         (c, (y - c.y0) as usize * width)
     }
 }
@@ -238,7 +234,12 @@ impl<'q> StreamWriter<'q> {
         self.add(0, chunk, phase)
     }
 
-    fn add(&mut self, l: usize, chunk: Chunk, phase: &mut dyn FnMut(&'static str)) -> Result<(), ArchiveError> {
+    fn add(
+        &mut self,
+        l: usize,
+        chunk: Chunk,
+        phase: &mut dyn FnMut(&'static str),
+    ) -> Result<(), ArchiveError> {
         let lv = &mut self.levels[l];
         lv.have += chunk.rows;
         lv.rows.chunks.push_back(chunk);
@@ -483,8 +484,7 @@ impl<'q> StreamWriter<'q> {
         {
             return Err(bad(format!(
                 "level {l} has {} of its {} rows: the texture is not complete",
-                lv.have,
-                lv.height
+                lv.have, lv.height
             )));
         }
         let levels = &self.levels;

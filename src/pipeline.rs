@@ -11,6 +11,12 @@
 //! only the band is alive: about [`BAND_BUDGET_BYTES`] of photo rows and
 //! their accumulators, whatever the photo count or size. Photos that cannot
 //! stream are decoded whole (see `capture::bands`).
+//!
+//! A version-2 archive streams everything after the solve too
+//! ([`fit_to_archive_streamed`]): each band's solved rows go straight to an
+//! [`archive::StreamWriter`], which cuts, quantises and compresses the tiles
+//! they complete and reduces them into the mips, so not even the output maps
+//! are held whole.
 
 use std::io::Write;
 use std::path::Path;

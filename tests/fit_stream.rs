@@ -456,3 +456,51 @@ fn fit_to_archive_streamed_writes_the_whole_fits_per_tile_archive() {
     assert_eq!(index.manifest.version, archive::FORMAT_VERSION_2);
     assert!(index.manifest.has_normals());
 }
+
+#[test]
+fn relume_fit_per_tile_writes_the_streamed_archive() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("cap");
+    write_capture(&dir, 29, 17, false);
+    let out = tmp.path().join("t.relume");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("fit")
+        .arg(&dir)
+        .arg("-o")
+        .arg(&out)
+        .args(["--per-tile", "--tile", "16"])
+        .output()
+        .unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let opts = FitOptions {
+        tile_size: 16,
+        per_tile: true,
+        ..FitOptions::default()
+    };
+    let mut want = Vec::new();
+    pipeline::fit_to_archive_streamed(
+        &dir,
+        &opts,
+        &TileRanges::uniform(opts.bits),
+        &NoProgress,
+        &mut want,
+    )
+    .unwrap();
+    assert!(std::fs::read(&out).unwrap() == want);
+    // without the flag: version 1, as before
+    let v1 = tmp.path().join("v1.relume");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("fit")
+        .arg(&dir)
+        .arg("-o")
+        .arg(&v1)
+        .output()
+        .unwrap();
+    assert!(status.status.success());
+    let index = archive::open(&std::fs::read(&v1).unwrap()).unwrap();
+    assert_eq!(index.manifest.version, archive::FORMAT_VERSION);
+}

@@ -38,8 +38,8 @@ use crate::codec::tile::{self, GroupSet, TileGeometry};
 use crate::model::{CaptureNormals, QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
 pub use read::{
-    decode_checked, normal_from_xy, open, read_level, read_normal_codes, read_normals, read_region,
-    read_tile, read_values, RangeRead, StoredNormals,
+    check_tile, decode_checked, normal_from_xy, open, read_level, read_normal_codes, read_normals,
+    read_region, read_tile, read_values, tile_geometry, RangeRead, StoredNormals, TileShape,
 };
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
 pub use write_v2::{write_per_tile, TileQuantiser, TileRanges};

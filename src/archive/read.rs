@@ -166,42 +166,83 @@ pub fn decode_checked(
     y: u32,
     groups: GroupSet,
 ) -> Result<(TileGeometry, tile::DecodedTile), ArchiveError> {
+    let geom = tile_geometry(index, level, x, y)?;
+    let decoded = tile::decode_tile_groups(payload, index.manifest.max_tile_texels(), groups, true)
+        .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
+    check_tile(
+        index,
+        (level, x, y),
+        &geom,
+        TileShape {
+            version: decoded.version,
+            bits: decoded.bits,
+            core_width: decoded.core_width,
+            core_height: decoded.core_height,
+            border: decoded.border,
+        },
+    )?;
+    Ok((geom, decoded))
+}
+
+/// The geometry of tile (level, x, y) by the manifest, or which of the two
+/// does not exist.
+pub fn tile_geometry(index: &ArchiveIndex, level: u32, x: u32, y: u32) -> Result<TileGeometry, ArchiveError> {
     let m = &index.manifest;
     let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
-    let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
-        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
-    let decoded = tile::decode_tile_groups(payload, m.max_tile_texels(), groups, true)
-        .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
-    if decoded.version as u32 != m.version {
+    TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })
+}
+
+/// What a decoded payload's header says of itself, checked by [`check_tile`].
+#[derive(Clone, Copy, Debug)]
+pub struct TileShape {
+    pub version: u8,
+    pub bits: crate::model::Bits,
+    pub core_width: u32,
+    pub core_height: u32,
+    pub border: tile::Borders,
+}
+
+/// Checks that a decoded tile is the one the manifest says at (level, x, y):
+/// the archive's payload version, its bit depth (version 2: no deeper than
+/// the manifest's) and `geom`. Shared by every decoder of archive tiles.
+pub fn check_tile(
+    index: &ArchiveIndex,
+    (level, x, y): (u32, u32, u32),
+    geom: &TileGeometry,
+    shape: TileShape,
+) -> Result<(), ArchiveError> {
+    let m = &index.manifest;
+    if shape.version as u32 != m.version {
         return Err(ArchiveError::Corrupt(format!(
             "tile {level}/{x}/{y} is a version-{} payload in a version-{} archive",
-            decoded.version, m.version
+            shape.version, m.version
         )));
     }
     // version 2: groups may be shallower than the manifest's deepest depth
     let bits_ok = if m.per_tile_quantisation() {
-        decoded.bits.count() <= index.quant.bits.count()
+        shape.bits.count() <= index.quant.bits.count()
     } else {
-        decoded.bits == index.quant.bits
+        shape.bits == index.quant.bits
     };
     if !bits_ok
-        || decoded.core_width != geom.core_width
-        || decoded.core_height != geom.core_height
-        || decoded.border != geom.border
+        || shape.core_width != geom.core_width
+        || shape.core_height != geom.core_height
+        || shape.border != geom.border
     {
         return Err(ArchiveError::Corrupt(format!(
             "tile {level}/{x}/{y} is a {}×{} core with borders {:?} at {} bits, expected {}×{} with {:?} at {}",
-            decoded.core_width,
-            decoded.core_height,
-            decoded.border,
-            decoded.bits.count(),
+            shape.core_width,
+            shape.core_height,
+            shape.border,
+            shape.bits.count(),
             geom.core_width,
             geom.core_height,
             geom.border,
             index.quant.bits.count()
         )));
     }
-    Ok((geom, decoded))
+    Ok(())
 }
 
 /// Reads the quantised maps of a region of one level, touching only the tiles

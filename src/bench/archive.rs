@@ -12,12 +12,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 
 use crate::archive::{self, RangeRead};
-use crate::codec::tile::decode_tile;
+use crate::codec::tile::{decode_tile, decode_tile_groups, encode_tile_with, Filter, GroupSet, TileGeometry};
 use crate::model::fit::{fit_images, ColorMode, FitResult};
 use crate::model::image::{Image, PixelData};
 use crate::model::{Bits, LightDir, ValueSpace};
 use crate::pipeline::{self, FitOptions, TextureInfo};
 use crate::pyramid::{self, mip_error, MipFilter};
+use crate::relit::TileCore;
 use crate::synth::{self, Scene, SceneData};
 
 /// Settings of one run.
@@ -61,7 +62,39 @@ pub struct SizeRow {
     pub encode_mb_s: f64,
     /// Raw plane bytes per second of reading and decoding every tile.
     pub decode_mb_s: f64,
+    /// Raw relight-plane bytes (colour and coefficients, every level) per
+    /// second of decoding every tile into its core the former way
+    /// (`decode_tile_groups` to 16-bit planes, then `TileCore::from_decoded`).
+    pub core_old_mb_s: f64,
+    /// The same through the direct decode (`relit::decode_core`).
+    pub core_mb_s: f64,
+    /// Level 0 re-encoded with each filter choice (relight groups only).
+    pub filters: Vec<FilterRow>,
 }
+
+/// Level 0's tiles (relight groups) encoded choosing among `filters` only:
+/// their bytes and decode-to-core throughput, one core.
+#[derive(Clone, Debug)]
+pub struct FilterRow {
+    pub name: &'static str,
+    pub bytes: u64,
+    pub core_old_mb_s: f64,
+    pub core_mb_s: f64,
+}
+
+/// The filter choices measured: the encoder's (all five, by size), each one
+/// alone, and the two sets without a serial left-neighbour prediction
+/// beyond a running sum.
+pub const FILTER_CHOICES: [(&str, &[Filter]); 8] = [
+    ("all (the encoder's choice)", &Filter::ALL),
+    ("None", &[Filter::None]),
+    ("Left", &[Filter::Left]),
+    ("Up", &[Filter::Up]),
+    ("Average", &[Filter::Average]),
+    ("Gradient", &[Filter::Gradient]),
+    ("None, Left, Up", &[Filter::None, Filter::Left, Filter::Up]),
+    ("None, Up", &[Filter::None, Filter::Up]),
+];
 
 /// Mip error of one level (8-bit units).
 #[derive(Clone, Copy, Debug)]
@@ -188,6 +221,35 @@ pub fn size_row(
         decode.push(t.elapsed());
     }
     let mb_s = |d: Duration| raw as f64 / d.as_secs_f64().max(1e-9) / 1e6;
+    // decode to core, every tile of every level, both ways (one core)
+    let relight_raw: usize = fitted.levels.iter().map(|l| l.texels() * 9 * bits.bytes()).sum();
+    let mut payloads = Vec::new();
+    for info in &index.manifest.levels {
+        for ty in 0..info.tiles_y {
+            for tx in 0..info.tiles_x {
+                let payload = archive::read_tile(&index, &bytes as &dyn RangeRead, info.level, tx, ty)?;
+                payloads.push((info.level, tx, ty, payload));
+            }
+        }
+    }
+    let mut core_old = Vec::new();
+    let mut core_new = Vec::new();
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        for (level, tx, ty, payload) in &payloads {
+            let (geom, decoded) =
+                archive::decode_checked(&index, payload, *level, *tx, *ty, GroupSet::RELIGHT)?;
+            std::hint::black_box(TileCore::from_decoded(&decoded, &geom));
+        }
+        core_old.push(t.elapsed());
+        let t = Instant::now();
+        for (level, tx, ty, payload) in &payloads {
+            std::hint::black_box(crate::relit::decode_core(&index, payload, *level, *tx, *ty)?);
+        }
+        core_new.push(t.elapsed());
+    }
+    let core_mb_s = |d: Duration| relight_raw as f64 / d.as_secs_f64().max(1e-9) / 1e6;
+    let filters = filter_rows(&fitted.levels[0], &wopts, runs)?;
     let texels = fit.maps.texels() as f64;
     Ok(SizeRow {
         variant,
@@ -198,7 +260,55 @@ pub fn size_row(
         unique_tiles: stats.unique_tiles,
         encode_mb_s: mb_s(super::median(encode)),
         decode_mb_s: mb_s(super::median(decode)),
+        core_old_mb_s: core_mb_s(super::median(core_old)),
+        core_mb_s: core_mb_s(super::median(core_new)),
+        filters,
     })
+}
+
+/// Level 0's tiles encoded with each of [`FILTER_CHOICES`] (no residual) and
+/// decoded into cores both ways.
+fn filter_rows(
+    level: &crate::model::QuantMaps,
+    wopts: &archive::WriteOptions,
+    runs: usize,
+) -> Result<Vec<FilterRow>> {
+    let (w, h, t, b) = (level.width, level.height, wopts.tile_size, wopts.border);
+    let geoms: Vec<TileGeometry> = (0..crate::codec::tile::tiles_across(h, t))
+        .flat_map(|ty| (0..crate::codec::tile::tiles_across(w, t)).map(move |tx| (tx, ty)))
+        .filter_map(|(tx, ty)| TileGeometry::for_tile(w, h, t, b, tx, ty))
+        .collect();
+    let max = (t as usize + 2 * b as usize).pow(2);
+    let raw = (level.texels() * 9 * level.params.bits.bytes()) as f64;
+    let mut rows = Vec::new();
+    for (name, set) in FILTER_CHOICES {
+        let payloads = geoms
+            .iter()
+            .map(|g| encode_tile_with(level, None, g, wopts.zstd_level, set))
+            .collect::<Result<Vec<_>, _>>()?;
+        let (mut old, mut new) = (Vec::new(), Vec::new());
+        for _ in 0..runs.max(1) {
+            let start = Instant::now();
+            for (p, g) in payloads.iter().zip(&geoms) {
+                let decoded = decode_tile_groups(p, max, GroupSet::RELIGHT, true)?;
+                std::hint::black_box(TileCore::from_decoded(&decoded, g));
+            }
+            old.push(start.elapsed());
+            let start = Instant::now();
+            for (p, g) in payloads.iter().zip(&geoms) {
+                std::hint::black_box(TileCore::decode(p, g, max)?);
+            }
+            new.push(start.elapsed());
+        }
+        let mb_s = |d: Duration| raw / d.as_secs_f64().max(1e-9) / 1e6;
+        rows.push(FilterRow {
+            name,
+            bytes: payloads.iter().map(|p| p.len() as u64).sum(),
+            core_old_mb_s: mb_s(super::median(old)),
+            core_mb_s: mb_s(super::median(new)),
+        });
+    }
+    Ok(rows)
 }
 
 /// Everything the report shows.
@@ -250,12 +360,13 @@ pub fn markdown(r: &ArchiveReport, b: &ArchiveBench, machine: &str) -> String {
         b.size, b.runs
     );
     s.push_str(
-        "| scene | bits | archive bytes | bytes/texel | tiles (unique) | encode MB/s | decode MB/s |\n",
+        "| scene | bits | archive bytes | bytes/texel | tiles (unique) | encode MB/s | decode MB/s \
+         | to core, former MB/s | to core, direct MB/s |\n",
     );
-    s.push_str("|---|---|---|---|---|---|---|\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|\n");
     for row in &r.sizes {
         s.push_str(&format!(
-            "| {} | {} | {} | {:.3} | {} ({}) | {:.0} | {:.0} |\n",
+            "| {} | {} | {} | {:.3} | {} ({}) | {:.0} | {:.0} | {:.0} | {:.0} |\n",
             row.variant.name(),
             row.bits.count(),
             row.bytes,
@@ -263,7 +374,9 @@ pub fn markdown(r: &ArchiveReport, b: &ArchiveBench, machine: &str) -> String {
             row.tiles,
             row.unique_tiles,
             row.encode_mb_s,
-            row.decode_mb_s
+            row.decode_mb_s,
+            row.core_old_mb_s,
+            row.core_mb_s
         ));
     }
     for bits in [Bits::B8, Bits::B16] {
@@ -277,6 +390,27 @@ pub fn markdown(r: &ArchiveReport, b: &ArchiveBench, machine: &str) -> String {
                 "\nBumps with the right half empty, {}-bit: {:.1}% of the full scene's bytes.",
                 bits.count(),
                 100.0 * half.bytes as f64 / full.bytes as f64
+            ));
+        }
+    }
+    s.push_str(
+        "\n\nDecode to core (colour and coefficient groups into the evaluator's layout, one core, \
+         MB/s of raw relight-plane bytes) of level 0 re-encoded with each filter choice, relight \
+         groups only; bytes as a share of the encoder's own choice:\n\n\
+         | scene | bits | filters | bytes | % of all | former MB/s | direct MB/s |\n|---|---|---|---|---|---|---|\n",
+    );
+    for row in &r.sizes {
+        let auto = row.filters.first().map_or(1, |f| f.bytes.max(1));
+        for f in &row.filters {
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {:.1} | {:.0} | {:.0} |\n",
+                row.variant.name(),
+                row.bits.count(),
+                f.name,
+                f.bytes,
+                100.0 * f.bytes as f64 / auto as f64,
+                f.core_old_mb_s,
+                f.core_mb_s
             ));
         }
     }
@@ -340,5 +474,8 @@ mod tests {
         assert!(r.mips.iter().all(|(_, rows)| rows.len() == 4));
         let md = markdown(&r, &b, "test machine");
         assert!(md.contains("| bumps, right half empty | 8 |"));
+        assert!(r.sizes.iter().all(|row| row.filters.len() == FILTER_CHOICES.len()
+            && row.filters.iter().all(|f| f.bytes > 0 && f.core_mb_s > 0.0)));
+        assert!(md.contains("| lambert | 16 | Gradient |"));
     }
 }

@@ -242,16 +242,33 @@ pub fn to_u8_into(values: &[f32], space: ValueSpace, out: &mut [u8]) {
     match space {
         ValueSpace::Encoded => {
             for (o, &v) in out.iter_mut().zip(values) {
-                *o = quantise_u8(v);
+                *o = encoded_u8(v);
             }
         }
         ValueSpace::Linear => {
-            let table = srgb_u8_table();
+            let to_u8 = linear_u8();
             for (o, &v) in out.iter_mut().zip(values) {
-                *o = linear_to_srgb_u8(v, table);
+                *o = to_u8(v);
             }
         }
     }
+}
+
+/// The 8-bit sample of one `Encoded` value, as [`to_u8`] writes it:
+/// round(clamp(v, 0, 1) · 255), NaN to 0. Branch-free (selects, min, a
+/// truncating conversion), so a loop of it vectorises; for producers that
+/// fuse it into their own loop (the relighter, row by row).
+#[inline(always)]
+pub fn encoded_u8(v: f32) -> u8 {
+    quantise_u8(v)
+}
+
+/// The 8-bit sample of one `Linear` value, as [`to_u8`] writes it (sRGB
+/// encoded through the exact table), for producers that fuse it into their
+/// own loop.
+pub fn linear_u8() -> impl Fn(f32) -> u8 + Copy {
+    let table = srgb_u8_table();
+    move |v| linear_to_srgb_u8(v, table)
 }
 
 /// The 16-bit samples written for `img`, as [`to_u8`] with 65535 for 255.
@@ -397,7 +414,7 @@ fn encode_exr(img: &RelitImage) -> Result<Vec<u8>, ImageOutError> {
     Ok(cursor.into_inner())
 }
 
-#[inline]
+#[inline(always)]
 fn clamp01(v: f32) -> f32 {
     if v > 0.0 {
         v.min(1.0)
@@ -409,15 +426,25 @@ fn clamp01(v: f32) -> f32 {
 /// `x.round()` for finite x ≥ 0 (halves away from zero), without the libm call
 /// `f32::round` compiles to on baseline x86-64, so loops vectorise. Exact: the
 /// fractional part x − trunc(x) of an f32 is itself an f32.
-#[inline]
+#[inline(always)]
 fn round_non_negative(x: f32) -> u32 {
     let t = x as u32;
     t + ((x - t as f32) >= 0.5) as u32
 }
 
-#[inline]
+/// round(clamp01(v) · 255), halves up, as [`round_non_negative`] rounds, in
+/// a form that vectorises to a few AVX2 instructions: AVX2 has no f32 → u32
+/// conversion, and the saturating `as u32` costs more than the rest of the
+/// relighting (measured 3.4× slower over a 256² tile). Here floor(x) and the
+/// half-up step stay in f32 (exact: x − floor(x) is an f32), and the integer
+/// r ∈ [0, 255] is read from the low mantissa bits of r + 2^23, which is exact
+/// for integers below 2^23.
+#[inline(always)]
 fn quantise_u8(v: f32) -> u8 {
-    round_non_negative(clamp01(v) * 255.0) as u8
+    let x = clamp01(v) * 255.0;
+    let t = x.floor();
+    let r = t + if x - t >= 0.5 { 1.0 } else { 0.0 };
+    (r + 8_388_608.0).to_bits() as u8
 }
 
 /// The direct definition of a Linear-space 8-bit sample.
@@ -483,6 +510,35 @@ fn linear_to_srgb_u8(v: f32, table: &SrgbTable) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The vectorisable 8-bit rounding equals its definition,
+    /// round_non_negative(clamp01(v) · 255), on every f32 within 256 ulps of
+    /// each rounding step (k + ½) / 255 and of 0 and 1, and on a stride
+    /// through all bit patterns (NaN, infinities, negatives, subnormals).
+    /// Checked over all 2^32 patterns once while writing it.
+    #[test]
+    fn encoded_u8_equals_its_definition() {
+        let direct = |v: f32| round_non_negative(clamp01(v) * 255.0) as u8;
+        let mut near: Vec<f32> = (0..=255).map(|k| (k as f32 + 0.5) / 255.0).collect();
+        near.extend([0.0, 1.0, f32::MIN_POSITIVE]);
+        for t in near {
+            let bits = t.to_bits();
+            for d in 0..256u32 {
+                for b in [bits.saturating_sub(d), bits + d] {
+                    let v = f32::from_bits(b);
+                    assert_eq!(encoded_u8(v), direct(v), "{v:e}");
+                    assert_eq!(encoded_u8(-v), direct(-v), "{:e}", -v);
+                }
+            }
+        }
+        for b in (0..=u32::MAX).step_by(4099) {
+            let v = f32::from_bits(b);
+            assert_eq!(encoded_u8(v), direct(v), "{v:e} ({b:#x})");
+        }
+        for v in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MAX, -0.0] {
+            assert_eq!(encoded_u8(v), direct(v), "{v:e}");
+        }
+    }
 
     #[test]
     fn srgb_table_equals_the_direct_formula_around_every_step() {

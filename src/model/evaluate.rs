@@ -159,46 +159,78 @@ impl TexelEvaluator {
     /// the values of [`TexelEvaluator::texel`] (the same f32 operations in the
     /// same order, one texel per SIMD lane), as plain loops LLVM vectorises.
     pub fn planar<T: Code>(&self, color: [&[T]; 3], coef: [&[T]; TERMS], rgb: &mut [f32]) {
-        let n = rgb.len() / 3;
+        self.planar_with(color, coef, rgb, clamp_value);
+    }
+
+    /// [`TexelEvaluator::planar`] with each value v (before [`clamp_value`])
+    /// mapped by `sample` in the same pass: `sample = clamp_value` gives the
+    /// values, an 8-bit conversion such as `codec::image_out::encoded_u8`
+    /// (which clamps itself) the samples an encoder takes, with no float
+    /// image. Per run of [`PLANAR_RUN`] texels: f for every texel (codes to
+    /// f32, the weighted sum), then per channel base · f mapped by `sample`
+    /// into planar stack arrays, then one interleaving pass; every loop is
+    /// over slices of the run's exact length (no bounds checks) with no
+    /// branch per texel (the clamps are selects), so each vectorises.
+    /// Panics if a plane is shorter than `out.len() / 3` codes.
+    #[inline]
+    pub fn planar_with<T: Code, O: Copy + Default>(
+        &self,
+        color: [&[T]; 3],
+        coef: [&[T]; TERMS],
+        out: &mut [O],
+        sample: impl Fn(f32) -> O + Copy,
+    ) {
+        let n = out.len() / 3;
+        let (w, w0, gain) = (self.w, self.w0, self.color_gain);
         let mut start = 0;
         while start < n {
             let len = PLANAR_RUN.min(n - start);
             let end = start + len;
             let mut g = [0f32; PLANAR_RUN];
             let g = &mut g[..len];
-            let c: [&[T]; TERMS] = std::array::from_fn(|j| &coef[j][start..end]);
-            for i in 0..len {
-                let f = self.w0
-                    + c[0][i].value() * self.w[0]
-                    + c[1][i].value() * self.w[1]
-                    + c[2][i].value() * self.w[2]
-                    + c[3][i].value() * self.w[3]
-                    + c[4][i].value() * self.w[4]
-                    + c[5][i].value() * self.w[5];
-                g[i] = self.color_gain * f;
-            }
-            let (r, gr, b) = (
-                &color[0][start..end],
-                &color[1][start..end],
-                &color[2][start..end],
+            let [k0, k1, k2, k3, k4, k5] = coef.map(|c| &c[start..end]);
+            let (k0, k1, k2, k3, k4, k5) = (
+                &k0[..len],
+                &k1[..len],
+                &k2[..len],
+                &k3[..len],
+                &k4[..len],
+                &k5[..len],
             );
-            let out = &mut rgb[start * 3..end * 3];
-            match &self.color_quant {
-                None => {
-                    for (i, px) in out.chunks_exact_mut(3).enumerate() {
-                        px[0] = clamp_value(r[i].value() * g[i]);
-                        px[1] = clamp_value(gr[i].value() * g[i]);
-                        px[2] = clamp_value(b[i].value() * g[i]);
+            for i in 0..len {
+                let f = w0
+                    + k0[i].value() * w[0]
+                    + k1[i].value() * w[1]
+                    + k2[i].value() * w[2]
+                    + k3[i].value() * w[3]
+                    + k4[i].value() * w[4]
+                    + k5[i].value() * w[5];
+                g[i] = gain * f;
+            }
+            let mut planes = [[O::default(); PLANAR_RUN]; 3];
+            for (c, plane) in planes.iter_mut().enumerate() {
+                let (src, dst) = (&color[c][start..end], &mut plane[..len]);
+                match &self.color_quant {
+                    None => {
+                        for i in 0..len {
+                            dst[i] = sample(src[i].value() * g[i]);
+                        }
+                    }
+                    Some(q) => {
+                        let (bias, scale) = (q[c].bias, q[c].scale);
+                        for i in 0..len {
+                            dst[i] = sample(((src[i].value() - bias) * scale) * g[i]);
+                        }
                     }
                 }
-                Some(q) => {
-                    let base = |v: f32, c: usize| (v - q[c].bias) * q[c].scale;
-                    for (i, px) in out.chunks_exact_mut(3).enumerate() {
-                        px[0] = clamp_value(base(r[i].value(), 0) * g[i]);
-                        px[1] = clamp_value(base(gr[i].value(), 1) * g[i]);
-                        px[2] = clamp_value(base(b[i].value(), 2) * g[i]);
-                    }
-                }
+            }
+            let [r, gr, b] = &planes;
+            let (r, gr, b) = (&r[..len], &gr[..len], &b[..len]);
+            let texels = out[start * 3..end * 3].chunks_exact_mut(3);
+            for (((px, &r), &gr), &b) in texels.zip(r).zip(gr).zip(b) {
+                px[0] = r;
+                px[1] = gr;
+                px[2] = b;
             }
             start = end;
         }
@@ -206,7 +238,7 @@ impl TexelEvaluator {
 }
 
 /// Clamps to [0, f32::MAX]; NaN becomes 0.
-#[inline]
+#[inline(always)]
 pub fn clamp_value(v: f32) -> f32 {
     if v > 0.0 {
         v.min(f32::MAX)
@@ -279,6 +311,7 @@ pub fn rmse(a: &[f32], b: &[f32], unit: f64, clamp01: bool) -> f64 {
 mod tests {
     use super::*;
     use crate::model::quantise::Bits;
+    use crate::model::ValueSpace;
 
     fn maps() -> FloatMaps {
         let mut m = FloatMaps::zeros(4, 3);
@@ -380,5 +413,210 @@ mod tests {
             let img = relight(&q, Region::full(4, 3), &light, 1e30).unwrap();
             assert!(img.rgb.iter().all(|v| v.is_finite() && *v >= 0.0), "{l}");
         }
+    }
+
+    /// The evaluator before the fused pass (verbatim but for the field
+    /// access): per run, f into a stack array, then the values, clamped,
+    /// written interleaved.
+    fn planar_before<T: Code>(e: &TexelEvaluator, color: [&[T]; 3], coef: [&[T]; TERMS], rgb: &mut [f32]) {
+        let n = rgb.len() / 3;
+        let mut start = 0;
+        while start < n {
+            let len = PLANAR_RUN.min(n - start);
+            let end = start + len;
+            let mut g = [0f32; PLANAR_RUN];
+            let g = &mut g[..len];
+            let c: [&[T]; TERMS] = std::array::from_fn(|j| &coef[j][start..end]);
+            for i in 0..len {
+                let f = e.w0
+                    + c[0][i].value() * e.w[0]
+                    + c[1][i].value() * e.w[1]
+                    + c[2][i].value() * e.w[2]
+                    + c[3][i].value() * e.w[3]
+                    + c[4][i].value() * e.w[4]
+                    + c[5][i].value() * e.w[5];
+                g[i] = e.color_gain * f;
+            }
+            let (r, gr, b) = (
+                &color[0][start..end],
+                &color[1][start..end],
+                &color[2][start..end],
+            );
+            let out = &mut rgb[start * 3..end * 3];
+            match &e.color_quant {
+                None => {
+                    for (i, px) in out.chunks_exact_mut(3).enumerate() {
+                        px[0] = clamp_value(r[i].value() * g[i]);
+                        px[1] = clamp_value(gr[i].value() * g[i]);
+                        px[2] = clamp_value(b[i].value() * g[i]);
+                    }
+                }
+                Some(q) => {
+                    let base = |v: f32, c: usize| (v - q[c].bias) * q[c].scale;
+                    for (i, px) in out.chunks_exact_mut(3).enumerate() {
+                        px[0] = clamp_value(base(r[i].value(), 0) * g[i]);
+                        px[1] = clamp_value(base(gr[i].value(), 1) * g[i]);
+                        px[2] = clamp_value(base(b[i].value(), 2) * g[i]);
+                    }
+                }
+            }
+            start = end;
+        }
+    }
+
+    fn random_planes<T: Code>(seed: u64, n: usize, code: impl Fn(u32) -> T) -> Vec<T> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+        (0..9 * n).map(|_| code(rng.gen())).collect()
+    }
+
+    /// The fused 8-bit pass equals the former two passes (values, then
+    /// `to_u8_into`) and `planar` equals the former values, bit for bit, on
+    /// random and adversarial codes (0, the largest, constant planes), both
+    /// depths, both colour quantisations, both value spaces, odd lengths.
+    #[test]
+    fn fused_samples_equal_the_two_pass_samples() {
+        use crate::codec::image_out::{encoded_u8, linear_u8, to_u8_into};
+        fn check<T: Code>(planes: &[T], n: usize, e: &TexelEvaluator) {
+            let p: [&[T]; 9] = std::array::from_fn(|i| &planes[i * n..(i + 1) * n]);
+            let (color, coef) = ([p[0], p[1], p[2]], std::array::from_fn(|j| p[3 + j]));
+            let mut want = vec![0f32; n * 3];
+            planar_before(e, color, coef, &mut want);
+            let mut got = vec![0f32; n * 3];
+            e.planar(color, coef, &mut got);
+            if let Some(i) = (0..n * 3).find(|&i| got[i].to_bits() != want[i].to_bits()) {
+                let t = i / 3;
+                let codes: Vec<f32> = p.iter().map(|q| q[t].value()).collect();
+                panic!(
+                    "value {i} (texel {t}): {} vs {} before; codes {codes:?}, {e:?}",
+                    got[i], want[i]
+                );
+            }
+            for space in [ValueSpace::Encoded, ValueSpace::Linear] {
+                let mut want8 = vec![0u8; n * 3];
+                to_u8_into(&want, space, &mut want8);
+                let mut got8 = vec![0u8; n * 3];
+                match space {
+                    ValueSpace::Encoded => e.planar_with(color, coef, &mut got8, encoded_u8),
+                    ValueSpace::Linear => e.planar_with(color, coef, &mut got8, linear_u8()),
+                }
+                assert_eq!(got8, want8, "{space:?}");
+            }
+        }
+        let n = 2 * PLANAR_RUN + 37;
+        let lights = ["0,0,1", "0.6,-0.3,0.2", "-1,0,0", "0,1,0.0001"];
+        for bits in [Bits::B8, Bits::B16] {
+            let max = bits.max_code();
+            let params = QuantParams::fit([&[-3.0f32, 2.0, -1.0, 1.5, -0.5, 2.5][..]], bits);
+            let color_quant = [
+                PlaneQuant {
+                    scale: 0.01,
+                    bias: 3.0,
+                },
+                PlaneQuant {
+                    scale: 1.0,
+                    bias: -0.7,
+                }, // a constant plane's reading
+                PlaneQuant {
+                    scale: 1.0,
+                    bias: 0.0,
+                }, // an absent plane's
+            ];
+            for light in lights {
+                let l = LightDir::parse(light).unwrap();
+                for k in [0.0, 1.0, 2.5, f32::INFINITY] {
+                    let evals = [
+                        TexelEvaluator::new(&params, &l, k),
+                        TexelEvaluator::for_tile(&color_quant, &params.coef, &l, k),
+                    ];
+                    for e in &evals {
+                        // random, all 0, all max, constant, alternating extremes
+                        let patterns: [Box<dyn Fn(usize) -> u32>; 5] = [
+                            Box::new(|_| 0),
+                            Box::new(move |_| max),
+                            Box::new(move |_| max / 3),
+                            Box::new(move |i| if i % 2 == 0 { 0 } else { max }),
+                            Box::new(move |i| (i as u32).wrapping_mul(2_654_435_761) & max),
+                        ];
+                        for pat in &patterns {
+                            let planes: Vec<u32> = (0..9 * n).map(pat).collect();
+                            match bits {
+                                Bits::B8 => check(&planes.iter().map(|&q| q as u8).collect::<Vec<_>>(), n, e),
+                                Bits::B16 => {
+                                    check(&planes.iter().map(|&q| q as u16).collect::<Vec<_>>(), n, e)
+                                }
+                            }
+                        }
+                        check(&random_planes(7, n, |r| r as u8), n, e);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The evaluator on one 256² tile to 8-bit samples: before (values of a
+    /// row, then `to_u8_into`) and fused, against a copy of the planes as the
+    /// floor, medians of 301 on one core. Run with `cargo test --release
+    /// --lib model::evaluate -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn measure_evaluator() {
+        use crate::codec::image_out::{encoded_u8, to_u8_into};
+        fn median_ms(f: &mut dyn FnMut()) -> f64 {
+            let mut v: Vec<f64> = (0..301)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            v.sort_by(f64::total_cmp);
+            v[150]
+        }
+        fn run<T: Code>(bits: Bits, planes: &[T]) {
+            let n = 256 * 256;
+            let params = QuantParams::fit([&[-1.0f32, 1.0, -0.5, 0.5, 0.0, 1.0][..]], bits);
+            let e = TexelEvaluator::new(&params, &LightDir::parse("0.3,0.4,0.8").unwrap(), 1.0);
+            let mut rgb = vec![0u8; n * 3];
+            let bytes = std::mem::size_of_val(planes);
+            let src: Vec<u8> = vec![1; bytes];
+            let mut dst = vec![0u8; bytes];
+            let floor = median_ms(&mut || {
+                dst.copy_from_slice(std::hint::black_box(&src));
+                std::hint::black_box(&dst);
+            });
+            let row = |i: usize, y: usize| &planes[i * n + y * 256..i * n + (y + 1) * 256];
+            let mut scratch = vec![0f32; 768];
+            let before = median_ms(&mut || {
+                for y in 0..256 {
+                    let coef = std::array::from_fn(|j| row(3 + j, y));
+                    planar_before(&e, [row(0, y), row(1, y), row(2, y)], coef, &mut scratch);
+                    to_u8_into(&scratch, ValueSpace::Encoded, &mut rgb[y * 768..(y + 1) * 768]);
+                }
+                std::hint::black_box(&rgb);
+            });
+            let fused = median_ms(&mut || {
+                for y in 0..256 {
+                    let coef = std::array::from_fn(|j| row(3 + j, y));
+                    e.planar_with(
+                        [row(0, y), row(1, y), row(2, y)],
+                        coef,
+                        &mut rgb[y * 768..(y + 1) * 768],
+                        encoded_u8,
+                    );
+                }
+                std::hint::black_box(&rgb);
+            });
+            println!(
+                "{}-bit 256² tile to 8-bit RGB: before {before:.4} ms ({:.1}× floor), fused {fused:.4} ms ({:.1}× floor); \
+                 floor (copy of the planes' {bytes} bytes) {floor:.4} ms",
+                bits.count(),
+                before / floor,
+                fused / floor
+            );
+        }
+        let n = 256 * 256;
+        run(Bits::B8, &random_planes(1, n, |r| r as u8));
+        run(Bits::B16, &random_planes(1, n, |r| r as u16));
     }
 }

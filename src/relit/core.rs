@@ -4,17 +4,14 @@
 //! holds these; relighting reads them through [`crate::model::TexelEvaluator::planar`].
 
 use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
-use crate::codec::image_out::to_u8_into;
-use crate::codec::tile::{DecodedTile, Group, GroupSet, TileGeometry};
+use crate::codec::image_out::encoded_u8;
+use crate::codec::tile::{self, DecodedTile, Group, RelightCore, TileError, TileGeometry};
 use crate::model::{Bits, Code, LightDir, PlaneQuant, Region, TexelEvaluator, ValueSpace, TERMS};
 
 /// Planes of a core: 3 colour planes then 6 coefficient planes of
-/// width × height codes each.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum CorePlanes {
-    U8(Vec<u8>),
-    U16(Vec<u16>),
-}
+/// width × height codes each (decoded straight into this layout by
+/// [`tile::decode_relight_core`]).
+pub use crate::codec::tile::CorePlanes;
 
 /// The decoded core of one tile.
 #[derive(Clone, Debug, PartialEq)]
@@ -48,7 +45,37 @@ impl TileCore {
         }
     }
 
-    /// The core of a decoded tile (both relight groups decoded) at `geom`.
+    /// The core of a payload at `geom` (the geometry its header must have,
+    /// checked by the caller): [`tile::decode_relight_core`], the direct
+    /// decode. Equal to [`TileCore::from_decoded`] of
+    /// `decode_tile_groups(payload, max_texels, GroupSet::RELIGHT, true)`.
+    pub fn decode(payload: &[u8], geom: &TileGeometry, max_texels: usize) -> Result<TileCore, TileError> {
+        Ok(TileCore::from_relight(
+            tile::decode_relight_core(payload, max_texels)?,
+            geom,
+        ))
+    }
+
+    /// The core of a [`RelightCore`] at `geom`.
+    pub fn from_relight(core: RelightCore, geom: &TileGeometry) -> TileCore {
+        TileCore {
+            region: Region {
+                x: geom.x,
+                y: geom.y,
+                w: core.core_width,
+                h: core.core_height,
+            },
+            planes: core.planes,
+            quant: core.quant.map(|(color, coef)| CoreQuant {
+                color: std::array::from_fn(|c| color.planes[c].as_quant()),
+                coef: std::array::from_fn(|j| coef.planes[j].as_quant()),
+            }),
+        }
+    }
+
+    /// The core of a decoded tile (both relight groups decoded) at `geom`:
+    /// the reference for [`TileCore::decode`] (through 16-bit planes of the
+    /// whole stored rectangle).
     pub fn from_decoded(tile: &DecodedTile, geom: &TileGeometry) -> Option<TileCore> {
         let (color, coef) = (tile.color.as_deref()?, tile.coef.as_deref()?);
         let (cw, ch) = (geom.core_width as usize, geom.core_height as usize);
@@ -146,7 +173,7 @@ impl TileCore {
         let cw = self.region.w as usize;
         let planes: [&[T]; CORE_PLANES] = std::array::from_fn(|i| &p[i * n..(i + 1) * n]);
         let (px, w) = ((part.x - self.region.x) as usize, part.w as usize);
-        let mut scratch = Vec::new();
+        let linear_u8 = crate::codec::image_out::linear_u8();
         for y in part.y..part.y + part.h {
             let row = (y - self.region.y) as usize * cw + px;
             let run = |i: usize| &planes[i][row..row + w];
@@ -155,11 +182,13 @@ impl TileCore {
             let dst = ((y - target.y) as usize * target.w as usize + (part.x - target.x) as usize) * 3;
             match out {
                 Output::Values(values) => eval.planar(color, coef, &mut values[dst..dst + w * 3]),
+                // 8-bit samples in the evaluator's own pass: the values never reach memory
                 Output::Rgb8 { rgb, space } => {
-                    // One row at a time through L1: the values never reach memory.
-                    scratch.resize(w * 3, 0.0);
-                    eval.planar(color, coef, &mut scratch);
-                    to_u8_into(&scratch, *space, &mut rgb[dst..dst + w * 3]);
+                    let rgb = &mut rgb[dst..dst + w * 3];
+                    match space {
+                        ValueSpace::Encoded => eval.planar_with(color, coef, rgb, encoded_u8),
+                        ValueSpace::Linear => eval.planar_with(color, coef, rgb, linear_u8),
+                    }
                 }
             }
         }
@@ -183,13 +212,23 @@ pub fn decode_core(
     x: u32,
     y: u32,
 ) -> Result<TileCore, ArchiveError> {
+    let geom = crate::archive::tile_geometry(index, level, x, y)?;
+    let core = tile::decode_relight_core(payload, index.manifest.max_tile_texels())
+        .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
     // the one bit-depth and geometry check, shared with the archive's readers
-    let (geom, decoded) = crate::archive::decode_checked(index, payload, level, x, y, GroupSet::RELIGHT)?;
-    TileCore::from_decoded(&decoded, &geom).ok_or_else(|| {
-        ArchiveError::Corrupt(format!(
-            "tile {level}/{x}/{y} lacks its colour or coefficient planes"
-        ))
-    })
+    crate::archive::check_tile(
+        index,
+        (level, x, y),
+        &geom,
+        crate::archive::TileShape {
+            version: core.version,
+            bits: core.bits,
+            core_width: core.core_width,
+            core_height: core.core_height,
+            border: core.border,
+        },
+    )?;
+    Ok(TileCore::from_relight(core, &geom))
 }
 
 /// Reads and decodes the core of tile (level, x, y) from a range source.
@@ -202,4 +241,235 @@ pub fn read_core(
 ) -> Result<TileCore, ArchiveError> {
     let payload = crate::archive::read_tile(index, src, level, x, y)?;
     decode_core(index, &payload, level, x, y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::tile::{
+        decode_tile_groups, encode_tile_v2, encode_tile_with, tiles_across, Filter, GroupCodes, GroupSet,
+        PlaneCoding,
+    };
+    use crate::model::{QuantMaps, QuantParams};
+    use rand::{Rng, SeedableRng};
+
+    /// Codes with structure (a ramp and a few steps) plus noise, so every
+    /// filter sees both smooth runs and jumps; mod 2^bits.
+    fn code(rng: &mut impl Rng, bits: Bits, p: usize, x: u32, y: u32) -> u16 {
+        let max = bits.max_code();
+        let ramp = (x * (3 + p as u32) + y * 5 + if x > 7 { max / 2 } else { 0 }) & max;
+        let noise = rng.gen_range(0..=(max / 16).max(3));
+        (ramp.wrapping_add(noise) & max) as u16
+    }
+
+    /// Version-1 level maps of `w` × `h` texels at `bits`.
+    fn level_maps(rng: &mut impl Rng, bits: Bits, w: u32, h: u32) -> QuantMaps {
+        let mut color = Vec::new();
+        let mut coef = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                for c in 0..3 {
+                    color.push(code(rng, bits, c, x, y));
+                }
+                for j in 0..TERMS {
+                    coef.push(code(rng, bits, 3 + j, x, y));
+                }
+            }
+        }
+        QuantMaps {
+            width: w,
+            height: h,
+            params: QuantParams::fit([&[-1.0f32, 1.0, -0.5, 0.5, 0.0, 1.0][..]], bits),
+            color,
+            coef,
+        }
+    }
+
+    /// A version-2 group over the stored rectangle of `geom` from the level's
+    /// codes, each plane coded, constant or absent at random.
+    fn v2_group(
+        rng: &mut impl Rng,
+        group: Group,
+        bits: Bits,
+        maps: &QuantMaps,
+        geom: &TileGeometry,
+    ) -> GroupCodes {
+        let (ox, oy) = geom.stored_origin();
+        let (sw, sh) = (geom.stored_width(), geom.stored_height());
+        let mut planes = Vec::new();
+        let mut codes = Vec::new();
+        for p in 0..group.planes() {
+            let coding = match rng.gen_range(0..4) {
+                0 => PlaneCoding::Constant(rng.gen_range(-2.0..2.0)),
+                1 => PlaneCoding::Absent,
+                _ => PlaneCoding::Coded(PlaneQuant {
+                    scale: rng.gen_range(0.001..0.01),
+                    bias: rng.gen_range(0.0..100.0),
+                }),
+            };
+            if coding.is_coded() {
+                for y in oy..oy + sh {
+                    for x in ox..ox + sw {
+                        let t = (y * maps.width + x) as usize;
+                        let q = match group {
+                            Group::Color => maps.color[t * 3 + p],
+                            _ => maps.coef[t * TERMS + p],
+                        };
+                        codes.push(q & bits.max_code() as u16);
+                    }
+                }
+            }
+            planes.push(coding);
+        }
+        GroupCodes {
+            group,
+            bits,
+            planes,
+            codes,
+        }
+    }
+
+    /// The direct decode equals the reference path (16-bit planes of the
+    /// whole stored rectangle, then cropped) for every filter, both depths
+    /// (and version 2's mixed depths), both versions, every tile of levels
+    /// of odd sizes: 1×1, 1×N, N×1 and levels whose edge tiles have partial
+    /// borders and cores.
+    #[test]
+    fn direct_decode_equals_the_reference_decode() {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(15);
+        let mut checked = 0;
+        for (lw, lh, tile, border) in [
+            (1, 1, 16, 1),
+            (1, 9, 4, 1),
+            (13, 1, 4, 2),
+            (37, 23, 16, 1),
+            (20, 20, 8, 3),
+        ] {
+            for bits in [Bits::B8, Bits::B16] {
+                let maps = level_maps(&mut rng, bits, lw, lh);
+                for filter in Filter::ALL {
+                    for ty in 0..tiles_across(lh, tile) {
+                        for tx in 0..tiles_across(lw, tile) {
+                            let geom = TileGeometry::for_tile(lw, lh, tile, border, tx, ty).unwrap();
+                            let max = geom.stored_width() as usize * geom.stored_height() as usize;
+                            let v1 = encode_tile_with(&maps, None, &geom, 1, &[filter]).unwrap();
+                            // version 2: this depth for colour, either for the coefficients
+                            let coef_bits = if rng.gen_bool(0.5) { Bits::B8 } else { bits };
+                            let v2 = encode_tile_v2(
+                                &[
+                                    v2_group(&mut rng, Group::Color, bits, &maps, &geom),
+                                    v2_group(&mut rng, Group::Coef, coef_bits, &maps, &geom),
+                                ],
+                                &geom,
+                                1,
+                                &[filter],
+                            )
+                            .unwrap();
+                            for payload in [v1, v2] {
+                                let reference =
+                                    decode_tile_groups(&payload, max, GroupSet::RELIGHT, true).unwrap();
+                                let want = TileCore::from_decoded(&reference, &geom).unwrap();
+                                let got = TileCore::decode(&payload, &geom, max).unwrap();
+                                assert_eq!(got, want, "{filter:?} {bits:?} {lw}×{lh} tile ({tx}, {ty})");
+                                checked += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // 1 + 3 + 4 + 6 + 9 tiles, 5 filters, 2 depths, 2 versions
+        assert_eq!(checked, 23 * 5 * 2 * 2);
+    }
+
+    /// A plane of codes 0 everywhere (absent), the largest code everywhere,
+    /// and constants: the direct decode still equals the reference.
+    #[test]
+    fn direct_decode_of_extreme_codes_equals_the_reference() {
+        for bits in [Bits::B8, Bits::B16] {
+            let max = bits.max_code() as u16;
+            for fill in [0, max, max / 2 + 1] {
+                let mut maps = level_maps(&mut rand::rngs::SmallRng::seed_from_u64(3), bits, 9, 7);
+                maps.color.iter_mut().for_each(|q| *q = fill);
+                maps.coef.iter_mut().step_by(2).for_each(|q| *q = max - fill);
+                for filter in Filter::ALL {
+                    let geom = TileGeometry::for_tile(9, 7, 4, 1, 1, 1).unwrap();
+                    let payload = encode_tile_with(&maps, None, &geom, 1, &[filter]).unwrap();
+                    let reference = decode_tile_groups(&payload, 64, GroupSet::RELIGHT, true).unwrap();
+                    let want = TileCore::from_decoded(&reference, &geom).unwrap();
+                    assert_eq!(
+                        TileCore::decode(&payload, &geom, 64).unwrap(),
+                        want,
+                        "{filter:?} {bits:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    fn median_ms(runs: usize, f: &mut dyn FnMut()) -> f64 {
+        let mut v: Vec<f64> = (0..runs)
+            .map(|_| {
+                let t = std::time::Instant::now();
+                f();
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        v[runs / 2]
+    }
+
+    /// Decode throughput of one 256² tile (border 1 on every side) per
+    /// filter: the reference path, the direct decode, and zstd alone (the
+    /// floor), in MB/s of raw plane bytes on one core. Run with
+    /// `cargo test --release --lib relit::core -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn measure_decode_to_core() {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+        for bits in [Bits::B8, Bits::B16] {
+            let maps = level_maps(&mut rng, bits, 768, 768);
+            let geom = TileGeometry::for_tile(768, 768, 256, 1, 1, 1).unwrap();
+            let max = 258 * 258;
+            let raw_mb = (9 * max * bits.bytes()) as f64 / 1e6;
+            for filter in Filter::ALL {
+                let payload = encode_tile_with(&maps, None, &geom, 1, &[filter]).unwrap();
+                let header = crate::codec::tile::parse_header(&payload).unwrap();
+                let blocks: Vec<(&[u8], usize)> = header
+                    .groups
+                    .iter()
+                    .filter(|e| e.group != Group::Residual)
+                    .map(|e| {
+                        let len = e.group.planes() * max * bits.bytes();
+                        (&payload[e.offset as usize..(e.offset + e.length) as usize], len)
+                    })
+                    .collect();
+                let mut zstd = zstd::bulk::Decompressor::new().unwrap();
+                let mut buf = vec![0u8; 6 * max * 2];
+                let floor = median_ms(41, &mut || {
+                    for &(b, len) in &blocks {
+                        zstd.decompress_to_buffer(b, &mut buf[..len]).unwrap();
+                    }
+                });
+                let old = median_ms(41, &mut || {
+                    let t = decode_tile_groups(&payload, max, GroupSet::RELIGHT, true).unwrap();
+                    std::hint::black_box(TileCore::from_decoded(&t, &geom));
+                });
+                let new = median_ms(41, &mut || {
+                    std::hint::black_box(TileCore::decode(&payload, &geom, max).unwrap());
+                });
+                println!(
+                    "{}-bit {filter:?}: {} bytes; zstd alone {:.0} MB/s, old {:.0} MB/s ({:.2}× floor), \
+                     direct {:.0} MB/s ({:.2}× floor)",
+                    bits.count(),
+                    payload.len(),
+                    raw_mb / floor * 1e3,
+                    raw_mb / old * 1e3,
+                    old / floor,
+                    raw_mb / new * 1e3,
+                    new / floor
+                );
+            }
+        }
+    }
 }

@@ -1,6 +1,9 @@
 //! Decoding a tile (all or some groups) and selecting groups without
 //! recompressing.
 
+use std::cell::RefCell;
+
+use super::filter::{unfilter_group, Sample};
 use super::*;
 use crate::model::PlaneQuant;
 
@@ -169,6 +172,251 @@ pub fn decode_tile_groups(
     Ok(tile)
 }
 
+/// The relight planes of a tile's core, border cropped: 3 colour planes then
+/// 6 coefficient planes of core_width × core_height codes each, row-major.
+/// 8-bit when both groups are 8-bit, else 16-bit (a version-2 tile may mix
+/// depths; the 8-bit group's codes are then widened).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum CorePlanes {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+/// What [`decode_relight_core`] gives: the header's geometry and depth, the
+/// core's planes and (version 2) the two groups' codings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RelightCore {
+    /// Payload version, 1 or 2.
+    pub version: u8,
+    /// As [`DecodedTile::bits`]: the deepest group's depth.
+    pub bits: Bits,
+    pub core_width: u32,
+    pub core_height: u32,
+    pub border: Borders,
+    pub planes: CorePlanes,
+    /// Version 2: the colour and coefficient groups' depths and plane codings
+    /// (constant and absent planes hold code 0 in `planes`). None in version 1.
+    pub quant: Option<(GroupQuant, GroupQuant)>,
+}
+
+/// Per-thread decoding state reused across tiles: one zstd context and the
+/// buffers of one group's stored planes. Buffers above [`RETAINED_BYTES`]
+/// are dropped after use, so a thread keeps at most a 256² tile's worth.
+struct Scratch {
+    zstd: zstd::bulk::Decompressor<'static>,
+    raw: Vec<u8>,
+    wide: Vec<u16>,
+}
+
+/// Bytes of scratch a thread keeps between tiles (a 256² tile with border 1
+/// needs 6 · 258² · 2 ≈ 0.8 MB for its 16-bit coefficient block, twice that
+/// with its widened copy).
+const RETAINED_BYTES: usize = 2 << 20;
+
+thread_local! {
+    static SCRATCH: RefCell<Option<Scratch>> = const { RefCell::new(None) };
+}
+
+/// Decodes the colour and coefficient groups of a payload straight into the
+/// core's planar layout: zstd into a reused per-thread buffer of exactly the
+/// bytes the coded planes need (a frame claiming more fails, as in
+/// [`decode_tile_groups`]), the prediction filter undone at the group's own
+/// depth (8-bit codes as bytes) with all its planes in lockstep, then each
+/// core row copied into place. The result equals
+/// `decode_tile_groups(payload, max_texels, GroupSet::RELIGHT, true)` cropped
+/// to the core, and every error is the one that call gives.
+pub fn decode_relight_core(payload: &[u8], max_texels: usize) -> Result<RelightCore, TileError> {
+    let header = parse_header(payload)?;
+    let texels = header.stored_texels();
+    if texels > max_texels as u64 {
+        return Err(TileError::TooLarge {
+            texels,
+            max: max_texels as u64,
+        });
+    }
+    let entry = |g: Group| {
+        header
+            .groups
+            .iter()
+            .find(|e| e.group == g)
+            .copied()
+            .ok_or(TileError::MissingGroup(g.name()))
+    };
+    let (color, coef) = (entry(Group::Color)?, entry(Group::Coef)?);
+    let (cw, ch) = (header.core_width as usize, header.core_height as usize);
+    let m = cw * ch;
+    let mut planes = if color.bits == Bits::B8 && coef.bits == Bits::B8 {
+        CorePlanes::U8(vec![0; m * 9])
+    } else {
+        CorePlanes::U16(vec![0; m * 9])
+    };
+    SCRATCH.with(|cell| {
+        let mut slot = cell.borrow_mut();
+        let mut scratch = match slot.take() {
+            Some(s) => s,
+            None => Scratch {
+                zstd: zstd::bulk::Decompressor::new().map_err(|err| TileError::Decompress {
+                    group: Group::Color.name(),
+                    message: err.to_string(),
+                })?,
+                raw: Vec::new(),
+                wide: Vec::new(),
+            },
+        };
+        let result = decode_group_into(&mut scratch, payload, &header, &color, 0, &mut planes)
+            .and_then(|()| decode_group_into(&mut scratch, payload, &header, &coef, 3, &mut planes));
+        if scratch.raw.capacity() > RETAINED_BYTES {
+            scratch.raw = Vec::new();
+        }
+        if scratch.wide.capacity() * 2 > RETAINED_BYTES {
+            scratch.wide = Vec::new();
+        }
+        *slot = Some(scratch);
+        result
+    })?;
+    let quant = match (color.planes, coef.planes) {
+        (Some(c), Some(k)) => Some((
+            GroupQuant {
+                bits: color.bits,
+                planes: c,
+            },
+            GroupQuant {
+                bits: coef.bits,
+                planes: k,
+            },
+        )),
+        _ => None,
+    };
+    Ok(RelightCore {
+        version: header.version,
+        bits: header.bits,
+        core_width: header.core_width,
+        core_height: header.core_height,
+        border: header.border,
+        planes,
+        quant,
+    })
+}
+
+/// Decompresses and un-filters group `e` and copies its core rows to planes
+/// `first..` of `out` (uncoded planes stay code 0).
+fn decode_group_into(
+    s: &mut Scratch,
+    payload: &[u8],
+    header: &TileHeader,
+    e: &GroupEntry,
+    first: usize,
+    out: &mut CorePlanes,
+) -> Result<(), TileError> {
+    let coded = e.coded_planes();
+    if coded == 0 {
+        return Ok(());
+    }
+    let (w, h) = (header.stored_width() as usize, header.stored_height() as usize);
+    let n = w * h;
+    let expected = coded * n * e.bits.bytes();
+    let block = &payload[e.offset as usize..e.offset as usize + e.length as usize];
+    if s.raw.len() < expected {
+        s.raw.resize(expected, 0);
+    }
+    let raw = &mut s.raw[..expected];
+    // a destination of exactly the planes' bytes: a frame claiming more fails
+    let found = s
+        .zstd
+        .decompress_to_buffer(block, raw)
+        .map_err(|err| TileError::Decompress {
+            group: e.group.name(),
+            message: err.to_string(),
+        })?;
+    if found != expected {
+        return Err(TileError::WrongLength {
+            group: e.group.name(),
+            expected,
+            found,
+        });
+    }
+    // plane i of the block goes to plane slot_of[i] of the group
+    let mut slot_of = [0usize; MAX_GROUP_PLANES];
+    match e.codings() {
+        Some(codings) => {
+            let coded_at = (0..e.group.planes()).filter(|&i| codings[i].is_coded());
+            for (slot, i) in slot_of.iter_mut().zip(coded_at) {
+                *slot = i;
+            }
+        }
+        None => slot_of.iter_mut().enumerate().for_each(|(i, s)| *s = i),
+    }
+    let crop = Crop {
+        w,
+        n,
+        bx: header.border.left as usize,
+        by: header.border.top as usize,
+        cw: header.core_width as usize,
+        ch: header.core_height as usize,
+    };
+    match e.bits {
+        Bits::B8 => {
+            unfilter_group::<u8>(raw, n, w, e.filter);
+            match out {
+                CorePlanes::U8(dst) => crop.copy(raw, &slot_of[..coded], first, dst, |v| v),
+                CorePlanes::U16(dst) => crop.copy(raw, &slot_of[..coded], first, dst, u16::from),
+            }
+        }
+        Bits::B16 => {
+            s.wide.clear();
+            s.wide
+                .extend(raw.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])));
+            unfilter_group::<u16>(&mut s.wide, n, w, e.filter);
+            match out {
+                CorePlanes::U16(dst) => crop.copy(&s.wide, &slot_of[..coded], first, dst, |v| v),
+                // not reached: a 16-bit group makes the core 16-bit
+                CorePlanes::U8(_) => {}
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The core's place in a group's stored planes.
+struct Crop {
+    /// Stored width and texels per stored plane.
+    w: usize,
+    n: usize,
+    /// Left and top border.
+    bx: usize,
+    by: usize,
+    /// Core size.
+    cw: usize,
+    ch: usize,
+}
+
+impl Crop {
+    /// Copies the core rows of each stored plane `i` to core plane
+    /// `first + slots[i]` of `dst`, converting each code with `conv`.
+    fn copy<S: Sample, D: Copy>(
+        &self,
+        src: &[S],
+        slots: &[usize],
+        first: usize,
+        dst: &mut [D],
+        conv: impl Fn(S) -> D,
+    ) {
+        let m = self.cw * self.ch;
+        if m == 0 {
+            return;
+        }
+        for (plane, &slot) in src.chunks_exact(self.n).zip(slots) {
+            let out = &mut dst[(first + slot) * m..(first + slot + 1) * m];
+            let rows = plane[self.by * self.w..].chunks_exact(self.w);
+            for (o, row) in out.chunks_exact_mut(self.cw).zip(rows) {
+                for (d, &v) in o.iter_mut().zip(&row[self.bx..self.bx + self.cw]) {
+                    *d = conv(v);
+                }
+            }
+        }
+    }
+}
+
 /// Rewrites a payload to hold only `groups`, copying their compressed blocks
 /// and (version 2) their plane entries unchanged (no recompression) and
 /// rewriting the header's offsets. Every group
@@ -208,4 +456,155 @@ pub fn select_groups(payload: &[u8], groups: GroupSet) -> Result<Vec<u8>, TileEr
         out.extend_from_slice(&payload[e.offset as usize..(e.offset + e.length) as usize]);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn maps(bits: Bits, w: u32, h: u32, seed: u64) -> QuantMaps {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+        let max = bits.max_code() as u16;
+        let n = (w * h) as usize;
+        QuantMaps {
+            width: w,
+            height: h,
+            params: crate::model::QuantParams::fit([&[0.0f32, 1.0, 0.0, 1.0, 0.0, 1.0][..]], bits),
+            color: (0..n * 3).map(|i| (i as u16 / 3).wrapping_mul(7) & max).collect(),
+            coef: (0..n * TERMS).map(|_| rng.gen::<u16>() & max).collect(),
+        }
+    }
+
+    /// The reference's result cropped to the core, as the direct decode gives it.
+    fn reference(payload: &[u8], max: usize) -> Result<RelightCore, TileError> {
+        let t = decode_tile_groups(payload, max, GroupSet::RELIGHT, true)?;
+        let (cw, ch) = (t.core_width as usize, t.core_height as usize);
+        let (sw, n) = (t.width as usize, t.texels());
+        let (color, coef) = (t.color.as_deref().unwrap(), t.coef.as_deref().unwrap());
+        let mut all = Vec::new();
+        for p in 0..9 {
+            let plane = if p < 3 {
+                &color[p * n..(p + 1) * n]
+            } else {
+                &coef[(p - 3) * n..(p - 2) * n]
+            };
+            for y in 0..ch {
+                let row = (y + t.border.top as usize) * sw + t.border.left as usize;
+                all.extend_from_slice(&plane[row..row + cw]);
+            }
+        }
+        let eight = t.group_bits(Group::Color) == Bits::B8 && t.group_bits(Group::Coef) == Bits::B8;
+        let planes = if eight {
+            CorePlanes::U8(all.iter().map(|&v| v as u8).collect())
+        } else {
+            CorePlanes::U16(all)
+        };
+        let quant = t.quant[0].zip(t.quant[1]);
+        Ok(RelightCore {
+            version: t.version,
+            bits: t.bits,
+            core_width: t.core_width,
+            core_height: t.core_height,
+            border: t.border,
+            planes,
+            quant,
+        })
+    }
+
+    /// Rebuilds a payload from its header with `edit` applied to the blocks
+    /// (offsets and lengths recomputed, the header check rewritten), so the
+    /// header stays valid and only the blocks lie.
+    fn rebuild(payload: &[u8], edit: impl Fn(Group, Vec<u8>) -> Vec<u8>) -> Vec<u8> {
+        let header = parse_header(payload).unwrap();
+        let blocks: Vec<Vec<u8>> = header
+            .groups
+            .iter()
+            .map(|e| {
+                edit(
+                    e.group,
+                    payload[e.offset as usize..(e.offset + e.length) as usize].to_vec(),
+                )
+            })
+            .collect();
+        let mut out_header = header.clone();
+        let mut offset = header.len() as u32;
+        for (e, b) in out_header.groups.iter_mut().zip(&blocks) {
+            e.offset = offset;
+            e.length = b.len() as u32;
+            offset += e.length;
+        }
+        let mut out = Vec::new();
+        out_header.write(&mut out);
+        for b in &blocks {
+            out.extend_from_slice(b);
+        }
+        out
+    }
+
+    #[test]
+    fn hostile_payloads_give_the_reference_errors() {
+        for bits in [Bits::B8, Bits::B16] {
+            let m = maps(bits, 11, 9, 5);
+            let geom = TileGeometry::for_tile(11, 9, 8, 1, 1, 0).unwrap();
+            let max = 100;
+            let n = (geom.stored_width() * geom.stored_height()) as usize;
+            let payload = encode_tile_with(&m, None, &geom, 1, &[Filter::Gradient]).unwrap();
+            let same = |p: &[u8], max: usize, what: &str| {
+                let (got, want) = (decode_relight_core(p, max), reference(p, max));
+                assert_eq!(got, want, "{bits:?}: {what}");
+                got
+            };
+            assert!(same(&payload, max, "intact").is_ok());
+            for len in 0..payload.len() {
+                assert!(same(&payload[..len], max, &format!("truncated to {len}")).is_err());
+            }
+            for at in 0..payload.len() {
+                let mut p = payload.clone();
+                p[at] ^= 0x55;
+                let _ = same(&p, max, &format!("byte {at} flipped"));
+            }
+            assert!(matches!(
+                same(&payload, 20, "too large"),
+                Err(TileError::TooLarge { texels: 36, max: 20 })
+            ));
+            let color_only = select_groups(&payload, GroupSet::COLOR).unwrap();
+            assert_eq!(
+                same(&color_only, max, "no coef"),
+                Err(TileError::MissingGroup("coef"))
+            );
+            // blocks that decompress to more, or fewer, bytes than the planes need
+            let expected = 6 * n * bits.bytes();
+            let longer = rebuild(&payload, |g, b| match g {
+                Group::Coef => zstd::bulk::compress(&vec![1u8; expected + 7], 1).unwrap(),
+                _ => b,
+            });
+            assert!(matches!(
+                same(&longer, max, "longer"),
+                Err(TileError::Decompress { group: "coef", .. })
+            ));
+            let shorter = rebuild(&payload, |g, b| match g {
+                Group::Color => zstd::bulk::compress(&vec![1u8; 3 * n * bits.bytes() - 5], 1).unwrap(),
+                _ => b,
+            });
+            assert_eq!(
+                same(&shorter, max, "shorter"),
+                Err(TileError::WrongLength {
+                    group: "color",
+                    expected: 3 * n * bits.bytes(),
+                    found: 3 * n * bits.bytes() - 5
+                })
+            );
+            let garbage = rebuild(&payload, |g, b| match g {
+                Group::Coef => b.iter().map(|v| v.wrapping_add(1)).collect(),
+                _ => b,
+            });
+            assert!(matches!(
+                same(&garbage, max, "garbage"),
+                Err(TileError::Decompress { group: "coef", .. })
+            ));
+            // after an error, the thread's reused context still decodes
+            assert!(same(&payload, max, "intact again").is_ok());
+        }
+    }
 }

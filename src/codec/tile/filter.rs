@@ -160,3 +160,153 @@ pub(super) fn filter_group(src: &[u16], dst: &mut [u16], n: usize, w: usize, fil
         filter_plane(s, d, w, filter, mask);
     }
 }
+
+/// A stored code of one depth, for un-filtering at that depth: 8-bit groups
+/// as `u8` (wrapping arithmetic mod 256 is the mask of 8 bits), 16-bit as
+/// `u16` (mod 65536). The predictions are those of [`Filter`], computed
+/// wide enough not to overflow.
+pub(super) trait Sample: Copy + Default + Send + Sync + 'static {
+    fn wrapping_add(self, other: Self) -> Self;
+    fn average(a: Self, b: Self) -> Self;
+    fn gradient(a: Self, b: Self, c: Self) -> Self;
+}
+
+impl Sample for u8 {
+    #[inline(always)]
+    fn wrapping_add(self, other: u8) -> u8 {
+        u8::wrapping_add(self, other)
+    }
+    #[inline(always)]
+    fn average(a: u8, b: u8) -> u8 {
+        ((a as u16 + b as u16) >> 1) as u8
+    }
+    #[inline(always)]
+    fn gradient(a: u8, b: u8, c: u8) -> u8 {
+        // max-then-min is clamp for lo ≤ hi, without clamp's assertion; in
+        // i32, measured ~15% faster than i16 (no partial-register work)
+        let (a, b, c) = (a as i32, b as i32, c as i32);
+        (a + b - c).max(a.min(b)).min(a.max(b)) as u8
+    }
+}
+
+impl Sample for u16 {
+    #[inline(always)]
+    fn wrapping_add(self, other: u16) -> u16 {
+        u16::wrapping_add(self, other)
+    }
+    #[inline(always)]
+    fn average(a: u16, b: u16) -> u16 {
+        average(a, b)
+    }
+    #[inline(always)]
+    fn gradient(a: u16, b: u16, c: u16) -> u16 {
+        let (lo, hi) = (a.min(b) as i32, a.max(b) as i32);
+        (a as i32 + b as i32 - c as i32).max(lo).min(hi) as u16
+    }
+}
+
+/// [`unfilter_planes`] at the natural width of the codes (`T`'s wrapping
+/// arithmetic is the group's mask): every plane of the group (`n` codes each,
+/// at most [`super::MAX_GROUP_PLANES`]) walked in lockstep, so the 3 or 6
+/// independent left-neighbour chains hide each other's latency. Up needs no
+/// lockstep (no dependency along a row: plain vectorised adds).
+pub(super) fn unfilter_group<T: Sample>(buf: &mut [T], n: usize, w: usize, filter: Filter) {
+    if n == 0 || w == 0 || buf.is_empty() {
+        return;
+    }
+    let planes = buf.len() / n;
+    match filter {
+        Filter::None => {}
+        Filter::Up => {
+            for plane in buf.chunks_exact_mut(n) {
+                let (first, rest) = plane.split_at_mut(w);
+                prefix_row(first);
+                let mut prev: &[T] = first;
+                for cur in rest.chunks_exact_mut(w) {
+                    for (v, &up) in cur.iter_mut().zip(prev) {
+                        *v = v.wrapping_add(up);
+                    }
+                    prev = cur;
+                }
+            }
+        }
+        Filter::Left => lockstep_planes(buf, planes, n, w, |a, _, _| a),
+        Filter::Average => lockstep_planes(buf, planes, n, w, |a, b, _| T::average(a, b)),
+        Filter::Gradient => lockstep_planes(buf, planes, n, w, T::gradient),
+    }
+}
+
+/// Row 0 of every filter but None: a running sum from the left.
+#[inline(always)]
+fn prefix_row<T: Sample>(row: &mut [T]) {
+    let mut left = T::default();
+    for v in row.iter_mut() {
+        left = v.wrapping_add(left);
+        *v = left;
+    }
+}
+
+/// Dispatches on the number of planes to a lockstep walk of exactly that many.
+#[inline(always)]
+fn lockstep_planes<T: Sample>(
+    buf: &mut [T],
+    planes: usize,
+    n: usize,
+    w: usize,
+    pred: impl Fn(T, T, T) -> T + Copy,
+) {
+    match planes {
+        1 => lockstep::<T, 1>(buf, n, w, pred),
+        2 => lockstep::<T, 2>(buf, n, w, pred),
+        3 => lockstep::<T, 3>(buf, n, w, pred),
+        4 => lockstep::<T, 4>(buf, n, w, pred),
+        5 => lockstep::<T, 5>(buf, n, w, pred),
+        6 => lockstep::<T, 6>(buf, n, w, pred),
+        _ => {
+            for plane in buf.chunks_exact_mut(n) {
+                lockstep::<T, 1>(plane, n, w, pred);
+            }
+        }
+    }
+}
+
+/// K planes of `n` codes, row by row, texel by texel across the K planes.
+#[inline(always)]
+fn lockstep<T: Sample, const K: usize>(buf: &mut [T], n: usize, w: usize, pred: impl Fn(T, T, T) -> T) {
+    let h = n / w;
+    let mut it = buf.chunks_exact_mut(n);
+    let mut planes: [&mut [T]; K] = std::array::from_fn(|_| it.next().unwrap_or_default());
+    if planes.iter().any(|p| p.len() != h * w) {
+        return; // not reached: callers pass K planes of n = w · h codes
+    }
+    for p in planes.iter_mut() {
+        prefix_row(&mut p[..w]);
+    }
+    for y in 1..h {
+        let mut rows = planes.iter_mut().map(|p| {
+            let (done, rest) = p.split_at_mut(y * w);
+            (&done[(y - 1) * w..], &mut rest[..w])
+        });
+        let mut split: [(&[T], &mut [T]); K] = std::array::from_fn(|_| rows.next().unwrap_or_default());
+        let mut left = [T::default(); K];
+        let mut up_left = [T::default(); K];
+        for k in 0..K {
+            let (prev, cur) = &mut split[k];
+            // column 0 from above
+            let v = cur[0].wrapping_add(prev[0]);
+            cur[0] = v;
+            left[k] = v;
+            up_left[k] = prev[0];
+        }
+        for x in 1..w {
+            for k in 0..K {
+                let (prev, cur) = &mut split[k];
+                let up = prev[x];
+                let v = cur[x].wrapping_add(pred(left[k], up, up_left[k]));
+                cur[x] = v;
+                left[k] = v;
+                up_left[k] = up;
+            }
+        }
+    }
+}

@@ -35,7 +35,9 @@ pub use coding::{
     GroupCodes, GroupQuant, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT, MODE_CODED,
     MODE_CONSTANT,
 };
-pub use decode::{decode_tile, decode_tile_groups, select_groups, DecodedTile};
+pub use decode::{
+    decode_relight_core, decode_tile, decode_tile_groups, select_groups, CorePlanes, DecodedTile, RelightCore,
+};
 pub use encode::{encode_tile, encode_tile_planes, encode_tile_v2, encode_tile_with};
 pub use filter::Filter;
 use filter::{filter_group, unfilter_planes};

@@ -70,6 +70,9 @@ pub struct SizeRow {
     pub core_mb_s: f64,
     /// Level 0 re-encoded with each filter choice (relight groups only).
     pub filters: Vec<FilterRow>,
+    /// How often the encoder chose each filter (by [`Filter`] id) for the
+    /// colour and coefficient groups of every tile written.
+    pub chosen: [u64; 5],
 }
 
 /// Level 0's tiles (relight groups) encoded choosing among `filters` only:
@@ -78,6 +81,9 @@ pub struct SizeRow {
 pub struct FilterRow {
     pub name: &'static str,
     pub bytes: u64,
+    /// zstd alone: the relight blocks decompressed into a reused buffer, the
+    /// floor of any decode of these payloads.
+    pub zstd_mb_s: f64,
     pub core_old_mb_s: f64,
     pub core_mb_s: f64,
 }
@@ -86,7 +92,7 @@ pub struct FilterRow {
 /// alone, and the two sets without a serial left-neighbour prediction
 /// beyond a running sum.
 pub const FILTER_CHOICES: [(&str, &[Filter]); 8] = [
-    ("all (the encoder's choice)", &Filter::ALL),
+    ("all", &Filter::ALL),
     ("None", &[Filter::None]),
     ("Left", &[Filter::Left]),
     ("Up", &[Filter::Up]),
@@ -232,6 +238,17 @@ pub fn size_row(
             }
         }
     }
+    let mut chosen = [0u64; 5];
+    for (_, _, _, payload) in &payloads {
+        let header = crate::codec::tile::parse_header(payload)?;
+        for e in header
+            .groups
+            .iter()
+            .filter(|e| GroupSet::RELIGHT.contains(e.group))
+        {
+            chosen[e.filter as usize] += 1;
+        }
+    }
     let mut core_old = Vec::new();
     let mut core_new = Vec::new();
     for _ in 0..runs.max(1) {
@@ -263,6 +280,7 @@ pub fn size_row(
         core_old_mb_s: core_mb_s(super::median(core_old)),
         core_mb_s: core_mb_s(super::median(core_new)),
         filters,
+        chosen,
     })
 }
 
@@ -286,8 +304,32 @@ fn filter_rows(
             .iter()
             .map(|g| encode_tile_with(level, None, g, wopts.zstd_level, set))
             .collect::<Result<Vec<_>, _>>()?;
-        let (mut old, mut new) = (Vec::new(), Vec::new());
+        let blocks: Vec<(&[u8], usize)> = payloads
+            .iter()
+            .flat_map(|p| {
+                let header = crate::codec::tile::parse_header(p).ok().into_iter();
+                header.flat_map(move |h| {
+                    let n = h.stored_texels() as usize;
+                    h.groups
+                        .iter()
+                        .filter(|e| GroupSet::RELIGHT.contains(e.group) && e.length > 0)
+                        .map(|e| {
+                            let block = &p[e.offset as usize..(e.offset + e.length) as usize];
+                            (block, e.coded_planes() * n * e.bits.bytes())
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        let mut zstd = zstd::bulk::Decompressor::new()?;
+        let mut buf = vec![0u8; 6 * max * 2];
+        let (mut old, mut new, mut floor) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..runs.max(1) {
+            let start = Instant::now();
+            for &(block, len) in &blocks {
+                zstd.decompress_to_buffer(block, &mut buf[..len])?;
+            }
+            floor.push(start.elapsed());
             let start = Instant::now();
             for (p, g) in payloads.iter().zip(&geoms) {
                 let decoded = decode_tile_groups(p, max, GroupSet::RELIGHT, true)?;
@@ -304,6 +346,7 @@ fn filter_rows(
         rows.push(FilterRow {
             name,
             bytes: payloads.iter().map(|p| p.len() as u64).sum(),
+            zstd_mb_s: mb_s(super::median(floor)),
             core_old_mb_s: mb_s(super::median(old)),
             core_mb_s: mb_s(super::median(new)),
         });
@@ -396,19 +439,36 @@ pub fn markdown(r: &ArchiveReport, b: &ArchiveBench, machine: &str) -> String {
     s.push_str(
         "\n\nDecode to core (colour and coefficient groups into the evaluator's layout, one core, \
          MB/s of raw relight-plane bytes) of level 0 re-encoded with each filter choice, relight \
-         groups only; bytes as a share of the encoder's own choice:\n\n\
-         | scene | bits | filters | bytes | % of all | former MB/s | direct MB/s |\n|---|---|---|---|---|---|---|\n",
+         groups only; bytes as a share of the encoder's own choice; zstd alone (the relight blocks into a \
+         reused buffer) is the floor:\n\n\
+         | scene | bits | filters | bytes | % of all | zstd alone MB/s | former MB/s | direct MB/s |\n\
+         |---|---|---|---|---|---|---|---|\n",
     );
+    let chosen = |row: &SizeRow| {
+        Filter::ALL
+            .iter()
+            .zip(row.chosen)
+            .filter(|(_, n)| *n > 0)
+            .map(|(f, n)| format!("{f:?} {n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     for row in &r.sizes {
         let auto = row.filters.first().map_or(1, |f| f.bytes.max(1));
         for f in &row.filters {
+            let name = if f.name.starts_with("all") {
+                format!("{} (the archive's choices: {})", f.name, chosen(row))
+            } else {
+                f.name.to_string()
+            };
             s.push_str(&format!(
-                "| {} | {} | {} | {} | {:.1} | {:.0} | {:.0} |\n",
+                "| {} | {} | {} | {} | {:.1} | {:.0} | {:.0} | {:.0} |\n",
                 row.variant.name(),
                 row.bits.count(),
-                f.name,
+                name,
                 f.bytes,
                 100.0 * f.bytes as f64 / auto as f64,
+                f.zstd_mb_s,
                 f.core_old_mb_s,
                 f.core_mb_s
             ));

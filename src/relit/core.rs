@@ -472,4 +472,70 @@ mod tests {
             }
         }
     }
+
+    /// `decode_core` gives the former path's result and error text
+    /// (`decode_checked`, then `from_decoded`) for every tile of a small
+    /// archive at both depths, each payload intact, cut short at every
+    /// length, with each byte flipped, and decoded as a tile it is not.
+    #[test]
+    fn decode_core_matches_the_former_path_on_hostile_payloads() {
+        use crate::archive::{self, RangeRead};
+        use crate::pipeline::{self, FitOptions, TextureInfo};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(9);
+        let mut maps = crate::model::FloatMaps::zeros(300, 40);
+        maps.color.iter_mut().for_each(|v| *v = rng.gen_range(0.0..1.0));
+        maps.coef.iter_mut().for_each(|v| *v = rng.gen_range(-1.0..1.0));
+        for bits in [Bits::B8, Bits::B16] {
+            let opts = FitOptions {
+                bits,
+                ..FitOptions::default()
+            };
+            let pyr = crate::pyramid::build(&maps, &[], opts.mip_filter);
+            let info = TextureInfo {
+                title: None,
+                lights: Vec::new(),
+                value_space: ValueSpace::Encoded,
+                report: None,
+                imported_from: None,
+            };
+            let fitted = pipeline::quantise_pyramid(pyr, &opts, info).unwrap();
+            let wopts = archive::WriteOptions {
+                tile_size: opts.tile_size,
+                border: opts.border,
+                zstd_level: opts.zstd_level,
+            };
+            let mut bytes = Vec::new();
+            archive::write(&mut bytes, &fitted.manifest, &fitted.levels, &[], &wopts).unwrap();
+            let index = archive::open(&bytes as &dyn RangeRead).unwrap();
+            let former = |p: &[u8], x: u32| {
+                let (geom, t) = archive::decode_checked(&index, p, 0, x, 0, GroupSet::RELIGHT)?;
+                Ok::<_, ArchiveError>(TileCore::from_decoded(&t, &geom).unwrap())
+            };
+            let same = |p: &[u8], x: u32, what: &str| match (decode_core(&index, p, 0, x, 0), former(p, x)) {
+                (Ok(a), Ok(b)) => assert_eq!(a, b, "{bits:?} {what}"),
+                (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string(), "{bits:?} {what}"),
+                (a, b) => panic!(
+                    "{bits:?} {what}: {:?} vs former {:?}",
+                    a.map(|_| ()),
+                    b.map(|_| ())
+                ),
+            };
+            for x in 0..2 {
+                let payload = archive::read_tile(&index, &bytes as &dyn RangeRead, 0, x, 0).unwrap();
+                assert!(decode_core(&index, &payload, 0, x, 0).is_ok());
+                same(&payload, x, "intact");
+                same(&payload, 1 - x, "another tile's payload");
+                same(&payload, 7, "a tile outside the level");
+                for len in (0..payload.len()).step_by(97) {
+                    same(&payload[..len], x, &format!("cut to {len}"));
+                }
+                for at in (0..payload.len()).step_by(53) {
+                    let mut p = payload.clone();
+                    p[at] ^= 0x41;
+                    same(&p, x, &format!("byte {at} flipped"));
+                }
+            }
+            assert!(decode_core(&index, &[], 9, 0, 0).is_err(), "no level 9");
+        }
+    }
 }

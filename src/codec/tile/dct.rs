@@ -827,6 +827,25 @@ mod tests {
             }
             assert_eq!(tile.plane_coding(Group::Coef, i), Some(planes[i]));
         }
+        // the server's direct decode to the core reads the same codes
+        let core = crate::codec::tile::decode_relight_core(&payload, 1 << 20).unwrap();
+        let (bx, by, cw, ch) = (
+            geom.border.left as usize,
+            geom.border.top as usize,
+            geom.core_width as usize,
+            geom.core_height as usize,
+        );
+        let crate::codec::tile::CorePlanes::U8(core8) = &core.planes else {
+            panic!("8-bit groups give an 8-bit core");
+        };
+        for i in 0..6 {
+            for y in 0..ch {
+                for x in 0..cw {
+                    let want = got[i * n + (y + by) * w + x + bx];
+                    assert_eq!(core8[(3 + i) * cw * ch + y * cw + x] as u16, want, "plane {i} ({x}, {y})");
+                }
+            }
+        }
         let only = select_groups(&payload, GroupSet::of(Group::Coef)).unwrap();
         assert_eq!(decode_tile(&only, 1 << 20).unwrap().coef.unwrap(), got);
         // codec 1 with a filter: the entry's byte 1 of the coef group

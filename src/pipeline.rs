@@ -84,7 +84,26 @@ pub struct FitOptions {
     /// Estimate the capture's normals by photometric stereo and store them
     /// (the `normal` plane group) when the lights span three directions.
     pub normals: bool,
+    /// How the maps are stored: today's version-1 archive, or version 2
+    /// within an error budget (docs/FORMAT.md §5.3).
+    pub storage: Storage,
 }
+
+/// How a texture's maps are stored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Storage {
+    /// A version-1 archive at `bits` with one quantisation for the whole
+    /// texture: exactly what relume wrote before the budget (`--lossless`).
+    Lossless,
+    /// A version-2 archive whose tiles add at most this RMSE (8-bit units,
+    /// per channel, G-metric over the hemisphere; finite, ≥ 0) to the relit
+    /// image, per tile and level (`--max-error E`, `archive::BudgetQuantiser`).
+    Budget(f32),
+}
+
+/// The storage of `relume fit` and of uploads that do not choose one. One
+/// constant, so the default can change in one place.
+pub const DEFAULT_STORAGE: Storage = Storage::Lossless;
 
 impl Default for FitOptions {
     fn default() -> Self {
@@ -104,6 +123,7 @@ impl Default for FitOptions {
             band_bytes: BAND_BUDGET_BYTES,
             spheres: SphereOptions::default(),
             normals: true,
+            storage: DEFAULT_STORAGE,
         }
     }
 }
@@ -132,6 +152,9 @@ pub struct FittedTexture {
     pub normals: Vec<CaptureNormals>,
     /// The fit's report; None for an imported texture.
     pub report: Option<FitReport>,
+    /// The unquantised levels, kept only for a budgeted storage
+    /// ([`Storage::Budget`]: each tile is quantised from them); else empty.
+    pub float_levels: Vec<crate::model::FloatMaps>,
 }
 
 /// Stores `level0` (unit normals of level 0, z ≥ 0 as the archive keeps
@@ -155,6 +178,17 @@ pub fn fit_to_archive(
     progress: &dyn Progress,
     out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport), PipelineError> {
+    fit_to_archive_report(capture, opts, progress, out).map(|(m, r, _)| (m, r))
+}
+
+/// As [`fit_to_archive`], with what the storage costs and adds per level
+/// when it is budgeted (None for [`Storage::Lossless`]).
+pub fn fit_to_archive_report(
+    capture: &Path,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+    out: &mut dyn Write,
+) -> Result<(Manifest, FitReport, Option<archive::StorageReport>), PipelineError> {
     let mut cap = Capture::open_with(capture, &opts.limits, &opts.spheres)?;
     if cap.needs_lights() {
         if !progress.report("lights", 0.0) {
@@ -168,11 +202,11 @@ pub fn fit_to_archive(
     }
     let started = std::time::Instant::now();
     let mut clock = stage_cpu::Clock::new();
-    write_texture(&fitted, opts, out)?;
+    let (_, manifest, storage) = write_texture_report(&fitted, opts, out)?;
     clock.lap("write");
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "archive written");
     progress.report("done", 1.0);
-    Ok((fitted.manifest, report))
+    Ok((manifest, report, storage))
 }
 
 /// Whether a file starts like an HP PTM (`PTM_1.2`), the one upload that is
@@ -368,20 +402,64 @@ pub fn write_texture(
     opts: &FitOptions,
     out: &mut dyn Write,
 ) -> Result<u64, PipelineError> {
+    write_texture_report(fitted, opts, out).map(|(bytes, _, _)| bytes)
+}
+
+/// Writes a fitted texture as `opts.storage` says: a version-1 archive
+/// ([`Storage::Lossless`], byte for byte what relume always wrote), or a
+/// version-2 one within the error budget (every coded group at most 16 bits;
+/// the residual 8-bit, the normals at `opts.bits`, per tile). Returns the
+/// bytes, the manifest written and, for a budget, the storage report.
+pub fn write_texture_report(
+    fitted: &FittedTexture,
+    opts: &FitOptions,
+    out: &mut dyn Write,
+) -> Result<(u64, Manifest, Option<archive::StorageReport>), PipelineError> {
     let wopts = archive::WriteOptions {
         tile_size: opts.tile_size,
         border: opts.border,
         zstd_level: opts.zstd_level,
     };
-    Ok(archive::write_with_normals(
-        out,
-        &fitted.manifest,
-        &fitted.levels,
-        &fitted.residual,
-        &fitted.normals,
-        &wopts,
-    )?
-    .bytes)
+    match opts.storage {
+        Storage::Lossless => {
+            let bytes = archive::write_with_normals(
+                out,
+                &fitted.manifest,
+                &fitted.levels,
+                &fitted.residual,
+                &fitted.normals,
+                &wopts,
+            )?
+            .bytes;
+            Ok((bytes, fitted.manifest.clone(), None))
+        }
+        Storage::Budget(max_error) => {
+            if fitted.float_levels.len() != fitted.levels.len() {
+                return Err(ArchiveError::BadInput(
+                    "a budgeted archive needs the unquantised levels (built with Storage::Budget)".into(),
+                )
+                .into());
+            }
+            let quantiser = archive::BudgetQuantiser::new(max_error, opts.bits)
+                .map_err(|e| ArchiveError::BadInput(e.to_string()))?;
+            let manifest = fitted.manifest.clone().into_per_tile(Bits::B16);
+            let mut tmp = tempfile::tempfile().map_err(ArchiveError::from)?;
+            let (stats, report) = archive::write_per_tile_report(
+                &mut tmp,
+                &manifest,
+                &fitted.float_levels,
+                &fitted.residual,
+                &fitted.normals,
+                &wopts,
+                &quantiser,
+            )?;
+            use std::io::Seek;
+            tmp.rewind().map_err(ArchiveError::from)?;
+            std::io::copy(&mut tmp, out).map_err(ArchiveError::from)?;
+            out.flush().map_err(ArchiveError::from)?;
+            Ok((stats.bytes, manifest, Some(report)))
+        }
+    }
 }
 
 /// Bytes one band holds at most by default: all photos' rows and the band's
@@ -749,6 +827,10 @@ pub fn quantise_pyramid(
         residual: pyr.residual,
         normals: Vec::new(),
         report: info.report,
+        float_levels: match opts.storage {
+            Storage::Budget(_) => pyr.levels,
+            Storage::Lossless => Vec::new(),
+        },
     })
 }
 

@@ -42,7 +42,10 @@ pub use read::{
     read_tile, read_values, RangeRead, StoredNormals,
 };
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
-pub use write_v2::{write_per_tile, TileQuantiser, TileRanges};
+pub use write_v2::{
+    added_squared_error, write_per_tile, write_per_tile_report, BudgetQuantiser, LevelStorage, StorageReport,
+    TileQuantiser, TileRanges, TileValues,
+};
 
 /// Errors reading or writing a texture archive.
 #[derive(Debug, thiserror::Error)]

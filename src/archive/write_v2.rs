@@ -2,24 +2,63 @@
 //! on its own from the unquantised levels, so the writer needs no pass over
 //! the whole texture for ranges, and a flat tile gets a narrow range. How a
 //! tile's groups are quantised (depths, constant and dropped planes) is the
-//! [`TileQuantiser`]'s choice.
+//! [`TileQuantiser`]'s choice: [`TileRanges`] (fixed depths, each plane's
+//! range) or [`BudgetQuantiser`] (an error budget in the G-metric,
+//! docs/FORMAT.md §5.3, `relume fit --max-error`). The writer measures what
+//! every tile's codes add to the relit image in that metric and reports it
+//! per level with the bytes ([`StorageReport`]).
+
+use std::collections::HashSet;
+use std::hash::{Hash, Hasher};
+use std::sync::Mutex;
 
 use super::write::{bad, write_tiles};
 use super::*;
-use crate::codec::tile::{Group, GroupCodes, TileError};
+use crate::codec::tile::{Group, GroupCodes, PlaneChoice, TileError};
+use crate::model::budget::{step_for, water_level, Metric};
 use crate::model::{Bits, FloatMaps};
+
+/// One tile's unquantised values, every group the archive stores.
+pub struct TileValues<'a> {
+    /// The level the tile belongs to (0 = full resolution).
+    pub level: u32,
+    pub geom: &'a TileGeometry,
+    /// Each group's planes over the stored rectangle, planar, in group order.
+    pub groups: &'a [(Group, Vec<f32>)],
+}
+
+impl TileValues<'_> {
+    /// Texels of the stored rectangle (core and border).
+    pub fn texels(&self) -> usize {
+        self.geom.stored_width() as usize * self.geom.stored_height() as usize
+    }
+
+    /// The planes of `group`, if stored.
+    pub fn values(&self, group: Group) -> Option<&[f32]> {
+        self.groups.iter().find(|(g, _)| *g == group).map(|(_, v)| v.as_slice())
+    }
+
+    /// Indices into the stored rectangle of the core texels (what the tile
+    /// shows; the border repeats the neighbours' cores), row-major.
+    pub fn core_indices(&self) -> Vec<usize> {
+        let sw = self.geom.stored_width() as usize;
+        let (l, t) = (self.geom.border.left as usize, self.geom.border.top as usize);
+        let (cw, ch) = (self.geom.core_width as usize, self.geom.core_height as usize);
+        (0..ch).flat_map(|y| (0..cw).map(move |x| (t + y) * sw + l + x)).collect()
+    }
+}
 
 /// Chooses the codes of a tile's groups.
 pub trait TileQuantiser: Sync {
-    /// The codes of `group` for one tile of `level`: `values` holds the
-    /// group's planes over the tile's stored rectangle, planar, `texels` each.
-    fn quantise(
-        &self,
-        level: u32,
-        group: Group,
-        values: &[f32],
-        texels: usize,
-    ) -> Result<GroupCodes, TileError>;
+    /// The codes of every group of `tile`, in the tile's group order: the
+    /// quantiser sees all groups at once, so the colour's choice can depend
+    /// on the coefficients and the other way round.
+    fn quantise_tile(&self, tile: &TileValues) -> Result<Vec<GroupCodes>, TileError>;
+
+    /// The error budget it keeps (docs/FORMAT.md §5.3), if any.
+    fn max_error(&self) -> Option<f32> {
+        None
+    }
 }
 
 /// Per-tile ranges at a fixed depth per group: a plane whose values are all
@@ -43,24 +82,294 @@ impl TileRanges {
             normal: bits,
         }
     }
-}
 
-impl TileQuantiser for TileRanges {
-    fn quantise(
-        &self,
-        _level: u32,
-        group: Group,
-        values: &[f32],
-        texels: usize,
-    ) -> Result<GroupCodes, TileError> {
-        let bits = match group {
+    fn bits(&self, group: Group) -> Bits {
+        match group {
             Group::Color => self.color,
             Group::Coef => self.coef,
             Group::Residual => self.residual,
             Group::Normal => self.normal,
-        };
-        GroupCodes::quantise(group, bits, values, texels)
+        }
     }
+}
+
+impl TileQuantiser for TileRanges {
+    fn quantise_tile(&self, tile: &TileValues) -> Result<Vec<GroupCodes>, TileError> {
+        let texels = tile.texels();
+        tile.groups
+            .iter()
+            .map(|(group, values)| GroupCodes::quantise(*group, self.bits(*group), values, texels))
+            .collect()
+    }
+}
+
+/// The error budget (docs/FORMAT.md §5.3): per tile and level, the colour
+/// and coefficient planes are stored so that the RMSE they add to the relit
+/// image over the hemisphere of lights (the G-metric, per channel, 8-bit
+/// units, over the tile's core texels) is at most `max_error`:
+///
+/// 1. per plane, the weight of a uniform quantisation error (coefficient j:
+///    G_jj · mean Σ_c base_c²; colour c: mean kᵀGk) and the exact cost of
+///    dropping it: absent (implied 0) or constant (its weighted mean);
+/// 2. the budget E² is shared by reverse water-filling
+///    ([`water_level`]): planes whose drop cost is under the level θ are
+///    dropped, each other gets a uniform step with step²·w/12 = θ, no finer
+///    than the 16-bit codes of its range allow; a group is 8-bit when all its
+///    steps fit 256 codes, else 16;
+/// 3. the tile's exact added error is measured on the codes
+///    ([`added_squared_error`]); over the budget (the planes' errors are not
+///    independent, coarse steps are not uniform noise), the budget aimed at
+///    is tightened and the tile quantised again; after 8 tries, or for a
+///    budget of 0, every plane is coded at 16 bits over its range (the
+///    finest the format holds; the bound then holds whenever that can meet it).
+///
+/// The residual plane is coarse (8-bit per-tile range: it is a diagnostic),
+/// the normals at `normal` bits per tile range. Every level gets the same E.
+#[derive(Clone, Debug)]
+pub struct BudgetQuantiser {
+    max_error: f32,
+    normal: Bits,
+    metric: Metric,
+}
+
+/// Tries of [`BudgetQuantiser`] before it falls back to the finest codes.
+const BUDGET_TRIES: usize = 8;
+
+impl BudgetQuantiser {
+    /// A budget of `max_error` (finite, ≥ 0: RMSE in 8-bit units).
+    pub fn new(max_error: f32, normal: Bits) -> Result<BudgetQuantiser, TileError> {
+        if !(max_error.is_finite() && max_error >= 0.0) {
+            return Err(TileError::BadInput(format!(
+                "error budget {max_error} is not a finite number ≥ 0"
+            )));
+        }
+        Ok(BudgetQuantiser {
+            max_error,
+            normal,
+            metric: Metric::new(),
+        })
+    }
+
+    /// The colour and coefficient groups of one tile.
+    fn relit_groups(&self, color: &[f32], coef: &[f32], tile: &TileValues) -> Result<[GroupCodes; 2], TileError> {
+        let n = tile.texels();
+        let clean = |v: &[f32]| -> Vec<f32> { v.iter().map(|&x| if x.is_finite() { x } else { 0.0 }).collect() };
+        let (color, coef) = (clean(color), clean(coef));
+        let core = tile.core_indices();
+        let g = self.metric.g();
+        let unit = 255.0f64 * 255.0 / 3.0;
+        let m = core.len().max(1) as f64;
+        // per core texel: Σ_c base_c² and kᵀGk
+        let mut b2 = Vec::with_capacity(core.len());
+        let mut kgk = Vec::with_capacity(core.len());
+        for &t in &core {
+            b2.push((0..3).map(|c| (color[c * n + t] as f64).powi(2)).sum::<f64>());
+            let k: [f64; TERMS] = std::array::from_fn(|j| coef[j * n + t] as f64);
+            kgk.push(self.metric.quad(&k));
+        }
+        // the planes: 0..3 colour, 3..9 coefficients
+        struct Plane {
+            weight: f64,
+            absent: f64,
+            constant: f64,
+            mean: f32,
+            lo: f32,
+            hi: f32,
+        }
+        let plane = |values: &[f32], w: &[f64], scale: f64| -> Plane {
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for &v in values {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+            let sw: f64 = w.iter().sum();
+            let mean = if lo == hi {
+                lo
+            } else if sw > 0.0 {
+                (core.iter().zip(w).map(|(&t, &w)| w * values[t] as f64).sum::<f64>() / sw) as f32
+            } else {
+                0.0
+            };
+            let cost = |v: f32| -> f64 {
+                core.iter()
+                    .zip(w)
+                    .map(|(&t, &w)| w * (values[t] as f64 - v as f64).powi(2))
+                    .sum::<f64>()
+                    * scale
+                    / m
+            };
+            Plane {
+                weight: sw * scale / m,
+                absent: cost(0.0),
+                constant: if lo == hi { 0.0 } else { cost(mean) },
+                mean,
+                lo,
+                hi,
+            }
+        };
+        let mut planes = Vec::with_capacity(9);
+        for c in 0..3 {
+            planes.push(plane(&color[c * n..(c + 1) * n], &kgk, unit));
+        }
+        for j in 0..TERMS {
+            planes.push(plane(&coef[j * n..(j + 1) * n], &b2, unit * g[j][j]));
+        }
+        let drop: Vec<f64> = planes.iter().map(|p| p.absent.min(p.constant)).collect();
+        let budget = (self.max_error as f64).powi(2);
+        let finest = |p: &Plane| ((p.hi as f64 - p.lo as f64) / Bits::B16.max_code() as f64).max(0.0);
+        let quantise = |choices: &[PlaneChoice], widths: &[f64]| -> Result<[GroupCodes; 2], TileError> {
+            let bits = |r: std::ops::Range<usize>| {
+                if r.clone().all(|i| widths[i] <= Bits::B8.max_code() as f64) {
+                    Bits::B8
+                } else {
+                    Bits::B16
+                }
+            };
+            Ok([
+                GroupCodes::from_choices(Group::Color, bits(0..3), &color, n, &choices[0..3])?,
+                GroupCodes::from_choices(Group::Coef, bits(3..9), &coef, n, &choices[3..9])?,
+            ])
+        };
+        let mut aim = budget;
+        if budget > 0.0 {
+            for _ in 0..BUDGET_TRIES {
+                let theta = water_level(&drop, aim);
+                let mut choices = Vec::with_capacity(9);
+                let mut widths = Vec::with_capacity(9);
+                for (p, &d) in planes.iter().zip(&drop) {
+                    let (choice, width) = if p.lo == p.hi && p.lo == 0.0 {
+                        (PlaneChoice::Absent, 0.0)
+                    } else if p.lo == p.hi {
+                        (PlaneChoice::Constant(p.lo), 0.0)
+                    } else if d <= theta {
+                        if p.absent <= p.constant || p.mean == 0.0 {
+                            (PlaneChoice::Absent, 0.0)
+                        } else {
+                            (PlaneChoice::Constant(p.mean), 0.0)
+                        }
+                    } else {
+                        let step = step_for(theta, p.weight).min(f32::MAX as f64).max(finest(p));
+                        // codes must cover [lo, hi]: one more step than the range holds
+                        let width = (p.hi as f64 - p.lo as f64) / step;
+                        let step = step as f32;
+                        if !(step > 0.0 && step.is_finite()) {
+                            (PlaneChoice::Constant(p.mean), 0.0)
+                        } else {
+                            (PlaneChoice::Step { lo: p.lo, step }, width)
+                        }
+                    };
+                    choices.push(choice);
+                    widths.push(width);
+                }
+                let codes = quantise(&choices, &widths)?;
+                let added = added_squared_error(&self.metric, tile, &codes[0], &codes[1]) / m;
+                if added <= budget {
+                    return Ok(codes);
+                }
+                // aim lower in proportion to the overshoot, and a little more
+                aim *= 0.9 * budget / added;
+            }
+        }
+        Ok([
+            GroupCodes::quantise(Group::Color, Bits::B16, &color, n)?,
+            GroupCodes::quantise(Group::Coef, Bits::B16, &coef, n)?,
+        ])
+    }
+}
+
+impl TileQuantiser for BudgetQuantiser {
+    fn quantise_tile(&self, tile: &TileValues) -> Result<Vec<GroupCodes>, TileError> {
+        let texels = tile.texels();
+        let relit = match (tile.values(Group::Color), tile.values(Group::Coef)) {
+            (Some(color), Some(coef)) => Some(self.relit_groups(color, coef, tile)?),
+            _ => None,
+        };
+        let [color, coef] = match relit {
+            Some([a, b]) => [Some(a), Some(b)],
+            None => [None, None],
+        };
+        let (mut color, mut coef) = (color, coef);
+        tile.groups
+            .iter()
+            .map(|(group, values)| match group {
+                Group::Color if color.is_some() => Ok(color.take().expect("checked")),
+                Group::Coef if coef.is_some() => Ok(coef.take().expect("checked")),
+                Group::Residual => GroupCodes::quantise(*group, Bits::B8, values, texels),
+                Group::Normal => GroupCodes::quantise(*group, self.normal, values, texels),
+                // a lone colour or coefficient group: nothing to weigh it by
+                _ => GroupCodes::quantise(*group, Bits::B16, values, texels),
+            })
+            .collect()
+    }
+
+    fn max_error(&self) -> Option<f32> {
+        Some(self.max_error)
+    }
+}
+
+/// The squared error the codes `color` and `coef` of a tile add to its relit
+/// image in the G-metric (docs/FORMAT.md §5.3), summed over the tile's core
+/// texels: Σ_t per-channel MSE in 8-bit units² (divide by the core texels for
+/// the tile's MSE). Values are read back exactly as a decoder reads them
+/// (constant and absent planes as their implied values); non-finite inputs
+/// count as 0, as the quantiser codes them.
+pub fn added_squared_error(metric: &Metric, tile: &TileValues, color: &GroupCodes, coef: &GroupCodes) -> f64 {
+    let n = tile.texels();
+    let (Some(cv), Some(kv)) = (tile.values(Group::Color), tile.values(Group::Coef)) else {
+        return 0.0;
+    };
+    let mut dc = vec![0f32; 3 * n];
+    let mut dk = vec![0f32; TERMS * n];
+    for c in 0..3 {
+        color.decoded_plane(c, n, &mut dc[c * n..(c + 1) * n]);
+    }
+    for j in 0..TERMS {
+        coef.decoded_plane(j, n, &mut dk[j * n..(j + 1) * n]);
+    }
+    let fin = |x: f32| if x.is_finite() { x } else { 0.0 };
+    tile.core_indices()
+        .into_iter()
+        .map(|t| {
+            let base: [f32; 3] = std::array::from_fn(|c| fin(cv[c * n + t]));
+            let k: [f32; TERMS] = std::array::from_fn(|j| fin(kv[j * n + t]));
+            let base2: [f32; 3] = std::array::from_fn(|c| dc[c * n + t]);
+            let k2: [f32; TERMS] = std::array::from_fn(|j| dk[j * n + t]);
+            metric.texel_mse(&base, &k, &base2, &k2)
+        })
+        .sum()
+}
+
+/// What a version-2 archive's storage costs and adds, per level
+/// (docs/FORMAT.md §5.3).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StorageReport {
+    /// The budget kept (RMSE, 8-bit units, G-metric), null without one.
+    pub max_error: Option<f32>,
+    /// Bytes of the whole archive per level-0 texel (every level, every
+    /// stored plane, headers and directories).
+    pub bytes_per_texel: f64,
+    pub levels: Vec<LevelStorage>,
+}
+
+/// One level of a [`StorageReport`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LevelStorage {
+    pub level: u32,
+    /// Bytes of the level's distinct tile payloads (a payload stored earlier,
+    /// e.g. by a coarser level, counted there) per texel of the level.
+    pub bytes_per_texel: f64,
+    /// RMSE (8-bit units, per channel, G-metric over the hemisphere of
+    /// lights) that storing the colour and coefficients adds over the
+    /// level's texels, against the unquantised level.
+    pub added_rmse: f64,
+}
+
+/// Per level, while writing: squared error, texels, distinct bytes.
+#[derive(Default)]
+struct LevelSums {
+    squared_error: f64,
+    texels: u64,
+    bytes: u64,
 }
 
 impl Manifest {
@@ -78,7 +387,6 @@ impl Manifest {
         self
     }
 }
-
 /// The values of `group` over the stored rectangle of `geom`, planar.
 fn gather_values(
     maps: &FloatMaps,
@@ -128,6 +436,19 @@ pub fn write_per_tile(
     opts: &WriteOptions,
     quantiser: &dyn TileQuantiser,
 ) -> Result<WriteStats, ArchiveError> {
+    write_per_tile_report(file, manifest, levels, residual, normals, opts, quantiser).map(|(s, _)| s)
+}
+
+/// As [`write_per_tile`], with what every level's storage costs and adds.
+pub fn write_per_tile_report(
+    file: &mut std::fs::File,
+    manifest: &Manifest,
+    levels: &[FloatMaps],
+    residual: &[Vec<f32>],
+    normals: &[CaptureNormals],
+    opts: &WriteOptions,
+    quantiser: &dyn TileQuantiser,
+) -> Result<(WriteStats, StorageReport), ArchiveError> {
     manifest
         .check()
         .map_err(manifest::ManifestProblem::when_writing)?;
@@ -175,22 +496,41 @@ pub fn write_per_tile(
     if !normals.is_empty() {
         groups.push(Group::Normal);
     }
-    write_tiles(
+    let metric = Metric::new();
+    let sums: Vec<Mutex<LevelSums>> = levels.iter().map(|_| Mutex::new(LevelSums::default())).collect();
+    let seen: Mutex<HashSet<(u64, usize)>> = Mutex::new(HashSet::new());
+    let stats = write_tiles(
         file,
         manifest,
         |_| (),
         |level, _, geom| {
-            let texels = geom.stored_width() as usize * geom.stored_height() as usize;
-            let mut codes = Vec::with_capacity(groups.len());
-            for &group in &groups {
-                let values = gather_values(
-                    &levels[level],
-                    residual.get(level).map(Vec::as_slice),
-                    normals.get(level),
-                    group,
-                    geom,
-                );
-                let c = quantiser.quantise(level as u32, group, &values, texels)?;
+            let values: Vec<(Group, Vec<f32>)> = groups
+                .iter()
+                .map(|&group| {
+                    let v = gather_values(
+                        &levels[level],
+                        residual.get(level).map(Vec::as_slice),
+                        normals.get(level),
+                        group,
+                        geom,
+                    );
+                    (group, v)
+                })
+                .collect();
+            let tile = TileValues {
+                level: level as u32,
+                geom,
+                groups: &values,
+            };
+            let codes = quantiser.quantise_tile(&tile)?;
+            if codes.len() != groups.len() {
+                return Err(TileError::BadInput(format!(
+                    "the quantiser gave {} groups for {}",
+                    codes.len(),
+                    groups.len()
+                )));
+            }
+            for (c, &group) in codes.iter().zip(&groups) {
                 if c.group != group || c.bits.count() > deepest.count() {
                     return Err(TileError::BadInput(format!(
                         "the quantiser gave {} codes at {} bits for the {} group (at most {})",
@@ -200,9 +540,44 @@ pub fn write_per_tile(
                         deepest.count()
                     )));
                 }
-                codes.push(c);
             }
-            tile::encode_tile_v2(&codes, geom, opts.zstd_level, &tile::Filter::ALL)
+            let squared_error = match (codes.iter().find(|c| c.group == Group::Color), codes.iter().find(|c| c.group == Group::Coef)) {
+                (Some(color), Some(coef)) => added_squared_error(&metric, &tile, color, coef),
+                _ => 0.0,
+            };
+            let payload = tile::encode_tile_v2(&codes, geom, opts.zstd_level, &tile::Filter::ALL)?;
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            payload.hash(&mut h);
+            let fresh = seen
+                .lock()
+                .expect("no panics while held")
+                .insert((h.finish(), payload.len()));
+            let mut s = sums[level].lock().expect("no panics while held");
+            s.squared_error += squared_error;
+            s.texels += geom.core_width as u64 * geom.core_height as u64;
+            if fresh {
+                s.bytes += payload.len() as u64;
+            }
+            Ok(payload)
         },
-    )
+    )?;
+    let texels0 = levels.first().map_or(1, |l| l.texels().max(1)) as f64;
+    let report = StorageReport {
+        max_error: quantiser.max_error(),
+        bytes_per_texel: stats.bytes as f64 / texels0,
+        levels: sums
+            .into_iter()
+            .enumerate()
+            .map(|(l, s)| {
+                let s = s.into_inner().expect("no panics while held");
+                let texels = s.texels.max(1) as f64;
+                LevelStorage {
+                    level: l as u32,
+                    bytes_per_texel: s.bytes as f64 / texels,
+                    added_rmse: (s.squared_error / texels).sqrt(),
+                }
+            })
+            .collect(),
+    };
+    Ok((stats, report))
 }

@@ -48,6 +48,16 @@ pub(super) struct FitArgs {
     /// stored by default when the lights span three directions).
     #[arg(long)]
     no_normals: bool,
+    /// Store within an error budget: the RMSE (8-bit units, per channel, over
+    /// the hemisphere of lights above 10°) that storage may add to the relit
+    /// image, per tile and level. Writes a version-2 archive (per-tile planes
+    /// dropped, constant or quantised; docs/FORMAT.md §5.3).
+    #[arg(long, value_name = "E", conflicts_with = "lossless")]
+    max_error: Option<f32>,
+    /// Store as a version-1 archive with one quantisation at --bits (what
+    /// relume always wrote).
+    #[arg(long)]
+    lossless: bool,
     /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
     #[arg(long, hide = true)]
     stats: bool,
@@ -72,6 +82,7 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
             keep_pixels: a.keep_sphere,
         },
         normals: !a.no_normals,
+        storage: storage_choice(a.max_error, a.lossless)?,
         ..FitOptions::default()
     };
     if a.tile < 16 || a.tile > 4096 {
@@ -79,9 +90,9 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
     }
     let started = std::time::Instant::now();
     let progress = BarProgress::new();
-    let (manifest, report) = write_atomically(&a.output, |file| {
+    let (manifest, report, storage) = write_atomically(&a.output, |file| {
         let mut out = std::io::BufWriter::new(file);
-        let r = pipeline::fit_to_archive(&a.capture, &opts, &progress, &mut out)
+        let r = pipeline::fit_to_archive_report(&a.capture, &opts, &progress, &mut out)
             .with_context(|| format!("fitting {}", a.capture.display()))?;
         use std::io::Write;
         out.flush()?;
@@ -100,7 +111,12 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
         });
         println!("{stats}");
     } else if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        // the fit report as before; a budgeted archive adds its storage report
+        let mut json = serde_json::to_value(&report)?;
+        if let (Some(s), Some(obj)) = (&storage, json.as_object_mut()) {
+            obj.insert("storage".into(), serde_json::to_value(s)?);
+        }
+        println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         let c = &report.conditioning;
         eprintln!(
@@ -131,6 +147,19 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
                 "not stored (the lights do not span three directions)"
             }
         );
+        if let Some(s) = &storage {
+            eprintln!(
+                "stored within --max-error {}: {:.4} bytes/texel (every level)",
+                s.max_error.unwrap_or(f32::NAN),
+                s.bytes_per_texel
+            );
+            for l in &s.levels {
+                eprintln!(
+                    "  level {}: {:.4} bytes/texel, added RMSE {:.4} (8-bit units, G-metric)",
+                    l.level, l.bytes_per_texel, l.added_rmse
+                );
+            }
+        }
         if let Some(d) = &report.light_detection {
             eprintln!(
                 "lights from {}: {} of {} photos fitted (camera {})",
@@ -142,4 +171,17 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The storage `--max-error` and `--lossless` ask for (neither: the default).
+fn storage_choice(max_error: Option<f32>, lossless: bool) -> Result<pipeline::Storage> {
+    match (max_error, lossless) {
+        (Some(_), true) => bail!("--max-error and --lossless exclude each other"),
+        (Some(e), false) if !(e.is_finite() && e >= 0.0) => {
+            bail!("--max-error {e} is not a finite number ≥ 0 (8-bit units)")
+        }
+        (Some(e), false) => Ok(pipeline::Storage::Budget(e)),
+        (None, true) => Ok(pipeline::Storage::Lossless),
+        (None, false) => Ok(pipeline::DEFAULT_STORAGE),
+    }
 }

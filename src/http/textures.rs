@@ -29,6 +29,7 @@ pub async fn upload(
     let q = QueryMap::parse(raw.as_deref());
     let mut options = jobs::params::parse(q.get("bits"), q.get("color"), q.get("tile"))?;
     jobs::params::parse_normals(&mut options, q.get("normals"))?;
+    jobs::params::parse_max_error(&mut options, q.get("max_error"))?;
     let name = q.get("name").map(str::to_string).filter(|n| !n.is_empty());
     let visibility = match q.get("visibility") {
         None | Some("") => state.config.default_visibility,
@@ -517,10 +518,12 @@ async fn by_hash(
 ) -> Result<Response, ApiError> {
     let sha256 = parse_sha256(hash)?;
     let (bits, color, tile) = (q.get("bits"), q.get("color"), q.get("tile"));
-    let normals = q.get("normals");
-    let fit_key = if bits.is_some() || color.is_some() || tile.is_some() || normals.is_some() {
+    let (normals, max_error) = (q.get("normals"), q.get("max_error"));
+    let chosen = bits.is_some() || color.is_some() || tile.is_some() || normals.is_some() || max_error.is_some();
+    let fit_key = if chosen {
         let mut options = jobs::params::parse(bits, color, tile)?;
         jobs::params::parse_normals(&mut options, normals)?;
+        jobs::params::parse_max_error(&mut options, max_error)?;
         Some(jobs::params::key(&options))
     } else {
         None

@@ -1,12 +1,13 @@
 //! The fit options a client chooses at upload (`bits`, `color`, `tile`,
-//! `normals`): their
+//! `normals`, `max_error`): their
 //! parsing into [`FitOptions`], the canonical text of the chosen part (part of
 //! a texture's identity, so that the same capture with the same options is
 //! fitted once), and the JSON a job row stores of it.
 //!
 //! There is one options type, `pipeline::FitOptions`; a job row stores only
 //! what a client chose (bits, colour mode, value space, tile size, border,
-//! and whether the capture's normals are stored, written only when off).
+//! whether the capture's normals are stored, written only when off, and the
+//! error budget, written only when one was chosen).
 //! The rest (rcond, mip filter, zstd level, limits, batch) is the server's and
 //! takes its defaults when a worker reads the row back; title and source hash
 //! come from the texture row.
@@ -15,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::JobError;
 use crate::model::{Bits, ColorMode, ValueSpace};
-use crate::pipeline::FitOptions;
+use crate::pipeline::{FitOptions, Storage};
 
 /// The stored part of [`FitOptions`], as the JSON of the job row (field names
 /// and spelling are those of rows already in databases).
@@ -29,6 +30,10 @@ struct StoredOptions {
     /// Absent in rows written before normals were stored, and when on.
     #[serde(default = "normals_default", skip_serializing_if = "is_on")]
     normals: bool,
+    /// The error budget (`Storage::Budget`); absent for a version-1 archive
+    /// (`Storage::Lossless`, and rows written before budgets existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    max_error: Option<f32>,
 }
 
 fn normals_default() -> bool {
@@ -51,6 +56,28 @@ pub fn parse_normals(options: &mut FitOptions, value: Option<&str>) -> Result<()
                 name: "normals",
                 value: v.chars().take(64).collect(),
             })
+        }
+    };
+    Ok(())
+}
+
+/// The upload's `max_error` value (docs/FORMAT.md §5.3): a finite number
+/// ≥ 0, the RMSE in 8-bit units storage may add (a version-2 archive), or
+/// `lossless` for a version-1 archive. Absent: [`crate::pipeline::DEFAULT_STORAGE`].
+pub fn parse_max_error(options: &mut FitOptions, value: Option<&str>) -> Result<(), JobError> {
+    let Some(v) = value else { return Ok(()) };
+    let text = v.trim();
+    options.storage = if text.eq_ignore_ascii_case("lossless") {
+        Storage::Lossless
+    } else {
+        match text.parse::<f32>() {
+            Ok(e) if e.is_finite() && e >= 0.0 => Storage::Budget(e),
+            _ => {
+                return Err(JobError::BadOption {
+                    name: "max_error",
+                    value: v.chars().take(64).collect(),
+                })
+            }
         }
     };
     Ok(())
@@ -83,17 +110,22 @@ pub fn parse(bits: Option<&str>, color: Option<&str>, tile: Option<&str>) -> Res
 }
 
 /// Canonical text of the options a client chooses: equal choices give equal
-/// keys. `;normals=off` is appended only when normals are off, so the keys of
-/// textures fitted before normals were stored keep their text.
+/// keys. `;normals=off` is appended only when normals are off, and
+/// `;max_error=E` only for a budget, so the keys of textures fitted before
+/// either existed keep their text.
 pub fn key(options: &FitOptions) -> String {
     format!(
-        "bits={};color={};space={};tile={};border={}{}",
+        "bits={};color={};space={};tile={};border={}{}{}",
         options.bits.count(),
         options.color.as_str(),
         options.space.as_str(),
         options.tile_size,
         options.border,
-        if options.normals { "" } else { ";normals=off" }
+        if options.normals { "" } else { ";normals=off" },
+        match options.storage {
+            Storage::Lossless => String::new(),
+            Storage::Budget(e) => format!(";max_error={e}"),
+        }
     )
 }
 
@@ -106,6 +138,10 @@ pub fn to_json(options: &FitOptions) -> Result<String, JobError> {
         tile_size: options.tile_size,
         border: options.border,
         normals: options.normals,
+        max_error: match options.storage {
+            Storage::Lossless => None,
+            Storage::Budget(e) => Some(e),
+        },
     };
     serde_json::to_string(&stored).map_err(|e| JobError::EncodeOptions(e.to_string()))
 }
@@ -124,6 +160,7 @@ pub fn from_json(job: uuid::Uuid, text: &str) -> Result<FitOptions, JobError> {
         tile_size: s.tile_size,
         border: s.border,
         normals: s.normals,
+        storage: s.max_error.map_or(Storage::Lossless, Storage::Budget),
         ..FitOptions::default()
     })
 }
@@ -201,6 +238,31 @@ mod tests {
             parse_normals(&mut off, Some("maybe")),
             Err(JobError::BadOption { name: "normals", .. })
         ));
+        // an error budget: in the key and the row, and back; lossless rows keep their text
+        let mut budget = c.clone();
+        parse_max_error(&mut budget, Some(" 1.5")).unwrap();
+        assert_eq!(budget.storage, Storage::Budget(1.5));
+        assert_eq!(key(&budget), format!("{};max_error=1.5", key(&c)));
+        let row = to_json(&budget).unwrap();
+        assert_eq!(
+            row,
+            r#"{"bits":"16","color":"auto","space":"encoded","tile_size":256,"border":1,"max_error":1.5}"#
+        );
+        assert_eq!(from_json(id, &row).unwrap().storage, Storage::Budget(1.5));
+        assert_eq!(from_json(id, &stored).unwrap().storage, Storage::Lossless);
+        parse_max_error(&mut budget, Some("LOSSLESS")).unwrap();
+        assert_eq!(budget.storage, Storage::Lossless);
+        parse_max_error(&mut budget, Some("0")).unwrap();
+        assert_eq!(budget.storage, Storage::Budget(0.0));
+        for bad in ["-1", "NaN", "inf", "x", ""] {
+            assert!(
+                matches!(
+                    parse_max_error(&mut budget, Some(bad)),
+                    Err(JobError::BadOption { name: "max_error", .. })
+                ),
+                "{bad}"
+            );
+        }
         // a row missing a field is refused, not silently defaulted
         assert!(matches!(
             from_json(

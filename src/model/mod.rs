@@ -7,6 +7,7 @@
 //! benchmark.
 
 pub mod basis;
+pub mod budget;
 pub mod detection;
 pub mod evaluate;
 pub mod fit;

@@ -72,6 +72,7 @@ use serving::serve_section;
 use stability::stability_section;
 pub use stability::stability_sets;
 use storage::storage_section;
+pub use storage::{budget_rows, budget_scene_fit, BudgetRow, BudgetScene, BUDGETS};
 
 /// Seed of every synthetic scene and held-out light set of the sweep.
 const SEED: u64 = 1;

@@ -85,6 +85,17 @@ impl PlaneCoding {
     }
 }
 
+/// A quantiser's choice for one plane of a group ([`GroupCodes::from_choices`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PlaneChoice {
+    /// Implied zero: no codes.
+    Absent,
+    /// One value for every texel: no codes.
+    Constant(f32),
+    /// Uniform codes of this step from `lo` (the plane's smallest value).
+    Step { lo: f32, step: f32 },
+}
+
 /// One group of a version-2 tile to encode: its depth, its planes' modes,
 /// and the codes of its coded planes.
 #[derive(Clone, Debug, PartialEq)]
@@ -141,6 +152,79 @@ impl GroupCodes {
             planes,
             codes,
         })
+    }
+
+    /// Codes of one group from a quantiser's per-plane choices (`values`:
+    /// the group's planes over the tile's stored rectangle, planar, `texels`
+    /// each): absent and constant planes store no codes, a stepped plane
+    /// stores q = round((v − lo) / step) with scale = step and bias =
+    /// −lo / step (codes clamped to the depth's range, non-finite values
+    /// taking the code of 0). A step that is not finite and > 0, or a
+    /// constant that is not finite, is refused.
+    pub fn from_choices(
+        group: Group,
+        bits: Bits,
+        values: &[f32],
+        texels: usize,
+        choices: &[PlaneChoice],
+    ) -> Result<GroupCodes, TileError> {
+        if texels == 0 || values.len() != group.planes() * texels || choices.len() != group.planes() {
+            return Err(TileError::BadInput(format!(
+                "{} values and {} choices for {} planes of {texels} texels",
+                values.len(),
+                choices.len(),
+                group.planes()
+            )));
+        }
+        let mut planes = Vec::with_capacity(group.planes());
+        let mut codes = Vec::new();
+        for (plane, choice) in values.chunks_exact(texels).zip(choices) {
+            match *choice {
+                PlaneChoice::Absent => planes.push(PlaneCoding::Absent),
+                PlaneChoice::Constant(v) if v.is_finite() => planes.push(PlaneCoding::Constant(v)),
+                PlaneChoice::Step { lo, step } => {
+                    let bias = (-(lo as f64) / step as f64) as f32;
+                    if !(step.is_finite() && step > 0.0 && lo.is_finite() && bias.is_finite()) {
+                        return Err(TileError::BadInput(format!(
+                            "{} plane: step {step} from {lo} is not a quantisation",
+                            group.name()
+                        )));
+                    }
+                    let q = PlaneQuant { scale: step, bias };
+                    codes.extend(plane.iter().map(|&v| q.encode(v, bits)));
+                    planes.push(PlaneCoding::Coded(q));
+                }
+                PlaneChoice::Constant(v) => {
+                    return Err(TileError::BadInput(format!(
+                        "{} plane: constant {v} is not finite",
+                        group.name()
+                    )))
+                }
+            }
+        }
+        Ok(GroupCodes {
+            group,
+            bits,
+            planes,
+            codes,
+        })
+    }
+
+    /// The value every texel of plane `plane` reads back as, from the
+    /// stored codes and quantisation (implied values for constant and
+    /// absent planes, §5.2): `out[t]` for the `texels` texels.
+    pub fn decoded_plane(&self, plane: usize, texels: usize, out: &mut [f32]) {
+        let coding = self.planes[plane];
+        let q = coding.as_quant();
+        if coding.is_coded() {
+            let index = self.planes[..plane].iter().filter(|p| p.is_coded()).count();
+            let codes = &self.codes[index * texels..(index + 1) * texels];
+            for (o, &c) in out.iter_mut().zip(codes) {
+                *o = q.decode(c);
+            }
+        } else {
+            out[..texels].fill(q.decode(0));
+        }
     }
 
     /// Number of coded planes (those with codes in the block).

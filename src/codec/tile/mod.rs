@@ -32,7 +32,7 @@ mod header;
 mod layout;
 
 pub use coding::{
-    GroupCodes, GroupQuant, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT, MODE_CODED,
+    GroupCodes, GroupQuant, PlaneChoice, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT, MODE_CODED,
     MODE_CONSTANT,
 };
 pub use decode::{decode_tile, decode_tile_groups, select_groups, DecodedTile};

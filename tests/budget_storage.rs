@@ -1,0 +1,406 @@
+//! The error budget (docs/FORMAT.md §5.3, issue 17): a version-2 archive
+//! written by `BudgetQuantiser` adds at most E (RMSE, 8-bit units, the
+//! G-metric over the hemisphere above 10°) to every tile of every level,
+//! checked exactly on the decoded values and by sampling relit images;
+//! black and flat tiles store absent and constant planes that relight as
+//! their implied values; `Storage::Lossless` writes today's version-1
+//! archive byte for byte.
+
+// Planes are indexed c = 0 … 2 and j = 0 … 5 as in FORMAT.md.
+#![allow(clippy::needless_range_loop)]
+
+mod archive_common;
+
+use rand::{Rng, SeedableRng};
+use relume::archive::{self, build_manifest, BudgetQuantiser, ManifestInput, StorageReport, WriteOptions};
+use relume::capture::{Capture, CaptureLimits};
+use relume::codec::tile::{decode_tile, Group, PlaneCoding};
+use relume::model::budget::{gram, MIN_ELEVATION_DEG};
+use relume::model::{relight_float, Bits, FloatMaps, LightDir, Region, ValueSpace, TERMS};
+use relume::pipeline::{self, FitOptions, NoProgress, Storage};
+use relume::pyramid::{self, MipFilter};
+use relume::relit::{self, RelightLimits, SizeRequest};
+
+const T: u32 = 16;
+
+/// 48 × 40 bumps (colour and shading scaled by `gain`) whose top-left tile is
+/// black and whose next tile is one flat matte colour.
+fn maps(seed: u64, gain: f32) -> FloatMaps {
+    let mut m = archive_common::bump_maps(48, 40, seed, true);
+    m.coef.iter_mut().for_each(|k| *k *= gain);
+    for y in 0..T as usize {
+        for x in 0..2 * T as usize {
+            let t = y * 48 + x;
+            let (color, coef) = if x < T as usize {
+                ([0.0; 3], [0.0; TERMS])
+            } else {
+                ([1.0, 0.5, 0.25], [-0.25, -0.25, 0.0, 0.0, 0.0, 0.75])
+            };
+            m.color[t * 3..t * 3 + 3].copy_from_slice(&color);
+            m.coef[t * TERMS..t * TERMS + TERMS].copy_from_slice(&coef);
+        }
+    }
+    m
+}
+
+struct Written {
+    pyramid: pyramid::Pyramid,
+    file: std::fs::File,
+    index: archive::ArchiveIndex,
+    report: StorageReport,
+}
+
+fn write_budget(m: &FloatMaps, max_error: f32, border: u32) -> Written {
+    let residual: Vec<f32> = (0..m.texels()).map(|t| (t % 13) as f32 * 0.002).collect();
+    let pyr = pyramid::build(m, &residual, MipFilter::Refactor);
+    let manifest = build_manifest(ManifestInput {
+        width: m.width,
+        height: m.height,
+        tile_size: T,
+        border,
+        value_space: ValueSpace::Encoded,
+        quant: pyr.quant_params(Bits::B8),
+        residual: pyr.residual_quant(Bits::B8),
+        lights: vec![LightDir::new(0.0, 0.0, 1.0).unwrap()],
+        fit: None,
+        title: None,
+        source_sha256: None,
+        mip_filter: MipFilter::Refactor,
+    })
+    .unwrap()
+    .into_per_tile(Bits::B16);
+    let opts = WriteOptions {
+        tile_size: T,
+        border,
+        zstd_level: 3,
+    };
+    let quantiser = BudgetQuantiser::new(max_error, Bits::B8).unwrap();
+    let mut file = tempfile::tempfile().unwrap();
+    let (stats, report) = archive::write_per_tile_report(
+        &mut file,
+        &manifest,
+        &pyr.levels,
+        &pyr.residual,
+        &[],
+        &opts,
+        &quantiser,
+    )
+    .unwrap();
+    let index = archive::open(&file).unwrap();
+    assert_eq!(report.max_error, Some(max_error));
+    assert_eq!(report.levels.len(), pyr.levels.len());
+    assert!((report.bytes_per_texel * m.texels() as f64 - stats.bytes as f64).abs() < 1e-6);
+    Written {
+        pyramid: pyr,
+        file,
+        index,
+        report,
+    }
+}
+
+/// The G-metric written out from docs/FORMAT.md §5.3: per-channel MSE in
+/// 8-bit units² between relighting (base, k) and (base2, k2).
+fn metric_mse(g: &[[f64; TERMS]; TERMS], a: &FloatMaps, b: &FloatMaps, t: usize) -> f64 {
+    let mut s = 0.0;
+    for c in 0..3 {
+        let d: Vec<f64> = (0..TERMS)
+            .map(|j| {
+                b.color[t * 3 + c] as f64 * b.coef[t * TERMS + j] as f64
+                    - a.color[t * 3 + c] as f64 * a.coef[t * TERMS + j] as f64
+            })
+            .collect();
+        for i in 0..TERMS {
+            for j in 0..TERMS {
+                s += d[i] * g[i][j] * d[j];
+            }
+        }
+    }
+    s * 255.0 * 255.0 / 3.0
+}
+
+/// Per tile of level `l`: the tile's core texels.
+fn tiles(w: u32, h: u32) -> Vec<Vec<usize>> {
+    let mut out = Vec::new();
+    for ty in 0..h.div_ceil(T) {
+        for tx in 0..w.div_ceil(T) {
+            let mut core = Vec::new();
+            for y in ty * T..((ty + 1) * T).min(h) {
+                for x in tx * T..((tx + 1) * T).min(w) {
+                    core.push((y * w + x) as usize);
+                }
+            }
+            out.push(core);
+        }
+    }
+    out
+}
+
+/// Random lights uniform in solid angle above 10°.
+fn hemisphere(n: usize, seed: u64) -> Vec<LightDir> {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+    let a = MIN_ELEVATION_DEG.to_radians().sin();
+    (0..n)
+        .map(|_| {
+            let z = a + (1.0 - a) * rng.gen::<f64>();
+            let phi = rng.gen::<f64>() * std::f64::consts::TAU;
+            let r = (1.0 - z * z).sqrt();
+            LightDir::new(r * phi.cos(), r * phi.sin(), z).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn every_tile_of_every_level_stays_within_the_budget() {
+    let g = gram();
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(17);
+    for round in 0..6 {
+        let seed = rng.gen_range(0..1000);
+        let gain = rng.gen_range(0.3..2.0);
+        let budget = [0.25f32, 0.5, 1.0, 2.0, 4.0, 8.0][round];
+        let border = round as u32 % 2;
+        let m = maps(seed, gain);
+        let w = write_budget(&m, budget, border);
+        for (l, want) in w.pyramid.levels.iter().enumerate() {
+            let got =
+                archive::read_values(&w.index, &w.file, l as u32, Region::full(want.width, want.height))
+                    .unwrap();
+            let mut level_sum = 0.0;
+            for core in tiles(want.width, want.height) {
+                let sum: f64 = core.iter().map(|&t| metric_mse(&g, want, &got, t)).sum();
+                let mse = sum / core.len() as f64;
+                level_sum += sum;
+                // exact: the bound the quantiser verified, up to the f64 sums' order
+                assert!(
+                    mse <= (budget as f64).powi(2) * (1.0 + 1e-9),
+                    "seed {seed} E {budget} level {l}: tile RMSE {}",
+                    mse.sqrt()
+                );
+            }
+            let rmse = (level_sum / want.texels() as f64).sqrt();
+            let reported = w.report.levels[l].added_rmse;
+            assert!(
+                (reported - rmse).abs() <= 1e-6 * rmse.max(1e-3),
+                "level {l}: reported {reported} vs measured {rmse}"
+            );
+            assert!(w.report.levels[l].bytes_per_texel > 0.0);
+        }
+        // a coarser budget stores no more at level 0 than a finer one
+        if budget >= 1.0 {
+            let finer = write_budget(&m, budget / 4.0, border);
+            assert!(
+                w.report.levels[0].bytes_per_texel <= finer.report.levels[0].bytes_per_texel,
+                "E {budget}: {} vs E/4: {}",
+                w.report.levels[0].bytes_per_texel,
+                finer.report.levels[0].bytes_per_texel
+            );
+            assert!(w.report.levels[0].added_rmse > finer.report.levels[0].added_rmse);
+        }
+    }
+}
+
+/// The relit images through the serving path (`relit::render`, §7.5), at
+/// random lights of the hemisphere, against the unquantised level: their
+/// MSE is the metric's within the sampling error (400 lights: 10%), and
+/// below it where relighting clamps negative values to 0.
+#[test]
+fn sampled_relit_images_agree_with_the_metric() {
+    let g = gram();
+    let lights = hemisphere(400, 3);
+    for budget in [0.5f32, 2.0] {
+        let m = maps(5, 1.0);
+        let w = write_budget(&m, budget, 1);
+        for level in [0u32, 1] {
+            let want = &w.pyramid.levels[level as usize];
+            let region = Region::full(want.width, want.height);
+            let got = archive::read_values(&w.index, &w.file, level, region).unwrap();
+            let metric: f64 =
+                (0..want.texels()).map(|t| metric_mse(&g, want, &got, t)).sum::<f64>() / want.texels() as f64;
+            let plan = relit::plan(
+                &w.index.manifest,
+                None,
+                SizeRequest::Level(level),
+                &RelightLimits::default(),
+            )
+            .unwrap();
+            let mut sampled = 0.0;
+            for light in &lights {
+                let a = relit::render(&w.index, &w.file, &plan, light, 1.0).unwrap();
+                let b = relight_float(want, region, light, 1.0).unwrap();
+                sampled += a
+                    .rgb
+                    .iter()
+                    .zip(&b.rgb)
+                    .map(|(&x, &y)| ((x as f64 - y as f64) * 255.0).powi(2))
+                    .sum::<f64>();
+            }
+            let sampled = sampled / (lights.len() * want.texels() * 3) as f64;
+            assert!(
+                sampled <= metric * 1.1 && sampled >= metric * 0.5,
+                "E {budget} level {level}: sampled MSE {sampled} vs metric {metric}"
+            );
+            assert!(sampled.sqrt() <= budget as f64 * 1.05);
+        }
+    }
+}
+
+#[test]
+fn black_and_flat_tiles_relight_as_their_implied_values() {
+    let w = write_budget(&maps(5, 1.0), 1.0, 0);
+    let max = w.index.manifest.max_tile_texels();
+    let black = decode_tile(&archive::read_tile(&w.index, &w.file, 0, 0, 0).unwrap(), max).unwrap();
+    for g in [Group::Color, Group::Coef] {
+        for i in 0..g.planes() {
+            assert_eq!(black.plane_coding(g, i), Some(PlaneCoding::Absent), "{g:?} {i}");
+        }
+    }
+    let flat = decode_tile(&archive::read_tile(&w.index, &w.file, 0, 1, 0).unwrap(), max).unwrap();
+    let want_color = [1.0f32, 0.5, 0.25];
+    for (c, v) in want_color.iter().enumerate() {
+        assert_eq!(flat.plane_coding(Group::Color, c), Some(PlaneCoding::Constant(*v)));
+    }
+    let want_coef = [-0.25f32, -0.25, 0.0, 0.0, 0.0, 0.75];
+    for (j, v) in want_coef.iter().enumerate() {
+        let want = if *v == 0.0 {
+            PlaneCoding::Absent
+        } else {
+            PlaneCoding::Constant(*v)
+        };
+        assert_eq!(flat.plane_coding(Group::Coef, j), Some(want), "k{j}");
+    }
+    assert_eq!(w.index.manifest.version, archive::FORMAT_VERSION_2);
+    // relit: black exactly 0, flat k · base · f of the constants (f32)
+    let region = Region {
+        x: 0,
+        y: 0,
+        w: 2 * T,
+        h: T,
+    };
+    let plan = relit::plan(
+        &w.index.manifest,
+        Some(region),
+        SizeRequest::Native,
+        &RelightLimits::default(),
+    )
+    .unwrap();
+    for light in hemisphere(20, 9) {
+        let img = relit::render(&w.index, &w.file, &plan, &light, 1.0).unwrap();
+        let b = light.basis();
+        let f: f64 = (0..TERMS).map(|j| want_coef[j] as f64 * b[j]).sum();
+        for y in 0..T as usize {
+            for x in 0..2 * T as usize {
+                let px = &img.rgb[(y * 2 * T as usize + x) * 3..][..3];
+                if x < T as usize {
+                    assert_eq!(px, &[0.0; 3], "black texel ({x}, {y})");
+                } else {
+                    for c in 0..3 {
+                        let want = (want_color[c] as f64 * f).max(0.0);
+                        assert!((px[c] as f64 - want).abs() <= 1e-6, "flat ({x}, {y}) {c}");
+                    }
+                }
+            }
+        }
+    }
+    // the black tile's payload is headers alone beside the residual's block
+    let black_len = archive::read_tile(&w.index, &w.file, 0, 0, 0).unwrap().len();
+    assert!(black_len < 250, "black tile: {black_len} bytes");
+}
+
+#[test]
+fn a_budget_must_be_finite_and_not_negative() {
+    for bad in [-0.1f32, f32::NAN, f32::INFINITY] {
+        assert!(BudgetQuantiser::new(bad, Bits::B8).is_err(), "{bad}");
+    }
+    assert!(BudgetQuantiser::new(0.0, Bits::B8).is_ok());
+}
+
+/// A zero budget: planes that cost nothing to drop are dropped, the others
+/// coded at 16 bits over the tile's range (the finest the format holds).
+#[test]
+fn a_zero_budget_codes_at_sixteen_bits() {
+    let m = maps(3, 1.0);
+    let w = write_budget(&m, 0.0, 1);
+    let max = w.index.manifest.max_tile_texels();
+    let coded = decode_tile(&archive::read_tile(&w.index, &w.file, 0, 2, 1).unwrap(), max).unwrap();
+    assert_eq!(coded.group_bits(Group::Coef), Bits::B16);
+    assert_eq!(coded.group_bits(Group::Color), Bits::B16);
+    assert_eq!(coded.group_bits(Group::Residual), Bits::B8);
+    assert!(w.report.levels[0].added_rmse < 0.02, "{:?}", w.report.levels[0]);
+}
+
+fn synth_capture(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("bumps.zip");
+    relume::synth::write_capture(
+        &relume::synth::SynthOptions {
+            scene: relume::synth::Scene::Bumps,
+            size: 64,
+            lights: Some(16),
+            held: 0,
+            ambient: false,
+            seed: 1,
+            format: relume::synth::ImageFormat::Png8,
+        },
+        &path,
+    )
+    .unwrap();
+    path
+}
+
+/// `Storage::Lossless` (`relume fit --lossless`) is the version-1 writer of
+/// before the budget, byte for byte.
+#[test]
+fn lossless_storage_is_the_version_1_archive_byte_for_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = synth_capture(dir.path());
+    let opts = FitOptions {
+        storage: Storage::Lossless,
+        ..FitOptions::default()
+    };
+    let mut lossless = Vec::new();
+    let (manifest, _) = pipeline::fit_to_archive(&capture, &opts, &NoProgress, &mut lossless).unwrap();
+    assert_eq!(manifest.version, archive::FORMAT_VERSION);
+    // today's path, spelled out: fit, then the version-1 writer
+    let cap = Capture::open(&capture, &CaptureLimits::default()).unwrap();
+    let (fitted, _) = pipeline::fit_capture(&cap, &opts, &NoProgress).unwrap();
+    assert!(fitted.float_levels.is_empty(), "no float levels kept for version 1");
+    let mut v1 = Vec::new();
+    archive::write_with_normals(
+        &mut v1,
+        &fitted.manifest,
+        &fitted.levels,
+        &fitted.residual,
+        &fitted.normals,
+        &WriteOptions {
+            tile_size: opts.tile_size,
+            border: opts.border,
+            zstd_level: opts.zstd_level,
+        },
+    )
+    .unwrap();
+    assert_eq!(lossless, v1);
+    if pipeline::DEFAULT_STORAGE == Storage::Lossless {
+        let mut default = Vec::new();
+        pipeline::fit_to_archive(&capture, &FitOptions::default(), &NoProgress, &mut default).unwrap();
+        assert_eq!(default, v1);
+    }
+}
+
+#[test]
+fn a_budgeted_fit_writes_version_2_and_reports_each_level() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = synth_capture(dir.path());
+    let opts = FitOptions {
+        storage: Storage::Budget(1.0),
+        ..FitOptions::default()
+    };
+    let mut bytes = Vec::new();
+    let (manifest, _, report) = pipeline::fit_to_archive_report(&capture, &opts, &NoProgress, &mut bytes).unwrap();
+    let report = report.expect("a budget reports its storage");
+    assert_eq!(manifest.version, archive::FORMAT_VERSION_2);
+    assert_eq!(manifest.quantisation.as_deref(), Some("per_tile"));
+    assert_eq!(report.levels.len(), manifest.levels.len());
+    assert!(report.levels.iter().all(|l| l.added_rmse <= 1.0 + 1e-9), "{report:?}");
+    assert!((report.bytes_per_texel * 64.0 * 64.0 - bytes.len() as f64).abs() < 1e-6);
+    let index = archive::open(&bytes as &dyn archive::RangeRead).unwrap();
+    assert_eq!(index.manifest, manifest);
+    assert!(index.manifest.has_normals(), "the normals are stored as before");
+}

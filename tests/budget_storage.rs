@@ -332,6 +332,19 @@ fn a_zero_budget_codes_at_sixteen_bits() {
     assert_eq!(coded.group_bits(Group::Coef), Bits::B16);
     assert_eq!(coded.group_bits(Group::Color), Bits::B16);
     assert_eq!(coded.group_bits(Group::Residual), Bits::B8);
+    // the residual (range 0.024 here) is coarse: steps of one 8-bit unit, read
+    // back within half of one
+    let Some(PlaneCoding::Coded(rq)) = coded.plane_coding(Group::Residual, 0) else {
+        panic!("{:?}", coded.plane_coding(Group::Residual, 0))
+    };
+    assert_eq!(rq.scale, archive::RESIDUAL_STEP);
+    let codes = coded.plane(Group::Residual, 0).unwrap();
+    let (sw, x0, y0) = (coded.width as usize, 2 * T as usize - 1, T as usize - 1);
+    for (i, &q) in codes.iter().enumerate() {
+        let t = (y0 + i / sw) * 48 + x0 + i % sw;
+        let want = (t % 13) as f32 * 0.002;
+        assert!((rq.decode(q) - want).abs() <= archive::RESIDUAL_STEP / 2.0 + 1e-6, "texel {t}");
+    }
     assert!(w.report.levels[0].added_rmse < 0.02, "{:?}", w.report.levels[0]);
 }
 

@@ -123,8 +123,9 @@ impl TileQuantiser for TileRanges {
 ///    budget of 0, every plane is coded at 16 bits over its range (the
 ///    finest the format holds; the bound then holds whenever that can meet it).
 ///
-/// The residual plane is coarse (8-bit per-tile range: it is a diagnostic),
-/// the normals at `normal` bits per tile range. Every level gets the same E.
+/// The residual plane is coarse (8-bit codes no finer than one 8-bit unit,
+/// [`RESIDUAL_STEP`]: it is a diagnostic), the normals at `normal` bits per
+/// tile range. Every level gets the same E.
 #[derive(Clone, Debug)]
 pub struct BudgetQuantiser {
     max_error: f32,
@@ -294,7 +295,7 @@ impl TileQuantiser for BudgetQuantiser {
             .map(|(group, values)| match group {
                 Group::Color if color.is_some() => Ok(color.take().expect("checked")),
                 Group::Coef if coef.is_some() => Ok(coef.take().expect("checked")),
-                Group::Residual => GroupCodes::quantise(*group, Bits::B8, values, texels),
+                Group::Residual => coarse_residual(values, texels),
                 Group::Normal => GroupCodes::quantise(*group, self.normal, values, texels),
                 // a lone colour or coefficient group: nothing to weigh it by
                 _ => GroupCodes::quantise(*group, Bits::B16, values, texels),
@@ -305,6 +306,34 @@ impl TileQuantiser for BudgetQuantiser {
     fn max_error(&self) -> Option<f32> {
         Some(self.max_error)
     }
+}
+
+/// Step of the budget's residual plane, at least: one 8-bit unit of the
+/// texture's values (1/255 of full scale). The residual is a diagnostic of
+/// the fit (its RMS error, docs/FORMAT.md §1), read in 8-bit units; finer
+/// steps store the noise of its last bits.
+pub const RESIDUAL_STEP: f32 = 1.0 / 255.0;
+
+/// The residual plane of a budgeted tile: 8-bit codes of step
+/// max(range / 255, [`RESIDUAL_STEP`]) from the tile's smallest value
+/// (constant or absent when it does not vary).
+fn coarse_residual(values: &[f32], texels: usize) -> Result<GroupCodes, TileError> {
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for &v in values.iter().filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !(lo < hi) {
+        return GroupCodes::quantise(Group::Residual, Bits::B8, values, texels);
+    }
+    let step = ((hi as f64 - lo as f64) / Bits::B8.max_code() as f64).max(RESIDUAL_STEP as f64) as f32;
+    // the f32 step rounded down could leave hi one code past 255: widen by an ulp
+    let step = if (hi as f64 - lo as f64) / step as f64 > Bits::B8.max_code() as f64 {
+        f32::from_bits(step.to_bits() + 1)
+    } else {
+        step
+    };
+    GroupCodes::from_choices(Group::Residual, Bits::B8, values, texels, &[PlaneChoice::Step { lo, step }])
 }
 
 /// The squared error the codes `color` and `coef` of a tile add to its relit

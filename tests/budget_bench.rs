@@ -40,7 +40,8 @@ fn error_budget_table() {
                 r.decode_s,
                 r.decode_s / r.decode_floor_s,
                 r.decode_mb_s,
-                r.empty_share.map_or(String::new(), |s| format!("{:.2}%", 100.0 * s)),
+                r.empty_share
+                    .map_or(String::new(), |s| format!("{:.2}%", 100.0 * s)),
             );
         }
     }
@@ -57,7 +58,10 @@ fn error_budget_groups() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(256);
-    for scene in [BudgetScene::Synth(Scene::Bumps), BudgetScene::Synth(Scene::Slippery)] {
+    for scene in [
+        BudgetScene::Synth(Scene::Bumps),
+        BudgetScene::Synth(Scene::Slippery),
+    ] {
         let (lights, fit) = budget_scene_fit(scene, size).unwrap();
         let pyr = relume::pyramid::build(&fit.maps, &fit.residual, relume::pyramid::MipFilter::Refactor);
         for e in BUDGETS {
@@ -89,13 +93,19 @@ fn error_budget_groups() {
                     let p = archive::read_tile(&index, &bytes, 0, tx, ty).unwrap();
                     let h = relume::codec::tile::parse_header(&p).unwrap();
                     for g in &h.groups {
-                        *by.entry(format!("{:?}@{}", g.group, g.bits.count())).or_insert(0usize) += g.length as usize;
+                        *by.entry(format!("{:?}@{}", g.group, g.bits.count()))
+                            .or_insert(0usize) += g.length as usize;
                     }
                     let d = relume::codec::tile::decode_tile(&p, index.manifest.max_tile_texels()).unwrap();
-                    for g in [relume::codec::tile::Group::Color, relume::codec::tile::Group::Coef] {
+                    for g in [
+                        relume::codec::tile::Group::Color,
+                        relume::codec::tile::Group::Coef,
+                    ] {
                         for i in 0..g.planes() {
                             let m = match d.plane_coding(g, i).unwrap() {
-                                relume::codec::tile::PlaneCoding::Coded(q) => format!("coded step {:.2e}", q.scale),
+                                relume::codec::tile::PlaneCoding::Coded(q) => {
+                                    format!("coded step {:.2e}", q.scale)
+                                }
                                 other => format!("{other:?}"),
                             };
                             modes.entry(format!("{g:?}{i}")).or_insert_with(Vec::new).push(m);
@@ -104,8 +114,16 @@ fn error_budget_groups() {
                 }
             }
             let t = (size * size) as f64;
-            let line: Vec<String> = by.iter().map(|(k, v)| format!("{k}: {:.3}", *v as f64 / t)).collect();
-            println!("{} E={e}: total {:.3} B/texel; level 0 {}", scene.name(), bytes.len() as f64 / t, line.join(", "));
+            let line: Vec<String> = by
+                .iter()
+                .map(|(k, v)| format!("{k}: {:.3}", *v as f64 / t))
+                .collect();
+            println!(
+                "{} E={e}: total {:.3} B/texel; level 0 {}",
+                scene.name(),
+                bytes.len() as f64 / t,
+                line.join(", ")
+            );
             for (k, v) in &modes {
                 println!("    {k}: {}", v[..v.len().min(2)].join(" | "));
             }

@@ -213,8 +213,10 @@ fn sampled_relit_images_agree_with_the_metric() {
             let want = &w.pyramid.levels[level as usize];
             let region = Region::full(want.width, want.height);
             let got = archive::read_values(&w.index, &w.file, level, region).unwrap();
-            let metric: f64 =
-                (0..want.texels()).map(|t| metric_mse(&g, want, &got, t)).sum::<f64>() / want.texels() as f64;
+            let metric: f64 = (0..want.texels())
+                .map(|t| metric_mse(&g, want, &got, t))
+                .sum::<f64>()
+                / want.texels() as f64;
             let plan = relit::plan(
                 &w.index.manifest,
                 None,
@@ -256,7 +258,10 @@ fn black_and_flat_tiles_relight_as_their_implied_values() {
     let flat = decode_tile(&archive::read_tile(&w.index, &w.file, 0, 1, 0).unwrap(), max).unwrap();
     let want_color = [1.0f32, 0.5, 0.25];
     for (c, v) in want_color.iter().enumerate() {
-        assert_eq!(flat.plane_coding(Group::Color, c), Some(PlaneCoding::Constant(*v)));
+        assert_eq!(
+            flat.plane_coding(Group::Color, c),
+            Some(PlaneCoding::Constant(*v))
+        );
     }
     let want_coef = [-0.25f32, -0.25, 0.0, 0.0, 0.0, 0.75];
     for (j, v) in want_coef.iter().enumerate() {
@@ -343,7 +348,10 @@ fn a_zero_budget_codes_at_sixteen_bits() {
     for (i, &q) in codes.iter().enumerate() {
         let t = (y0 + i / sw) * 48 + x0 + i % sw;
         let want = (t % 13) as f32 * 0.002;
-        assert!((rq.decode(q) - want).abs() <= archive::RESIDUAL_STEP / 2.0 + 1e-6, "texel {t}");
+        assert!(
+            (rq.decode(q) - want).abs() <= archive::RESIDUAL_STEP / 2.0 + 1e-6,
+            "texel {t}"
+        );
     }
     assert!(w.report.levels[0].added_rmse < 0.02, "{:?}", w.report.levels[0]);
 }
@@ -382,7 +390,10 @@ fn lossless_storage_is_the_version_1_archive_byte_for_byte() {
     // today's path, spelled out: fit, then the version-1 writer
     let cap = Capture::open(&capture, &CaptureLimits::default()).unwrap();
     let (fitted, _) = pipeline::fit_capture(&cap, &opts, &NoProgress).unwrap();
-    assert!(fitted.float_levels.is_empty(), "no float levels kept for version 1");
+    assert!(
+        fitted.float_levels.is_empty(),
+        "no float levels kept for version 1"
+    );
     let mut v1 = Vec::new();
     archive::write_with_normals(
         &mut v1,
@@ -414,17 +425,87 @@ fn a_budgeted_fit_writes_version_2_and_reports_each_level() {
         ..FitOptions::default()
     };
     let mut bytes = Vec::new();
-    let (manifest, _, report) = pipeline::fit_to_archive_report(&capture, &opts, &NoProgress, &mut bytes).unwrap();
+    let (manifest, _, report) =
+        pipeline::fit_to_archive_report(&capture, &opts, &NoProgress, &mut bytes).unwrap();
     let report = report.expect("a budget reports its storage");
     assert_eq!(manifest.version, archive::FORMAT_VERSION_2);
     assert_eq!(manifest.quantisation.as_deref(), Some("per_tile"));
     assert_eq!(report.levels.len(), manifest.levels.len());
-    assert!(report.levels.iter().all(|l| l.added_rmse <= 1.0 + 1e-9), "{report:?}");
+    assert!(
+        report.levels.iter().all(|l| l.added_rmse <= 1.0 + 1e-9),
+        "{report:?}"
+    );
     assert!((report.bytes_per_texel * 64.0 * 64.0 - bytes.len() as f64).abs() < 1e-6);
     let index = archive::open(&bytes as &dyn archive::RangeRead).unwrap();
     assert_eq!(
-        (index.manifest.version, &index.manifest.levels, &index.manifest.planes),
+        (
+            index.manifest.version,
+            &index.manifest.levels,
+            &index.manifest.planes
+        ),
         (manifest.version, &manifest.levels, &manifest.planes)
     );
     assert!(index.manifest.has_normals(), "the normals are stored as before");
+}
+
+/// The CLI: `--lossless` and the default write the version-1 archive of the
+/// library's writer; `--max-error E` a version-2 one with its storage report
+/// in `--json`; bad budgets are refused before anything is fitted.
+#[test]
+fn the_cli_chooses_the_storage() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = synth_capture(dir.path());
+    let fit = |out: &str, extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+            .arg("fit")
+            .arg(&capture)
+            .arg("-o")
+            .arg(dir.path().join(out))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let mut library = Vec::new();
+    let lossless = FitOptions {
+        storage: Storage::Lossless,
+        ..FitOptions::default()
+    };
+    pipeline::fit_to_archive(&capture, &lossless, &NoProgress, &mut library).unwrap();
+    let run = fit("lossless.relume", &["--lossless"]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert_eq!(
+        std::fs::read(dir.path().join("lossless.relume")).unwrap(),
+        library
+    );
+    if pipeline::DEFAULT_STORAGE == Storage::Lossless {
+        assert!(fit("default.relume", &[]).status.success());
+        assert_eq!(std::fs::read(dir.path().join("default.relume")).unwrap(), library);
+    }
+    let run = fit("budget.relume", &["--max-error", "2", "--json"]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(json["storage"]["max_error"], 2.0);
+    assert!(json["training_rmse"].is_number(), "the fit report is kept");
+    let levels = json["storage"]["levels"].as_array().unwrap();
+    assert_eq!(levels.len(), 7);
+    assert!(levels.iter().all(|l| l["added_rmse"].as_f64().unwrap() <= 2.0));
+    let file = std::fs::File::open(dir.path().join("budget.relume")).unwrap();
+    assert_eq!(
+        archive::open(&file).unwrap().manifest.version,
+        archive::FORMAT_VERSION_2
+    );
+    for bad in [
+        &["--max-error", "-1"][..],
+        &["--max-error", "nan"],
+        &["--max-error", "1", "--lossless"],
+    ] {
+        let run = fit("bad.relume", bad);
+        assert!(!run.status.success(), "{bad:?}");
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(
+            err.contains("max-error") || err.contains("lossless"),
+            "{bad:?}: {err}"
+        );
+    }
+    assert!(!dir.path().join("bad.relume").exists());
 }

@@ -44,8 +44,7 @@ pub use read::{
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
 pub use write_v2::{
     added_squared_error, write_per_tile, write_per_tile_report, BudgetQuantiser, LevelStorage, StorageReport,
-    RESIDUAL_STEP,
-    TileQuantiser, TileRanges, TileValues,
+    TileQuantiser, TileRanges, TileValues, RESIDUAL_STEP,
 };
 
 /// Errors reading or writing a texture archive.

@@ -35,7 +35,10 @@ impl TileValues<'_> {
 
     /// The planes of `group`, if stored.
     pub fn values(&self, group: Group) -> Option<&[f32]> {
-        self.groups.iter().find(|(g, _)| *g == group).map(|(_, v)| v.as_slice())
+        self.groups
+            .iter()
+            .find(|(g, _)| *g == group)
+            .map(|(_, v)| v.as_slice())
     }
 
     /// Indices into the stored rectangle of the core texels (what the tile
@@ -44,7 +47,9 @@ impl TileValues<'_> {
         let sw = self.geom.stored_width() as usize;
         let (l, t) = (self.geom.border.left as usize, self.geom.border.top as usize);
         let (cw, ch) = (self.geom.core_width as usize, self.geom.core_height as usize);
-        (0..ch).flat_map(|y| (0..cw).map(move |x| (t + y) * sw + l + x)).collect()
+        (0..ch)
+            .flat_map(|y| (0..cw).map(move |x| (t + y) * sw + l + x))
+            .collect()
     }
 }
 
@@ -152,9 +157,15 @@ impl BudgetQuantiser {
     }
 
     /// The colour and coefficient groups of one tile.
-    fn relit_groups(&self, color: &[f32], coef: &[f32], tile: &TileValues) -> Result<[GroupCodes; 2], TileError> {
+    fn relit_groups(
+        &self,
+        color: &[f32],
+        coef: &[f32],
+        tile: &TileValues,
+    ) -> Result<[GroupCodes; 2], TileError> {
         let n = tile.texels();
-        let clean = |v: &[f32]| -> Vec<f32> { v.iter().map(|&x| if x.is_finite() { x } else { 0.0 }).collect() };
+        let clean =
+            |v: &[f32]| -> Vec<f32> { v.iter().map(|&x| if x.is_finite() { x } else { 0.0 }).collect() };
         let (color, coef) = (clean(color), clean(coef));
         let core = tile.core_indices();
         let g = self.metric.g();
@@ -187,7 +198,12 @@ impl BudgetQuantiser {
             let mean = if lo == hi {
                 lo
             } else if sw > 0.0 {
-                (core.iter().zip(w).map(|(&t, &w)| w * values[t] as f64).sum::<f64>() / sw) as f32
+                (core
+                    .iter()
+                    .zip(w)
+                    .map(|(&t, &w)| w * values[t] as f64)
+                    .sum::<f64>()
+                    / sw) as f32
             } else {
                 0.0
             };
@@ -333,7 +349,13 @@ fn coarse_residual(values: &[f32], texels: usize) -> Result<GroupCodes, TileErro
     } else {
         step
     };
-    GroupCodes::from_choices(Group::Residual, Bits::B8, values, texels, &[PlaneChoice::Step { lo, step }])
+    GroupCodes::from_choices(
+        Group::Residual,
+        Bits::B8,
+        values,
+        texels,
+        &[PlaneChoice::Step { lo, step }],
+    )
 }
 
 /// The squared error the codes `color` and `coef` of a tile add to its relit
@@ -570,7 +592,10 @@ pub fn write_per_tile_report(
                     )));
                 }
             }
-            let squared_error = match (codes.iter().find(|c| c.group == Group::Color), codes.iter().find(|c| c.group == Group::Coef)) {
+            let squared_error = match (
+                codes.iter().find(|c| c.group == Group::Color),
+                codes.iter().find(|c| c.group == Group::Coef),
+            ) {
                 (Some(color), Some(coef)) => added_squared_error(&metric, &tile, color, coef),
                 _ => 0.0,
             };

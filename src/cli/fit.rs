@@ -52,7 +52,12 @@ pub(super) struct FitArgs {
     /// the hemisphere of lights above 10°) that storage may add to the relit
     /// image, per tile and level. Writes a version-2 archive (per-tile planes
     /// dropped, constant or quantised; docs/FORMAT.md §5.3).
-    #[arg(long, value_name = "E", conflicts_with = "lossless")]
+    #[arg(
+        long,
+        value_name = "E",
+        conflicts_with = "lossless",
+        allow_negative_numbers = true
+    )]
     max_error: Option<f32>,
     /// Store as a version-1 archive with one quantisation at --bits (what
     /// relume always wrote).

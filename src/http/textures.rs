@@ -519,7 +519,8 @@ async fn by_hash(
     let sha256 = parse_sha256(hash)?;
     let (bits, color, tile) = (q.get("bits"), q.get("color"), q.get("tile"));
     let (normals, max_error) = (q.get("normals"), q.get("max_error"));
-    let chosen = bits.is_some() || color.is_some() || tile.is_some() || normals.is_some() || max_error.is_some();
+    let chosen =
+        bits.is_some() || color.is_some() || tile.is_some() || normals.is_some() || max_error.is_some();
     let fit_key = if chosen {
         let mut options = jobs::params::parse(bits, color, tile)?;
         jobs::params::parse_normals(&mut options, normals)?;

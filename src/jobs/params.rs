@@ -258,7 +258,10 @@ mod tests {
             assert!(
                 matches!(
                     parse_max_error(&mut budget, Some(bad)),
-                    Err(JobError::BadOption { name: "max_error", .. })
+                    Err(JobError::BadOption {
+                        name: "max_error",
+                        ..
+                    })
                 ),
                 "{bad}"
             );

@@ -249,7 +249,12 @@ mod tests {
                 if g[i][j] == 0.0 {
                     assert!(brute[i][j].abs() < 1e-12, "({i}, {j}) = {}", brute[i][j]);
                 } else {
-                    assert!(rel(brute[i][j], g[i][j]) < 1e-6, "({i}, {j}): {} vs {}", brute[i][j], g[i][j]);
+                    assert!(
+                        rel(brute[i][j], g[i][j]) < 1e-6,
+                        "({i}, {j}): {} vs {}",
+                        brute[i][j],
+                        g[i][j]
+                    );
                 }
             }
         }
@@ -265,7 +270,9 @@ mod tests {
                 [d.x, d.y, d.z]
             })
             .collect();
-        assert!(lights.iter().all(|l| l[2] >= MIN_ELEVATION_DEG.to_radians().sin() - 1e-12));
+        assert!(lights
+            .iter()
+            .all(|l| l[2] >= MIN_ELEVATION_DEG.to_radians().sin() - 1e-12));
         let m = Metric::new();
         for i in 0..TERMS {
             let d: [f64; TERMS] = std::array::from_fn(|j| if i == j { 1.0 } else { 0.3 });
@@ -360,10 +367,16 @@ mod tests {
         ] {
             // dense lights: the quadrature's own error (~1e-6) plus the f32 relighting
             let dense_mse = relit_mse(&dense, other);
-            assert!(rel(dense_mse, metric) < 1e-3, "{what}: dense {dense_mse} vs metric {metric}");
+            assert!(
+                rel(dense_mse, metric) < 1e-3,
+                "{what}: dense {dense_mse} vs metric {metric}"
+            );
             // random lights: Monte Carlo, 40 000 samples
             let random_mse = relit_mse(&random, other);
-            assert!(rel(random_mse, metric) < 0.03, "{what}: random {random_mse} vs metric {metric}");
+            assert!(
+                rel(random_mse, metric) < 0.03,
+                "{what}: random {random_mse} vs metric {metric}"
+            );
         }
     }
 

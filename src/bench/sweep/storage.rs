@@ -148,7 +148,14 @@ pub fn budget_scene_fit(scene: BudgetScene, size: u32) -> Result<(Vec<LightDir>,
             })
             .collect(),
     };
-    let fit = fit_images(&lights, &images, None, ColorMode::Fit, ValueSpace::Encoded, DEFAULT_RCOND)?;
+    let fit = fit_images(
+        &lights,
+        &images,
+        None,
+        ColorMode::Fit,
+        ValueSpace::Encoded,
+        DEFAULT_RCOND,
+    )?;
     Ok((lights, fit))
 }
 
@@ -169,7 +176,8 @@ fn budget_truth(scene: BudgetScene, data: Option<&SceneData>, size: u32, light: 
                 }
             }
             // the capture's photos were 8-bit: so is the truth they are judged by
-            rgb.iter_mut().for_each(|v| *v = synth::quantise8(*v) as f32 / 255.0);
+            rgb.iter_mut()
+                .for_each(|v| *v = synth::quantise8(*v) as f32 / 255.0);
             rgb
         }
     }
@@ -179,14 +187,23 @@ fn budget_truth(scene: BudgetScene, data: Option<&SceneData>, size: u32, light: 
 /// bits, then each budget of `budgets`), as `relume fit` writes it without
 /// normals: bytes, errors and throughput per setting (timings: medians of
 /// `reps`).
-pub fn budget_rows(scene: BudgetScene, size: u32, held: usize, budgets: &[f32], reps: usize) -> Result<Vec<BudgetRow>> {
+pub fn budget_rows(
+    scene: BudgetScene,
+    size: u32,
+    held: usize,
+    budgets: &[f32],
+    reps: usize,
+) -> Result<Vec<BudgetRow>> {
     let (lights, fit) = budget_scene_fit(scene, size)?;
     let held = held_out_lights(held, SEED, &lights);
     let data = match scene {
         BudgetScene::Synth(s) | BudgetScene::HalfEmpty(s) => Some(SceneData::new(s, size, size, SEED)),
         BudgetScene::FlatMatte => None,
     };
-    let truths: Vec<Vec<f32>> = held.iter().map(|l| budget_truth(scene, data.as_ref(), size, l)).collect();
+    let truths: Vec<Vec<f32>> = held
+        .iter()
+        .map(|l| budget_truth(scene, data.as_ref(), size, l))
+        .collect();
     let pyr = pyramid::build(&fit.maps, &fit.residual, MipFilter::Refactor);
     let raw = raw_code_bytes(&fit.maps.quantise(Bits::B8));
     let mut settings = vec![pipeline::Storage::Lossless];
@@ -209,7 +226,8 @@ pub fn budget_rows(scene: BudgetScene, size: u32, held: usize, budgets: &[f32], 
                 imported_from: None,
             },
         )?;
-        let (mut enc, mut enc_floor, mut dec, mut dec_floor) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut enc, mut enc_floor, mut dec, mut dec_floor) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut bytes = Vec::new();
         let mut report = None;
         for _ in 0..reps.max(1) {
@@ -235,7 +253,12 @@ pub fn budget_rows(scene: BudgetScene, size: u32, held: usize, budgets: &[f32], 
                     for tx in 0..info.tiles_x {
                         let p = crate::archive::read_tile(&index, &bytes, info.level, tx, ty)?;
                         let d = tile::decode_tile(&p, max)?;
-                        for g in [tile::Group::Color, tile::Group::Coef, tile::Group::Residual, tile::Group::Normal] {
+                        for g in [
+                            tile::Group::Color,
+                            tile::Group::Coef,
+                            tile::Group::Residual,
+                            tile::Group::Normal,
+                        ] {
                             if d.plane(g, 0).is_some() {
                                 plane_bytes += d.texels() * g.planes() * d.group_bits(g).bytes();
                             }
@@ -245,7 +268,9 @@ pub fn budget_rows(scene: BudgetScene, size: u32, held: usize, budgets: &[f32], 
             }
             dec.push(start.elapsed());
         }
-        let empty_share = matches!(scene, BudgetScene::HalfEmpty(_)).then(|| empty_half_share(&index, &bytes)).transpose()?;
+        let empty_share = matches!(scene, BudgetScene::HalfEmpty(_))
+            .then(|| empty_half_share(&index, &bytes))
+            .transpose()?;
         let pick = pipeline::pick_level(&index.manifest, None, Some(0), None, None)?;
         let (mut heldout, mut added) = (ErrorSum::default(), ErrorSum::default());
         let full = Region::full(size, size);
@@ -281,7 +306,10 @@ pub fn budget_rows(scene: BudgetScene, size: u32, held: usize, budgets: &[f32], 
 /// The share of the tile bytes held by tiles whose core is in the right half
 /// of level 0's width (each distinct payload counted once, by the first tile
 /// that holds it in id order: a payload shared with the left half counts there).
-fn empty_half_share(index: &crate::archive::ArchiveIndex, src: &dyn crate::archive::RangeRead) -> Result<f64> {
+fn empty_half_share(
+    index: &crate::archive::ArchiveIndex,
+    src: &dyn crate::archive::RangeRead,
+) -> Result<f64> {
     let mut seen = std::collections::HashSet::new();
     let (mut left, mut right) = (0u64, 0u64);
     let half = index.manifest.width as f64 / 2.0;
@@ -320,15 +348,26 @@ pub(super) fn budget_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row
     let size = r.maps.width;
     for b in budget_rows(BudgetScene::Synth(r.scene), size, o.held, &BUDGETS, o.reps)? {
         let secs = |s: f64| Duration::from_secs_f64(s);
-        let mut enc = Row::new("storage", r.scene.name(), size, 40, format!("{} encode", b.setting))
-            .timed("zstd-1 raw", secs(b.encode_s), secs(b.encode_floor_s), b.reps);
+        let mut enc = Row::new(
+            "storage",
+            r.scene.name(),
+            size,
+            40,
+            format!("{} encode", b.setting),
+        )
+        .timed("zstd-1 raw", secs(b.encode_s), secs(b.encode_floor_s), b.reps);
         enc.bytes_per_texel = b.bytes_per_texel;
         enc.rmse = b.added_rmse;
         enc.psnr_db = 20.0 * (255.0 / b.added_rmse).log10();
         enc.truth_rmse = b.heldout_rmse;
         let mut dec = enc.clone();
         dec.setting = format!("{} decode", b.setting);
-        dec = dec.timed("zstd-1 raw decompress", secs(b.decode_s), secs(b.decode_floor_s), b.reps);
+        dec = dec.timed(
+            "zstd-1 raw decompress",
+            secs(b.decode_s),
+            secs(b.decode_floor_s),
+            b.reps,
+        );
         rows.push(enc);
         rows.push(dec);
     }

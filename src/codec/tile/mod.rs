@@ -32,8 +32,8 @@ mod header;
 mod layout;
 
 pub use coding::{
-    GroupCodes, GroupQuant, PlaneChoice, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT, MODE_CODED,
-    MODE_CONSTANT,
+    GroupCodes, GroupQuant, PlaneChoice, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT,
+    MODE_CODED, MODE_CONSTANT,
 };
 pub use decode::{decode_tile, decode_tile_groups, select_groups, DecodedTile};
 pub use encode::{encode_tile, encode_tile_planes, encode_tile_v2, encode_tile_with};

@@ -94,7 +94,7 @@ impl BudgetScene {
 pub struct BudgetRow {
     pub scene: String,
     pub size: u32,
-    /// `lossless` (version 1 at 8 bits) or `max_error=E`.
+    /// `storage=v1 bits=8` (version 1, `--lossless`) or `max_error=E`.
     pub setting: String,
     /// The whole archive (every level, every stored plane) per level-0 texel.
     pub bytes_per_texel: f64,
@@ -284,7 +284,7 @@ pub fn budget_rows(
             scene: scene.name(),
             size,
             setting: match storage {
-                pipeline::Storage::Lossless => "lossless (v1, 8-bit)".into(),
+                pipeline::Storage::Lossless => "storage=v1 bits=8".into(),
                 pipeline::Storage::Budget(e) => format!("max_error={e}"),
             },
             bytes_per_texel: bytes.len() as f64 / (size as f64 * size as f64),
@@ -353,7 +353,7 @@ pub(super) fn budget_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row
             r.scene.name(),
             size,
             40,
-            format!("{} encode", b.setting),
+            format!("{} op=encode", b.setting),
         )
         .timed("zstd-1 raw", secs(b.encode_s), secs(b.encode_floor_s), b.reps);
         enc.bytes_per_texel = b.bytes_per_texel;
@@ -361,7 +361,7 @@ pub(super) fn budget_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row
         enc.psnr_db = 20.0 * (255.0 / b.added_rmse).log10();
         enc.truth_rmse = b.heldout_rmse;
         let mut dec = enc.clone();
-        dec.setting = format!("{} decode", b.setting);
+        dec.setting = format!("{} op=decode", b.setting);
         dec = dec.timed(
             "zstd-1 raw decompress",
             secs(b.decode_s),

@@ -339,7 +339,7 @@ fn coarse_residual(values: &[f32], texels: usize) -> Result<GroupCodes, TileErro
         lo = lo.min(v);
         hi = hi.max(v);
     }
-    if !(lo < hi) {
+    if lo >= hi {
         return GroupCodes::quantise(Group::Residual, Bits::B8, values, texels);
     }
     let step = ((hi as f64 - lo as f64) / Bits::B8.max_code() as f64).max(RESIDUAL_STEP as f64) as f32;

@@ -63,7 +63,12 @@ fn max_error_uploads_fit_version_2_and_bad_values_are_refused() {
         assert_eq!(body["error"]["code"], "bad_parameter", "max_error={bad}: {body}");
     }
     let manifest = |id: &str| -> serde_json::Value {
-        serde_json::from_slice(&http1::get(&format!("{}/v1/textures/{id}", server.base)).unwrap().body).unwrap()
+        serde_json::from_slice(
+            &http1::get(&format!("{}/v1/textures/{id}", server.base))
+                .unwrap()
+                .body,
+        )
+        .unwrap()
     };
     let budget = fitted(&server.base, &zip, "&max_error=1.5");
     let lossless = fitted(&server.base, &zip, "&max_error=lossless");

@@ -301,8 +301,8 @@ impl<'q> StreamWriter<'q> {
         if self.normals {
             groups.push(Group::Normal);
         }
-        let mut codes = Vec::with_capacity(groups.len());
-        for group in groups {
+        let mut gathered = Vec::with_capacity(groups.len());
+        for &group in &groups {
             let mut values = vec![0f32; group.planes() * n];
             for y in 0..sh {
                 let (c, row) = lv.rows.row(y0 + y as u32, mw);
@@ -321,7 +321,22 @@ impl<'q> StreamWriter<'q> {
                     }
                 }
             }
-            let c = self.quantiser.quantise(level, group, &values, n)?;
+            gathered.push((group, values));
+        }
+        let tile = TileValues {
+            level,
+            geom,
+            groups: &gathered,
+        };
+        let codes = self.quantiser.quantise_tile(&tile)?;
+        if codes.len() != groups.len() {
+            return Err(TileError::BadInput(format!(
+                "the quantiser gave {} groups for {}",
+                codes.len(),
+                groups.len()
+            )));
+        }
+        for (c, &group) in codes.iter().zip(&groups) {
             if c.group != group || c.bits.count() > self.deepest.count() {
                 return Err(TileError::BadInput(format!(
                     "the quantiser gave {} codes at {} bits for the {} group (at most {})",
@@ -331,7 +346,6 @@ impl<'q> StreamWriter<'q> {
                     self.deepest.count()
                 )));
             }
-            codes.push(c);
         }
         tile::encode_tile_v2(&codes, geom, self.zstd_level, &tile::Filter::ALL)
     }

@@ -1,4 +1,4 @@
-//! Codec 1 of a version-2 group block (docs/FORMAT.md §5.3): a lossy
+//! Codec 1 of a version-2 group block (docs/FORMAT.md §5.4): a lossy
 //! transform codec for the planes of a group. Each coded plane, in code units,
 //! is cut into 8 × 8 blocks (the last blocks padded by repeating the edge),
 //! transformed by the orthonormal 8 × 8 DCT-II, and every coefficient divided
@@ -226,7 +226,7 @@ fn unzigzag(z: u32) -> i32 {
     ((z >> 1) as i32) ^ -((z & 1) as i32)
 }
 
-/// One block's inverse transform, in the order docs/FORMAT.md §5.3 fixes:
+/// One block's inverse transform, in the order docs/FORMAT.md §5.4 fixes:
 /// T[u][x] = Σ_v F[u][v] M[v][x], then b[y][x] = Σ_u M[u][y] T[u][x], each
 /// sum in increasing index from 0.
 #[inline(always)]

@@ -342,7 +342,7 @@ fn decode_group_into(
     };
     let block = &payload[e.offset as usize..e.offset as usize + e.length as usize];
     if e.codec == dct::CODEC_ID {
-        // the transform codec decodes straight to codes (docs/FORMAT.md §5.3)
+        // the transform codec decodes straight to codes (docs/FORMAT.md §5.4)
         s.wide.clear();
         s.wide.resize(coded * n, 0);
         dct::decode_planes(block, coded, w, h, e.bits, e.group.name(), &mut s.wide)?;

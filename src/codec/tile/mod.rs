@@ -33,8 +33,8 @@ mod header;
 mod layout;
 
 pub use coding::{
-    GroupCodes, GroupQuant, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT, MODE_CODED,
-    MODE_CONSTANT,
+    GroupCodes, GroupQuant, PlaneChoice, PlaneCoding, CODEC_FILTER_ZSTD, MAX_GROUP_PLANES, MODE_ABSENT,
+    MODE_CODED, MODE_CONSTANT,
 };
 pub use decode::{
     decode_relight_core, decode_tile, decode_tile_groups, select_groups, CorePlanes, DecodedTile, RelightCore,

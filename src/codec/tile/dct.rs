@@ -842,7 +842,11 @@ mod tests {
             for y in 0..ch {
                 for x in 0..cw {
                     let want = got[i * n + (y + by) * w + x + bx];
-                    assert_eq!(core8[(3 + i) * cw * ch + y * cw + x] as u16, want, "plane {i} ({x}, {y})");
+                    assert_eq!(
+                        core8[(3 + i) * cw * ch + y * cw + x] as u16,
+                        want,
+                        "plane {i} ({x}, {y})"
+                    );
                 }
             }
         }

@@ -326,6 +326,7 @@ mod tests {
             bits,
             planes,
             codes,
+            transform: None,
         }
     }
 

@@ -107,6 +107,10 @@ pub struct GroupCodes {
     /// The coded planes only, in plane order, each stored-width × stored-height
     /// codes row-major (planar).
     pub codes: Vec<u16>,
+    /// A block of the transform codec (docs/FORMAT.md §5.4) that decodes to
+    /// exactly `codes`: stored instead of filter + zstd (codec id 1). None:
+    /// the codes are stored losslessly (codec 0).
+    pub transform: Option<Vec<u8>>,
 }
 
 impl GroupCodes {
@@ -151,6 +155,7 @@ impl GroupCodes {
             bits,
             planes,
             codes,
+            transform: None,
         })
     }
 
@@ -207,6 +212,7 @@ impl GroupCodes {
             bits,
             planes,
             codes,
+            transform: None,
         })
     }
 
@@ -282,6 +288,7 @@ mod tests {
             codes: (0..2 * n)
                 .map(|i| ((i * 7 + rng.gen_range(0..3)) % 256) as u16)
                 .collect(),
+            transform: None,
         };
         let mut coef_planes = vec![q(-2.0, 3.0, Bits::B16); 6];
         coef_planes[2] = PlaneCoding::Absent;
@@ -293,12 +300,14 @@ mod tests {
             codes: (0..4 * n)
                 .map(|i| (i as u16).wrapping_mul(977) ^ rng.gen::<u16>() & 0xf)
                 .collect(),
+            transform: None,
         };
         let residual = GroupCodes {
             group: Group::Residual,
             bits: Bits::B8,
             planes: vec![PlaneCoding::Absent],
             codes: Vec::new(),
+            transform: None,
         };
         vec![color, coef, residual]
     }

@@ -769,8 +769,8 @@ mod tests {
     #[test]
     fn transform_coded_groups_in_version_2_tiles() {
         use crate::codec::tile::{
-            decode_tile, encode_tile_v2_with, parse_header, select_groups, Filter, Group, GroupCodes,
-            GroupSet, PlaneCoding, TileGeometry,
+            decode_tile, encode_tile_v2, parse_header, select_groups, Filter, Group, GroupCodes, GroupSet,
+            PlaneCoding, TileGeometry,
         };
         use crate::model::PlaneQuant;
         let geom = TileGeometry::for_tile(40, 30, 16, 1, 1, 1).unwrap();
@@ -794,21 +794,16 @@ mod tests {
             bits: Bits::B8,
             planes: vec![PlaneCoding::Coded(PlaneQuant::for_range(0.0, 1.0, Bits::B8)); 3],
             codes: (0..3 * n).map(|i| (i % 251) as u16).collect(),
+            transform: None,
         };
         let coef = GroupCodes {
             group: Group::Coef,
             bits: Bits::B8,
             planes: planes.clone(),
-            codes: Vec::new(),
+            codes: want.clone(),
+            transform: Some(block),
         };
-        let payload = encode_tile_v2_with(
-            &[color.clone(), coef],
-            &[None, Some(block)],
-            &geom,
-            3,
-            &Filter::ALL,
-        )
-        .unwrap();
+        let payload = encode_tile_v2(&[color.clone(), coef], &geom, 3, &Filter::ALL).unwrap();
         let header = parse_header(&payload).unwrap();
         assert_eq!(header.groups[1].codec, CODEC_ID);
         assert_eq!(header.groups[1].filter, Filter::None);
@@ -866,7 +861,8 @@ mod tests {
             bits: Bits::B8,
             planes: vec![PlaneCoding::Absent; 6],
             codes: Vec::new(),
+            transform: Some(vec![1, 2, 3]),
         };
-        assert!(encode_tile_v2_with(&[none], &[Some(vec![1, 2, 3])], &geom, 3, &Filter::ALL).is_err());
+        assert!(encode_tile_v2(&[none], &geom, 3, &Filter::ALL).is_err());
     }
 }

@@ -302,25 +302,11 @@ fn check_geometry(geom: &TileGeometry) -> Result<(), TileError> {
 /// ascending id, once each, every group with one coding per plane and the
 /// codes of its coded planes (at most its depth's largest code). A group that
 /// codes no plane has no block. Each coded group's filter is chosen among
-/// `filters` by measured size, as in version 1.
+/// `filters` by measured size, as in version 1; a group with a `transform`
+/// block stores that block instead (codec 1, no filter, docs/FORMAT.md §5.4;
+/// its `codes` must be what the block decodes to, which is not re-checked).
 pub fn encode_tile_v2(
     groups: &[GroupCodes],
-    geom: &TileGeometry,
-    zstd_level: i32,
-    filters: &[Filter],
-) -> Result<Vec<u8>, TileError> {
-    encode_tile_v2_with(groups, &[], geom, zstd_level, filters)
-}
-
-/// [`encode_tile_v2`] where `transform[i]`, when given, is group i's block
-/// made by the transform codec ([`dct::encode_planes`] of the group's coded
-/// planes, in plane order, over the stored rectangle): it is stored as it is
-/// with codec id [`dct::CODEC_ID`] and no filter, and that group's `codes`
-/// are not used (they may be empty). `transform` may be shorter than
-/// `groups` (the rest are filter + zstd).
-pub fn encode_tile_v2_with(
-    groups: &[GroupCodes],
-    transform: &[Option<Vec<u8>>],
     geom: &TileGeometry,
     zstd_level: i32,
     filters: &[Filter],
@@ -366,7 +352,7 @@ pub fn encode_tile_v2_with(
             *slot = *p;
         }
         let coded = g.coded_planes();
-        if let Some(Some(block)) = transform.get(i) {
+        if let Some(block) = &g.transform {
             if coded == 0 || block.is_empty() {
                 return Err(TileError::BadInput(format!(
                     "{} group: a transform block for {coded} coded planes",

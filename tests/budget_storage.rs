@@ -153,6 +153,8 @@ fn hemisphere(n: usize, seed: u64) -> Vec<LightDir> {
 fn every_tile_of_every_level_stays_within_the_budget() {
     let g = gram();
     let mut rng = rand::rngs::SmallRng::seed_from_u64(17);
+    // groups stored by the transform codec (docs/FORMAT.md §5.4), over all rounds
+    let mut transformed = 0;
     for round in 0..6 {
         let seed = rng.gen_range(0..1000);
         let gain = rng.gen_range(0.3..2.0);
@@ -176,6 +178,16 @@ fn every_tile_of_every_level_stays_within_the_budget() {
                     mse.sqrt()
                 );
             }
+            let info = &w.index.manifest.levels[l];
+            for (x, y) in (0..info.tiles_y).flat_map(|y| (0..info.tiles_x).map(move |x| (x, y))) {
+                let payload = archive::read_tile(&w.index, &w.file, l as u32, x, y).unwrap();
+                let header = relume::codec::tile::parse_header(&payload).unwrap();
+                transformed += header
+                    .groups
+                    .iter()
+                    .filter(|e| e.codec == relume::codec::tile::dct::CODEC_ID)
+                    .count();
+            }
             let rmse = (level_sum / want.texels() as f64).sqrt();
             let reported = w.report.levels[l].added_rmse;
             assert!(
@@ -196,6 +208,8 @@ fn every_tile_of_every_level_stays_within_the_budget() {
             assert!(w.report.levels[0].added_rmse > finer.report.levels[0].added_rmse);
         }
     }
+    // the bound above held for transform-coded tiles too: some were chosen
+    assert!(transformed > 0, "no group used the transform codec");
 }
 
 /// The relit images through the serving path (`relit::render`, §7.5), at

@@ -14,9 +14,9 @@ use std::sync::Mutex;
 
 use super::write::{bad, write_tiles};
 use super::*;
-use crate::codec::tile::{Group, GroupCodes, PlaneChoice, TileError};
+use crate::codec::tile::{Group, GroupCodes, PlaneChoice, PlaneCoding, TileError};
 use crate::model::budget::{step_for, water_level, Metric};
-use crate::model::{Bits, FloatMaps};
+use crate::model::{Bits, FloatMaps, PlaneQuant};
 
 /// One tile's unquantised values, every group the archive stores.
 pub struct TileValues<'a> {
@@ -281,7 +281,7 @@ impl BudgetQuantiser {
                 let codes = quantise(&choices, &widths)?;
                 let added = added_squared_error(&self.metric, tile, &codes[0], &codes[1]) / m;
                 if added <= budget {
-                    return Ok(codes);
+                    return self.with_transform(tile, &color, &coef, codes, budget);
                 }
                 // aim lower in proportion to the overshoot, and a little more
                 aim *= 0.9 * budget / added;
@@ -291,6 +291,135 @@ impl BudgetQuantiser {
             GroupCodes::quantise(Group::Color, Bits::B16, &color, n)?,
             GroupCodes::quantise(Group::Coef, Bits::B16, &coef, n)?,
         ])
+    }
+}
+
+/// Tries of the transform codec per tile before the uniform codes are kept.
+const TRANSFORM_TRIES: usize = 3;
+
+impl BudgetQuantiser {
+    /// The tile's colour and coefficient groups through the transform codec
+    /// (docs/FORMAT.md §5.4) where that is smaller: `uniform` met the budget
+    /// with uniform steps; each of its groups that codes a plane is re-coded
+    /// from the values on a fine grid (8 bits over the tile's range of each
+    /// plane when that rounding costs at most a tenth of the plane's share,
+    /// else 16), its DCT steps searched within the group's share of the
+    /// budget (weighted by the G-metric's diagonal, every stored texel
+    /// counted, so at least the core's error), and the whole tile's exact
+    /// added error checked again; a group is kept transform-coded only when
+    /// its tile payload is smaller than the uniform codes'.
+    fn with_transform(
+        &self,
+        tile: &TileValues,
+        color: &[f32],
+        coef: &[f32],
+        uniform: [GroupCodes; 2],
+        budget: f64,
+    ) -> Result<[GroupCodes; 2], TileError> {
+        use crate::codec::tile::{dct, Filter};
+        let n = tile.texels();
+        let core = tile.core_indices().len().max(1) as f64;
+        let (sw, sh) = (
+            tile.geom.stored_width() as usize,
+            tile.geom.stored_height() as usize,
+        );
+        let g = self.metric.g();
+        let unit = 255.0f64 * 255.0 / 3.0;
+        // per stored texel: Σ_c base_c² and kᵀGk, as the uniform path weighs them
+        let b2: Vec<f64> = (0..n)
+            .map(|t| (0..3).map(|c| (color[c * n + t] as f64).powi(2)).sum())
+            .collect();
+        let kgk: Vec<f64> = (0..n)
+            .map(|t| self.metric.quad(&std::array::from_fn(|j| coef[j * n + t] as f64)))
+            .collect();
+        let coded = |c: &GroupCodes| c.coded_planes();
+        let total = (coded(&uniform[0]) + coded(&uniform[1])).max(1) as f64;
+        let size = |c: &GroupCodes| -> Result<usize, TileError> {
+            Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &Filter::ALL)?.len())
+        };
+        let mut share = 1.0;
+        for _ in 0..TRANSFORM_TRIES {
+            let mut out = uniform.clone();
+            for (slot, (values, first)) in [(color, 0usize), (coef, 3usize)].into_iter().enumerate() {
+                let u = &uniform[slot];
+                let planes: Vec<usize> = (0..u.group.planes())
+                    .filter(|&i| u.planes[i].is_coded())
+                    .collect();
+                if planes.is_empty() {
+                    continue;
+                }
+                let group_budget = share * budget * planes.len() as f64 / total;
+                let plane_share = group_budget / planes.len() as f64;
+                let weight = |i: usize, t: usize| -> f64 {
+                    let p = first + i;
+                    if p < 3 {
+                        kgk[t] * unit / core
+                    } else {
+                        b2[t] * unit * g[p - 3][p - 3] / core
+                    }
+                };
+                // the grid: 8 bits when its rounding (step²/12 per texel) is cheap
+                let ranges: Vec<(f32, f32)> = planes
+                    .iter()
+                    .map(|&i| {
+                        let v = &values[i * n..(i + 1) * n];
+                        v.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
+                            (lo.min(x), hi.max(x))
+                        })
+                    })
+                    .collect();
+                let eight = planes.iter().zip(&ranges).all(|(&i, &(lo, hi))| {
+                    let step = (hi as f64 - lo as f64) / Bits::B8.max_code() as f64;
+                    let w: f64 = (0..n).map(|t| weight(i, t)).sum();
+                    step * step / 12.0 * w <= 0.1 * plane_share
+                });
+                let bits = if eight { Bits::B8 } else { Bits::B16 };
+                let mut codings = u.planes.clone();
+                let mut grid = Vec::with_capacity(planes.len() * n);
+                let mut weights = Vec::with_capacity(planes.len() * n);
+                for (&i, &(lo, hi)) in planes.iter().zip(&ranges) {
+                    let q = PlaneQuant::for_range(lo, hi, bits);
+                    codings[i] = PlaneCoding::Coded(q);
+                    let top = bits.max_code() as f32;
+                    for t in 0..n {
+                        grid.push((values[i * n + t] / q.scale + q.bias).clamp(0.0, top));
+                        weights.push((weight(i, t) * (q.scale as f64).powi(2)) as f32);
+                    }
+                }
+                let Some(found) = dct::encode_within(&grid, &weights, sw, sh, bits, group_budget, 3)? else {
+                    continue;
+                };
+                let mut codes = vec![0u16; planes.len() * n];
+                dct::decode_planes(
+                    &found.block,
+                    planes.len(),
+                    sw,
+                    sh,
+                    bits,
+                    u.group.name(),
+                    &mut codes,
+                )?;
+                let candidate = GroupCodes {
+                    group: u.group,
+                    bits,
+                    planes: codings,
+                    codes,
+                    transform: Some(found.block),
+                };
+                if size(&candidate)? < size(u)? {
+                    out[slot] = candidate;
+                }
+            }
+            if out[0].transform.is_none() && out[1].transform.is_none() {
+                return Ok(uniform);
+            }
+            let added = added_squared_error(&self.metric, tile, &out[0], &out[1]) / core;
+            if added <= budget {
+                return Ok(out);
+            }
+            share *= 0.7 * budget / added;
+        }
+        Ok(uniform)
     }
 }
 

@@ -328,25 +328,7 @@ impl<'q> StreamWriter<'q> {
             geom,
             groups: &gathered,
         };
-        let codes = self.quantiser.quantise_tile(&tile)?;
-        if codes.len() != groups.len() {
-            return Err(TileError::BadInput(format!(
-                "the quantiser gave {} groups for {}",
-                codes.len(),
-                groups.len()
-            )));
-        }
-        for (c, &group) in codes.iter().zip(&groups) {
-            if c.group != group || c.bits.count() > self.deepest.count() {
-                return Err(TileError::BadInput(format!(
-                    "the quantiser gave {} codes at {} bits for the {} group (at most {})",
-                    c.group.name(),
-                    c.bits.count(),
-                    group.name(),
-                    self.deepest.count()
-                )));
-            }
-        }
+        let codes = super::write_v2::quantise_checked(self.quantiser, &tile, self.deepest)?;
         tile::encode_tile_v2(&codes, geom, self.zstd_level, &tile::Filter::ALL)
     }
 

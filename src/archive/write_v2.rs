@@ -337,6 +337,8 @@ impl BudgetQuantiser {
         let size = |c: &GroupCodes| -> Result<usize, TileError> {
             Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &Filter::ALL)?.len())
         };
+        // the uniform groups' payload sizes, measured once
+        let mut uniform_size = [None, None];
         let mut share = 1.0;
         for _ in 0..TRANSFORM_TRIES {
             let mut out = uniform.clone();
@@ -406,7 +408,11 @@ impl BudgetQuantiser {
                     codes,
                     transform: Some(found.block),
                 };
-                if size(&candidate)? < size(u)? {
+                let before = match uniform_size[slot] {
+                    Some(bytes) => bytes,
+                    None => *uniform_size[slot].insert(size(u)?),
+                };
+                if size(&candidate)? < before {
                     out[slot] = candidate;
                 }
             }
@@ -601,6 +607,35 @@ fn gather_values(
     out
 }
 
+/// The quantiser's codes of `tile`, checked: one group per group of the
+/// tile, in its order, none deeper than `deepest`.
+pub(super) fn quantise_checked(
+    quantiser: &dyn TileQuantiser,
+    tile: &TileValues,
+    deepest: Bits,
+) -> Result<Vec<GroupCodes>, TileError> {
+    let codes = quantiser.quantise_tile(tile)?;
+    if codes.len() != tile.groups.len() {
+        return Err(TileError::BadInput(format!(
+            "the quantiser gave {} groups for {}",
+            codes.len(),
+            tile.groups.len()
+        )));
+    }
+    for (c, (group, _)) in codes.iter().zip(tile.groups) {
+        if c.group != *group || c.bits.count() > deepest.count() {
+            return Err(TileError::BadInput(format!(
+                "the quantiser gave {} codes at {} bits for the {} group (at most {})",
+                c.group.name(),
+                c.bits.count(),
+                group.name(),
+                deepest.count()
+            )));
+        }
+    }
+    Ok(codes)
+}
+
 /// Writes a version-2 archive to a seekable file: `levels[L]` the
 /// unquantised maps of level L, `residual[L]` its residual map (all empty:
 /// none stored), `normals[L]` its normals (empty: none stored), each tile's
@@ -702,25 +737,7 @@ pub fn write_per_tile_report(
                 geom,
                 groups: &values,
             };
-            let codes = quantiser.quantise_tile(&tile)?;
-            if codes.len() != groups.len() {
-                return Err(TileError::BadInput(format!(
-                    "the quantiser gave {} groups for {}",
-                    codes.len(),
-                    groups.len()
-                )));
-            }
-            for (c, &group) in codes.iter().zip(&groups) {
-                if c.group != group || c.bits.count() > deepest.count() {
-                    return Err(TileError::BadInput(format!(
-                        "the quantiser gave {} codes at {} bits for the {} group (at most {})",
-                        c.group.name(),
-                        c.bits.count(),
-                        group.name(),
-                        deepest.count()
-                    )));
-                }
-            }
+            let codes = quantise_checked(quantiser, &tile, deepest)?;
             let squared_error = match (
                 codes.iter().find(|c| c.group == Group::Color),
                 codes.iter().find(|c| c.group == Group::Coef),

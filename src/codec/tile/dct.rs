@@ -95,16 +95,16 @@ pub fn max_stream_len(planes: usize, w: usize, h: usize) -> usize {
 /// Bytes of a plane's entry at the start of the stream: f32 step, u8 width.
 const PLANE_HEADER: usize = 5;
 
-/// The quantised coefficients of one plane (`values` w × h in code units,
-/// row-major), in storage order, DC already predicted.
-fn forward(values: &[f32], w: usize, h: usize, step: f32, m: &[[f32; 8]; 8]) -> Vec<i32> {
+/// The DCT coefficients of one plane (`values` w × h in code units,
+/// row-major, the last blocks padded by repeating the edge), in storage
+/// order: frequency k of block b at k · B + b. Computed once per plane; the
+/// steps only change how they are quantised ([`levels`]).
+fn coefficients(values: &[f32], w: usize, h: usize, m: &[[f32; 8]; 8]) -> Vec<f64> {
     let (bx, by) = blocks_of(w, h);
     let order = frequency_order();
-    let mut levels = vec![0i32; bx * by * 64];
     let nb = bx * by;
-    let mut above = 0i32;
+    let mut out = vec![0f64; nb * 64];
     for j in 0..by {
-        let mut left = 0i32;
         for i in 0..bx {
             let mut block = [[0f64; 8]; 8];
             for (y, row) in block.iter_mut().enumerate() {
@@ -123,14 +123,31 @@ fn forward(values: &[f32], w: usize, h: usize, step: f32, m: &[[f32; 8]; 8]) -> 
             }
             let b = j * bx + i;
             for (f, &(u, v)) in order.iter().enumerate() {
-                let c: f64 = (0..8).map(|y| m[u][y] as f64 * t[y][v]).sum();
-                let q = (c / step as f64)
-                    .round()
-                    .clamp(-(MAX_LEVEL as f64), MAX_LEVEL as f64) as i32;
-                levels[f * nb + b] = q;
+                out[f * nb + b] = (0..8).map(|y| m[u][y] as f64 * t[y][v]).sum();
             }
-            // the DC predicted from the block to the left (the block above for
-            // the first of a row; 0 for the very first)
+        }
+    }
+    out
+}
+
+/// The quantised levels of one plane's [`coefficients`] at `step`, in the
+/// same order, the DC predicted from the block to the left (the block above
+/// for the first of a row; 0 for the very first).
+fn levels(coefficients: &[f64], w: usize, h: usize, step: f32) -> Vec<i32> {
+    let (bx, by) = blocks_of(w, h);
+    let mut levels: Vec<i32> = coefficients
+        .iter()
+        .map(|&c| {
+            (c / step as f64)
+                .round()
+                .clamp(-(MAX_LEVEL as f64), MAX_LEVEL as f64) as i32
+        })
+        .collect();
+    let mut above = 0i32;
+    for j in 0..by {
+        let mut left = 0i32;
+        for i in 0..bx {
+            let b = j * bx + i;
             let dc = levels[b];
             let pred = if i == 0 { above } else { left };
             if i == 0 {
@@ -186,21 +203,31 @@ pub fn encode_planes(
         ));
     }
     let m = basis();
-    let mut stream = Vec::with_capacity(n * steps.len() / 2);
-    let planes: Vec<Vec<u32>> = steps
+    let planes: Vec<Vec<f64>> = (0..steps.len())
+        .map(|p| coefficients(&values[p * n..(p + 1) * n], w, h, &m))
+        .collect();
+    encode_coefficients(&planes, w, h, steps, zstd_level)
+}
+
+/// The zstd frame of a codec-1 block from the planes' [`coefficients`]
+/// quantised at `steps` (checked by the callers).
+fn encode_coefficients(
+    planes: &[Vec<f64>],
+    w: usize,
+    h: usize,
+    steps: &[f32],
+    zstd_level: i32,
+) -> Result<Vec<u8>, TileError> {
+    let planes: Vec<Vec<u32>> = planes
         .iter()
-        .enumerate()
-        .map(|(p, &step)| {
-            forward(&values[p * n..(p + 1) * n], w, h, step, &m)
-                .into_iter()
-                .map(zigzag)
-                .collect()
-        })
+        .zip(steps)
+        .map(|(c, &step)| levels(c, w, h, step).into_iter().map(zigzag).collect())
         .collect();
     let widths: Vec<u8> = planes
         .iter()
         .map(|z| width_of(z.iter().copied().max().unwrap_or(0)))
         .collect();
+    let mut stream = Vec::with_capacity(planes.len() * (PLANE_HEADER + planes[0].len()));
     for (s, &width) in steps.iter().zip(&widths) {
         stream.extend_from_slice(&s.to_le_bytes());
         stream.push(width);
@@ -461,10 +488,26 @@ pub fn encode_within(
             .map(|&m| ((s / m.sqrt()) as f32).clamp(MIN_STEP, 1e6))
             .collect()
     };
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err(TileError::BadInput(
+            "a transform-coded value is not finite".into(),
+        ));
+    }
+    // the transform once; each trial only quantises and compresses
+    let m = basis();
+    let transformed: Vec<Vec<f64>> = values
+        .chunks_exact(n)
+        .map(|v| coefficients(v, w, h, &m))
+        .collect();
     let mut codes = vec![0u16; values.len()];
     let mut trial = |s: f64| -> Result<WithinBudget, TileError> {
         let steps = steps_for(s);
-        let block = encode_planes(values, w, h, &steps, zstd_level)?;
+        if let Some(s) = steps.iter().find(|s| !(s.is_finite() && **s >= MIN_STEP)) {
+            return Err(TileError::BadInput(format!(
+                "transform step {s} is not a finite number ≥ {MIN_STEP}"
+            )));
+        }
+        let block = encode_coefficients(&transformed, w, h, &steps, zstd_level)?;
         decode_planes(&block, planes, w, h, bits, "group", &mut codes)?;
         Ok(WithinBudget {
             error: weighted_error(values, weights, &codes),

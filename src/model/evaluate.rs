@@ -42,11 +42,11 @@ pub struct TexelEvaluator {
 
 impl TexelEvaluator {
     pub fn new(params: &QuantParams, light: &LightDir, k: f32) -> TexelEvaluator {
-        let (w, w0) = weights(&params.coef, light);
+        let (w, w0, range) = weights(&params.coef, light);
         TexelEvaluator {
             w,
             w0,
-            color_gain: brightness(k) / params.bits.max_code() as f32,
+            color_gain: brightness(k) / params.bits.max_code() as f32 * range,
             color_quant: None,
         }
     }
@@ -61,11 +61,11 @@ impl TexelEvaluator {
         light: &LightDir,
         k: f32,
     ) -> TexelEvaluator {
-        let (w, w0) = weights(coef, light);
+        let (w, w0, range) = weights(coef, light);
         TexelEvaluator {
             w,
             w0,
-            color_gain: brightness(k),
+            color_gain: brightness(k) * range,
             color_quant: Some(*color),
         }
     }
@@ -108,18 +108,42 @@ impl TexelEvaluator {
     }
 }
 
-/// w_j = f32(s_j·b_j) and W0 = f32(−Σ β_j s_j b_j), in f64 (docs/FORMAT.md §7.2).
-fn weights(coef: &[PlaneQuant; TERMS], light: &LightDir) -> ([f32; TERMS], f32) {
+/// w_j = f32(s_j·b_j) and W0 = f32(−Σ β_j s_j b_j), in f64 (docs/FORMAT.md §7.2),
+/// and the factor 2^e (1 for every texture relume writes) the gain is to be
+/// multiplied by: when f = W0 + Σ q_j w_j could leave the f32 range (a
+/// manifest whose −β·s exceeds what an f32 coefficient can be, §7.6), the
+/// weights are scaled by 2^−e and the gain by 2^e. Powers of two scale f32
+/// values exactly, so the result is the f32 evaluation without overflow of
+/// the partial sums, not `inf` where the relit value itself is finite.
+fn weights(coef: &[PlaneQuant; TERMS], light: &LightDir) -> ([f32; TERMS], f32, f32) {
     let b = light.basis();
-    let mut w = [0f32; TERMS];
+    let mut w = [0f64; TERMS];
     let mut w0 = 0f64;
     for j in 0..TERMS {
         let s = coef[j].scale as f64;
-        w[j] = (s * b[j]) as f32;
+        w[j] = s * b[j];
         w0 -= coef[j].bias as f64 * s * b[j];
     }
-    (w, w0 as f32)
+    // A bound on |f| and on every partial sum, for codes up to 16 bits.
+    let bound = w0.abs() + w.iter().map(|w| w.abs() * 65535.0).sum::<f64>();
+    let e = if bound.is_finite() && bound > SUM_LIMIT {
+        ((bound / SUM_LIMIT).log2().ceil() as i32).min(127)
+    } else {
+        0
+    };
+    let down = 2f64.powi(-e);
+    (
+        w.map(|w| (w * down) as f32),
+        (w0 * down) as f32,
+        2f64.powi(e) as f32,
+    )
 }
+
+/// The bound on |f| above which the weights are scaled down: 2^120, so the
+/// seven-term sum stays well inside f32's 2^128. (e ≤ 127 keeps 2^e finite;
+/// |β·s| of f32 numbers is below 2^256, so only sums beyond 2^247 may still
+/// saturate.)
+const SUM_LIMIT: f64 = 1.329_227_995_784_916e36;
 
 /// k if finite and ≥ 0, else 0.
 fn brightness(k: f32) -> f32 {

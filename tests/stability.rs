@@ -531,7 +531,10 @@ fn weights_beyond_the_f32_range_relight_as_the_f64_reference() {
     let biases = [0.0, 0.0, 2.81e29, 0.0, 0.0, 0.0];
     let params = QuantParams {
         bits: Bits::B8,
-        coef: std::array::from_fn(|j| PlaneQuant { scale: scales[j], bias: biases[j] }),
+        coef: std::array::from_fn(|j| PlaneQuant {
+            scale: scales[j],
+            bias: biases[j],
+        }),
     };
     let light = LightDir::new(-0.952, 0.306, 0.0).unwrap();
     let (color, coef) = ([0u16, 0, 1], [0u16; TERMS]);
@@ -539,10 +542,16 @@ fn weights_beyond_the_f32_range_relight_as_the_f64_reference() {
     assert_relit_matches_reference(&rgb, &params, &light, 12.4, &color, &coef).unwrap();
     assert!(rgb[2] > 1e37 && rgb[2] < 1e38, "{rgb:?}");
     // The per-tile evaluator shares the weights.
-    let unit = PlaneQuant { scale: 1.0 / 255.0, bias: 0.0 };
+    let unit = PlaneQuant {
+        scale: 1.0 / 255.0,
+        bias: 0.0,
+    };
     let tile = TexelEvaluator::for_tile(&[unit; 3], &params.coef, &light, 12.4);
     let per_tile = tile.texel(&color, &coef);
-    assert!((per_tile[2] as f64 / rgb[2] as f64 - 1.0).abs() < 1e-5, "{per_tile:?} vs {rgb:?}");
+    assert!(
+        (per_tile[2] as f64 / rgb[2] as f64 - 1.0).abs() < 1e-5,
+        "{per_tile:?} vs {rgb:?}"
+    );
 }
 
 /// Extreme codes of a texture quantised from ordinary coefficients: every

@@ -38,6 +38,10 @@ pub struct TexelEvaluator {
     /// Per-tile quantisation only: each colour plane's (scale, bias), base_c =
     /// (q_c − bias) · scale.
     color_quant: Option<[PlaneQuant; 3]>,
+    /// Per-tile quantisation only: the 2^e of [`weights`] (1 for every
+    /// texture relume writes), applied after the colour so that k · f, with
+    /// f beyond f32, never overflows where base · k · f is finite.
+    tile_range: f32,
 }
 
 impl TexelEvaluator {
@@ -48,6 +52,7 @@ impl TexelEvaluator {
             w0,
             color_gain: brightness(k) / params.bits.max_code() as f32 * range,
             color_quant: None,
+            tile_range: 1.0,
         }
     }
 
@@ -65,8 +70,9 @@ impl TexelEvaluator {
         TexelEvaluator {
             w,
             w0,
-            color_gain: brightness(k) * range,
+            color_gain: brightness(k),
             color_quant: Some(*color),
+            tile_range: range,
         }
     }
 
@@ -104,7 +110,8 @@ impl TexelEvaluator {
     #[inline]
     fn texel_per_tile(&self, q: &[PlaneQuant; 3], color: &[u16], coef: &[u16]) -> [f32; 3] {
         let g = self.color_gain * self.luminance(coef);
-        std::array::from_fn(|c| clamp_value(((color[c] as f32 - q[c].bias) * q[c].scale) * g))
+        let range = self.tile_range;
+        std::array::from_fn(|c| clamp_value(((color[c] as f32 - q[c].bias) * q[c].scale) * g * range))
     }
 }
 
@@ -241,9 +248,10 @@ impl TexelEvaluator {
                         }
                     }
                     Some(q) => {
-                        let (bias, scale) = (q[c].bias, q[c].scale);
+                        let (bias, scale, range) = (q[c].bias, q[c].scale, self.tile_range);
                         for i in 0..len {
-                            dst[i] = sample(((src[i].value() - bias) * scale) * g[i]);
+                            // × range: exact (a power of two, 1 in practice)
+                            dst[i] = sample(((src[i].value() - bias) * scale) * g[i] * range);
                         }
                     }
                 }

@@ -457,7 +457,7 @@ pub fn write_texture_report(
             }
             let quantiser = archive::BudgetQuantiser::new(max_error, opts.bits)
                 .map_err(|e| ArchiveError::BadInput(e.to_string()))?;
-            let manifest = fitted.manifest.clone().into_per_tile(Bits::B16);
+            let mut manifest = fitted.manifest.clone().into_per_tile(Bits::B16);
             let mut tmp = tempfile::tempfile().map_err(ArchiveError::from)?;
             let (stats, report) = archive::write_per_tile_report(
                 &mut tmp,
@@ -472,6 +472,8 @@ pub fn write_texture_report(
             tmp.rewind().map_err(ArchiveError::from)?;
             std::io::copy(&mut tmp, out).map_err(ArchiveError::from)?;
             out.flush().map_err(ArchiveError::from)?;
+            // the manifest as written: with the storage summary
+            manifest.storage = Some(report.summary());
             Ok((stats.bytes, manifest, Some(report)))
         }
     }
@@ -739,7 +741,8 @@ pub fn fit_capture_streamed(
     let writer = writer.expect("a capture has at least one row");
     let manifest = per_tile_manifest(cap, opts, &report, None, writer.stores_normals())?;
     let mut clock = stage_cpu::Clock::new();
-    let stats = writer.finish(file, &manifest)?;
+    // the manifest as written: with the tiles' storage summary
+    let (manifest, stats, _) = writer.finish_report(file, &manifest)?;
     clock.lap("write");
     Ok((manifest, report, stats))
 }
@@ -768,7 +771,7 @@ pub fn fit_capture_per_tile_whole(
         }
         None => Vec::new(),
     };
-    let stats = archive::write_per_tile(
+    let (stats, storage) = archive::write_per_tile_report(
         file,
         &manifest,
         &pyr.levels,
@@ -777,6 +780,8 @@ pub fn fit_capture_per_tile_whole(
         &write_options(opts),
         quantiser,
     )?;
+    let mut manifest = manifest;
+    manifest.storage = Some(storage.summary());
     Ok((manifest, report, stats))
 }
 

@@ -523,3 +523,156 @@ fn the_cli_chooses_the_storage() {
     }
     assert!(!dir.path().join("bad.relume").exists());
 }
+
+/// `v` serialised and parsed again, as a manifest read back from an archive
+/// is (serde_json's f64 parse may differ from the value by an ulp).
+fn via_json<T: serde::Serialize + serde::de::DeserializeOwned>(v: &T) -> T {
+    serde_json::from_slice(&serde_json::to_vec(v).unwrap()).unwrap()
+}
+
+/// The manifest's storage summary (docs/FORMAT.md §5.5) is the report's,
+/// and every number in it is recomputed here from the archive alone (its
+/// tiles' byte ranges, coarsest level first, and their decoded values
+/// against the unquantised levels).
+#[test]
+fn the_manifest_carries_the_storage_summary_recomputed_from_the_tiles() {
+    let g = gram();
+    for (budget, border) in [(1.0f32, 1u32), (4.0, 0)] {
+        let m = maps(11, 1.3);
+        let w = write_budget(&m, budget, border);
+        let s = w
+            .index
+            .manifest
+            .storage
+            .clone()
+            .expect("a version-2 manifest carries its storage summary");
+        assert_eq!(s.max_error, Some(budget));
+        // the manifest is JSON, whose f64 parse may be an ulp off
+        // (serde_json without float_roundtrip): the report as read back
+        assert_eq!(s, via_json(&w.report.summary()));
+        let mut seen = std::collections::HashSet::new();
+        let mut total = 0u64;
+        for (l, want) in w.pyramid.levels.iter().enumerate().rev() {
+            let info = &w.index.manifest.levels[l];
+            let mut bytes = 0u64;
+            for y in 0..info.tiles_y {
+                for x in 0..info.tiles_x {
+                    let r = w.index.tile_range(l as u32, x, y).unwrap().unwrap();
+                    if seen.insert((r.start, r.end)) {
+                        bytes += r.end - r.start;
+                    }
+                }
+            }
+            total += bytes;
+            let texels = want.texels() as f64;
+            assert_eq!(s.levels[l].level, l as u32);
+            assert_eq!(
+                s.levels[l].bytes_per_texel,
+                via_json(&(bytes as f64 / texels)),
+                "level {l}"
+            );
+            let got =
+                archive::read_values(&w.index, &w.file, l as u32, Region::full(want.width, want.height))
+                    .unwrap();
+            let (mut sum, mut worst) = (0.0f64, 0.0f64);
+            for core in tiles(want.width, want.height) {
+                let tile: f64 = core.iter().map(|&t| metric_mse(&g, want, &got, t)).sum();
+                sum += tile;
+                worst = worst.max(tile / core.len() as f64);
+            }
+            let (rmse, max) = ((sum / texels).sqrt(), worst.sqrt());
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.max(1e-3);
+            assert!(
+                close(s.levels[l].added_rmse, rmse),
+                "level {l}: {:?} vs {rmse}",
+                s.levels[l]
+            );
+            assert!(
+                close(s.levels[l].added_rmse_max, max),
+                "level {l}: {:?} vs {max}",
+                s.levels[l]
+            );
+            assert!(max <= budget as f64 * (1.0 + 1e-9) && rmse <= max + 1e-12);
+        }
+        // the distinct ranges are the whole tile data section
+        let data = w.index.header().data_range();
+        assert_eq!(total, data.end - data.start);
+        assert_eq!(
+            s.tile_bytes_per_texel,
+            via_json(&(total as f64 / m.texels() as f64))
+        );
+    }
+}
+
+/// A version-1 manifest has no `storage` key (its JSON is as before);
+/// a summary in a version-1 manifest, or one with the wrong level count,
+/// is refused.
+#[test]
+fn a_storage_summary_belongs_to_version_2_only() {
+    let w = write_budget(&maps(2, 1.0), 2.0, 1);
+    let summary = w.index.manifest.storage.clone().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let capture = synth_capture(dir.path());
+    let opts = FitOptions {
+        storage: Storage::Lossless,
+        ..FitOptions::default()
+    };
+    let mut bytes = Vec::new();
+    let (v1, _) = pipeline::fit_to_archive(&capture, &opts, &NoProgress, &mut bytes).unwrap();
+    assert!(v1.storage.is_none());
+    let json = serde_json::to_value(&v1).unwrap();
+    assert!(json.get("storage").is_none(), "version 1 writes no storage key");
+    let mut bad = v1.clone();
+    bad.storage = Some(summary.clone());
+    assert!(bad.validate().is_err(), "a summary in a version-1 manifest");
+    let mut short = w.index.manifest.clone();
+    short.storage.as_mut().unwrap().levels.pop();
+    assert!(short.validate().is_err(), "a summary missing a level");
+    let mut negative = w.index.manifest.clone();
+    negative.storage.as_mut().unwrap().levels[0].added_rmse = -1.0;
+    assert!(negative.validate().is_err());
+    assert!(w.index.manifest.validate().is_ok());
+}
+
+/// The streamed writer (`fit_capture_streamed`, a `StreamWriter` with the
+/// budget) writes the same archive as the whole-pyramid one, storage
+/// summary included, and returns the manifest it wrote.
+#[test]
+fn the_streamed_budget_writer_carries_the_same_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = synth_capture(dir.path());
+    let cap = Capture::open(&capture, &CaptureLimits::default()).unwrap();
+    let opts = FitOptions {
+        tile_size: 16,
+        ..FitOptions::default()
+    };
+    let quantiser = BudgetQuantiser::new(1.5, opts.bits).unwrap();
+    let mut streamed = tempfile::tempfile().unwrap();
+    let (ms, _, stats) =
+        pipeline::fit_capture_streamed(&cap, &opts, &quantiser, &NoProgress, &mut streamed).unwrap();
+    let mut whole = tempfile::tempfile().unwrap();
+    let (mw, _, _) =
+        pipeline::fit_capture_per_tile_whole(&cap, &opts, &quantiser, &NoProgress, &mut whole).unwrap();
+    let summary = ms.storage.clone().expect("the streamed manifest has the summary");
+    assert_eq!(ms.storage, mw.storage);
+    assert_eq!(summary.max_error, Some(1.5));
+    assert_eq!(summary.levels.len(), ms.levels.len());
+    assert!(summary.levels.iter().all(|l| l.added_rmse_max <= 1.5 + 1e-9));
+    let read = |f: &std::fs::File| {
+        let mut v = Vec::new();
+        use std::io::{Read, Seek};
+        let mut f = f.try_clone().unwrap();
+        f.rewind().unwrap();
+        f.read_to_end(&mut v).unwrap();
+        v
+    };
+    let (a, b) = (read(&streamed), read(&whole));
+    assert_eq!(a.len() as u64, stats.bytes);
+    assert!(a == b, "streamed and whole archives differ");
+    let index = archive::open(&streamed).unwrap();
+    assert_eq!(
+        index.manifest,
+        via_json(&ms),
+        "the manifest returned is the one written"
+    );
+}

@@ -83,6 +83,49 @@ pub struct Manifest {
     pub source_sha256: Option<String>,
     /// The mip filter that built levels 1.. (`refactor` or `naive`).
     pub mip_filter: String,
+    /// Version 2 only: what the tiles cost and what storing them adds to the
+    /// relit image, per level (docs/FORMAT.md §5.5). Absent in version 1 and
+    /// in version-2 archives written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub storage: Option<StorageSummary>,
+}
+
+/// What a version-2 archive's tiles cost and add (docs/FORMAT.md §5.5):
+/// every number can be recomputed from the archive's tiles and the
+/// unquantised levels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StorageSummary {
+    /// The error budget the tiles were written to (RMSE, 8-bit units,
+    /// G-metric, docs/FORMAT.md §5.3); null for fixed depths (`--per-tile`).
+    pub max_error: Option<f32>,
+    /// Bytes of the distinct tile payloads of every level per level-0 texel
+    /// (the archive's header, directories and this manifest not counted).
+    pub tile_bytes_per_texel: f64,
+    /// Per coefficient plane k0..k5, `[min, max]` of the values the tiles
+    /// decode to over every level's core texels (`[0, 0]` when none is
+    /// finite): one range per plane, for the exports that need one (the
+    /// relight web format, KTX2; [`Manifest::single_quant`]).
+    pub coef_range: [[f32; 2]; TERMS],
+    /// One entry per level, level 0 first.
+    pub levels: Vec<LevelStorage>,
+}
+
+/// One level of a [`StorageSummary`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LevelStorage {
+    pub level: u32,
+    /// Bytes of the level's distinct tile payloads (a payload stored earlier,
+    /// e.g. by a coarser level, counted there) per texel of the level.
+    pub bytes_per_texel: f64,
+    /// RMSE (8-bit units, per channel, G-metric over the hemisphere of
+    /// lights) that storing the colour and coefficients adds over all the
+    /// level's texels, against the unquantised level: the root of the mean
+    /// of the tiles' squared errors weighted by their core texels.
+    pub added_rmse: f64,
+    /// The largest added RMSE of any one tile of the level (over its core
+    /// texels): what the budget bounds.
+    #[serde(default)]
+    pub added_rmse_max: f64,
 }
 
 /// The relighting formula recorded in every manifest.
@@ -228,6 +271,7 @@ pub fn build_manifest(input: ManifestInput) -> Result<Manifest, ArchiveError> {
         import_rmse: None,
         source_sha256: input.source_sha256,
         mip_filter: input.mip_filter.name().into(),
+        storage: None,
     };
     manifest.check().map_err(ManifestProblem::when_writing)?;
     Ok(manifest)
@@ -237,6 +281,31 @@ impl Manifest {
     /// True when every tile carries its own quantisation (version 2).
     pub fn per_tile_quantisation(&self) -> bool {
         self.version == FORMAT_VERSION_2
+    }
+
+    /// One coefficient quantisation for the whole texture at the manifest's
+    /// depth, for exports that need one range per plane: version 1's planes;
+    /// for version 2 the range the tiles decode to (`storage.coef_range`,
+    /// docs/FORMAT.md §5.5), None when the manifest has no storage summary
+    /// (then only a pass over every tile can tell).
+    pub fn single_quant(&self) -> Result<Option<QuantParams>, ArchiveError> {
+        if !self.per_tile_quantisation() {
+            return self.quant_params().map(Some);
+        }
+        Ok(self.single_quant_at(self.bit_depth()?))
+    }
+
+    /// Version 2: [`Manifest::single_quant`]'s range at depth `bits` (e.g.
+    /// 8 for an 8-bit export of a texture whose tiles go up to 16); None in
+    /// version 1 (its planes fix the depth) or without a storage summary.
+    pub fn single_quant_at(&self, bits: Bits) -> Option<QuantParams> {
+        if !self.per_tile_quantisation() {
+            return None;
+        }
+        self.storage.as_ref().map(|s| QuantParams {
+            bits,
+            coef: s.coef_range.map(|[lo, hi]| PlaneQuant::for_range(lo, hi, bits)),
+        })
     }
 
     /// The bit depth of every plane (version 2: the deepest a tile's group may use).
@@ -408,6 +477,9 @@ impl Manifest {
                 return Err(Invalid(format!("level entry {info:?} should be {want:?}")));
             }
         }
+        if let Some(storage) = &self.storage {
+            self.check_storage(storage)?;
+        }
         let mut names: Vec<&str> = COLOR_PLANES.iter().chain(&COEF_PLANES).copied().collect();
         // the optional groups by count: 10 = residual, 12 = normals, 13 = both
         match self.planes.len() {
@@ -440,6 +512,43 @@ impl Manifest {
                     "plane {name} has scale {} and bias {}",
                     p.scale, p.bias
                 )));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Manifest {
+    /// A storage summary belongs to version 2 and lists every level in
+    /// order with finite, non-negative numbers.
+    fn check_storage(&self, storage: &StorageSummary) -> Result<(), ManifestProblem> {
+        if !self.per_tile_quantisation() {
+            return Err(Invalid("a storage summary in a version-1 manifest".into()));
+        }
+        if storage.levels.len() != self.levels.len() {
+            return Err(Invalid(format!(
+                "the storage summary lists {} levels, the texture has {}",
+                storage.levels.len(),
+                self.levels.len()
+            )));
+        }
+        let fine = |v: f64| v.is_finite() && v >= 0.0;
+        let budget_fine = storage.max_error.is_none_or(|e| fine(e as f64));
+        let ranges_fine = storage
+            .coef_range
+            .iter()
+            .all(|[lo, hi]| lo.is_finite() && hi.is_finite() && lo <= hi);
+        if !budget_fine || !ranges_fine || !fine(storage.tile_bytes_per_texel) {
+            return Err(Invalid(format!(
+                "storage summary budget {:?}, {} tile bytes per texel, coefficient ranges {:?}",
+                storage.max_error, storage.tile_bytes_per_texel, storage.coef_range
+            )));
+        }
+        for (i, l) in storage.levels.iter().enumerate() {
+            if l.level as usize != i
+                || !(fine(l.bytes_per_texel) && fine(l.added_rmse) && fine(l.added_rmse_max))
+            {
+                return Err(Invalid(format!("storage summary entry {i}: {l:?}")));
             }
         }
         Ok(())

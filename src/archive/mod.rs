@@ -31,8 +31,8 @@ use pmtiles::{Compression, PmTilesWriter, TileCoord, TileId, TileType};
 use rayon::prelude::*;
 
 pub use manifest::{
-    build_manifest, LevelInfo, Manifest, ManifestInput, PlaneInfo, FORMAT_NAME, FORMAT_VERSION,
-    FORMAT_VERSION_2, NORMAL_PLANES, PER_TILE,
+    build_manifest, LevelInfo, LevelStorage, Manifest, ManifestInput, PlaneInfo, StorageSummary, FORMAT_NAME,
+    FORMAT_VERSION, FORMAT_VERSION_2, NORMAL_PLANES, PER_TILE,
 };
 
 use crate::codec::tile::{self, GroupSet, TileGeometry};
@@ -45,7 +45,7 @@ pub use read::{
 pub use stream::StreamWriter;
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
 pub use write_v2::{
-    added_squared_error, write_per_tile, write_per_tile_report, BudgetQuantiser, LevelStorage, StorageReport,
+    added_squared_error, write_per_tile, write_per_tile_report, BudgetQuantiser, StorageReport,
     TileQuantiser, TileRanges, TileValues, RESIDUAL_STEP,
 };
 

@@ -16,9 +16,11 @@
 
 use std::sync::Mutex;
 
-use super::write::{bad, write_tiles};
+use super::write::bad;
+use super::write_v2::{write_encoded, EncodedTile};
 use super::*;
 use crate::codec::tile::{Group, TileError};
+use crate::model::budget::Metric;
 use crate::model::{Bits, FloatMaps};
 use crate::pyramid::{self, MipFilter};
 
@@ -74,8 +76,9 @@ struct Level {
     have: u32,
     /// Rows already reduced into the level above (always even until the last).
     reduced: u32,
-    /// The compressed tiles, row by row; taken by [`StreamWriter::finish`].
-    payloads: Vec<Mutex<Vec<u8>>>,
+    /// The compressed tiles and their added errors, row by row; taken by
+    /// [`StreamWriter::finish`].
+    payloads: Vec<Mutex<EncodedTile>>,
 }
 
 /// A version-2 archive written from level 0's rows as they arrive (module docs).
@@ -88,6 +91,7 @@ pub struct StreamWriter<'q> {
     normals: bool,
     deepest: Bits,
     quantiser: &'q dyn TileQuantiser,
+    metric: Metric,
     levels: Vec<Level>,
 }
 
@@ -137,7 +141,7 @@ impl<'q> StreamWriter<'q> {
                     have: 0,
                     reduced: 0,
                     payloads: (0..tiles_x as usize * tiles_y as usize)
-                        .map(|_| Mutex::new(Vec::new()))
+                        .map(|_| Mutex::new(EncodedTile::default()))
                         .collect(),
                 }
             })
@@ -151,6 +155,7 @@ impl<'q> StreamWriter<'q> {
             normals,
             deepest,
             quantiser,
+            metric: Metric::new(),
             levels,
         })
     }
@@ -289,7 +294,7 @@ impl<'q> StreamWriter<'q> {
 
     /// One tile's groups, gathered from the window as `write_per_tile`
     /// gathers them from the whole level, quantised and encoded.
-    fn encode(&self, level: u32, lv: &Level, geom: &TileGeometry) -> Result<Vec<u8>, TileError> {
+    fn encode(&self, level: u32, lv: &Level, geom: &TileGeometry) -> Result<EncodedTile, TileError> {
         let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
         let (x0, y0) = geom.stored_origin();
         let (x0, mw) = (x0 as usize, lv.width as usize);
@@ -328,8 +333,7 @@ impl<'q> StreamWriter<'q> {
             geom,
             groups: &gathered,
         };
-        let codes = super::write_v2::quantise_checked(self.quantiser, &tile, self.deepest)?;
-        tile::encode_tile_v2(&codes, geom, self.zstd_level, &tile::Filter::ALL)
+        super::write_v2::encode_tile(&self.metric, self.quantiser, &tile, self.deepest, self.zstd_level)
     }
 
     /// Reduces the rows of level `l` not yet reduced, in pairs (all of them
@@ -446,8 +450,21 @@ impl<'q> StreamWriter<'q> {
 
     /// Writes the archive to a seekable file once every row was added:
     /// `manifest` must be the version-2 manifest of this texture
-    /// ([`Manifest::into_per_tile`]) with exactly the groups written.
+    /// ([`Manifest::into_per_tile`]) with exactly the groups written; the
+    /// archive's manifest is it with the tiles' storage summary
+    /// ([`StreamWriter::finish_report`]).
     pub fn finish(self, file: &mut std::fs::File, manifest: &Manifest) -> Result<WriteStats, ArchiveError> {
+        self.finish_report(file, manifest).map(|(_, stats, _)| stats)
+    }
+
+    /// As [`StreamWriter::finish`]: the manifest written (`manifest` with
+    /// the storage summary, docs/FORMAT.md §5.5), what was stored and the
+    /// storage report, as [`super::write_per_tile_report`] gives them.
+    pub fn finish_report(
+        self,
+        file: &mut std::fs::File,
+        manifest: &Manifest,
+    ) -> Result<(Manifest, WriteStats, StorageReport), ArchiveError> {
         manifest
             .check()
             .map_err(manifest::ManifestProblem::when_writing)?;
@@ -483,19 +500,8 @@ impl<'q> StreamWriter<'q> {
                 lv.have, lv.height
             )));
         }
-        let levels = &self.levels;
-        let ts = self.tile_size;
-        write_tiles(
-            file,
-            manifest,
-            |_| (),
-            |level, _, geom| {
-                let lv = &levels[level];
-                let i = (geom.y / ts * lv.tiles_x + geom.x / ts) as usize;
-                Ok(std::mem::take(
-                    &mut *lv.payloads[i].lock().expect("no tile encoder panicked"),
-                ))
-            },
-        )
+        let max_error = self.quantiser.max_error();
+        let tiles = self.levels.into_iter().map(|lv| lv.payloads).collect();
+        write_encoded(file, manifest, tiles, max_error)
     }
 }

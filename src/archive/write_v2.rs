@@ -9,9 +9,9 @@
 //! per level with the bytes ([`StorageReport`]).
 
 use std::collections::HashSet;
-use std::hash::{Hash, Hasher};
 use std::sync::Mutex;
 
+use super::manifest::{LevelStorage, StorageSummary};
 use super::write::{bad, write_tiles};
 use super::*;
 use crate::codec::tile::{Group, GroupCodes, PlaneChoice, PlaneCoding, TileError};
@@ -526,7 +526,8 @@ pub fn added_squared_error(metric: &Metric, tile: &TileValues, color: &GroupCode
 }
 
 /// What a version-2 archive's storage costs and adds, per level
-/// (docs/FORMAT.md §5.3).
+/// (docs/FORMAT.md §5.3, §5.5): the manifest's [`StorageSummary`] and the
+/// whole archive's size.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StorageReport {
     /// The budget kept (RMSE, 8-bit units, G-metric), null without one.
@@ -534,28 +535,153 @@ pub struct StorageReport {
     /// Bytes of the whole archive per level-0 texel (every level, every
     /// stored plane, headers and directories).
     pub bytes_per_texel: f64,
+    /// The distinct tile payloads alone per level-0 texel.
+    pub tile_bytes_per_texel: f64,
+    /// As in the manifest's summary.
+    pub coef_range: [[f32; 2]; TERMS],
     pub levels: Vec<LevelStorage>,
 }
 
-/// One level of a [`StorageReport`].
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct LevelStorage {
-    pub level: u32,
-    /// Bytes of the level's distinct tile payloads (a payload stored earlier,
-    /// e.g. by a coarser level, counted there) per texel of the level.
-    pub bytes_per_texel: f64,
-    /// RMSE (8-bit units, per channel, G-metric over the hemisphere of
-    /// lights) that storing the colour and coefficients adds over the
-    /// level's texels, against the unquantised level.
-    pub added_rmse: f64,
+impl StorageReport {
+    /// The report of an archive of `bytes` whose tiles are summed up in `summary`.
+    pub fn new(summary: &StorageSummary, bytes: u64, texels0: u64) -> StorageReport {
+        StorageReport {
+            max_error: summary.max_error,
+            bytes_per_texel: bytes as f64 / texels0.max(1) as f64,
+            tile_bytes_per_texel: summary.tile_bytes_per_texel,
+            coef_range: summary.coef_range,
+            levels: summary.levels.clone(),
+        }
+    }
+
+    /// The summary the archive's manifest carries (`Manifest::storage`).
+    pub fn summary(&self) -> StorageSummary {
+        StorageSummary {
+            max_error: self.max_error,
+            tile_bytes_per_texel: self.tile_bytes_per_texel,
+            coef_range: self.coef_range,
+            levels: self.levels.clone(),
+        }
+    }
 }
 
-/// Per level, while writing: squared error, texels, distinct bytes.
-#[derive(Default)]
-struct LevelSums {
-    squared_error: f64,
-    texels: u64,
-    bytes: u64,
+/// One encoded tile, before it is written: its payload, the squared
+/// error its colour and coefficient codes add ([`added_squared_error`]) and
+/// the range of its decoded coefficients over its core texels.
+#[derive(Clone, Debug)]
+pub(super) struct EncodedTile {
+    pub payload: Vec<u8>,
+    pub squared_error: f64,
+    /// Per plane k0..k5: the smallest and largest finite decoded value
+    /// (∞ and −∞ for none).
+    pub coef_range: [[f32; 2]; TERMS],
+}
+
+impl Default for EncodedTile {
+    fn default() -> Self {
+        EncodedTile {
+            payload: Vec::new(),
+            squared_error: 0.0,
+            coef_range: [[f32::INFINITY, f32::NEG_INFINITY]; TERMS],
+        }
+    }
+}
+
+/// The storage summary of a version-2 archive's tiles, `tiles[L]` level L's
+/// in row-major order: bytes counted once per distinct payload in the order
+/// the archive stores them (coarsest level first, so a payload a finer level
+/// shares with a coarser one is the coarser one's), errors per level and
+/// the worst tile's.
+pub(super) fn storage_summary(
+    manifest: &Manifest,
+    tiles: &[Vec<EncodedTile>],
+    max_error: Option<f32>,
+) -> StorageSummary {
+    let mut seen: HashSet<&[u8]> = HashSet::new();
+    let mut levels: Vec<LevelStorage> = Vec::with_capacity(tiles.len());
+    let mut range = [[f32::INFINITY, f32::NEG_INFINITY]; TERMS];
+    let mut total = 0u64;
+    let t = manifest.tile_size;
+    for (l, info) in manifest.levels.iter().enumerate().rev() {
+        let (mut bytes, mut squared, mut worst) = (0u64, 0f64, 0f64);
+        for (i, tile) in tiles[l].iter().enumerate() {
+            let (tx, ty) = (i as u32 % info.tiles_x, i as u32 / info.tiles_x);
+            let core = ((info.width - tx * t).min(t) as u64 * (info.height - ty * t).min(t) as u64).max(1);
+            if seen.insert(tile.payload.as_slice()) {
+                bytes += tile.payload.len() as u64;
+            }
+            squared += tile.squared_error;
+            worst = worst.max(tile.squared_error / core as f64);
+            for (r, t) in range.iter_mut().zip(&tile.coef_range) {
+                *r = [r[0].min(t[0]), r[1].max(t[1])];
+            }
+        }
+        total += bytes;
+        let texels = (info.width as u64 * info.height as u64).max(1) as f64;
+        levels.push(LevelStorage {
+            level: l as u32,
+            bytes_per_texel: bytes as f64 / texels,
+            added_rmse: (squared / texels).sqrt(),
+            added_rmse_max: worst.sqrt(),
+        });
+    }
+    levels.reverse();
+    let texels0 = manifest
+        .levels
+        .first()
+        .map_or(1, |i| (i.width as u64 * i.height as u64).max(1));
+    StorageSummary {
+        max_error,
+        tile_bytes_per_texel: total as f64 / texels0 as f64,
+        coef_range: range.map(|[lo, hi]| if lo <= hi { [lo, hi] } else { [0.0, 0.0] }),
+        levels,
+    }
+}
+
+/// Writes the tiles encoded beforehand, `tiles[L]` level L's row-major
+/// (each taken), under `manifest` with their storage summary added. Returns
+/// the manifest written, what was stored and the report.
+pub(super) fn write_encoded(
+    file: &mut std::fs::File,
+    manifest: &Manifest,
+    tiles: Vec<Vec<Mutex<EncodedTile>>>,
+    max_error: Option<f32>,
+) -> Result<(Manifest, WriteStats, StorageReport), ArchiveError> {
+    let tiles: Vec<Vec<EncodedTile>> = tiles
+        .into_iter()
+        .map(|l| {
+            l.into_iter()
+                .map(|t| t.into_inner().expect("no tile encoder panicked"))
+                .collect()
+        })
+        .collect();
+    let summary = storage_summary(manifest, &tiles, max_error);
+    let mut written = manifest.clone();
+    written.storage = Some(summary.clone());
+    written.check().map_err(manifest::ManifestProblem::when_writing)?;
+    let slots: Vec<Vec<Mutex<Vec<u8>>>> = tiles
+        .into_iter()
+        .map(|l| l.into_iter().map(|t| Mutex::new(t.payload)).collect())
+        .collect();
+    let ts = manifest.tile_size;
+    let stats = write_tiles(
+        file,
+        &written,
+        |_| (),
+        |level, _, geom| {
+            let info = &written.levels[level];
+            let i = (geom.y / ts * info.tiles_x + geom.x / ts) as usize;
+            Ok(std::mem::take(
+                &mut *slots[level][i].lock().expect("no tile writer panicked"),
+            ))
+        },
+    )?;
+    let texels0 = manifest
+        .levels
+        .first()
+        .map_or(1, |i| i.width as u64 * i.height as u64);
+    let report = StorageReport::new(&summary, stats.bytes, texels0);
+    Ok((written, stats, report))
 }
 
 impl Manifest {
@@ -636,6 +762,43 @@ pub(super) fn quantise_checked(
     Ok(codes)
 }
 
+/// One tile quantised ([`quantise_checked`]), measured
+/// ([`added_squared_error`]) and encoded.
+pub(super) fn encode_tile(
+    metric: &Metric,
+    quantiser: &dyn TileQuantiser,
+    tile: &TileValues,
+    deepest: Bits,
+    zstd_level: i32,
+) -> Result<EncodedTile, TileError> {
+    let codes = quantise_checked(quantiser, tile, deepest)?;
+    let squared_error = match (
+        codes.iter().find(|c| c.group == Group::Color),
+        codes.iter().find(|c| c.group == Group::Coef),
+    ) {
+        (Some(color), Some(coef)) => added_squared_error(metric, tile, color, coef),
+        _ => 0.0,
+    };
+    let mut coef_range = [[f32::INFINITY, f32::NEG_INFINITY]; TERMS];
+    if let Some(coef) = codes.iter().find(|c| c.group == Group::Coef) {
+        let n = tile.texels();
+        let core = tile.core_indices();
+        let mut plane = vec![0f32; n];
+        for (j, r) in coef_range.iter_mut().enumerate() {
+            coef.decoded_plane(j, n, &mut plane);
+            for v in core.iter().map(|&t| plane[t]).filter(|v| v.is_finite()) {
+                *r = [r[0].min(v), r[1].max(v)];
+            }
+        }
+    }
+    let payload = tile::encode_tile_v2(&codes, tile.geom, zstd_level, &tile::Filter::ALL)?;
+    Ok(EncodedTile {
+        payload,
+        squared_error,
+        coef_range,
+    })
+}
+
 /// Writes a version-2 archive to a seekable file: `levels[L]` the
 /// unquantised maps of level L, `residual[L]` its residual map (all empty:
 /// none stored), `normals[L]` its normals (empty: none stored), each tile's
@@ -655,6 +818,10 @@ pub fn write_per_tile(
 }
 
 /// As [`write_per_tile`], with what every level's storage costs and adds.
+/// Every tile is quantised and compressed first (the payloads are held), so
+/// that the manifest written carries their [`StorageSummary`]
+/// (`Manifest::storage`, docs/FORMAT.md §5.5; any summary `manifest` has is
+/// replaced).
 pub fn write_per_tile_report(
     file: &mut std::fs::File,
     manifest: &Manifest,
@@ -712,72 +879,46 @@ pub fn write_per_tile_report(
         groups.push(Group::Normal);
     }
     let metric = Metric::new();
-    let sums: Vec<Mutex<LevelSums>> = levels.iter().map(|_| Mutex::new(LevelSums::default())).collect();
-    let seen: Mutex<HashSet<(u64, usize)>> = Mutex::new(HashSet::new());
-    let stats = write_tiles(
-        file,
-        manifest,
-        |_| (),
-        |level, _, geom| {
-            let values: Vec<(Group, Vec<f32>)> = groups
-                .iter()
-                .map(|&group| {
-                    let v = gather_values(
-                        &levels[level],
-                        residual.get(level).map(Vec::as_slice),
-                        normals.get(level),
-                        group,
-                        geom,
-                    );
-                    (group, v)
-                })
-                .collect();
-            let tile = TileValues {
-                level: level as u32,
-                geom,
-                groups: &values,
-            };
-            let codes = quantise_checked(quantiser, &tile, deepest)?;
-            let squared_error = match (
-                codes.iter().find(|c| c.group == Group::Color),
-                codes.iter().find(|c| c.group == Group::Coef),
-            ) {
-                (Some(color), Some(coef)) => added_squared_error(&metric, &tile, color, coef),
-                _ => 0.0,
-            };
-            let payload = tile::encode_tile_v2(&codes, geom, opts.zstd_level, &tile::Filter::ALL)?;
-            let mut h = std::collections::hash_map::DefaultHasher::new();
-            payload.hash(&mut h);
-            let fresh = seen
-                .lock()
-                .expect("no panics while held")
-                .insert((h.finish(), payload.len()));
-            let mut s = sums[level].lock().expect("no panics while held");
-            s.squared_error += squared_error;
-            s.texels += geom.core_width as u64 * geom.core_height as u64;
-            if fresh {
-                s.bytes += payload.len() as u64;
-            }
-            Ok(payload)
-        },
-    )?;
-    let texels0 = levels.first().map_or(1, |l| l.texels().max(1)) as f64;
-    let report = StorageReport {
-        max_error: quantiser.max_error(),
-        bytes_per_texel: stats.bytes as f64 / texels0,
-        levels: sums
-            .into_iter()
-            .enumerate()
-            .map(|(l, s)| {
-                let s = s.into_inner().expect("no panics while held");
-                let texels = s.texels.max(1) as f64;
-                LevelStorage {
-                    level: l as u32,
-                    bytes_per_texel: s.bytes as f64 / texels,
-                    added_rmse: (s.squared_error / texels).sqrt(),
-                }
+    let mut tiles: Vec<Vec<Mutex<EncodedTile>>> = Vec::with_capacity(levels.len());
+    for (level, info) in manifest.levels.iter().enumerate() {
+        let encoded = (0..info.tiles_x * info.tiles_y)
+            .into_par_iter()
+            .map(|i| {
+                let (x, y) = (i % info.tiles_x, i / info.tiles_x);
+                let geom = TileGeometry::for_tile(
+                    info.width,
+                    info.height,
+                    manifest.tile_size,
+                    manifest.border,
+                    x,
+                    y,
+                )
+                .expect("tile inside the grid");
+                let values: Vec<(Group, Vec<f32>)> = groups
+                    .iter()
+                    .map(|&group| {
+                        let v = gather_values(
+                            &levels[level],
+                            residual.get(level).map(Vec::as_slice),
+                            normals.get(level),
+                            group,
+                            &geom,
+                        );
+                        (group, v)
+                    })
+                    .collect();
+                let tile = TileValues {
+                    level: level as u32,
+                    geom: &geom,
+                    groups: &values,
+                };
+                encode_tile(&metric, quantiser, &tile, deepest, opts.zstd_level)
+                    .map(Mutex::new)
+                    .map_err(|e| bad(format!("tile {level}/{x}/{y}: {e}")))
             })
-            .collect(),
-    };
+            .collect::<Result<Vec<_>, _>>()?;
+        tiles.push(encoded);
+    }
+    let (_, stats, report) = write_encoded(file, manifest, tiles, quantiser.max_error())?;
     Ok((stats, report))
 }

@@ -288,6 +288,7 @@ mod tests {
             fit: None,
             imported_from: None,
             import_rmse: None,
+            storage: None,
             source_sha256: None,
             mip_filter: "refactor".into(),
         }

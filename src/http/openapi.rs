@@ -234,7 +234,7 @@ fn paths_document() -> Value {
                     "archive_bytes": {"type": ["integer", "null"]},
                     "source_sha256": {"type": "string", "description": "SHA-256 of the uploaded capture archive."},
                     "job_id": {"type": ["string", "null"], "format": "uuid", "description": "Only in the `hash` listing: the texture's job."}}},
-                "Texture": {"type": "object", "description": "The texture manifest (width, height, levels with size and tile grid, tile_size, border, bits, value_space, planes with scale/bias, formula, coefficient_order, lights, fit report, source_sha256, mip_filter) plus id, name, state, created, archive_bytes.",
+                "Texture": {"type": "object", "description": "The texture manifest (width, height, levels with size and tile grid, tile_size, border, bits, value_space, planes with scale/bias, formula, coefficient_order, lights, fit report, source_sha256, mip_filter) plus id, name, state, created, archive_bytes. A version-2 texture (per-tile quantisation, e.g. uploaded with max_error) also has quantisation \"per_tile\" and storage: the budget, bytes per texel and added RMSE per level (docs/FORMAT.md §5.5).",
                     "additionalProperties": true}
             }
         },
@@ -255,6 +255,7 @@ fn paths_document() -> Value {
                         query("color", "auto (default), ambient or fit.", json!({"type": "string", "enum": ColorMode::ALL.map(ColorMode::as_str)})),
                         query("tile", "Tile size, a power of two in 16..=4096 (default 256).", json!({"type": "integer"})),
                         query("normals", "on (default): store the capture's photometric-stereo normals (the normal plane group) when the lights span three directions; off: store none.", json!({"type": "string", "enum": ["on", "off"]})),
+                        query("max_error", "The error budget (docs/FORMAT.md §5.3): a number ≥ 0, the RMSE in 8-bit units (per channel, over the hemisphere of lights above 10°) that storage may add to the relit image, per tile and level, written as a version-2 archive with per-tile quantisation and its storage summary in the manifest (`storage`); or `lossless`: a version-1 archive. Default: the server's default storage. Anything else is 400 bad_parameter.", json!({"oneOf": [{"type": "number", "minimum": 0}, {"type": "string", "enum": ["lossless"]}], "example": 1.0})),
                         query("visibility", "public or private (default the server's --default-visibility).", json!({"type": "string", "enum": ["public", "private"]}))
                     ],
                     "requestBody": {"required": true, "content": {
@@ -280,7 +281,8 @@ fn paths_document() -> Value {
                         "200": {"description": "Already uploaded with these options.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Submitted"}}}},
                         "400": error("Bad option, unsafe file name (unsafe_path), broken body; a .ptm that cannot be read (bad_ptm) or uses a format or feature relume does not read (unsupported_ptm); an HSH .rti that cannot be read (bad_rti) or of a kind relume does not read (unsupported_rti); \
                                              a maps form: a map that is not a PNG/EXR or has one channel (bad_map), maps of different sizes (map_size_mismatch), \
-                                             a bad specular, shininess, normal_convention or normal_encoding (bad_parameter), no normal or maps mixed with capture files (bad_maps_form)."),
+                                             a bad specular, shininess, normal_convention or normal_encoding (bad_parameter), no normal or maps mixed with capture files (bad_maps_form); \
+                                             a max_error that is not a number ≥ 0 or `lossless` (bad_parameter)."),
                         "401": error("Missing or wrong token (unauthorized)."),
                         "413": error("Larger than the upload limit (payload_too_large); a .ptm with more texels than the per-image pixel limit (too_large); a map with more pixels than that limit (too_many_pixels)."),
                         "422": error("Not a usable capture (bad archive, .lp, image headers, limits)."),
@@ -300,13 +302,14 @@ fn paths_document() -> Value {
                         query("bits", "With hash: fit option filter, as in POST.", json!({"type": "integer", "enum": [8, 16]})),
                         query("color", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ColorMode::ALL.map(ColorMode::as_str)})),
                         query("tile", "With hash: fit option filter, as in POST.", json!({"type": "integer"})),
-                        query("normals", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ["on", "off"]}))
+                        query("normals", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ["on", "off"]})),
+                        query("max_error", "With hash: fit option filter, as in POST (a number ≥ 0 or `lossless`; anything else is 400 bad_parameter).", json!({"oneOf": [{"type": "number", "minimum": 0}, {"type": "string", "enum": ["lossless"]}]}))
                     ],
                     "responses": {
                         "200": {"description": "A page.", "content": {"application/json": {"schema": {"type": "object", "properties": {
                             "textures": {"type": "array", "items": {"$ref": "#/components/schemas/TextureSummary"}},
                             "next_cursor": {"type": ["string", "null"]}}}}}},
-                        "400": error("Bad limit or cursor (bad_paging), bad hash (bad_parameter), bad fit option.")
+                        "400": error("Bad limit or cursor (bad_paging), bad hash or max_error (bad_parameter), bad fit option.")
                     }
                 }
             },
@@ -526,6 +529,32 @@ fn paths_document() -> Value {
 #[cfg(test)]
 mod tests {
     use std::collections::BTreeSet;
+
+    /// The upload's error budget (`max_error`, docs/FORMAT.md §5.3) is
+    /// documented on the upload and on the listing's option filter, with
+    /// its 400 bad_parameter.
+    #[test]
+    fn documents_max_error_and_its_error() {
+        let doc = super::document();
+        for method in ["post", "get"] {
+            let op = &doc["paths"]["/v1/textures"][method];
+            let param = op["parameters"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|p| p["name"] == "max_error")
+                .unwrap_or_else(|| panic!("{method} /v1/textures lists no max_error"));
+            assert_eq!(param["in"], "query");
+            let kinds = param["schema"]["oneOf"].as_array().unwrap();
+            assert!(kinds.iter().any(|k| k["type"] == "number" && k["minimum"] == 0));
+            assert!(kinds.iter().any(|k| k["enum"] == serde_json::json!(["lossless"])));
+            let bad = op["responses"]["400"]["description"].as_str().unwrap();
+            assert!(
+                bad.contains("max_error") && bad.contains("bad_parameter"),
+                "{method}: {bad}"
+            );
+        }
+    }
 
     /// The document against the router's own route table (`http::routes`,
     /// the list the router is built from): the same paths and methods, no

@@ -206,3 +206,98 @@ async fn a_world_light_in_a_tangent_frame_relights_as_the_tangent_light() {
         );
     }
 }
+
+/// A version-2 texture (uploaded with `max_error`, docs/FORMAT.md §5.3):
+/// the live web format uses the one range per plane its manifest's storage
+/// summary records, as `relume export` does, so `info.json` and the
+/// descriptors equal the export's; tiles are built from one stored tile
+/// each (their overlap from its border, so not the export's bytes), and the
+/// folder served live relights within the Deep Zoom layout's JPEG bound of
+/// the stored texture (docs/INTERCHANGE.md, "Served live").
+#[tokio::test]
+async fn a_budget_texture_is_served_in_the_web_format() {
+    use relume::archive;
+    use relume::model::{LightDir, Region};
+    let s = TestServer::start(|_| {}).await;
+    // a capture (a .ptm import is stored as version 1 whatever max_error says)
+    let r = s
+        .upload("?name=web2&tile=16&max_error=1", common::capture_zip(40, 24, 12))
+        .await;
+    assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text());
+    let v = r.json();
+    let job = s.wait_job(v["job_id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let id = v["texture_id"].as_str().unwrap().to_string();
+    let manifest = s.get(&format!("/v1/textures/{id}")).await.json();
+    assert_eq!(manifest["version"], 2, "{manifest}");
+    assert_eq!(manifest["storage"]["max_error"], 1.0, "{manifest}");
+
+    let blobs: Vec<PathBuf> = files_under(s.dir.path())
+        .into_iter()
+        .filter(|(rel, _)| rel.contains("textures/"))
+        .map(|(_, p)| p)
+        .collect();
+    assert_eq!(blobs.len(), 1, "{blobs:?}");
+    let tmp = tempfile::tempdir().unwrap();
+    let stored_path = tmp.path().join("t.relume");
+    std::fs::copy(&blobs[0], &stored_path).unwrap();
+    let out = tmp.path().join("dz");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("export")
+        .arg(&stored_path)
+        .args(["--format", "relight", "--layout", "deepzoom", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+
+    let live = tmp.path().join("live");
+    let files = files_under(&out);
+    assert!(files.len() > 4 + 3 * 7, "{}", files.len());
+    for (rel, path) in &files {
+        let r = s.get(&format!("/v1/textures/{id}/relight/{rel}")).await;
+        if rel == "normals.png" {
+            // a whole-texture image, not served live (as for version 1)
+            assert_eq!(r.status, StatusCode::NOT_FOUND, "{}", r.text());
+            continue;
+        }
+        assert_eq!(r.status, StatusCode::OK, "{rel}: {}", r.text());
+        if !rel.ends_with(".jpg") {
+            assert!(
+                r.body[..] == std::fs::read(path).unwrap()[..],
+                "{rel}: the live answer differs from the export"
+            );
+        }
+        let dest = live.join(rel);
+        std::fs::create_dir_all(dest.parent().unwrap()).unwrap();
+        std::fs::write(&dest, &r.body).unwrap();
+    }
+
+    let file = std::fs::File::open(&stored_path).unwrap();
+    let index = archive::open(&file).unwrap();
+    let full = Region::full(40, 24);
+    let stored = archive::read_values(&index, &file, 0, full).unwrap();
+    let served = relume::interchange::relight_web::read_folder(&live.join("info.json")).unwrap();
+    let (mut worst, mut total, mut count) = (0u8, 0f64, 0usize);
+    for [x, y, z] in [[0.0, 0.0, 1.0], [0.6, 0.2, 0.77], [-0.5, -0.5, 0.71]] {
+        let l = LightDir::new(x, y, z).unwrap();
+        let relit = |m: &FloatMaps| -> Vec<u8> {
+            relume::model::relight_float(m, full, &l, 1.0)
+                .unwrap()
+                .rgb
+                .iter()
+                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect()
+        };
+        for (a, b) in relit(&served).iter().zip(relit(&stored)) {
+            let d = a.abs_diff(b);
+            worst = worst.max(d);
+            total += f64::from(d);
+            count += 1;
+        }
+    }
+    let mean = total / count as f64;
+    eprintln!("version 2 served live, quality 95: relit mean {mean:.3} max {worst} (8-bit)");
+    // measured mean 0.08, max 1: the JPEGs' loss on a smooth capture
+    assert!(worst <= 3 && mean <= 0.5, "mean {mean} max {worst}");
+}

@@ -49,17 +49,28 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
         .levels
         .get(a.level as usize)
         .with_context(|| format!("level {} is outside 0..{}", a.level, m.levels.len()))?;
-    let maps = archive::read_region(&index, &file, a.level, Region::full(info.width, info.height))?;
+    let region = Region::full(info.width, info.height);
+    // version 2: the values as its tiles decode them, each with its own
+    // quantisation; the float formats take them as they are, the others
+    // quantise them again (`read_region` at the manifest's depth)
+    let (maps, mut values) = if m.per_tile_quantisation() {
+        let values = archive::read_values(&index, &file, a.level, region)?;
+        (values.quantise(m.bit_depth()?), Some(values))
+    } else {
+        (archive::read_region(&index, &file, a.level, region)?, None)
+    };
+    // the float values, for one format (version 1: the codes dequantised)
+    let mut floats = |maps: &relume::model::QuantMaps| values.take().unwrap_or_else(|| maps.dequantise());
     match a.format {
         ExportFormat::Ptm => {
-            let bytes = relume::interchange::ptm::write_lrgb(&maps.dequantise())?;
+            let bytes = relume::interchange::ptm::write_lrgb(&floats(&maps))?;
             write_atomically(&a.output, |f| {
                 use std::io::Write;
                 f.write_all(&bytes)?;
                 Ok(())
             })?;
         }
-        ExportFormat::Exr => relume::interchange::exr_maps::write_exr(&maps.dequantise(), &a.output)?,
+        ExportFormat::Exr => relume::interchange::exr_maps::write_exr(&floats(&maps), &a.output)?,
         ExportFormat::Png => relume::interchange::png_maps::write_png_maps(&maps, &a.output)?,
         ExportFormat::Relight => {
             if m.value_space == ValueSpace::Linear {
@@ -83,7 +94,7 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
             };
             match a.layout {
                 WebLayout::Image => relume::interchange::relight_web::write_folder(
-                    &maps.dequantise(),
+                    &floats(&maps),
                     normals.as_deref(),
                     a.quality,
                     &m.lights,
@@ -149,10 +160,52 @@ fn export_ktx2(
     output: &Path,
 ) -> Result<()> {
     use relume::interchange::ktx2;
+    // version 2 (tiles up to 16 bits each): the values at 8 bits over the
+    // texture's one range per plane, KTX2's depth
+    let first = if index.manifest.per_tile_quantisation() {
+        relume::model::QuantMaps {
+            params: relume::model::QuantParams {
+                bits: relume::model::Bits::B8,
+                ..first.params
+            },
+            ..first
+        }
+    } else {
+        first
+    };
     ktx2::require_8_bit(first.params.bits, output)?;
     let levels = levels_from(index, file, level, first)?;
     // the capture's stored normals ride along in layer 2 (docs/ENGINE.md §3)
     let normals = match index.manifest.normal_quant() {
+        // version 2: each tile quantises its normals on its own; the stored
+        // values at 8 bits over nx, ny ∈ [−1, 1] and conf ∈ [0, 1]
+        Some(_) if index.manifest.per_tile_quantisation() => {
+            let quant = [(-1.0, 1.0), (-1.0, 1.0), (0.0, 1.0)]
+                .map(|(lo, hi)| relume::model::PlaneQuant::for_range(lo, hi, relume::model::Bits::B8));
+            let levels = levels
+                .iter()
+                .enumerate()
+                .map(|(i, m)| {
+                    let n = archive::read_normals(
+                        index,
+                        file,
+                        level + i as u32,
+                        Region::full(m.width, m.height),
+                    )?;
+                    Ok(n.normals
+                        .iter()
+                        .zip(&n.confidence)
+                        .flat_map(|(v, &c)| {
+                            [v[0], v[1], c]
+                                .into_iter()
+                                .zip(quant)
+                                .map(|(x, q)| q.encode(x, relume::model::Bits::B8))
+                        })
+                        .collect())
+                })
+                .collect::<Result<_, archive::ArchiveError>>()?;
+            Some(ktx2::KtxNormals { levels, quant })
+        }
         Some(quant) => Some(ktx2::KtxNormals {
             levels: levels
                 .iter()
@@ -184,13 +237,17 @@ fn levels_from(
 ) -> Result<Vec<relume::model::QuantMaps>> {
     if index.manifest.per_tile_quantisation() {
         // version 2: every tile has its own ranges; these formats want one
-        // per plane over all levels, so dequantise and quantise again
+        // per plane over all levels, so dequantise and quantise again with
+        // the manifest's (docs/FORMAT.md §5.5; the server's, so the live
+        // relight web format is the same), else fitted to the values read
         let values = index.manifest.levels[level as usize..]
             .iter()
             .map(|info| archive::read_values(index, file, info.level, Region::full(info.width, info.height)))
             .collect::<Result<Vec<_>, _>>()?;
-        let params =
-            relume::model::QuantParams::fit(values.iter().map(|v| v.coef.as_slice()), first.params.bits);
+        let bits = first.params.bits;
+        let params = index.manifest.single_quant_at(bits).unwrap_or_else(|| {
+            relume::model::QuantParams::fit(values.iter().map(|v| v.coef.as_slice()), bits)
+        });
         return Ok(values.iter().map(|v| v.quantise_with(params)).collect());
     }
     let mut levels = vec![first];

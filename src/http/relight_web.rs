@@ -11,6 +11,14 @@
 //! alone: the bytes equal `relume export --format relight --layout deepzoom`
 //! at the default quality. Every answer is immutable: strong ETag,
 //! `Cache-Control: immutable`, 304 on a matching `If-None-Match`.
+//!
+//! A version-2 texture (each tile quantised on its own) is served from the
+//! one range per plane its manifest's storage summary records
+//! (docs/FORMAT.md §5.5): each tile's values are decoded with the tile's own
+//! quantisation and quantised again with that range, as the export does; the
+//! overlap texels are the stored tile's border, which in version 2 holds the
+//! neighbours' values in this tile's quantisation, so they may differ from
+//! the export's (read from the neighbours' cores) within the error budget.
 
 use std::sync::Arc;
 
@@ -24,9 +32,10 @@ use super::params::{parse_level, parse_tile_coordinate};
 use super::textures::ready_archive;
 use super::{AppState, CachedBody, OpenArchive};
 use crate::archive::{decode_checked, ArchiveError};
-use crate::codec::tile::GroupSet;
+use crate::codec::tile::{DecodedTile, Group, GroupSet};
 use crate::interchange::relight_web::{self as web, DeepZoom};
-use crate::model::{QuantMaps, TERMS};
+use crate::model::quantise::decode_color;
+use crate::model::{FloatMaps, PlaneQuant, QuantMaps, QuantParams, TERMS};
 
 /// The JPEG quality of served planes: `relume export`'s default.
 pub const SERVED_QUALITY: u8 = 95;
@@ -35,11 +44,12 @@ pub const SERVED_QUALITY: u8 = 95;
 /// chain down to 1×1 (every archive relume writes).
 fn geometry(open: &OpenArchive) -> Result<DeepZoom, ApiError> {
     let m = &open.index.manifest;
-    // the web format has one range per plane; a version-2 texture has one
-    // per tile (served live it would need a pass over every tile first)
-    if m.per_tile_quantisation() {
+    // the web format has one range per plane; a version-2 texture records
+    // its tiles' in the storage summary (written before it: none)
+    if single_quant(open)?.is_none() {
         return Err(ApiError::not_found(
-            "no web-format view of this texture: its tiles are quantised each on its own (format version 2); \
+            "no web-format view of this texture: its tiles are quantised each on its own (format version 2) \
+             and its manifest records no range per plane (an archive written before the storage summary); \
              use `relume export --format relight`",
         ));
     }
@@ -53,6 +63,38 @@ fn geometry(open: &OpenArchive) -> Result<DeepZoom, ApiError> {
         )));
     }
     Ok(dz)
+}
+
+/// The texture's one quantisation per plane ([`crate::archive::Manifest::single_quant`]).
+fn single_quant(open: &OpenArchive) -> Result<Option<QuantParams>, ApiError> {
+    Ok(open.index.manifest.single_quant()?)
+}
+
+/// The values of a decoded tile's stored rectangle, interleaved as maps,
+/// each plane read with the tile's own quantisation (version 2) or the
+/// texture's (`params`, version 1), as `archive::read_values` reads them.
+fn tile_values(tile: &DecodedTile, params: &QuantParams) -> Result<FloatMaps, ArchiveError> {
+    let missing = || ArchiveError::Corrupt("a tile lacks a plane group".into());
+    let color = tile.color.as_ref().ok_or_else(missing)?;
+    let coef = tile.coef.as_ref().ok_or_else(missing)?;
+    let n = tile.texels();
+    let color_q: [Option<PlaneQuant>; 3] = std::array::from_fn(|c| tile.plane_quant(Group::Color, c));
+    let coef_q: [PlaneQuant; TERMS] =
+        std::array::from_fn(|j| tile.plane_quant(Group::Coef, j).unwrap_or(params.coef[j]));
+    let mut maps = FloatMaps::zeros(tile.width, tile.height);
+    for t in 0..n {
+        for c in 0..3 {
+            let q = color[c * n + t];
+            maps.color[t * 3 + c] = match color_q[c] {
+                Some(cq) => cq.decode(q),
+                None => decode_color(q, params.bits),
+            };
+        }
+        for j in 0..TERMS {
+            maps.coef[t * TERMS + j] = coef_q[j].decode(coef[j * n + t]);
+        }
+    }
+    Ok(maps)
 }
 
 /// Plane image index of `plane_N` + `suffix`, N in 0..3.
@@ -87,7 +129,8 @@ pub async fn descriptor(
                 "no web-format view of this texture: it was fitted in linear light, which the format's viewers show unencoded",
             ));
         }
-        let info = web::deepzoom_info(&dz, &open.index.quant_params(), SERVED_QUALITY, &m.lights);
+        let params = single_quant(&open)?.expect("geometry checked it");
+        let info = web::deepzoom_info(&dz, &params, SERVED_QUALITY, &m.lights);
         let bytes = serde_json::to_vec_pretty(&info).map_err(|e| {
             ApiError::new(
                 axum::http::StatusCode::INTERNAL_SERVER_ERROR,
@@ -136,30 +179,37 @@ pub async fn tile(
         .run(move || -> Result<CachedBody, ApiError> {
             let (_, tile) =
                 decode_checked(&open.index, &stored.bytes, stored_level, x, y, GroupSet::RELIGHT)?;
-            let params = open.index.quant_params();
-            let missing =
-                || ArchiveError::Corrupt(format!("tile {stored_level}/{x}/{y} lacks a plane group"));
-            let color = tile.color.as_ref().ok_or_else(missing)?;
-            let coef = tile.coef.as_ref().ok_or_else(missing)?;
-            let n = tile.texels();
-            // the stored rectangle, overlap included, interleaved as maps
-            let mut maps = QuantMaps {
-                width: tile.width,
-                height: tile.height,
-                params,
-                color: vec![0; n * 3],
-                coef: vec![0; n * TERMS],
+            let params = single_quant(&open)?.expect("geometry checked it");
+            let maps = if open.index.manifest.per_tile_quantisation() {
+                // each tile's own quantisation, then the texture's one range
+                // per plane, as the export quantises the levels it reads
+                tile_values(&tile, &params)?.quantise_with(params).dequantise()
+            } else {
+                let missing =
+                    || ArchiveError::Corrupt(format!("tile {stored_level}/{x}/{y} lacks a plane group"));
+                let color = tile.color.as_ref().ok_or_else(missing)?;
+                let coef = tile.coef.as_ref().ok_or_else(missing)?;
+                let n = tile.texels();
+                // the stored rectangle, overlap included, interleaved as maps
+                let mut maps = QuantMaps {
+                    width: tile.width,
+                    height: tile.height,
+                    params,
+                    color: vec![0; n * 3],
+                    coef: vec![0; n * TERMS],
+                };
+                for t in 0..n {
+                    for c in 0..3 {
+                        maps.color[t * 3 + c] = color[c * n + t];
+                    }
+                    for j in 0..TERMS {
+                        maps.coef[t * TERMS + j] = coef[j * n + t];
+                    }
+                }
+                maps.dequantise()
             };
-            for t in 0..n {
-                for c in 0..3 {
-                    maps.color[t * 3 + c] = color[c * n + t];
-                }
-                for j in 0..TERMS {
-                    maps.coef[t * TERMS + j] = coef[j * n + t];
-                }
-            }
             let material = web::material_for_params(&params);
-            let jpeg = web::encode_tile(&maps.dequantise(), &material, image, SERVED_QUALITY)
+            let jpeg = web::encode_tile(&maps, &material, image, SERVED_QUALITY)
                 .map_err(|e| ArchiveError::Corrupt(format!("tile {stored_level}/{x}/{y}: {e}")))?;
             Ok(CachedBody {
                 etag: etag_of(&jpeg),

@@ -4,6 +4,11 @@
 //! looked up at run time (`RELUME_PLOT_FONT` or the usual DejaVu/Liberation
 //! paths) so nothing links fontconfig or freetype. Without a font the plot is
 //! drawn without text and the Markdown next to it carries the labels.
+//!
+//! [`pareto_svg`] writes an SVG instead (text drawn by the viewer, so no font
+//! is needed here): panels side by side, each with its labelled points, the
+//! Pareto front ringed and joined, fixed reference points drawn apart and a
+//! target corner, for the README.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -164,9 +169,276 @@ pub fn scatter(path: &Path, title: &str, x_desc: &str, y_desc: &str, series: &[S
     Ok(())
 }
 
+/// A labelled point of an SVG panel.
+#[derive(Clone, Debug)]
+pub struct Labelled {
+    pub label: String,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// One panel of [`pareto_svg`]: measured points (their Pareto front marked),
+/// reference points measured elsewhere (not on the front, drawn as
+/// diamonds) and an optional target corner (x ≤ tx and y ≤ ty).
+#[derive(Clone, Debug)]
+pub struct Panel {
+    pub title: String,
+    pub points: Vec<Labelled>,
+    pub references: Vec<Labelled>,
+    pub target: Option<(f64, f64)>,
+}
+
+/// Escapes text for SVG.
+fn xml(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// About `n` round tick values covering [lo, hi].
+fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
+    let span = (hi - lo).max(1e-12);
+    let raw = span / n.max(1) as f64;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let first = (lo / step).ceil() as i64;
+    let last = (hi / step).floor() as i64;
+    (first..=last).map(|i| i as f64 * step).collect()
+}
+
+/// The SVG of `panels` side by side (linear axes): every point a dot with
+/// its label, the front (by [`pareto::front_in_order`], smaller x and y
+/// better) ringed and joined, references as hollow diamonds with their
+/// labels, the target as dashed lines. Non-finite points are left out.
+pub fn pareto_svg_text(title: &str, x_desc: &str, y_desc: &str, panels: &[Panel]) -> String {
+    const W: f64 = 560.0;
+    const H: f64 = 440.0;
+    // margins: left, right, top, bottom
+    const L: f64 = 64.0;
+    const R: f64 = 20.0;
+    const T: f64 = 56.0;
+    const B: f64 = 56.0;
+    let total_w = W * panels.len().max(1) as f64;
+    let mut s = String::new();
+    use std::fmt::Write as _;
+    let _ = write!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{total_w}" height="{h}" viewBox="0 0 {total_w} {h}" font-family="sans-serif" font-size="12">
+<rect width="100%" height="100%" fill="white"/>
+<text x="{cx}" y="22" text-anchor="middle" font-size="16">{t}</text>
+"#,
+        h = H + 20.0,
+        cx = total_w / 2.0,
+        t = xml(title)
+    );
+    for (i, p) in panels.iter().enumerate() {
+        let ox = W * i as f64;
+        let finite = |q: &&Labelled| q.x.is_finite() && q.y.is_finite();
+        let all: Vec<&Labelled> = p.points.iter().chain(&p.references).filter(finite).collect();
+        let mut xs: Vec<f64> = all.iter().map(|q| q.x).collect();
+        let mut ys: Vec<f64> = all.iter().map(|q| q.y).collect();
+        if let Some((tx, ty)) = p.target {
+            xs.push(tx);
+            ys.push(ty);
+        }
+        let x_hi = xs.iter().copied().fold(0.0f64, f64::max) * 1.1 + 1e-9;
+        let (y_lo, y_hi) = ys.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &y| {
+            (a.min(y), b.max(y))
+        });
+        let (y_lo, y_hi) = if y_lo.is_finite() {
+            (y_lo, y_hi)
+        } else {
+            (0.0, 1.0)
+        };
+        let pad = ((y_hi - y_lo) * 0.08).max(0.05);
+        let (y_lo, y_hi) = (y_lo - pad, y_hi + pad);
+        let px = |x: f64| ox + L + (x / x_hi) * (W - L - R);
+        let py = |y: f64| T + (1.0 - (y - y_lo) / (y_hi - y_lo)) * (H - T - B);
+        let _ = write!(
+            s,
+            r##"<g>
+<text x="{cx}" y="44" text-anchor="middle" font-size="14">{t}</text>
+<rect x="{x0}" y="{T}" width="{w}" height="{h}" fill="none" stroke="#444"/>
+"##,
+            cx = ox + L + (W - L - R) / 2.0,
+            t = xml(&p.title),
+            x0 = ox + L,
+            w = W - L - R,
+            h = H - T - B
+        );
+        for t in nice_ticks(0.0, x_hi, 6) {
+            let _ = writeln!(
+                s,
+                r##"<line x1="{x:.1}" y1="{T}" x2="{x:.1}" y2="{yb}" stroke="#eee"/><text x="{x:.1}" y="{yl}" text-anchor="middle">{v}</text>"##,
+                x = px(t),
+                yb = H - B,
+                yl = H - B + 16.0,
+                v = tick(t)
+            );
+        }
+        for t in nice_ticks(y_lo, y_hi, 6) {
+            let _ = writeln!(
+                s,
+                r##"<line x1="{x0}" y1="{y:.1}" x2="{x1}" y2="{y:.1}" stroke="#eee"/><text x="{xl}" y="{yt:.1}" text-anchor="end">{v}</text>"##,
+                x0 = ox + L,
+                x1 = ox + W - R,
+                y = py(t),
+                xl = ox + L - 6.0,
+                yt = py(t) + 4.0,
+                v = tick(t)
+            );
+        }
+        let _ = writeln!(
+            s,
+            r#"<text x="{cx}" y="{y}" text-anchor="middle">{xd}</text><text transform="translate({xt},{cy}) rotate(-90)" text-anchor="middle">{yd}</text>"#,
+            cx = ox + L + (W - L - R) / 2.0,
+            y = H - B + 36.0,
+            xd = xml(x_desc),
+            xt = ox + 18.0,
+            cy = T + (H - T - B) / 2.0,
+            yd = xml(y_desc)
+        );
+        if let Some((tx, ty)) = p.target {
+            let _ = writeln!(
+                s,
+                r##"<polyline points="{x0},{y:.1} {x:.1},{y:.1} {x:.1},{yb}" fill="#2ca02c" fill-opacity="0.08" stroke="#2ca02c" stroke-dasharray="5,4"/><text x="{xl}" y="{yt:.1}" fill="#2ca02c">target: ≤ {txs} at ≤ {tys}</text>"##,
+                x0 = ox + L,
+                x = px(tx),
+                y = py(ty),
+                yb = H - B,
+                xl = ox + L + 4.0,
+                yt = py(ty) - 4.0,
+                txs = tick(tx),
+                tys = tick(ty)
+            );
+        }
+        let points: Vec<&Labelled> = p.points.iter().filter(finite).collect();
+        let coords: Vec<(f64, f64)> = points.iter().map(|q| (q.x, q.y)).collect();
+        let front = pareto::front_in_order(&coords);
+        if front.len() > 1 {
+            let line: Vec<String> = front
+                .iter()
+                .map(|&i| format!("{:.1},{:.1}", px(coords[i].0), py(coords[i].1)))
+                .collect();
+            let _ = writeln!(
+                s,
+                r##"<polyline class="front" points="{}" fill="none" stroke="#1f77b4" stroke-width="2"/>"##,
+                line.join(" ")
+            );
+        }
+        for &i in &front {
+            let _ = writeln!(
+                s,
+                r##"<circle class="front" cx="{:.1}" cy="{:.1}" r="8" fill="none" stroke="#1f77b4" stroke-width="2"/>"##,
+                px(coords[i].0),
+                py(coords[i].1)
+            );
+        }
+        // a label runs to the right of its point, or to the left when the
+        // point is near the plot's right edge, so it stays inside the panel
+        let side = |x: f64, room: f64| {
+            if x + room <= ox + W - R {
+                (x + 10.0, "start")
+            } else {
+                (x - 10.0, "end")
+            }
+        };
+        for q in &points {
+            let (x, y) = (px(q.x), py(q.y));
+            let (lx, anchor) = side(x, 90.0);
+            let _ = writeln!(
+                s,
+                r##"<circle class="point" cx="{x:.1}" cy="{y:.1}" r="4" fill="#1f77b4"/><text x="{lx:.1}" y="{ly:.1}" font-size="11" text-anchor="{anchor}">{l}</text>"##,
+                ly = y - 6.0,
+                l = xml(&q.label)
+            );
+        }
+        for q in p.references.iter().filter(finite) {
+            let (x, y) = (px(q.x), py(q.y));
+            // below the point (clear of the ring of a front point beside it)
+            let (lx, anchor) = side(x, 240.0);
+            let ly = (y + 26.0).min(H - B - 4.0);
+            let _ = writeln!(
+                s,
+                r##"<polygon class="reference" points="{:.1},{:.1} {:.1},{:.1} {:.1},{:.1} {:.1},{:.1}" fill="white" stroke="#d62728" stroke-width="2"/><text x="{lx:.1}" y="{ly:.1}" font-size="11" fill="#d62728" text-anchor="{anchor}">{}</text>"##,
+                x,
+                y - 7.0,
+                x + 7.0,
+                y,
+                x,
+                y + 7.0,
+                x - 7.0,
+                y,
+                xml(&q.label)
+            );
+        }
+        s.push_str("</g>\n");
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+/// Writes [`pareto_svg_text`] to `path`.
+pub fn pareto_svg(path: &Path, title: &str, x_desc: &str, y_desc: &str, panels: &[Panel]) -> Result<()> {
+    std::fs::write(path, pareto_svg_text(title, x_desc, y_desc, panels))
+        .map_err(|e| anyhow!("writing {}: {e}", path.display()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_svg_marks_the_front_and_the_references() {
+        let at = |label: &str, x: f64, y: f64| Labelled {
+            label: label.into(),
+            x,
+            y,
+        };
+        let panel = Panel {
+            title: "bumps <1024²>".into(),
+            // (1, 5) (2, 3) (4, 1) are the front; (3, 4) is beaten by (2, 3)
+            points: vec![
+                at("a", 3.0, 4.0),
+                at("b", 1.0, 5.0),
+                at("c", 2.0, 3.0),
+                at("d", 4.0, 1.0),
+            ],
+            references: vec![at("relight-cli (measured elsewhere)", 0.5, 0.5)],
+            target: Some((0.5, 4.0)),
+        };
+        let svg = pareto_svg_text("t", "x", "y", &[panel.clone(), panel]);
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        assert_eq!(svg.matches(r#"<circle class="front""#).count(), 2 * 3);
+        assert_eq!(svg.matches(r#"<circle class="point""#).count(), 2 * 4);
+        assert_eq!(svg.matches(r#"<polygon class="reference""#).count(), 2);
+        // the reference does not join the front although it beats every point
+        assert_eq!(svg.matches(r#"<polyline class="front""#).count(), 2);
+        assert!(svg.contains("relight-cli (measured elsewhere)"));
+        assert!(svg.contains("bumps &lt;1024²&gt;"));
+        assert!(svg.contains("target: ≤ 0.5 at ≤ 4"));
+        // the rightmost point's label runs left, inside the panel; the others right
+        assert!(svg.contains(r#"text-anchor="end">d</text>"#), "{svg}");
+        assert!(svg.contains(r#"text-anchor="start">b</text>"#), "{svg}");
+    }
+
+    #[test]
+    fn nice_ticks_are_round_and_inside() {
+        let t = nice_ticks(0.0, 1.0, 5);
+        let want = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0];
+        assert_eq!(t.len(), want.len());
+        assert!(t.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{t:?}");
+        let t = nice_ticks(4.3, 5.6, 6);
+        assert!(
+            t.iter().all(|&v| (4.3..=5.6).contains(&v)) && t.len() >= 3,
+            "{t:?}"
+        );
+    }
 
     #[test]
     fn writes_a_png_with_and_without_valid_points() {

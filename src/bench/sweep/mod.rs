@@ -72,7 +72,10 @@ use serving::serve_section;
 use stability::stability_section;
 pub use stability::stability_sets;
 use storage::storage_section;
-pub use storage::{budget_rows, budget_scene_fit, BudgetRow, BudgetScene, BUDGETS};
+pub use storage::{
+    budget_markdown, budget_rows, budget_scene_fit, write_budget_pareto, BudgetRow, BudgetScene, BUDGETS,
+    BUDGET_TARGETS, PARETO_SCENES, PARETO_SVG, RELIGHT_CLI_POINTS,
+};
 
 /// Seed of every synthetic scene and held-out light set of the sweep.
 const SEED: u64 = 1;

@@ -76,7 +76,7 @@ pub fn csv(rows: &[Row]) -> String {
 fn cost_of(r: &Row) -> Option<(String, f64)> {
     match r.section {
         "fit" => Some((format!("fit {} {}", r.scene, r.size), r.time_s)),
-        "storage" => Some(("storage".into(), r.bytes_per_texel)),
+        "storage" => Some((format!("storage {}", r.scene), r.bytes_per_texel)),
         "serve" => Some(("serve".into(), r.time_s)),
         _ => None,
     }
@@ -177,12 +177,18 @@ pub fn markdown(rep: &SweepReport) -> String {
     s += "\n### Storage\n\nLevel 0 of the reference fit (bumps, mode fit, encoded) cut into 256² tiles \
           (border 1, colour and coefficient groups). Compression is lossless: the error is what \
           quantisation adds, relit against the float fit at held-out lights. Floor: one zstd-1 pass \
-          over the level's raw codes.\n\n\
-          | setting | bytes/texel | encode | floor | ratio | RMSE added | PSNR dB |\n|---|---|---|---|---|---|---|\n";
+          over the level's raw codes. The `max_error=` and `storage=v1` rows are whole archives \
+          (every level, every stored plane) of bumps and slippery under the 40 default lights, \
+          version 1 against the error budget E (docs/FORMAT.md §5.3); their RMSE is added \
+          against the float fit, plotted against held-out RMSE on the truth in \
+          storage_pareto.svg with relight-cli's points (measured elsewhere). \
+          ★: on the Pareto front of its scene.\n\n\
+          | scene | setting | bytes/texel | encode | floor | ratio | RMSE added | PSNR dB |\n|---|---|---|---|---|---|---|---|\n";
     for r in rows.iter().filter(|r| r.section == "storage") {
         let _ = writeln!(
             s,
-            "| {}{} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {}{} | {} | {} | {} | {} | {} | {} |",
+            r.scene,
             r.setting,
             star(r),
             fmt_num(r.bytes_per_texel, 3),
@@ -279,6 +285,12 @@ pub fn markdown(rep: &SweepReport) -> String {
         for p in &rep.plots {
             let _ = writeln!(s, "![{p}]({p})");
         }
+    }
+    if rows
+        .iter()
+        .any(|r| r.section == "storage" && r.setting.starts_with("max_error="))
+    {
+        let _ = writeln!(s, "![{0}]({0})", super::storage::PARETO_SVG);
     }
     s
 }

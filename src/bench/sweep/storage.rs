@@ -339,19 +339,138 @@ fn empty_half_share(
     Ok(right as f64 / (left + right).max(1) as f64)
 }
 
-/// The error-budget rows of the sweep, on the reference scene (its fit at
-/// the sweep's size): storage rows, one per setting for encoding (floor:
-/// zstd-1 of level 0's raw codes) and one for decoding (floor: its zstd
+/// relight-cli's LRGB PTM as JPEG q95 planes (level 0 only, no residual),
+/// measured elsewhere (issue 17), at 1024², seed 1, 40 lights, 8 held out:
+/// (scene, bytes per texel, held-out RMSE). Fixed reference points of the plot.
+pub const RELIGHT_CLI_POINTS: [(Scene, f64, f64); 2] =
+    [(Scene::Bumps, 0.550, 4.79), (Scene::Slippery, 0.418, 8.87)];
+
+/// Issue 17's targets, all mip levels and stored planes included: (scene,
+/// at most bytes per texel, at most held-out RMSE).
+pub const BUDGET_TARGETS: [(Scene, f64, f64); 2] =
+    [(Scene::Bumps, 0.50, 4.63), (Scene::Slippery, 0.38, 9.00)];
+
+/// The scenes of the storage Pareto plot.
+pub const PARETO_SCENES: [Scene; 2] = [Scene::Bumps, Scene::Slippery];
+
+/// File name of the storage Pareto plot in the sweep's output folder.
+pub const PARETO_SVG: &str = "storage_pareto.svg";
+
+/// A setting's short label on the plot: `lossless (v1)` or `E=…`.
+fn budget_label(setting: &str) -> String {
+    match setting.strip_prefix("max_error=") {
+        Some(e) => format!("E={e}"),
+        None => "lossless (v1)".into(),
+    }
+}
+
+/// The Pareto plot of the budget rows (docs/bench): per scene, bytes per
+/// texel of the whole archive (every level) against held-out RMSE for each
+/// setting, the front marked, relight-cli's point labelled as measured
+/// elsewhere, the issue's target corner.
+pub fn write_budget_pareto(path: &Path, size: u32, scenes: &[(Scene, Vec<BudgetRow>)]) -> Result<()> {
+    let panels: Vec<plot::Panel> = scenes
+        .iter()
+        .map(|(scene, rows)| plot::Panel {
+            title: format!("{} {size}²", scene.name()),
+            points: rows
+                .iter()
+                .map(|r| plot::Labelled {
+                    label: budget_label(&r.setting),
+                    x: r.bytes_per_texel,
+                    y: r.heldout_rmse,
+                })
+                .collect(),
+            references: RELIGHT_CLI_POINTS
+                .iter()
+                .filter(|(s, ..)| s == scene)
+                .map(|&(_, x, y)| plot::Labelled {
+                    label: "relight-cli JPEG q95 (measured elsewhere)".into(),
+                    x,
+                    y,
+                })
+                .collect(),
+            target: BUDGET_TARGETS
+                .iter()
+                .find(|(s, ..)| s == scene)
+                .map(|&(_, x, y)| (x, y)),
+        })
+        .collect();
+    plot::pareto_svg(
+        path,
+        "relume storage: bytes per texel (every level) vs held-out RMSE, error budget E from lossless to coarse",
+        "bytes per level-0 texel (whole archive, every level)",
+        "held-out RMSE (8-bit units)",
+        &panels,
+    )
+}
+
+/// The budget rows as a Markdown table (the README's storage section):
+/// bytes, errors, encode and decode time against their floors, decode
+/// throughput, Pareto front starred per scene.
+pub fn budget_markdown(rows: &[BudgetRow]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::from(
+        "| scene | setting | B/texel | held-out RMSE | added RMSE (held-out) | added RMSE (G, level 0) | encode s (× floor) | decode s (× floor) | decode MB/s | empty half |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut scenes: Vec<&str> = rows.iter().map(|r| r.scene.as_str()).collect();
+    scenes.dedup();
+    for scene in scenes {
+        let of: Vec<&BudgetRow> = rows.iter().filter(|r| r.scene == scene).collect();
+        let front = pareto::front(
+            &of.iter()
+                .map(|r| (r.bytes_per_texel, r.heldout_rmse))
+                .collect::<Vec<_>>(),
+        );
+        for (r, on) in of.iter().zip(front) {
+            let _ = writeln!(
+                s,
+                "| {} | {}{} | {:.3} | {:.2} | {:.2} | {:.2} | {:.3} ({:.1}) | {:.3} ({:.1}) | {:.0} | {} |",
+                r.scene,
+                r.setting,
+                if on { " ★" } else { "" },
+                r.bytes_per_texel,
+                r.heldout_rmse,
+                r.added_rmse,
+                r.g_rmse,
+                r.encode_s,
+                r.encode_s / r.encode_floor_s,
+                r.decode_s,
+                r.decode_s / r.decode_floor_s,
+                r.decode_mb_s,
+                r.empty_share
+                    .map_or(String::new(), |e| format!("{:.2}%", 100.0 * e)),
+            );
+        }
+    }
+    s
+}
+
+/// The error-budget rows of the sweep, on the scenes of the Pareto plot
+/// ([`PARETO_SCENES`], fitted at the sweep's size under the 40 default
+/// lights): storage rows, one per setting for encoding (floor: zstd-1 of
+/// level 0's raw codes) and one for decoding (floor: its zstd
 /// decompression). Error: held-out RMSE against the unquantised fit;
-/// `truth_rmse` against the analytic truth.
+/// `truth_rmse` against the analytic truth. Writes [`PARETO_SVG`].
 pub(super) fn budget_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row>) -> Result<()> {
     let size = r.maps.width;
-    for b in budget_rows(BudgetScene::Synth(r.scene), size, o.held, &BUDGETS, o.reps)? {
+    let mut plotted = Vec::new();
+    for scene in PARETO_SCENES {
+        let budget = budget_rows(BudgetScene::Synth(scene), size, o.held, &BUDGETS, o.reps)?;
+        budget_section_rows(&budget, rows);
+        plotted.push((scene, budget));
+    }
+    write_budget_pareto(&o.out.join(PARETO_SVG), size, &plotted)
+}
+
+/// The sweep rows of one scene's budget rows.
+fn budget_section_rows(budget: &[BudgetRow], rows: &mut Vec<Row>) {
+    for b in budget {
         let secs = |s: f64| Duration::from_secs_f64(s);
         let mut enc = Row::new(
             "storage",
-            r.scene.name(),
-            size,
+            &b.scene,
+            b.size,
             40,
             format!("{} op=encode", b.setting),
         )
@@ -371,5 +490,4 @@ pub(super) fn budget_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row
         rows.push(enc);
         rows.push(dec);
     }
-    Ok(())
 }

@@ -628,6 +628,16 @@ fn a_storage_summary_belongs_to_version_2_only() {
     let mut short = w.index.manifest.clone();
     short.storage.as_mut().unwrap().levels.pop();
     assert!(short.validate().is_err(), "a summary missing a level");
+    // a version-2 manifest written before the summary existed still parses
+    let mut old = serde_json::to_value(&w.index.manifest).unwrap();
+    assert!(old.as_object_mut().unwrap().remove("storage").is_some());
+    let old: archive::Manifest = serde_json::from_value(old).unwrap();
+    assert!(old.storage.is_none() && old.validate().is_ok());
+    assert_eq!(
+        old.single_quant().unwrap(),
+        None,
+        "no range per plane to serve from"
+    );
     let mut negative = w.index.manifest.clone();
     negative.storage.as_mut().unwrap().levels[0].added_rmse = -1.0;
     assert!(negative.validate().is_err());

@@ -306,7 +306,7 @@ pub fn pareto_svg_text(title: &str, x_desc: &str, y_desc: &str, panels: &[Panel]
         if let Some((tx, ty)) = p.target {
             let _ = writeln!(
                 s,
-                r##"<polyline points="{x0},{y:.1} {x:.1},{y:.1} {x:.1},{yb}" fill="#2ca02c" fill-opacity="0.08" stroke="#2ca02c" stroke-dasharray="5,4"/><text x="{xl}" y="{yt:.1}" fill="#2ca02c">target: ≤ {txs} at ≤ {tys}</text>"##,
+                r##"<polygon points="{x0},{y:.1} {x:.1},{y:.1} {x:.1},{yb} {x0},{yb}" fill="#2ca02c" fill-opacity="0.08" stroke="none"/><polyline points="{x0},{y:.1} {x:.1},{y:.1} {x:.1},{yb}" fill="none" stroke="#2ca02c" stroke-dasharray="5,4"/><text x="{xl}" y="{yt:.1}" fill="#2ca02c">target: ≤ {txs} at ≤ {tys}</text>"##,
                 x0 = ox + L,
                 x = px(tx),
                 y = py(ty),

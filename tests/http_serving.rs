@@ -1,6 +1,7 @@
 //! The serving path's contracts that need a fitted texture (issue 15):
 //! single-flight tile loading (N concurrent cold requests for one tile decode
-//! it once) and the byte bounds of the tile caches under a scan of every tile.
+//! it once), the byte bounds of the tile caches under a scan of every tile,
+//! and one read of a cold tile's payload, shared with the raw-tile route.
 
 mod common;
 
@@ -125,4 +126,47 @@ async fn tile_caches_stay_within_their_budgets_over_a_scan_of_every_tile() {
     // … and the second scan decoded again the ones the budget had evicted.
     assert!(caches.loading.decodes() > requests / 2);
     s.stop().await;
+}
+
+/// A cold relit tile reads its stored payload once, into the cache of stored
+/// payloads the raw-tile route shares: from a local file inside the request's
+/// CPU task, from an object store (`memory://`) fetched before it. The raw
+/// tile afterwards is a cache hit with the same bytes either way.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cold_relit_tile_reads_its_payload_once_into_the_shared_tile_cache() {
+    for memory in [false, true] {
+        let s = TestServer::start(|c| {
+            if memory {
+                c.storage_url = Some("memory://".into());
+            }
+        })
+        .await;
+        let tid = fitted(&s).await;
+        let caches = &state(&s).caches;
+        let (decodes, hits, misses) = (
+            caches.loading.decodes(),
+            caches.tiles.hits(),
+            caches.tiles.misses(),
+        );
+        let r = s
+            .get(&format!(
+                "/v1/textures/{tid}/tiles/0/2/1/relit.jpg?light=0.3,0.2,0.9"
+            ))
+            .await;
+        assert_eq!(r.status, StatusCode::OK, "memory {memory}: {}", r.text());
+        assert_eq!(caches.loading.decodes() - decodes, 1, "memory {memory}");
+        assert_eq!(caches.tiles.usage().0, 1, "memory {memory}: the payload is kept");
+        assert_eq!(caches.tiles.misses() - misses, 1, "memory {memory}: read once");
+        let raw = s.get(&format!("/v1/textures/{tid}/tiles/0/2/1")).await;
+        assert_eq!(raw.status, StatusCode::OK, "memory {memory}");
+        assert_eq!(
+            caches.tiles.hits() - hits,
+            1,
+            "memory {memory}: the raw tile is a hit"
+        );
+        assert_eq!(caches.tiles.misses() - misses, 1, "memory {memory}");
+        assert_eq!(caches.tiles.usage().0, 1, "memory {memory}");
+        assert!(!raw.body.is_empty(), "memory {memory}");
+        s.stop().await;
+    }
 }

@@ -1,7 +1,8 @@
 //! Relit responses, the one path of `/relight` and relit tiles: a plan
 //! (`relit::plan`), the relit-response cache, the tiles claimed from the tile
-//! source (`source`, single flight), then one CPU task that decodes the tiles
-//! this request leads, relights and encodes (`relit::encode_plan`).
+//! source (`source`, single flight), then one CPU task that reads (from a
+//! local file) and decodes the tiles this request leads, relights, encodes
+//! (`relit::encode_plan`) and hashes the ETag.
 //!
 //! The light is snapped to a grid of 10⁻⁶ per component ([`LightKey`]) before
 //! relighting, so that the response is a function of the cache key: two
@@ -43,13 +44,16 @@ pub async fn relit(
     let light = key.light.light()?;
     let tiles = relit::tiles_under(&open.index.manifest, plan.source);
     let claimed = super::source::claim(state, &open, plan.level, &tiles).await?;
-    let encoded = state
+    // One CPU task from stored bytes to the response body, its ETag included
+    // (hashing the image is CPU work too, and each hand-over between threads
+    // costs a wake-up, dearest on a loaded machine).
+    let body = state
         .cpu
-        .run(move || -> Result<Vec<u8>, RelitError> {
+        .run(move || -> Result<CachedBody, RelitError> {
             let cores = claimed.decode(&open.index)?;
             let cores: Vec<&relit::TileCore> = cores.iter().map(|c| &**c).collect();
             let m = &open.index.manifest;
-            relit::encode_plan(
+            let encoded = relit::encode_plan(
                 &cores,
                 &plan,
                 &open.index.quant_params(),
@@ -57,14 +61,16 @@ pub async fn relit(
                 k,
                 m.value_space,
                 format,
-            )
+            )?;
+            let etag = etag_of(&encoded);
+            Ok(CachedBody {
+                etag,
+                bytes: encoded.into(),
+            })
         })
         .await
         .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
-    let body = Arc::new(CachedBody {
-        etag: etag_of(&encoded),
-        bytes: encoded.into(),
-    });
+    let body = Arc::new(body);
     state
         .caches
         .relit

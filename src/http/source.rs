@@ -14,7 +14,13 @@
 //! leader decodes in its one CPU task ([`Claimed::decode`]), then publishes
 //! the cores to the cache and to the waiting requests. A leader that fails or
 //! is dropped (its client went away) publishes nothing; its followers then
-//! load the tile themselves.
+//! load the tile themselves. From a local file the payloads of the led tiles
+//! are read in that same CPU task (a positional read, from the page cache as
+//! a rule): a cold tile then costs one hand-over to a CPU thread instead of
+//! two (a blocking read, then the CPU task), which the serving profile of
+//! issue 15 found to be most of a cold tile's time beyond decode, relight and
+//! encode on a loaded machine. From an object store they are fetched before
+//! (one ranged GET each), so no CPU slot waits on the network.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -26,7 +32,7 @@ use tokio::sync::watch;
 use super::caching::etag_of;
 use super::error::ApiError;
 use super::{AppState, DecodedKey, OpenArchive, TileKey};
-use crate::archive::{ArchiveError, ArchiveIndex};
+use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
 use crate::codec::tile::GroupSet;
 use crate::relit::{decode_core, TileCore};
 
@@ -75,6 +81,36 @@ impl Loading {
     }
 }
 
+fn stored_key(open: &OpenArchive, level: u32, x: u32, y: u32) -> TileKey {
+    TileKey {
+        texture: open.texture,
+        level,
+        x,
+        y,
+        groups: GroupSet::ALL,
+    }
+}
+
+fn stored_range(
+    open: &OpenArchive,
+    level: u32,
+    x: u32,
+    y: u32,
+) -> Result<std::ops::Range<u64>, ArchiveError> {
+    open.index
+        .tile_range(level, x, y)?
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })
+}
+
+fn keep_stored(state: &AppState, key: TileKey, bytes: Bytes) -> Arc<StoredTile> {
+    let tile = Arc::new(StoredTile::new(bytes));
+    state
+        .caches
+        .tiles
+        .insert(key, tile.clone(), tile.bytes.len() as u64 + 128);
+    tile
+}
+
 /// The stored payload of tile (level, x, y) with every group: from the
 /// cache, else one ranged read of the blob.
 pub async fn stored(
@@ -84,26 +120,31 @@ pub async fn stored(
     x: u32,
     y: u32,
 ) -> Result<Arc<StoredTile>, ApiError> {
-    let key = TileKey {
-        texture: open.texture,
-        level,
-        x,
-        y,
-        groups: GroupSet::ALL,
-    };
+    let key = stored_key(open, level, x, y);
     if let Some(tile) = state.caches.tiles.get(&key) {
         return Ok(tile);
     }
-    let range = open
-        .index
-        .tile_range(level, x, y)?
-        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
-    let tile = Arc::new(StoredTile::new(open.source.read_range_async(range).await?));
-    state
-        .caches
-        .tiles
-        .insert(key, tile.clone(), tile.bytes.len() as u64 + 128);
-    Ok(tile)
+    let range = stored_range(open, level, x, y)?;
+    let bytes = open.source.read_range_async(range).await?;
+    Ok(keep_stored(state, key, bytes))
+}
+
+/// As [`stored`], synchronously on the calling (CPU) thread: for a local
+/// file only (an object store would hold the thread for a network read).
+fn stored_here(
+    state: &AppState,
+    open: &OpenArchive,
+    level: u32,
+    x: u32,
+    y: u32,
+) -> Result<Arc<StoredTile>, ArchiveError> {
+    let key = stored_key(open, level, x, y);
+    if let Some(tile) = state.caches.tiles.get(&key) {
+        return Ok(tile);
+    }
+    let range = stored_range(open, level, x, y)?;
+    let bytes = open.source.read_range(range)?;
+    Ok(keep_stored(state, key, bytes.into()))
 }
 
 /// One tile this request decodes. Dropped unpublished (an error, a cancelled
@@ -128,13 +169,16 @@ impl Drop for Lead {
 pub struct Claimed {
     pub ready: Vec<Arc<TileCore>>,
     leads: Vec<Lead>,
+    /// The archive the leads' payloads not fetched yet are read from.
+    open: Arc<OpenArchive>,
 }
 
 /// Claims tiles `tiles` of `level` (see the module documentation); the
-/// payloads of the tiles this request leads are fetched before it returns.
+/// payloads of the tiles this request leads are fetched before it returns
+/// when they come from an object store, else read by [`Claimed::decode`].
 pub async fn claim(
     state: &Arc<AppState>,
-    open: &OpenArchive,
+    open: &Arc<OpenArchive>,
     level: u32,
     tiles: &[(u32, u32)],
 ) -> Result<Claimed, ApiError> {
@@ -200,16 +244,22 @@ pub async fn claim(
             break;
         }
     }
-    let payloads = futures::future::try_join_all(
-        leads
-            .iter()
-            .map(|lead| stored(state, open, level, lead.key.x, lead.key.y)),
-    )
-    .await?;
-    for (lead, payload) in leads.iter_mut().zip(payloads) {
-        lead.payload = Some(payload);
+    if !open.source.is_local() {
+        let payloads = futures::future::try_join_all(
+            leads
+                .iter()
+                .map(|lead| stored(state, open, level, lead.key.x, lead.key.y)),
+        )
+        .await?;
+        for (lead, payload) in leads.iter_mut().zip(payloads) {
+            lead.payload = Some(payload);
+        }
     }
-    Ok(Claimed { ready, leads })
+    Ok(Claimed {
+        ready,
+        leads,
+        open: open.clone(),
+    })
 }
 
 impl Claimed {
@@ -218,10 +268,17 @@ impl Claimed {
     /// returns every core of the request. Runs on a CPU thread.
     pub fn decode(self, index: &ArchiveIndex) -> Result<Vec<Arc<TileCore>>, ArchiveError> {
         use rayon::prelude::*;
-        let Claimed { mut ready, leads } = self;
+        let Claimed {
+            mut ready,
+            leads,
+            open,
+        } = self;
         let decode_one = |lead: Lead| -> Result<Arc<TileCore>, ArchiveError> {
-            let payload = lead.payload.as_ref().expect("claim fetched every lead's payload");
             let (level, x, y) = (lead.key.level, lead.key.x, lead.key.y);
+            let payload = match &lead.payload {
+                Some(payload) => payload.clone(),
+                None => stored_here(&lead.state, &open, level, x, y)?,
+            };
             let core = Arc::new(decode_core(index, &payload.bytes, level, x, y)?);
             let caches = &lead.state.caches;
             caches.loading.decodes.fetch_add(1, Ordering::Relaxed);

@@ -60,6 +60,13 @@ impl BlobSource {
         &self.key
     }
 
+    /// True for a local file, whose reads (positional, from the page cache
+    /// as a rule) are cheap enough to do on the CPU thread that needs the
+    /// bytes instead of in a blocking task of their own.
+    pub fn is_local(&self) -> bool {
+        matches!(self.inner, SourceKind::File(_))
+    }
+
     /// Bytes `range` of the blob, from async code: checked against the size
     /// known since `open`, then one ranged read (a ranged `GET` on S3).
     pub async fn read_range_async(&self, range: Range<u64>) -> Result<Bytes, StoreError> {

@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 
 use crate::archive::{self, RangeRead};
-use crate::codec::tile::{decode_tile, decode_tile_groups, encode_tile_with, Filter, GroupSet, TileGeometry};
+use crate::codec::tile::{
+    decode_tile, decode_tile_groups, encode_tile_slack, Filter, GroupSet, TileGeometry, DECODE_SLACK,
+};
 use crate::model::fit::{fit_images, ColorMode, FitResult};
 use crate::model::image::{Image, PixelData};
 use crate::model::{Bits, LightDir, ValueSpace};
@@ -88,18 +90,24 @@ pub struct FilterRow {
     pub core_mb_s: f64,
 }
 
-/// The filter choices measured: the encoder's (all five, by size), each one
-/// alone, and the two sets without a serial left-neighbour prediction
-/// beyond a running sum.
-pub const FILTER_CHOICES: [(&str, &[Filter]); 8] = [
-    ("all", &Filter::ALL),
-    ("None", &[Filter::None]),
-    ("Left", &[Filter::Left]),
-    ("Up", &[Filter::Up]),
-    ("Average", &[Filter::Average]),
-    ("Gradient", &[Filter::Gradient]),
-    ("None, Left, Up", &[Filter::None, Filter::Left, Filter::Up]),
-    ("None, Up", &[Filter::None, Filter::Up]),
+/// The filter choices measured, each (name, candidates, decode-cost slack of
+/// `codec::tile::encode_tile_slack`): all five by size alone (the baseline
+/// of the byte shares), all five choosing the fastest to decode within a
+/// slack of the smallest, each one alone, and the two sets without a serial
+/// left-neighbour prediction beyond a running sum.
+pub const FILTER_CHOICES: [(&str, &[Filter], f64); 12] = [
+    ("all, by size", &Filter::ALL, 0.0),
+    ("all, fastest within 1%", &Filter::ALL, 0.01),
+    ("all, fastest within 3%", &Filter::ALL, 0.03),
+    ("all, fastest within 5%", &Filter::ALL, 0.05),
+    ("all, fastest within 10%", &Filter::ALL, 0.10),
+    ("None", &[Filter::None], 0.0),
+    ("Left", &[Filter::Left], 0.0),
+    ("Up", &[Filter::Up], 0.0),
+    ("Average", &[Filter::Average], 0.0),
+    ("Gradient", &[Filter::Gradient], 0.0),
+    ("None, Left, Up", &[Filter::None, Filter::Left, Filter::Up], 0.0),
+    ("None, Up", &[Filter::None, Filter::Up], 0.0),
 ];
 
 /// Mip error of one level (8-bit units).
@@ -299,10 +307,10 @@ fn filter_rows(
     let max = (t as usize + 2 * b as usize).pow(2);
     let raw = (level.texels() * 9 * level.params.bits.bytes()) as f64;
     let mut rows = Vec::new();
-    for (name, set) in FILTER_CHOICES {
+    for (name, set, slack) in FILTER_CHOICES {
         let payloads = geoms
             .iter()
-            .map(|g| encode_tile_with(level, None, g, wopts.zstd_level, set))
+            .map(|g| encode_tile_slack(level, None, g, wopts.zstd_level, set, slack))
             .collect::<Result<Vec<_>, _>>()?;
         let blocks: Vec<(&[u8], usize)> = payloads
             .iter()
@@ -456,7 +464,11 @@ pub fn markdown(r: &ArchiveReport, b: &ArchiveBench, machine: &str) -> String {
     for row in &r.sizes {
         let auto = row.filters.first().map_or(1, |f| f.bytes.max(1));
         for f in &row.filters {
-            let name = if f.name.starts_with("all") {
+            // the row that encodes as the archive's writer does
+            let writers = FILTER_CHOICES
+                .iter()
+                .any(|&(n, set, slack)| n == f.name && set == Filter::ALL && slack == DECODE_SLACK);
+            let name = if writers {
                 format!("{} (the archive's choices: {})", f.name, chosen(row))
             } else {
                 f.name.to_string()

@@ -1,5 +1,5 @@
 //! Encoding a tile: gathering each group's planes, choosing its filter by
-//! measured size, compressing the blocks.
+//! measured size and decode cost ([`DECODE_SLACK`]), compressing the blocks.
 
 use super::*;
 
@@ -76,6 +76,12 @@ pub fn encode_tile(
     encode_tile_with(maps, residual, geom, zstd_level, &Filter::ALL)
 }
 
+/// How much larger than the smallest a group's block may be, as a fraction
+/// of the smallest candidate's probe, for a filter that decodes faster to be
+/// chosen instead (the cheapest by [`Filter::decode_rank`] within the slack
+/// wins). 0 chooses by size alone.
+pub const DECODE_SLACK: f64 = 0.0;
+
 /// As [`encode_tile`], choosing each group's filter among `filters` only
 /// (e.g. one filter, to measure it or to favour fast decoding).
 pub fn encode_tile_with(
@@ -88,6 +94,19 @@ pub fn encode_tile_with(
     encode_tile_planes(maps, residual, None, geom, zstd_level, filters)
 }
 
+/// As [`encode_tile_with`] with a decode-cost slack of its own instead of
+/// [`DECODE_SLACK`] (to measure the trade of bytes for decode speed).
+pub fn encode_tile_slack(
+    maps: &QuantMaps,
+    residual: Option<&[u16]>,
+    geom: &TileGeometry,
+    zstd_level: i32,
+    filters: &[Filter],
+    slack: f64,
+) -> Result<Vec<u8>, TileError> {
+    encode_v1(maps, residual, None, geom, zstd_level, filters, slack)
+}
+
 /// As [`encode_tile_with`], plus the normal group when normal codes are given:
 /// three per texel of the level, interleaved (nx, ny, conf), quantised with the
 /// same bit depth (docs/FORMAT.md §5).
@@ -98,6 +117,18 @@ pub fn encode_tile_planes(
     geom: &TileGeometry,
     zstd_level: i32,
     filters: &[Filter],
+) -> Result<Vec<u8>, TileError> {
+    encode_v1(maps, residual, normal, geom, zstd_level, filters, DECODE_SLACK)
+}
+
+fn encode_v1(
+    maps: &QuantMaps,
+    residual: Option<&[u16]>,
+    normal: Option<&[u16]>,
+    geom: &TileGeometry,
+    zstd_level: i32,
+    filters: &[Filter],
+    slack: f64,
 ) -> Result<Vec<u8>, TileError> {
     if filters.is_empty() {
         return Err(TileError::BadInput("no prediction filter to choose from".into()));
@@ -152,7 +183,7 @@ pub fn encode_tile_planes(
         groups.push(Group::Normal);
     }
     let mut blocks = Vec::with_capacity(groups.len());
-    let mut coder = GroupCompressor::new(zstd_level)?;
+    let mut coder = GroupCompressor::new(zstd_level, slack)?;
     for &group in &groups {
         let original = gather(maps, residual, normal, group, geom)?;
         let (filter, block) = coder.compress(&original, sw, sh, bits, filters)?;
@@ -211,23 +242,28 @@ fn assemble(version: u8, bits: Bits, geom: &TileGeometry, blocks: Vec<Block>) ->
     Ok(out)
 }
 
-/// Chooses a group's prediction filter by measured size and compresses it.
+/// Chooses a group's prediction filter by measured size (and decode cost,
+/// within `slack`) and compresses it.
 struct GroupCompressor {
     probe: zstd::bulk::Compressor<'static>,
     last: zstd::bulk::Compressor<'static>,
+    slack: f64,
     values: Vec<u16>,
     sample: Vec<u16>,
     bytes: Vec<u8>,
+    probes: Vec<(usize, Filter)>,
 }
 
 impl GroupCompressor {
-    fn new(zstd_level: i32) -> Result<GroupCompressor, TileError> {
+    fn new(zstd_level: i32, slack: f64) -> Result<GroupCompressor, TileError> {
         Ok(GroupCompressor {
             probe: zstd_compressor(PROBE_LEVEL)?,
             last: zstd_compressor(zstd_level)?,
+            slack: slack.max(0.0),
             values: Vec::new(),
             sample: Vec::new(),
             bytes: Vec::new(),
+            probes: Vec::new(),
         })
     }
 
@@ -247,7 +283,7 @@ impl GroupCompressor {
         // 20% longer for archives at most 0.6% smaller on the synthetic scenes; a
         // residual-magnitude or entropy estimate instead of zstd picked filters
         // up to 7% worse on smooth 8-bit maps, where zstd's matches decide.)
-        let mut best: Option<(usize, Filter)> = None;
+        self.probes.clear();
         let values = &mut self.values;
         values.clear();
         values.resize(original.len(), 0);
@@ -266,11 +302,10 @@ impl GroupCompressor {
                 .probe
                 .compress(&self.bytes)
                 .map_err(|e| TileError::Compress(e.to_string()))?;
-            if best.is_none_or(|(b, _)| probe.len() < b) {
-                best = Some((probe.len(), filter));
-            }
+            self.probes.push((probe.len(), filter));
         }
-        let (_, filter) = best.ok_or(TileError::BadInput("no prediction filter to choose from".into()))?;
+        let filter = choose(&self.probes, self.slack)
+            .ok_or(TileError::BadInput("no prediction filter to choose from".into()))?;
         filter_group(original, values, sw * sh, sw, filter, mask);
         to_bytes(values, bits, &mut self.bytes);
         let block = self
@@ -279,6 +314,27 @@ impl GroupCompressor {
             .map_err(|e| TileError::Compress(e.to_string()))?;
         Ok((filter, block))
     }
+}
+
+/// The filter of the smallest probe (the first such in `probes`' order),
+/// unless one that decodes faster ([`Filter::decode_rank`]) is within
+/// `slack` of that size: then the fastest of those.
+fn choose(probes: &[(usize, Filter)], slack: f64) -> Option<Filter> {
+    let (smallest, first) =
+        probes
+            .iter()
+            .fold(None, |best: Option<(usize, Filter)>, &(len, f)| match best {
+                Some((b, _)) if b <= len => best,
+                _ => Some((len, f)),
+            })?;
+    let limit = smallest as f64 * (1.0 + slack);
+    Some(
+        probes
+            .iter()
+            .filter(|&&(len, f)| len as f64 <= limit && f.decode_rank() < first.decode_rank())
+            .min_by_key(|&&(_, f)| f.decode_rank())
+            .map_or(first, |&(_, f)| f),
+    )
 }
 
 /// Checks that a tile's geometry can be described by a header.
@@ -317,7 +373,7 @@ pub fn encode_tile_v2(
     }
     let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
     let n = sw * sh;
-    let mut coder = GroupCompressor::new(zstd_level)?;
+    let mut coder = GroupCompressor::new(zstd_level, DECODE_SLACK)?;
     let mut blocks = Vec::with_capacity(groups.len());
     let mut deepest = Bits::B8;
     for (i, g) in groups.iter().enumerate() {
@@ -397,4 +453,77 @@ pub fn encode_tile_v2(
         blocks.push((g.group, filter, g.bits, Some(planes), CODEC_FILTER_ZSTD, block));
     }
     assemble(VERSION_2, deepest, geom, blocks)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::QuantParams;
+
+    #[test]
+    fn the_fastest_filter_within_the_slack_is_chosen() {
+        use Filter::*;
+        let probes = [(100, None), (90, Left), (80, Gradient), (82, Up), (81, Average)];
+        assert_eq!(choose(&probes, 0.0), Some(Gradient));
+        // 82 ≤ 80 · 1.03 = 82.4: Up, the cheapest inverse within 3%
+        assert_eq!(choose(&probes, 0.03), Some(Up));
+        assert_eq!(choose(&probes, 0.02), Some(Average));
+        assert_eq!(choose(&probes, 0.2), Some(Up));
+        assert_eq!(choose(&probes, 0.25), Some(None));
+        // equal sizes: the faster one
+        assert_eq!(choose(&[(80, Gradient), (80, Left)], 0.0), Some(Left));
+        assert_eq!(choose(&[(80, Left), (81, Gradient)], 0.5), Some(Left));
+        assert_eq!(choose(&[], 0.5), Option::None);
+    }
+
+    /// A smooth 8-bit level with texture: each filter compresses it
+    /// differently, every choice must decode to the same codes.
+    fn smooth_maps(w: u32, h: u32) -> QuantMaps {
+        let code = |p: u32, x: u32, y: u32| {
+            let v = 128.0
+                + 60.0 * ((x as f64 * 0.11 + p as f64).sin() * (y as f64 * 0.07).cos())
+                + ((x * 7 + y * 13 + p * 5) % 5) as f64;
+            v.round() as u16
+        };
+        let (mut color, mut coef) = (Vec::new(), Vec::new());
+        for y in 0..h {
+            for x in 0..w {
+                color.extend((0..3).map(|c| code(c, x, y)));
+                coef.extend((0..TERMS as u32).map(|j| code(3 + j, x, y)));
+            }
+        }
+        QuantMaps {
+            width: w,
+            height: h,
+            params: QuantParams::fit([&[-1.0f32, 1.0, -0.5, 0.5, 0.0, 1.0][..]], Bits::B8),
+            color,
+            coef,
+        }
+    }
+
+    #[test]
+    fn any_slack_stays_lossless_and_trades_bytes_for_cheaper_filters() {
+        let maps = smooth_maps(40, 40);
+        let geom = TileGeometry::for_tile(40, 40, 32, 1, 0, 0).unwrap();
+        let max = geom.stored_width() as usize * geom.stored_height() as usize;
+        let reference = decode_tile(&encode_tile(&maps, None, &geom, 1).unwrap(), max).unwrap();
+        let mut last_rank = u8::MAX;
+        for slack in [0.0, 0.05, 0.5, f64::INFINITY] {
+            let payload = encode_tile_slack(&maps, None, &geom, 1, &Filter::ALL, slack).unwrap();
+            let decoded = decode_tile(&payload, max).unwrap();
+            assert_eq!(decoded.color, reference.color, "slack {slack}");
+            assert_eq!(decoded.coef, reference.coef, "slack {slack}");
+            let header = parse_header(&payload).unwrap();
+            let rank = header
+                .groups
+                .iter()
+                .map(|e| e.filter.decode_rank())
+                .max()
+                .unwrap();
+            assert!(rank <= last_rank, "slack {slack}: rank {rank} after {last_rank}");
+            last_rank = rank;
+        }
+        // unbounded slack: None everywhere, the cheapest inverse
+        assert_eq!(last_rank, Filter::None.decode_rank());
+    }
 }

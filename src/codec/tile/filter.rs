@@ -32,6 +32,21 @@ impl Filter {
     pub fn from_id(id: u8) -> Option<Filter> {
         Filter::ALL.get(id as usize).copied()
     }
+
+    /// Rank of the inverse's cost, cheapest first, as measured by `relume
+    /// bench archive` (README, "Archive size, throughput and mip error"):
+    /// None (no inverse), Up (a vectorised add of the row above), then the
+    /// predictions with a serial left-neighbour chain, Left (one add), Average,
+    /// Gradient (the median edge detector, several operations per texel).
+    pub fn decode_rank(self) -> u8 {
+        match self {
+            Filter::None => 0,
+            Filter::Up => 1,
+            Filter::Left => 2,
+            Filter::Average => 3,
+            Filter::Gradient => 4,
+        }
+    }
 }
 
 /// The median edge detector, branch-free: a + b − c clamped to [min(a, b),

@@ -39,7 +39,9 @@ pub use coding::{
 pub use decode::{
     decode_relight_core, decode_tile, decode_tile_groups, select_groups, CorePlanes, DecodedTile, RelightCore,
 };
-pub use encode::{encode_tile, encode_tile_planes, encode_tile_v2, encode_tile_with};
+pub use encode::{
+    encode_tile, encode_tile_planes, encode_tile_slack, encode_tile_v2, encode_tile_with, DECODE_SLACK,
+};
 pub use filter::Filter;
 use filter::{filter_group, unfilter_planes};
 pub use header::{header_check, parse_header, GroupEntry, TileHeader};

@@ -38,9 +38,13 @@ rows = [
     (f"{runs[0]['clients']} clients, tiles/s", med(lambda r: r["concurrent"]["per_second"]),
      f"target ≥ {0.4 * med(lambda r: r['floor_throughput']):.0f}"),
     (f"{runs[0]['clients']} clients, errors", med(lambda r: r["concurrent"]["errors"]), "target 0"),
-    ("decode of the stored tile alone (ms)", med(lambda r: r["decode_ms"]), ""),
+    ("read of a stored tile alone (ms)", med(lambda r: r["read_ms"]), ""),
+    ("decode of the stored tile alone, same tile (ms)", med(lambda r: r["decode_ms"]), ""),
+    ("decode of the stored tile alone, each tile once (ms)", med(lambda r: r["decode_new_ms"]), ""),
     ("server's evaluator alone (ms)", med(lambda r: r["relight8_ms"]), ""),
     ("preview large ÷ small", med(lambda r: r["preview_large_ms"] / max(r["preview_small_ms"], 1e-9)), "target ≤ 1.5"),
+    (f"cold {runs[0]['cold_preview_width']}² preview (ms)", med(lambda r: r["cold_preview_ms"]),
+     f"target ≤ {16 * med(lambda r: r['cold_tile']['p50_ms']):.3f}"),
     ("RSS after the concurrent phase (MiB)", med(lambda r: r["rss_mib"]), ""),
 ]
 for name, v, t in rows:

@@ -64,6 +64,8 @@ fn run_tiny(load: LoadGenerator) {
         ("floor", r.floor_ms),
         ("evaluate", r.evaluate_ms),
         ("decode", r.decode_ms),
+        ("decode, each tile once", r.decode_new_ms),
+        ("read", r.read_ms),
         ("relight8", r.relight8_ms),
         ("preview large", r.preview_large_ms),
         ("preview small", r.preview_small_ms),

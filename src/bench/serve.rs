@@ -120,8 +120,17 @@ pub struct ServeBenchReport {
     pub floor_ms: f64,
     /// Median time to relight the decoded tile alone (`model::relight`).
     pub evaluate_ms: f64,
-    /// Median time to decode the stored tile into its core alone.
+    /// Median time to decode the stored tile into its core alone (the same
+    /// tile over and over: its payload, the scratch buffers and a freed
+    /// core's memory at hand).
     pub decode_ms: f64,
+    /// Median time to decode a tile never decoded before into a new core
+    /// kept alive, as the decoded-tile cache keeps it (each tile of level 0
+    /// once, up to 256).
+    pub decode_new_ms: f64,
+    /// Median positional read of a tile's stored payload from the archive
+    /// file (from the page cache), each tile of level 0 once.
+    pub read_ms: f64,
     /// Median time of the server's evaluator alone (core to 8-bit samples).
     pub relight8_ms: f64,
     /// Tiles never requested before, new light each.
@@ -478,6 +487,10 @@ fn archive_path(data: &Path, texture: &str) -> Result<PathBuf> {
 struct PartTimes {
     /// Decoding the stored payload into its core (`relit::decode_core`).
     decode: Duration,
+    /// The same for tiles decoded once each, their cores kept.
+    decode_new: Duration,
+    /// Reading a tile's stored payload.
+    read: Duration,
     /// The server's evaluator: core to 8-bit samples (`relit::rgb8_plan`).
     relight8: Duration,
     /// The reference evaluator (`model::relight`, f32 values).
@@ -512,6 +525,25 @@ fn floor_times(archive: &Path, tile: u32, quality: u8, phase: Duration) -> Resul
         std::hint::black_box(crate::relit::decode_core(&index, &payload, 0, 0, 0)?);
         Ok(())
     })?;
+    // Each tile of level 0 once, its core kept as the cache keeps it: new
+    // memory (page faults) and a payload not in the CPU's caches, as for a
+    // tile never requested before.
+    let level0 = index.manifest.level(0).context("no level 0")?;
+    let coords: Vec<(u32, u32)> = (0..level0.tiles_y)
+        .flat_map(|y| (0..level0.tiles_x).map(move |x| (x, y)))
+        .take(256)
+        .collect();
+    let (mut reads, mut decodes, mut kept) = (Vec::new(), Vec::new(), Vec::new());
+    for &(x, y) in &coords {
+        let t = Instant::now();
+        let payload = crate::archive::read_tile(&index, &file, 0, x, y)?;
+        reads.push(t.elapsed());
+        let t = Instant::now();
+        kept.push(crate::relit::decode_core(&index, &payload, 0, x, y)?);
+        decodes.push(t.elapsed());
+    }
+    drop(kept);
+    let (read, decode_new) = (super::median(reads), super::median(decodes));
     let tile_core = crate::relit::decode_core(&index, &payload, 0, 0, 0)?;
     let plan = crate::relit::RelightPlan {
         level: 0,
@@ -548,6 +580,8 @@ fn floor_times(archive: &Path, tile: u32, quality: u8, phase: Duration) -> Resul
     })?;
     Ok(PartTimes {
         decode,
+        decode_new,
+        read,
         relight8,
         evaluate,
         encode,
@@ -684,6 +718,8 @@ async fn measure(
         floor_ms,
         evaluate_ms: parts.evaluate.as_secs_f64() * 1e3,
         decode_ms: parts.decode.as_secs_f64() * 1e3,
+        decode_new_ms: parts.decode_new.as_secs_f64() * 1e3,
+        read_ms: parts.read.as_secs_f64() * 1e3,
         relight8_ms: parts.relight8.as_secs_f64() * 1e3,
         cold_tile,
         cold,
@@ -791,7 +827,8 @@ pub fn markdown(r: &ServeBenchReport) -> String {
     }
     s += &format!(
         "\nFloor (same run, same tile): JPEG encode of the 8-bit samples alone {:.3} ms \
-         (median); the other parts alone: decode of the stored tile {:.3} ms, the server's \
+         (median); the other parts alone: read of a stored tile {:.3} ms, decode of the stored \
+         tile {:.3} ms (the same tile repeatedly) and {:.3} ms (each tile once, its core kept), the server's \
          evaluator (core to 8-bit samples) {:.3} ms, the reference evaluator (`model::relight`) \
          {:.3} ms; cores ÷ floor = {:.0} /s.\n\n\
          Preview {pw}×{pw} JPEG (cold lights, median): of a {}² texture {:.3} ms, of a {}² \
@@ -799,7 +836,9 @@ pub fn markdown(r: &ServeBenchReport) -> String {
          peak {:.0} MiB (caches: the defaults of `src/http/README.md`).\n\n\
          | target | measured | limit | |\n|---|---|---|---|\n",
         r.floor_ms,
+        r.read_ms,
         r.decode_ms,
+        r.decode_new_ms,
         r.relight8_ms,
         r.evaluate_ms,
         r.floor_throughput,
@@ -864,6 +903,8 @@ mod tests {
             floor_ms,
             evaluate_ms: 0.1,
             decode_ms: 0.1,
+            decode_new_ms: 0.12,
+            read_ms: 0.02,
             relight8_ms: 0.05,
             cold_tile: phase(cold_tile_p50_ms),
             cold: phase(cold_p50_ms),

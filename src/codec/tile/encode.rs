@@ -79,8 +79,13 @@ pub fn encode_tile(
 /// How much larger than the smallest a group's block may be, as a fraction
 /// of the smallest candidate's probe, for a filter that decodes faster to be
 /// chosen instead (the cheapest by [`Filter::decode_rank`] within the slack
-/// wins). 0 chooses by size alone.
-pub const DECODE_SLACK: f64 = 0.0;
+/// wins; 0: by size, equal sizes to the cheaper inverse). 3%, measured by
+/// `relume bench archive` on the synthetic scenes (README, "Serving"): at
+/// most 1.5% more bytes (0.0–0.3% on six of eight scene × depth rows) for a
+/// decode to core 1.0–1.9× as fast, Gradient's serial inverse giving way to
+/// Up or None where they nearly tie; past 5% the quarter-row probe
+/// misjudges (10%: 7.8% more bytes on the 16-bit bumps).
+pub const DECODE_SLACK: f64 = 0.03;
 
 /// As [`encode_tile`], choosing each group's filter among `filters` only
 /// (e.g. one filter, to measure it or to favour fast decoding).

@@ -1,5 +1,8 @@
 //! The serve section: a relit tile in each output format, against the float
-//! evaluator.
+//! evaluator, timed along the server's path (README, "Serving"): the tile's
+//! core decoded once from its stored payload (what the decoded-tile cache
+//! holds), then per request the fused 8-bit evaluator (`relit::rgb8_plan`)
+//! and the encoder; the floor is encoding the same 8-bit samples alone.
 
 use super::*;
 
@@ -13,7 +16,23 @@ pub(super) fn serve_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row>
     };
     let light = held_out_lights(1, SEED + 1, &spread_lights(o.reference_lights))[0];
     let float = relight_float(&r.maps, region, &light, 1.0)?;
-    let relit = relight(&q, region, &light, 1.0)?;
+    let geom =
+        TileGeometry::for_tile(q.width, q.height, o.tile, 1, 0, 0).context("the scene has no tile (0, 0)")?;
+    let payload = tile::encode_tile(&q, None, &geom, 1)?;
+    let core = crate::relit::TileCore::decode(
+        &payload,
+        &geom,
+        geom.stored_width() as usize * geom.stored_height() as usize,
+    )?;
+    let plan = crate::relit::RelightPlan {
+        level: 0,
+        source: core.region,
+        width: core.region.w,
+        height: core.region.h,
+    };
+    let rgb8 = || crate::relit::rgb8_plan(&[&core], &plan, &q.params, &light, 1.0, ValueSpace::Encoded);
+    let relit = rgb8();
+    let (w, h) = (plan.width, plan.height);
     let formats = [
         ("png", OutputFormat::Png8),
         ("jpeg q75", OutputFormat::Jpeg { quality: 75 }),
@@ -29,11 +48,10 @@ pub(super) fn serve_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row>
         let mut bytes = Vec::new();
         for _ in 0..reps {
             let start = Instant::now();
-            std::hint::black_box(image_out::encode(&relit, ValueSpace::Encoded, format)?);
+            std::hint::black_box(image_out::encode_rgb8(&relit, w, h, format)?);
             floor.push(start.elapsed());
             let start = Instant::now();
-            let img = relight(&q, region, &light, 1.0)?;
-            bytes = image_out::encode(&img, ValueSpace::Encoded, format)?;
+            bytes = image_out::encode_rgb8(&rgb8(), w, h, format)?;
             full.push(start.elapsed());
         }
         let decoded = image::load_from_memory(&bytes)

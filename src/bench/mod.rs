@@ -4,6 +4,7 @@
 
 pub mod archive;
 pub mod fit;
+pub mod ladder;
 pub mod pareto;
 pub mod plot;
 pub mod serve;

@@ -106,6 +106,28 @@ pub(super) enum BenchCommand {
         #[arg(long, hide = true)]
         size: Option<u32>,
     },
+    /// The model ladder per rung and `auto` on the synth scenes: held-out
+    /// RMSE, fit time, coefficients per texel (issue 19's benchmark).
+    Ladder {
+        /// Side of the square synthetic scenes.
+        #[arg(long, default_value_t = 1024)]
+        size: u32,
+        /// Repetitions per timing (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Cross-validation folds of `auto`.
+        #[arg(long, default_value_t = 5)]
+        folds: usize,
+        /// `auto` validates every STRIDE-th texel in each direction.
+        #[arg(long, default_value_t = 2)]
+        stride: u32,
+        /// λ of the chooser (8-bit units² per byte per texel).
+        #[arg(long, default_value_t = relume::model::ladder::cv::DEFAULT_LAMBDA)]
+        lambda: f64,
+        /// Also write the figures as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
 }
 
 pub(super) fn bench(b: BenchArgs) -> Result<()> {
@@ -217,6 +239,28 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
                 "wrote results.csv, results.md and plots to {}",
                 opts.out.display()
             );
+            Ok(())
+        }
+        BenchCommand::Ladder {
+            size,
+            runs,
+            folds,
+            stride,
+            lambda,
+            json,
+        } => {
+            use relume::bench::ladder::{self, LadderBench};
+            let mut b = LadderBench::new(size);
+            b.reps = runs;
+            b.cv.folds = folds;
+            b.cv.stride = stride;
+            b.cost.lambda = lambda;
+            let report = ladder::run(&b, &|line| eprintln!("{line}"))?;
+            if let Some(path) = json {
+                relume::atomic_file::write_bytes(&path, &serde_json::to_vec_pretty(&report)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            println!("{}", ladder::markdown(&report, &b));
             Ok(())
         }
     }

@@ -12,6 +12,7 @@ pub mod detection;
 pub mod evaluate;
 pub mod fit;
 pub mod image;
+pub mod ladder;
 pub mod lightset;
 pub mod maps;
 pub mod normals;

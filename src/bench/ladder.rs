@@ -375,10 +375,11 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
     let _ = writeln!(
         s,
         "# relume bench ladder\n\n{}; {}² synth scenes, seed {SEED}, {} lights, {} held out; \
-         held-out RMSE in 8-bit units against the analytic render; float coefficients \
-         (quantised bytes come with the format step); fit times are medians of {} runs, \
+         held-out RMSE in 8-bit units against the analytic render, of the float \
+         coefficients and of the bytes estimate's (8-bit planes per 256² block, left \
+         differences, zstd 3, × 4/3 for mips; not the archive codec); fit times are medians of {} runs, \
          in memory on all cores; read floor (one pass over every value) {:.3} s. \
-         auto: {} folds, every {}th texel, {}² tiles, λ = {} per byte at {} byte/coefficient.\n",
+         auto: {} folds, texel stride {}, {}² tiles, λ = {} per byte at {} byte/coefficient.\n",
         r.machine,
         r.size,
         r.lights,

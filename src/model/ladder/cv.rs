@@ -60,9 +60,10 @@ pub struct CostModel {
 
 /// λ of [`CostModel::default`], in 8-bit units² per byte per texel: climbing
 /// from rung 1 (9 coefficients) to rung 3 with HSH-16 (35) must cut the
-/// held-out MSE by 26 · 0.05 = 1.3 (e.g. an RMSE of 1.6 to 0.3). Chosen on
-/// the synth scenes (docs/MODEL.md §5) so that the Lambertian scene stays on
-/// rung 1; the rate–distortion issue will replace it by the error budget.
+/// held-out MSE by 26 · 0.05 = 1.3 (e.g. an RMSE of 1.6 to 0.3), well above
+/// what 8-bit rounding lets a higher rung "gain" on a matte (rung-1) tile
+/// (tests/model_ladder.rs). A placeholder until the rate–distortion issue's
+/// error budget prices the bytes (docs/MODEL.md §5).
 pub const DEFAULT_LAMBDA: f64 = 0.05;
 
 impl Default for CostModel {

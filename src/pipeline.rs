@@ -292,9 +292,10 @@ pub fn ptm_to_archive(
     if !progress.report("write", 0.8) {
         return Err(PipelineError::Cancelled);
     }
-    write_texture(&fitted, opts, out)?;
+    // the manifest as written (version 2 with its storage summary for a budget)
+    let (_, manifest, _) = write_texture_report(&fitted, opts, out)?;
     progress.report("done", 1.0);
-    Ok(fitted.manifest)
+    Ok(manifest)
 }
 
 /// True when the file starts like an RTIBuilder HSH `.rti` (`#HSH`).
@@ -336,9 +337,10 @@ pub fn rti_to_archive(
     if !progress.report("write", 0.8) {
         return Err(PipelineError::Cancelled);
     }
-    write_texture(&fitted, opts, out)?;
+    // the manifest as written (version 2 with its storage summary for a budget)
+    let (_, manifest, _) = write_texture_report(&fitted, opts, out)?;
     progress.report("done", 1.0);
-    Ok(fitted.manifest)
+    Ok(manifest)
 }
 
 /// True when the file starts like a bundle of normal maps (the server's form
@@ -388,9 +390,10 @@ pub fn normals_to_archive(
     if !progress.report("write", 0.8) {
         return Err(PipelineError::Cancelled);
     }
-    write_texture(&fitted, opts, out)?;
+    // the manifest as written (version 2 with its storage summary for a budget)
+    let (_, manifest, _) = write_texture_report(&fitted, opts, out)?;
     progress.report("done", 1.0);
-    Ok(fitted.manifest)
+    Ok(manifest)
 }
 
 /// The `imported_from` of a texture imported from the PTM `bytes`:

@@ -219,7 +219,6 @@ async fn a_budget_texture_is_served_in_the_web_format() {
     use relume::archive;
     use relume::model::{LightDir, Region};
     let s = TestServer::start(|_| {}).await;
-    // a capture (a .ptm import is stored as version 1 whatever max_error says)
     let r = s
         .upload("?name=web2&tile=16&max_error=1", common::capture_zip(40, 24, 12))
         .await;
@@ -300,4 +299,43 @@ async fn a_budget_texture_is_served_in_the_web_format() {
     eprintln!("version 2 served live, quality 95: relit mean {mean:.3} max {worst} (8-bit)");
     // measured mean 0.08, max 1: the JPEGs' loss on a smooth capture
     assert!(worst <= 3 && mean <= 0.5, "mean {mean} max {worst}");
+}
+
+/// An import (here a `.ptm`) with `max_error` is stored as version 2, and the
+/// manifest the service keeps is the archive's own (it once kept the
+/// version-1 manifest of the texture before its budgeted write).
+#[tokio::test]
+async fn a_ptm_imported_with_a_budget_keeps_the_archives_manifest() {
+    use relume::archive;
+    let s = TestServer::start(|_| {}).await;
+    let r = s
+        .call(
+            Request::post("/v1/textures?name=web&tile=16&max_error=1")
+                .header(header::CONTENT_TYPE, "application/x-ptm")
+                .body(Body::from(write_jpeg_lrgb(&maps(40, 24), 95).unwrap()))
+                .unwrap(),
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text());
+    let v = r.json();
+    let job = s.wait_job(v["job_id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let id = v["texture_id"].as_str().unwrap().to_string();
+    let served = s.get(&format!("/v1/textures/{id}")).await.json();
+    assert_eq!(served["version"], 2, "{served}");
+    assert_eq!(served["storage"]["max_error"], 1.0, "{served}");
+    let blobs: Vec<PathBuf> = files_under(s.dir.path())
+        .into_iter()
+        .filter(|(rel, _)| rel.contains("textures/"))
+        .map(|(_, p)| p)
+        .collect();
+    assert_eq!(blobs.len(), 1, "{blobs:?}");
+    let file = std::fs::File::open(&blobs[0]).unwrap();
+    let index = archive::open(&file).unwrap();
+    // through text, as the service stores it (f32 fields as their shortest decimals)
+    let stored: serde_json::Value =
+        serde_json::from_str(&serde_json::to_string(&index.manifest).unwrap()).unwrap();
+    for key in ["version", "storage", "levels", "quantisation"] {
+        assert_eq!(served[key], stored[key], "{key}");
+    }
 }

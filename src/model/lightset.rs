@@ -196,17 +196,30 @@ impl LightSolver {
 }
 
 /// The singular values and right singular vectors (columns of V) of the N×6
-/// matrix `a`, by one-sided (Hestenes) Jacobi: rotate pairs of columns of a
-/// copy of `a` until all are orthogonal; the column norms are then the singular
-/// values and the accumulated rotations V. Unordered.
+/// matrix `a`: [`jacobi_svd_any`] in fixed-size form.
 fn jacobi_svd(a: &DMatrix<f64>) -> ([f64; TERMS], SMatrix<f64, TERMS, TERMS>) {
+    let (sigma, v) = jacobi_svd_any(a);
+    (
+        std::array::from_fn(|j| sigma[j]),
+        SMatrix::<f64, TERMS, TERMS>::from_fn(|r, c| v[(r, c)]),
+    )
+}
+
+/// The singular values and right singular vectors (columns of V) of any N×M
+/// matrix `a` (also N < M), by one-sided (Hestenes) Jacobi: rotate pairs of
+/// columns of a copy of `a` until all are orthogonal; the column norms are
+/// then the singular values and the accumulated rotations V. Unordered;
+/// accurate to round-off in every singular vector, also for repeated and
+/// zero singular values (where nalgebra's bidiagonal SVD was not). Shared
+/// with the model ladder's bases (`model::ladder::solver`).
+pub(crate) fn jacobi_svd_any(a: &DMatrix<f64>) -> (Vec<f64>, DMatrix<f64>) {
+    let (rows, m) = a.shape();
     let mut u = a.clone();
-    let mut v = SMatrix::<f64, TERMS, TERMS>::identity();
-    let rows = u.nrows();
-    for _sweep in 0..60 {
+    let mut v = DMatrix::<f64>::identity(m, m);
+    for _sweep in 0..80 {
         let mut rotated = false;
-        for p in 0..TERMS {
-            for q in p + 1..TERMS {
+        for p in 0..m {
+            for q in p + 1..m {
                 let (mut alpha, mut beta, mut gamma) = (0f64, 0f64, 0f64);
                 for i in 0..rows {
                     let (x, y) = (u[(i, p)], u[(i, q)]);
@@ -227,7 +240,7 @@ fn jacobi_svd(a: &DMatrix<f64>) -> ([f64; TERMS], SMatrix<f64, TERMS, TERMS>) {
                     u[(i, p)] = c * x - s * y;
                     u[(i, q)] = s * x + c * y;
                 }
-                for i in 0..TERMS {
+                for i in 0..m {
                     let (x, y) = (v[(i, p)], v[(i, q)]);
                     v[(i, p)] = c * x - s * y;
                     v[(i, q)] = s * x + c * y;
@@ -238,8 +251,7 @@ fn jacobi_svd(a: &DMatrix<f64>) -> ([f64; TERMS], SMatrix<f64, TERMS, TERMS>) {
             break;
         }
     }
-    let sigma = std::array::from_fn(|j| u.column(j).norm());
-    (sigma, v)
+    ((0..m).map(|j| u.column(j).norm()).collect(), v)
 }
 
 /// The Gram matrix of the basis over the upper hemisphere, uniform in solid

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::basis::LightBasis;
 use super::LadderError;
+use crate::model::lightset::jacobi_svd_any;
 use crate::model::LightDir;
 
 /// Relative tolerance under which singular values are dropped: the same 1e-6
@@ -69,7 +70,7 @@ impl BasisSolver {
         let (n, m) = (lights.len(), basis.terms());
         let rows: Vec<Vec<f64>> = lights.iter().map(|l| basis.row(l)).collect();
         let a = DMatrix::from_fn(n, m, |i, j| rows[i][j]);
-        let (sv, v) = jacobi_svd(&a);
+        let (sv, v) = jacobi_svd_any(&a);
         let mut order: Vec<usize> = (0..m).collect();
         order.sort_by(|&p, &q| sv[q].total_cmp(&sv[p]));
         let sigma: Vec<f64> = order.iter().map(|&i| sv[i]).collect();
@@ -139,52 +140,6 @@ impl BasisSolver {
     pub fn conditioning(&self) -> &BasisConditioning {
         &self.conditioning
     }
-}
-
-/// Singular values and right singular vectors (columns of V) of `a` (N×M)
-/// by one-sided (Hestenes) Jacobi, unordered: accurate to round-off in every
-/// singular vector, also for repeated and zero singular values (see
-/// `model::lightset`, where nalgebra's bidiagonal SVD was not) and N < M.
-fn jacobi_svd(a: &DMatrix<f64>) -> (Vec<f64>, DMatrix<f64>) {
-    let (rows, m) = a.shape();
-    let mut u = a.clone();
-    let mut v = DMatrix::<f64>::identity(m, m);
-    for _sweep in 0..80 {
-        let mut rotated = false;
-        for p in 0..m {
-            for q in p + 1..m {
-                let (mut alpha, mut beta, mut gamma) = (0f64, 0f64, 0f64);
-                for i in 0..rows {
-                    let (x, y) = (u[(i, p)], u[(i, q)]);
-                    alpha += x * x;
-                    beta += y * y;
-                    gamma += x * y;
-                }
-                if gamma == 0.0 || gamma.abs() <= f64::EPSILON * (alpha * beta).sqrt() {
-                    continue;
-                }
-                rotated = true;
-                let zeta = (beta - alpha) / (2.0 * gamma);
-                let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
-                let c = 1.0 / (1.0 + t * t).sqrt();
-                let s = c * t;
-                for i in 0..rows {
-                    let (x, y) = (u[(i, p)], u[(i, q)]);
-                    u[(i, p)] = c * x - s * y;
-                    u[(i, q)] = s * x + c * y;
-                }
-                for i in 0..m {
-                    let (x, y) = (v[(i, p)], v[(i, q)]);
-                    v[(i, p)] = c * x - s * y;
-                    v[(i, q)] = s * x + c * y;
-                }
-            }
-        }
-        if !rotated {
-            break;
-        }
-    }
-    ((0..m).map(|j| u.column(j).norm()).collect(), v)
 }
 
 #[cfg(test)]

@@ -292,8 +292,7 @@ pub fn ptm_to_archive(
     if !progress.report("write", 0.8) {
         return Err(PipelineError::Cancelled);
     }
-    // the manifest as written (version 2 with its storage summary for a budget)
-    let (_, manifest, _) = write_texture_report(&fitted, opts, out)?;
+    let manifest = write_texture(&fitted, opts, out)?;
     progress.report("done", 1.0);
     Ok(manifest)
 }
@@ -337,8 +336,7 @@ pub fn rti_to_archive(
     if !progress.report("write", 0.8) {
         return Err(PipelineError::Cancelled);
     }
-    // the manifest as written (version 2 with its storage summary for a budget)
-    let (_, manifest, _) = write_texture_report(&fitted, opts, out)?;
+    let manifest = write_texture(&fitted, opts, out)?;
     progress.report("done", 1.0);
     Ok(manifest)
 }
@@ -390,8 +388,7 @@ pub fn normals_to_archive(
     if !progress.report("write", 0.8) {
         return Err(PipelineError::Cancelled);
     }
-    // the manifest as written (version 2 with its storage summary for a budget)
-    let (_, manifest, _) = write_texture_report(&fitted, opts, out)?;
+    let manifest = write_texture(&fitted, opts, out)?;
     progress.report("done", 1.0);
     Ok(manifest)
 }
@@ -414,13 +411,14 @@ pub fn maps_to_texture(
     quantise_pyramid(pyr, opts, info)
 }
 
-/// Writes a fitted texture as an archive.
+/// Writes a fitted texture as an archive; returns the manifest written
+/// (for a budget, version 2 with its storage summary: not `fitted.manifest`).
 pub fn write_texture(
     fitted: &FittedTexture,
     opts: &FitOptions,
     out: &mut dyn Write,
-) -> Result<u64, PipelineError> {
-    write_texture_report(fitted, opts, out).map(|(bytes, _, _)| bytes)
+) -> Result<Manifest, PipelineError> {
+    write_texture_report(fitted, opts, out).map(|(_, manifest, _)| manifest)
 }
 
 /// Writes a fitted texture as `opts.storage` says: a version-1 archive

@@ -40,7 +40,7 @@ use crate::model::{CaptureNormals, QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
 pub use read::{
     check_tile, decode_checked, normal_from_xy, open, read_level, read_normal_codes, read_normals,
-    read_region, read_tile, read_values, tile_geometry, RangeRead, StoredNormals, TileShape,
+    read_region, read_tile, read_values, tile_geometry, tile_values, RangeRead, StoredNormals, TileShape,
 };
 pub use stream::StreamWriter;
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};

@@ -308,27 +308,68 @@ pub fn read_values(
         region,
         GroupSet::RELIGHT,
         |tile, s0, d0, len| {
-            let (color, coef) = (tile.color.as_deref(), tile.coef.as_deref());
-            let (color, coef) = color.zip(coef).expect("decode_checked requires both groups");
-            let plane = tile.texels();
-            let color_q: [Option<PlaneQuant>; 3] = std::array::from_fn(|c| tile.plane_quant(Group::Color, c));
-            let coef_q: [PlaneQuant; TERMS] =
-                std::array::from_fn(|j| tile.plane_quant(Group::Coef, j).unwrap_or(params.coef[j]));
+            let tile = TileReading::new(tile, &params).expect("decode_checked requires both groups");
             for (s, d) in (s0..s0 + len).zip(d0..) {
-                for c in 0..3 {
-                    let q = color[c * plane + s];
-                    out.color[d * 3 + c] = match color_q[c] {
-                        Some(cq) => cq.decode(q),
-                        None => crate::model::quantise::decode_color(q, params.bits),
-                    };
-                }
-                for j in 0..TERMS {
-                    out.coef[d * TERMS + j] = coef_q[j].decode(coef[j * plane + s]);
-                }
+                tile.put(s, d, &mut out);
             }
         },
     )?;
     Ok(out)
+}
+
+/// The values of a decoded tile's whole stored rectangle (borders included),
+/// read as [`read_values`] reads them: each plane with the tile's own
+/// quantisation (version 2) or `params` (version 1). A tile without its
+/// colour or coefficient group is corrupt.
+pub fn tile_values(tile: &tile::DecodedTile, params: &QuantParams) -> Result<FloatMaps, ArchiveError> {
+    let values = TileReading::new(tile, params)
+        .ok_or_else(|| ArchiveError::Corrupt("a tile lacks a plane group".into()))?;
+    let mut out = FloatMaps::zeros(tile.width, tile.height);
+    for t in 0..tile.texels() {
+        values.put(t, t, &mut out);
+    }
+    Ok(out)
+}
+
+/// A decoded tile's colour and coefficient codes with the quantisation
+/// each plane is read with: the one place codes become values.
+struct TileReading<'t> {
+    color: &'t [u16],
+    coef: &'t [u16],
+    plane: usize,
+    color_q: [Option<PlaneQuant>; 3],
+    coef_q: [PlaneQuant; TERMS],
+    bits: crate::model::Bits,
+}
+
+impl<'t> TileReading<'t> {
+    /// None when the tile lacks its colour or coefficient group.
+    fn new(tile: &'t tile::DecodedTile, params: &QuantParams) -> Option<Self> {
+        let (color, coef) = tile.color.as_deref().zip(tile.coef.as_deref())?;
+        Some(TileReading {
+            color,
+            coef,
+            plane: tile.texels(),
+            color_q: std::array::from_fn(|c| tile.plane_quant(Group::Color, c)),
+            coef_q: std::array::from_fn(|j| tile.plane_quant(Group::Coef, j).unwrap_or(params.coef[j])),
+            bits: params.bits,
+        })
+    }
+
+    /// Texel `s` of the stored planes into texel `d` of `out`.
+    #[inline]
+    fn put(&self, s: usize, d: usize, out: &mut FloatMaps) {
+        for c in 0..3 {
+            let q = self.color[c * self.plane + s];
+            out.color[d * 3 + c] = match self.color_q[c] {
+                Some(cq) => cq.decode(q),
+                None => crate::model::quantise::decode_color(q, self.bits),
+            };
+        }
+        for j in 0..TERMS {
+            out.coef[d * TERMS + j] = self.coef_q[j].decode(self.coef[j * self.plane + s]);
+        }
+    }
 }
 
 /// Walks the tiles of `level` under `region` (checked inside the level), one

@@ -32,10 +32,9 @@ use super::params::{parse_level, parse_tile_coordinate};
 use super::textures::ready_archive;
 use super::{AppState, CachedBody, OpenArchive};
 use crate::archive::{decode_checked, ArchiveError};
-use crate::codec::tile::{DecodedTile, Group, GroupSet};
+use crate::codec::tile::GroupSet;
 use crate::interchange::relight_web::{self as web, DeepZoom};
-use crate::model::quantise::decode_color;
-use crate::model::{FloatMaps, PlaneQuant, QuantMaps, QuantParams, TERMS};
+use crate::model::{QuantMaps, QuantParams, TERMS};
 
 /// The JPEG quality of served planes: `relume export`'s default.
 pub const SERVED_QUALITY: u8 = 95;
@@ -68,33 +67,6 @@ fn geometry(open: &OpenArchive) -> Result<DeepZoom, ApiError> {
 /// The texture's one quantisation per plane ([`crate::archive::Manifest::single_quant`]).
 fn single_quant(open: &OpenArchive) -> Result<Option<QuantParams>, ApiError> {
     Ok(open.index.manifest.single_quant()?)
-}
-
-/// The values of a decoded tile's stored rectangle, interleaved as maps,
-/// each plane read with the tile's own quantisation (version 2) or the
-/// texture's (`params`, version 1), as `archive::read_values` reads them.
-fn tile_values(tile: &DecodedTile, params: &QuantParams) -> Result<FloatMaps, ArchiveError> {
-    let missing = || ArchiveError::Corrupt("a tile lacks a plane group".into());
-    let color = tile.color.as_ref().ok_or_else(missing)?;
-    let coef = tile.coef.as_ref().ok_or_else(missing)?;
-    let n = tile.texels();
-    let color_q: [Option<PlaneQuant>; 3] = std::array::from_fn(|c| tile.plane_quant(Group::Color, c));
-    let coef_q: [PlaneQuant; TERMS] =
-        std::array::from_fn(|j| tile.plane_quant(Group::Coef, j).unwrap_or(params.coef[j]));
-    let mut maps = FloatMaps::zeros(tile.width, tile.height);
-    for t in 0..n {
-        for c in 0..3 {
-            let q = color[c * n + t];
-            maps.color[t * 3 + c] = match color_q[c] {
-                Some(cq) => cq.decode(q),
-                None => decode_color(q, params.bits),
-            };
-        }
-        for j in 0..TERMS {
-            maps.coef[t * TERMS + j] = coef_q[j].decode(coef[j * n + t]);
-        }
-    }
-    Ok(maps)
 }
 
 /// Plane image index of `plane_N` + `suffix`, N in 0..3.
@@ -183,7 +155,9 @@ pub async fn tile(
             let maps = if open.index.manifest.per_tile_quantisation() {
                 // each tile's own quantisation, then the texture's one range
                 // per plane, as the export quantises the levels it reads
-                tile_values(&tile, &params)?.quantise_with(params).dequantise()
+                crate::archive::tile_values(&tile, &params)?
+                    .quantise_with(params)
+                    .dequantise()
             } else {
                 let missing =
                     || ArchiveError::Corrupt(format!("tile {stored_level}/{x}/{y} lacks a plane group"));

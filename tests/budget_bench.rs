@@ -133,8 +133,9 @@ fn error_budget_groups() {
 /// what a coarser budget on levels ≥ 1, and a coarser residual, would save.
 /// Per scene at E = 1: the archive's bytes per level-0 texel, the share of
 /// levels ≥ 1 and of the residual group, for the writer as it is (every
-/// level at E, residual in steps of one 8-bit unit), levels ≥ 1 at 2E, and
-/// that with the residual in steps of four 8-bit units. Level 0 is the same
+/// level at E, residual in steps of one 8-bit unit), the residual alone in
+/// steps of two and of four 8-bit units, levels ≥ 1 at 2E, and that with the
+/// residual in steps of four. Level 0 is the same
 /// in every variant, so its held-out error is too.
 #[test]
 #[ignore]
@@ -229,6 +230,22 @@ fn error_budget_mips() {
                     fine: q(e),
                     coarse: q(e),
                     residual_step: None,
+                },
+            ),
+            (
+                "residual step 2/255",
+                Variant {
+                    fine: q(e),
+                    coarse: q(e),
+                    residual_step: Some(2.0 / 255.0),
+                },
+            ),
+            (
+                "residual step 4/255",
+                Variant {
+                    fine: q(e),
+                    coarse: q(e),
+                    residual_step: Some(4.0 / 255.0),
                 },
             ),
             (

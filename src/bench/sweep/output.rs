@@ -178,7 +178,7 @@ pub fn markdown(rep: &SweepReport) -> String {
           (border 1, colour and coefficient groups). Compression is lossless: the error is what \
           quantisation adds, relit against the float fit at held-out lights. Floor: one zstd-1 pass \
           over the level's raw codes. The `max_error=` and `storage=v1` rows are whole archives \
-          (every level, every stored plane) of bumps and slippery under the 40 default lights, \
+          (every level, every stored plane) of bumps and slippery under the 40 spread lights (the sweep's reference lights), \
           version 1 against the error budget E (docs/FORMAT.md §5.3); their RMSE is added \
           against the float fit, plotted against held-out RMSE on the truth in \
           storage_pareto.svg with relight-cli's points (measured elsewhere). \

@@ -71,7 +71,7 @@ pub const BUDGETS: [f32; 5] = [0.5, 1.0, 2.0, 4.0, 8.0];
 /// A scene of the error-budget rows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BudgetScene {
-    /// A synth scene, rendered under the 40 default lights as 8-bit photos.
+    /// A synth scene, rendered under the [`BUDGET_LIGHTS`] spread lights as 8-bit photos.
     Synth(Scene),
     /// The same with its right half black (empty background).
     HalfEmpty(Scene),
@@ -120,12 +120,20 @@ pub struct BudgetRow {
     pub reps: usize,
 }
 
-/// Renders `scene` at `size`² under the 40 default lights as 8-bit photos and
-/// fits it (`fit` colour, encoded values, no normals): the fit, the lights
-/// and the truth renderer.
+/// The capture lights of the budget rows: the sweep's 40 Fibonacci-spread
+/// lights (`spread_lights(40)`, its `reference_lights`), the protocol issue
+/// 17's reference figures and targets were measured with (`bench sweep`:
+/// bumps 4.53, slippery 8.90 lossless). The 40-light geodesic dome that
+/// `relume synth` writes by default gives other held-out lights and a float
+/// fit already at 4.66 / 8.98 held-out, above the targets' bounds.
+pub const BUDGET_LIGHTS: usize = 40;
+
+/// Renders `scene` at `size`² under [`BUDGET_LIGHTS`] spread lights as 8-bit
+/// photos and fits it (`fit` colour, encoded values, no normals): the fit,
+/// the lights and the truth renderer.
 pub fn budget_scene_fit(scene: BudgetScene, size: u32) -> Result<(Vec<LightDir>, crate::model::FitResult)> {
     use crate::bench::archive::{render_capture, Variant};
-    let lights = synth::default_lights();
+    let lights = synth::spread_lights(BUDGET_LIGHTS);
     let images = match scene {
         BudgetScene::Synth(s) | BudgetScene::HalfEmpty(s) => render_capture(
             Variant {
@@ -447,8 +455,8 @@ pub fn budget_markdown(rows: &[BudgetRow]) -> String {
 }
 
 /// The error-budget rows of the sweep, on the scenes of the Pareto plot
-/// ([`PARETO_SCENES`], fitted at the sweep's size under the 40 default
-/// lights): storage rows, one per setting for encoding (floor: zstd-1 of
+/// ([`PARETO_SCENES`], fitted at the sweep's size under [`BUDGET_LIGHTS`]
+/// spread lights): storage rows, one per setting for encoding (floor: zstd-1 of
 /// level 0's raw codes) and one for decoding (floor: its zstd
 /// decompression). Error: held-out RMSE against the unquantised fit;
 /// `truth_rmse` against the analytic truth. Writes [`PARETO_SVG`].

@@ -250,6 +250,7 @@ fn decode_payload(p: &[u8], bits: u32) -> Payload {
                                 a + b - c
                             }
                         }
+                        5 => (a + b + m - c) % m,
                         f => panic!("filter id {f}"),
                     };
                     q[y * sw + x] = (plane[y * sw + x] + pred) % m;

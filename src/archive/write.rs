@@ -277,7 +277,7 @@ fn write_file(
                 normal.as_deref(),
                 geom,
                 opts.zstd_level,
-                &tile::Filter::ALL,
+                &tile::DEFAULT_FILTERS,
             )
         },
     )

@@ -316,7 +316,7 @@ impl BudgetQuantiser {
         uniform: [GroupCodes; 2],
         budget: f64,
     ) -> Result<[GroupCodes; 2], TileError> {
-        use crate::codec::tile::{dct, Filter};
+        use crate::codec::tile::dct;
         let n = tile.texels();
         let core = tile.core_indices().len().max(1) as f64;
         let (sw, sh) = (
@@ -335,7 +335,7 @@ impl BudgetQuantiser {
         let coded = |c: &GroupCodes| c.coded_planes();
         let total = (coded(&uniform[0]) + coded(&uniform[1])).max(1) as f64;
         let size = |c: &GroupCodes| -> Result<usize, TileError> {
-            Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &Filter::ALL)?.len())
+            Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &tile::DEFAULT_FILTERS)?.len())
         };
         // the uniform groups' payload sizes, measured once
         let mut uniform_size = [None, None];
@@ -791,7 +791,7 @@ pub(super) fn encode_tile(
             }
         }
     }
-    let payload = tile::encode_tile_v2(&codes, tile.geom, zstd_level, &tile::Filter::ALL)?;
+    let payload = tile::encode_tile_v2(&codes, tile.geom, zstd_level, &tile::DEFAULT_FILTERS)?;
     Ok(EncodedTile {
         payload,
         squared_error,

@@ -14,6 +14,7 @@ use anyhow::{Context, Result};
 use crate::archive::{self, RangeRead};
 use crate::codec::tile::{
     decode_tile, decode_tile_groups, encode_tile_slack, Filter, GroupSet, TileGeometry, DECODE_SLACK,
+    DEFAULT_FILTERS,
 };
 use crate::model::fit::{fit_images, ColorMode, FitResult};
 use crate::model::image::{Image, PixelData};
@@ -74,7 +75,7 @@ pub struct SizeRow {
     pub filters: Vec<FilterRow>,
     /// How often the encoder chose each filter (by [`Filter`] id) for the
     /// colour and coefficient groups of every tile written.
-    pub chosen: [u64; 5],
+    pub chosen: [u64; 6],
 }
 
 /// Level 0's tiles (relight groups) encoded choosing among `filters` only:
@@ -90,23 +91,45 @@ pub struct FilterRow {
     pub core_mb_s: f64,
 }
 
+/// The five filters before Plane (the encoder's candidates until issue 15's
+/// linear predictor).
+const FIVE: [Filter; 5] = [
+    Filter::None,
+    Filter::Left,
+    Filter::Up,
+    Filter::Average,
+    Filter::Gradient,
+];
+
 /// The filter choices measured, each (name, candidates, decode-cost slack of
-/// `codec::tile::encode_tile_slack`): all five by size alone (the baseline
-/// of the byte shares), all five choosing the fastest to decode within a
-/// slack of the smallest, each one alone, and the two sets without a serial
-/// left-neighbour prediction beyond a running sum.
-pub const FILTER_CHOICES: [(&str, &[Filter], f64); 12] = [
+/// `codec::tile::encode_tile_slack`): all six by size alone (the baseline of
+/// the byte shares), all six choosing the fastest to decode within a slack of
+/// the smallest, the five before Plane as the encoder chose among them, each
+/// one alone, and sets without a serial non-linear prediction.
+pub const FILTER_CHOICES: [(&str, &[Filter], f64); 16] = [
     ("all, by size", &Filter::ALL, 0.0),
     ("all, fastest within 1%", &Filter::ALL, 0.01),
     ("all, fastest within 3%", &Filter::ALL, 0.03),
     ("all, fastest within 5%", &Filter::ALL, 0.05),
     ("all, fastest within 10%", &Filter::ALL, 0.10),
+    ("five before Plane, within 3%", &FIVE, 0.03),
     ("None", &[Filter::None], 0.0),
     ("Left", &[Filter::Left], 0.0),
     ("Up", &[Filter::Up], 0.0),
     ("Average", &[Filter::Average], 0.0),
     ("Gradient", &[Filter::Gradient], 0.0),
-    ("None, Left, Up", &[Filter::None, Filter::Left, Filter::Up], 0.0),
+    ("Plane", &[Filter::Plane], 0.0),
+    (
+        "None, Left, Up, Plane",
+        &[Filter::None, Filter::Left, Filter::Up, Filter::Plane],
+        0.0,
+    ),
+    (
+        "None, Left, Up, Plane, within 3%",
+        &[Filter::None, Filter::Left, Filter::Up, Filter::Plane],
+        0.03,
+    ),
+    ("None, Up, Plane", &[Filter::None, Filter::Up, Filter::Plane], 0.0),
     ("None, Up", &[Filter::None, Filter::Up], 0.0),
 ];
 
@@ -246,7 +269,7 @@ pub fn size_row(
             }
         }
     }
-    let mut chosen = [0u64; 5];
+    let mut chosen = [0u64; 6];
     for (_, _, _, payload) in &payloads {
         let header = crate::codec::tile::parse_header(payload)?;
         for e in header
@@ -467,7 +490,7 @@ pub fn markdown(r: &ArchiveReport, b: &ArchiveBench, machine: &str) -> String {
             // the row that encodes as the archive's writer does
             let writers = FILTER_CHOICES
                 .iter()
-                .any(|&(n, set, slack)| n == f.name && set == Filter::ALL && slack == DECODE_SLACK);
+                .any(|&(n, set, slack)| n == f.name && set == DEFAULT_FILTERS && slack == DECODE_SLACK);
             let name = if writers {
                 format!("{} (the archive's choices: {})", f.name, chosen(row))
             } else {

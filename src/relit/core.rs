@@ -345,6 +345,8 @@ mod tests {
             (13, 1, 4, 2),
             (37, 23, 16, 1),
             (20, 20, 8, 3),
+            // stored rows wider than one block of the running sum, with a tail
+            (70, 5, 64, 1),
         ] {
             for bits in [Bits::B8, Bits::B16] {
                 let maps = level_maps(&mut rng, bits, lw, lh);
@@ -379,8 +381,8 @@ mod tests {
                 }
             }
         }
-        // 1 + 3 + 4 + 6 + 9 tiles, 5 filters, 2 depths, 2 versions
-        assert_eq!(checked, 23 * 5 * 2 * 2);
+        // 1 + 3 + 4 + 6 + 9 + 2 tiles, 6 filters, 2 depths, 2 versions
+        assert_eq!(checked, 25 * 6 * 2 * 2);
     }
 
     /// A plane of codes 0 everywhere (absent), the largest code everywhere,
@@ -471,6 +473,44 @@ mod tests {
                     new / floor
                 );
             }
+        }
+    }
+
+    /// What new memory costs a decode: one 8-bit 256² tile (border 1)
+    /// decoded 256 times with each core dropped at once (the allocator hands
+    /// back the same warm block), kept (every core new memory, as while the
+    /// decoded-tile cache fills), and kept in a ring of 32 with the oldest
+    /// dropped before each decode (the cache once full). Medians in ms per
+    /// decode. Run with `cargo test --release --lib
+    /// relit::core::tests::measure_fresh_memory -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn measure_fresh_memory() {
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+        let maps = level_maps(&mut rng, Bits::B8, 768, 768);
+        let geom = TileGeometry::for_tile(768, 768, 256, 1, 1, 1).unwrap();
+        let max = 258 * 258;
+        for filter in [Filter::Up, Filter::Plane, Filter::Gradient] {
+            let payload = encode_tile_with(&maps, None, &geom, 1, &[filter]).unwrap();
+            let mut rows = Vec::new();
+            for (mode, keep) in [("dropped", 0), ("kept", usize::MAX), ("ring of 32", 32)] {
+                let mut kept = std::collections::VecDeque::new();
+                let mut times = Vec::new();
+                for _ in 0..256 {
+                    if kept.len() >= keep.max(1) {
+                        kept.pop_front();
+                    }
+                    let t = std::time::Instant::now();
+                    let core = crate::codec::tile::decode_relight_core(&payload, max).unwrap();
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                    if keep > 0 {
+                        kept.push_back(core);
+                    }
+                }
+                times.sort_by(f64::total_cmp);
+                rows.push(format!("{mode} {:.3}", times[times.len() / 2]));
+            }
+            println!("8-bit {filter:?}, ms per decode: {}", rows.join(", "));
         }
     }
 

@@ -30,7 +30,10 @@ fn encode_level(q: &QuantMaps, tile_size: u32, zstd_level: i32, filters: &[Filte
 pub(super) fn storage_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row>) -> Result<()> {
     let held = held_out_lights(o.held, SEED, &spread_lights(o.reference_lights));
     let size = r.maps.width;
-    let filter_sets: [(&str, &[Filter]); 2] = [("all", &Filter::ALL), ("gradient", &[Filter::Gradient])];
+    let filter_sets: [(&str, &[Filter]); 2] = [
+        ("all", &crate::codec::tile::DEFAULT_FILTERS),
+        ("gradient", &[Filter::Gradient]),
+    ];
     for bits in [Bits::B8, Bits::B16] {
         let q = r.maps.quantise(bits);
         let e = quantisation_error(&r.maps, &q, &held);

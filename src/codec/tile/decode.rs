@@ -562,12 +562,17 @@ mod tests {
 
     #[test]
     fn hostile_payloads_give_the_reference_errors() {
-        for bits in [Bits::B8, Bits::B16] {
+        for (bits, filter) in [
+            (Bits::B8, Filter::Gradient),
+            (Bits::B16, Filter::Gradient),
+            (Bits::B8, Filter::Plane),
+            (Bits::B16, Filter::Plane),
+        ] {
             let m = maps(bits, 11, 9, 5);
             let geom = TileGeometry::for_tile(11, 9, 8, 1, 1, 0).unwrap();
             let max = 100;
             let n = (geom.stored_width() * geom.stored_height()) as usize;
-            let payload = encode_tile_with(&m, None, &geom, 1, &[Filter::Gradient]).unwrap();
+            let payload = encode_tile_with(&m, None, &geom, 1, &[filter]).unwrap();
             let same = |p: &[u8], max: usize, what: &str| {
                 let (got, want) = (decode_relight_core(p, max), reference(p, max));
                 assert_eq!(got, want, "{bits:?}: {what}");

@@ -73,8 +73,19 @@ pub fn encode_tile(
     geom: &TileGeometry,
     zstd_level: i32,
 ) -> Result<Vec<u8>, TileError> {
-    encode_tile_with(maps, residual, geom, zstd_level, &Filter::ALL)
+    encode_tile_with(maps, residual, geom, zstd_level, &DEFAULT_FILTERS)
 }
+
+/// The filters the archive writers probe for every group: the four whose
+/// inverse is a vector add or a running sum (readers still decode all six).
+/// `relume bench archive --size 1024 --runs 5` (README, "Archive size"):
+/// Plane alone stores the bumps scene in 101.2% of the bytes of the best
+/// choice among all six (Gradient alone 107.8%), and these four within
+/// [`DECODE_SLACK`] stay at most 1.8% above that best on every scene × depth
+/// (the five filters before Plane: up to 7.8%), while dropping Average and
+/// Gradient, whose serial non-linear inverses were the slowest decode
+/// (bumps 8-bit to core: 466 MB/s as the five chose, 866 with these four).
+pub const DEFAULT_FILTERS: [Filter; 4] = [Filter::None, Filter::Left, Filter::Up, Filter::Plane];
 
 /// How much larger than the smallest a group's block may be, as a fraction
 /// of the smallest candidate's probe, for a filter that decodes faster to be

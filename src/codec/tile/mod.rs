@@ -41,6 +41,7 @@ pub use decode::{
 };
 pub use encode::{
     encode_tile, encode_tile_planes, encode_tile_slack, encode_tile_v2, encode_tile_with, DECODE_SLACK,
+    DEFAULT_FILTERS,
 };
 pub use filter::Filter;
 use filter::{filter_group, unfilter_planes};
@@ -269,6 +270,10 @@ mod tests {
                                         let (a, b, c) = (a as i32, b as i32, c as i32);
                                         (a + b - c).clamp(a.min(b), a.max(b)) as u16
                                     }
+                                    Filter::Plane => {
+                                        ((a as u32 + b as u32 + (mask as u32 + 1) - c as u32) & mask as u32)
+                                            as u16
+                                    }
                                 }
                             }
                         };
@@ -279,6 +284,42 @@ mod tests {
                 let n = v.len();
                 unfilter_planes(&mut v, n, w, f, mask);
                 assert_eq!(v, plane, "{f:?} mask {mask:#x}");
+            }
+        }
+    }
+
+    /// The un-filter at the codes' own width (blocks of 32 or 16 codes for
+    /// Left and Plane, with tails) equals the reference on u16 with a mask,
+    /// for every width from 1 to 70 and 1 to 6 planes.
+    #[test]
+    fn the_fast_unfilter_equals_the_reference() {
+        use super::filter::unfilter_group;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
+        for w in 1..=70usize {
+            let h = 1 + w % 5;
+            let planes = 1 + w % 6;
+            let n = w * h;
+            for mask in [0xFFu16, 0xFFFF] {
+                let original: Vec<u16> = (0..n * planes).map(|_| rng.gen::<u16>() & mask).collect();
+                for f in Filter::ALL {
+                    let mut d = vec![0; original.len()];
+                    filter_group(&original, &mut d, n, w, f, mask);
+                    if mask == 0xFF {
+                        let mut fast: Vec<u8> = d.iter().map(|&v| v as u8).collect();
+                        unfilter_group::<u8>(&mut fast, n, w, f);
+                        assert!(
+                            fast.iter().zip(&original).all(|(&a, &b)| a as u16 == b),
+                            "{f:?} w {w} u8"
+                        );
+                    } else {
+                        let mut fast = d.clone();
+                        unfilter_group::<u16>(&mut fast, n, w, f);
+                        assert_eq!(fast, original, "{f:?} w {w} u16");
+                    }
+                    unfilter_planes(&mut d, n, w, f, mask);
+                    assert_eq!(d, original, "{f:?} w {w} reference");
+                }
             }
         }
     }

@@ -6,8 +6,8 @@
 use nalgebra::{DMatrix, DVector};
 use rand::{Rng, SeedableRng};
 use relume::model::ladder::{
-    self, choose, cross_validate, BaseColour, Basis, CostModel, CvOptions, FitOptions, LightBasis,
-    Observations, Rung, TexelSet, LADDER_BASIS,
+    self, choose, cross_validate, cross_validate_refit, BaseColour, Basis, Chooser, CvOptions, FitOptions,
+    LightBasis, Observations, Rung, TexelSet, TileCv, LADDER_BASIS,
 };
 use relume::model::{ColorMode, Image, LightDir, ValueSpace};
 use relume::synth::{held_out_lights, spread_lights, LightFamily, Scene, SceneData};
@@ -356,7 +356,12 @@ fn cross_validation_assigns_each_tile_its_rung() {
         let cv = cross_validate(&obs, &rungs, &opts).unwrap();
         assert_eq!(cv.len(), 4);
         for (t, tile) in cv.iter().enumerate() {
-            let chosen = choose(&tile.errors, &CostModel::default()).unwrap();
+            // no budget: only the best rungs (within the CV noise) are admissible
+            let rule = Chooser {
+                budget: 0.0,
+                ..Chooser::default()
+            };
+            let chosen = choose(tile, &rule).unwrap();
             let own = tile.errors[t].1;
             let got = tile.errors.iter().find(|(r, _)| *r == chosen).unwrap().1;
             assert!(
@@ -410,7 +415,7 @@ fn a_matte_tile_stays_on_rung_one() {
         ..CvOptions::default()
     };
     let cv = cross_validate(&obs, &rungs, &opts).unwrap();
-    let chosen = choose(&cv[0].errors, &CostModel::default()).unwrap();
+    let chosen = choose(&cv[0], &Chooser::default()).unwrap();
     assert_eq!(chosen, Rung::Ptm, "{:?}", cv[0].errors);
     // rung 1's held-out error is the 8-bit rounding's (1/√12 code ≈ 0.29)
     assert!(cv[0].errors[0].1 * 255.0 < 0.35, "{:?}", cv[0].errors);
@@ -439,11 +444,137 @@ fn the_lambertian_scene_climbs_to_rung_two() {
     let cv = cross_validate(&obs, &Rung::ladder(LADDER_BASIS), &opts).unwrap();
     let e = &cv[0].errors;
     assert_eq!(
-        choose(e, &CostModel::default()),
+        choose(&cv[0], &Chooser::default()),
         Some(Rung::Lrgb(LADDER_BASIS)),
         "{e:?}"
     );
     assert!(e[0].1 > 10.0 * e[1].1, "{e:?}");
+}
+
+/// Largest relative difference of two CV reports' tile errors and per-light MSEs.
+fn cv_difference(a: &[TileCv], b: &[TileCv], rung: Option<usize>) -> f64 {
+    let mut worst = 0f64;
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!((x.tile, x.texels), (y.tile, y.texels));
+        for i in 0..x.errors.len() {
+            if rung.is_some_and(|r| r != i) {
+                continue;
+            }
+            worst = worst.max((x.errors[i].1 - y.errors[i].1).abs() / y.errors[i].1);
+            for (p, q) in x.light_mse[i].iter().zip(&y.light_mse[i]) {
+                worst = worst.max((p - q).abs() / q);
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn cross_validation_without_refits_equals_the_refits() {
+    // 8-bit captures of the four rungs' models, so every rung has a held-out
+    // error to compare; with the ambient base the base is the same in both
+    // paths and the hat-matrix identity is exact (up to f32 rounding)
+    let lights = spread_lights(40);
+    let (images, rungs) = four_tile_capture(LADDER_BASIS, &lights);
+    let images = quantised(images);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(17);
+    let ambient: Vec<f32> = (0..64 * 64 * 3).map(|_| rng.gen_range(0.1..1.0)).collect();
+    let obs = Observations::new(
+        64,
+        64,
+        &lights,
+        images.iter().map(|i| i.as_slice()).collect(),
+        Some(&ambient),
+    )
+    .unwrap();
+    for stride in [1, 3] {
+        for base in [BaseColour::Ambient, BaseColour::Fitted] {
+            let opts = CvOptions {
+                tile: 32,
+                stride,
+                fit: FitOptions {
+                    base,
+                    ..FitOptions::default()
+                },
+                ..CvOptions::default()
+            };
+            let fast = cross_validate(&obs, &rungs, &opts).unwrap();
+            let refit = cross_validate_refit(&obs, &rungs, &opts).unwrap();
+            assert!(fast.iter().all(|t| !t.refit) && refit.iter().all(|t| t.refit));
+            assert!(
+                fast.iter().all(|t| t.errors.iter().all(|e| e.1 > 1e-4)),
+                "{fast:?}"
+            );
+            for (x, y) in fast.iter().zip(&refit) {
+                assert_eq!(x.bytes, y.bytes, "the same all-lights fits are coded");
+            }
+            match base {
+                BaseColour::Ambient => {
+                    let d = cv_difference(&fast, &refit, None);
+                    assert!(d < 1e-4, "stride {stride}: relative difference {d}");
+                }
+                BaseColour::Fitted => {
+                    // rung 4 has no base: exact; rungs 1–3 hold the
+                    // all-lights base instead of refitting it per fold
+                    let d = cv_difference(&fast, &refit, Some(3));
+                    assert!(d < 1e-4, "stride {stride}: rung 4 differs by {d}");
+                    // (the tile errors; a single light's MSE differs more)
+                    for (x, y) in fast.iter().zip(&refit) {
+                        for (a, b) in x.errors.iter().zip(&y.errors) {
+                            let d = (a.1 - b.1).abs() / b.1;
+                            assert!(d < 0.05, "stride {stride}: fitted bases differ by {d}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // 16 lights: a fold's 12 training lights cannot fit 16 HSH terms, so
+    // the identity does not apply and the refits are used
+    let few = spread_lights(16);
+    let (images, rungs) = four_tile_capture(LADDER_BASIS, &few);
+    let obs = Observations::new(64, 64, &few, images.iter().map(|i| i.as_slice()).collect(), None).unwrap();
+    let opts = CvOptions {
+        tile: 32,
+        ..CvOptions::default()
+    };
+    let fast = cross_validate(&obs, &rungs, &opts).unwrap();
+    assert!(fast.iter().all(|t| t.refit));
+    let refit = cross_validate_refit(&obs, &rungs, &opts).unwrap();
+    // the same computation; only the parallel sums' order may differ
+    assert!(cv_difference(&fast, &refit, None) < 1e-9);
+}
+
+#[test]
+fn the_chooser_takes_the_fewest_bytes_within_budget_or_tolerance() {
+    let tile = |errors: [f64; 3], light_mse: [[f64; 3]; 3], bytes: [f64; 3]| TileCv {
+        tile: TexelSet::full(4, 4),
+        texels: 16,
+        errors: [Rung::Ptm, Rung::Lrgb(LADDER_BASIS), Rung::TwoLobe(LADDER_BASIS)]
+            .into_iter()
+            .zip(errors.map(|e| e / 255.0))
+            .collect(),
+        light_mse: light_mse
+            .iter()
+            .map(|f| f.iter().map(|e| e / (255.0 * 255.0)).collect())
+            .collect(),
+        bytes: bytes.to_vec(),
+        refit: false,
+    };
+    let rule = Chooser::default();
+    // rung 1 within the budget of 1: the cheapest admissible
+    let t = tile([0.9, 0.3, 0.2], [[0.8, 0.8, 0.83]; 3], [2.0, 5.0, 9.0]);
+    assert_eq!(choose(&t, &rule), Some(Rung::Ptm));
+    // none within the budget: rung 3 is best and rung 2 within 2% of it
+    let t = tile([4.0, 3.05, 3.0], [[16.0; 3], [9.3; 3], [9.0; 3]], [2.0, 5.0, 9.0]);
+    assert_eq!(choose(&t, &rule), Some(Rung::Lrgb(LADDER_BASIS)));
+    // 3.3% worse is a real gain, however the per-light differences scatter
+    let t = tile(
+        [4.0, 3.1, 3.0],
+        [[16.0; 3], [8.0, 12.0, 10.0], [9.0; 3]],
+        [2.0, 5.0, 9.0],
+    );
+    assert_eq!(choose(&t, &rule), Some(Rung::TwoLobe(LADDER_BASIS)));
 }
 
 #[test]

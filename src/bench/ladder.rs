@@ -7,8 +7,9 @@
 //! (`model::ladder`, in-memory, all cores) and relit at the 8 held-out lights
 //! of the sweep (seed 1); the error is against the scene's float render,
 //! both clamped to [0, 1], in 8-bit units, as `bench sweep` measures it.
-//! The RMSE is of the float coefficients; the bytes are an estimate, with
-//! the RMSE of the same estimate's dequantised coefficients beside it
+//! The RMSE is of the float coefficients; the bytes are those of the
+//! ladder's plane coder (the one the chooser prices with, 8-bit planes and
+//! zstd), with the RMSE of its dequantised coefficients beside it
 //! ([`bytes_estimate`]): the archive format for rungs 2–4 is a later step.
 //!
 //! Times are medians of `reps` runs; the floor is one pass reading every
@@ -23,7 +24,7 @@ use serde::Serialize;
 use super::median;
 use super::sweep::{stability_sets, ErrorSum};
 use crate::model::ladder::{
-    self, Basis, BasisSolver, CostModel, CvOptions, FitOptions, LadderMaps, LightBasis, Observations, Rung,
+    self, Basis, BasisSolver, Chooser, CvOptions, FitOptions, LadderMaps, LightBasis, Observations, Rung,
     LADDER_BASIS,
 };
 use crate::model::LightDir;
@@ -41,7 +42,7 @@ pub struct LadderBench {
     pub scenes: Vec<Scene>,
     pub reps: usize,
     pub cv: CvOptions,
-    pub cost: CostModel,
+    pub rule: Chooser,
 }
 
 impl LadderBench {
@@ -58,7 +59,7 @@ impl LadderBench {
                 tile: 256.min(size),
                 ..CvOptions::default()
             },
-            cost: CostModel::default(),
+            rule: Chooser::default(),
         }
     }
 }
@@ -79,12 +80,31 @@ pub struct LadderRow {
     /// Fit time over the read floor's.
     pub fit_over_floor: f64,
     pub coefficients_per_texel: f64,
-    /// Estimated stored bytes per texel, all mip levels ([`bytes_estimate`]).
+    /// Coded bytes per texel, all mip levels ([`bytes_estimate`]).
     pub bytes_per_texel: f64,
-    /// Held-out RMSE of the coefficients dequantised from that estimate.
+    /// Held-out RMSE of the coefficients dequantised from those codes.
     pub held_rmse_8bit: f64,
     /// auto only: tiles per rung 1–4.
     pub tiles_per_rung: Option<[usize; 4]>,
+    /// auto only: median over tiles of the chosen rung's CV noise (8-bit
+    /// units, [`ladder::TileCv::noise`]).
+    pub cv_noise: Option<f64>,
+}
+
+/// The hat-matrix CV against the refit CV on one scene.
+#[derive(Clone, Debug, Serialize)]
+pub struct CvCheckRow {
+    pub scene: String,
+    /// Median times (s) of `cross_validate` (no refit) and `cross_validate_refit`.
+    pub fast_s: f64,
+    pub refit_s: f64,
+    /// The fast path fell back to refits.
+    pub fell_back: bool,
+    /// Largest |e_fast − e_refit| / e_refit over tiles and rungs.
+    pub max_rel_diff: f64,
+    /// Tiles whose chosen rung differs between the two.
+    pub choice_differs: usize,
+    pub tiles: usize,
 }
 
 /// rung 2 with one candidate basis on one scene.
@@ -118,6 +138,7 @@ pub struct LadderReport {
     pub rows: Vec<LadderRow>,
     pub bases: Vec<BasisRow>,
     pub conditioning: Vec<ConditionRow>,
+    pub cv_check: Vec<CvCheckRow>,
     pub wall_s: f64,
 }
 
@@ -173,48 +194,13 @@ fn held_error(tiles: &[&LadderMaps], data: &SceneData, held: &[LightDir]) -> Err
 /// Side of the blocks [`bytes_estimate`] quantises and compresses separately.
 pub const ESTIMATE_BLOCK: u32 = 256;
 
-/// Stored bytes per texel of `maps`, estimated, and the maps dequantised from
-/// it: per 256² block and coefficient plane, codes = 8-bit uniform over the
-/// plane's range in the block (8 bytes of range), left-neighbour differences
-/// along each row, zstd level 3; × 4/3 for the mip pyramid. A simple,
-/// reproducible stand-in for the archive's codec (which does better on
-/// rung 1: docs/FORMAT.md), the same for every rung.
+/// Stored bytes per texel of `maps` and the maps dequantised from them:
+/// [`ladder::code_planes`] per 256² block (8-bit planes, left differences,
+/// zstd 3), × 4/3 for the mip pyramid. The coder the chooser prices with,
+/// the same for every rung; the archive's codec does better on rung 1
+/// (docs/FORMAT.md) but has no layout for rungs 2–4 yet.
 pub fn bytes_estimate(maps: &LadderMaps) -> Result<(f64, LadderMaps)> {
-    let n = maps.rung.coefficients();
-    let (cols, rows) = (maps.set.cols(), maps.set.rows());
-    let blk = ESTIMATE_BLOCK as usize;
-    let mut out = maps.clone();
-    let mut bytes = 0usize;
-    let mut codes = Vec::with_capacity(blk * blk);
-    for by in (0..rows).step_by(blk) {
-        for bx in (0..cols).step_by(blk) {
-            let (bw, bh) = (blk.min(cols - bx), blk.min(rows - by));
-            let idx = |x: usize, y: usize, p: usize| ((by + y) * cols + bx + x) * n + p;
-            for p in 0..n {
-                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-                for y in 0..bh {
-                    for x in 0..bw {
-                        let v = maps.coefs[idx(x, y, p)];
-                        lo = lo.min(v);
-                        hi = hi.max(v);
-                    }
-                }
-                let step = if hi > lo { (hi - lo) / 255.0 } else { 1.0 };
-                codes.clear();
-                for y in 0..bh {
-                    let mut prev = 0u8;
-                    for x in 0..bw {
-                        let i = idx(x, y, p);
-                        let q = ((maps.coefs[i] - lo) / step).round().clamp(0.0, 255.0) as u8;
-                        out.coefs[i] = lo + f32::from(q) * step;
-                        codes.push(q.wrapping_sub(prev));
-                        prev = q;
-                    }
-                }
-                bytes += 8 + zstd::bulk::compress(&codes, 3)?.len();
-            }
-        }
-    }
+    let (bytes, out) = ladder::code_planes(maps, ESTIMATE_BLOCK)?;
     Ok((bytes as f64 * 4.0 / 3.0 / maps.set.len() as f64, out))
 }
 
@@ -245,6 +231,7 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
     let opts = FitOptions::default();
     let (mut rows, mut bases) = (Vec::new(), Vec::new());
     let mut floor_times = Vec::new();
+    let mut cv_check = Vec::new();
     for &scene in &b.scenes {
         let cap = capture(scene, b.size, b.lights, b.held);
         let obs = Observations::new(
@@ -277,6 +264,7 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
                 bytes_per_texel: bytes,
                 held_rmse_8bit: e8.rmse(),
                 tiles_per_rung: None,
+                cv_noise: None,
             });
             log(&format!(
                 "{scene} {}: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s",
@@ -287,7 +275,7 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             ));
         }
         let (t, auto) = timed(b.reps, || {
-            Ok(ladder::fit_auto(&obs, &ladder_rungs, &b.cv, &b.cost)?)
+            Ok(ladder::fit_auto(&obs, &ladder_rungs, &b.cv, &b.rule)?)
         })?;
         let maps: Vec<&LadderMaps> = auto.tiles.iter().map(|t| &t.fit.maps).collect();
         let e = held_error(&maps, &cap.data, &cap.held);
@@ -299,6 +287,36 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             quant.push(q);
         }
         let bytes = bytes / (b.size as f64 * b.size as f64);
+        for t in &auto.tiles {
+            let errors: Vec<String> =
+                t.cv.errors
+                    .iter()
+                    .map(|(_, e)| format!("{:.2}", 255.0 * e))
+                    .collect();
+            let tile_bytes: Vec<String> = t.cv.bytes.iter().map(|v| format!("{v:.2}")).collect();
+            log(&format!(
+                "{scene} tile ({}, {}): CV {} B/texel {} → {}",
+                t.cv.tile.x0,
+                t.cv.tile.y0,
+                errors.join("/"),
+                tile_bytes.join("/"),
+                t.chosen.name()
+            ));
+        }
+        let mut noise: Vec<f64> = auto
+            .tiles
+            .iter()
+            .map(|t| {
+                let i =
+                    t.cv.errors
+                        .iter()
+                        .position(|(r, _)| *r == t.chosen)
+                        .expect("chosen");
+                255.0 * t.cv.noise(i)
+            })
+            .collect();
+        noise.sort_by(f64::total_cmp);
+        let cv_noise = noise.get(noise.len() / 2).copied();
         let e8 = held_error(&quant.iter().collect::<Vec<_>>(), &cap.data, &cap.held);
         rows.push(LadderRow {
             scene: scene.name().into(),
@@ -312,6 +330,7 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             bytes_per_texel: bytes,
             held_rmse_8bit: e8.rmse(),
             tiles_per_rung: Some(per),
+            cv_noise,
         });
         log(&format!(
             "{scene} auto: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s, tiles {per:?}",
@@ -319,6 +338,7 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             e8.rmse(),
             t.as_secs_f64()
         ));
+        cv_check.push(check_cv(scene.name(), &obs, &ladder_rungs, b)?);
         for basis in Basis::HIGHER {
             let f = ladder::fit(&obs, Rung::Lrgb(basis), &opts)?;
             bases.push(BasisRow {
@@ -358,7 +378,35 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
         rows,
         bases,
         conditioning,
+        cv_check,
         wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The hat-matrix CV against the refit one on a scene (one run each).
+fn check_cv(scene: &str, obs: &Observations, rungs: &[Rung], b: &LadderBench) -> Result<CvCheckRow> {
+    let start = Instant::now();
+    let fast = ladder::cross_validate(obs, rungs, &b.cv)?;
+    let fast_s = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let refit = ladder::cross_validate_refit(obs, rungs, &b.cv)?;
+    let refit_s = start.elapsed().as_secs_f64();
+    let mut max_rel_diff = 0f64;
+    let mut choice_differs = 0;
+    for (f, r) in fast.iter().zip(&refit) {
+        for ((_, ef), (_, er)) in f.errors.iter().zip(&r.errors) {
+            max_rel_diff = max_rel_diff.max((ef - er).abs() / er.max(1e-12));
+        }
+        choice_differs += usize::from(ladder::choose(f, &b.rule) != ladder::choose(r, &b.rule));
+    }
+    Ok(CvCheckRow {
+        scene: scene.into(),
+        fast_s,
+        refit_s,
+        fell_back: fast.iter().any(|t| t.refit),
+        max_rel_diff,
+        choice_differs,
+        tiles: fast.len(),
     })
 }
 
@@ -376,10 +424,11 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
         s,
         "# relume bench ladder\n\n{}; {}² synth scenes, seed {SEED}, {} lights, {} held out; \
          held-out RMSE in 8-bit units against the analytic render, of the float \
-         coefficients and of the bytes estimate's (8-bit planes per 256² block, left \
+         coefficients and of the coded planes' (8-bit planes per 256² block, left \
          differences, zstd 3, × 4/3 for mips; not the archive codec); fit times are medians of {} runs, \
          in memory on all cores; read floor (one pass over every value) {:.3} s. \
-         auto: {} folds, texel stride {}, {}² tiles, λ = {} per byte at {} byte/coefficient.\n",
+         auto: {} folds (0: leave-one-out), texel stride {}, {}² tiles; chooser: the fewest coded bytes among the rungs \
+         within the budget E = {} or within {}% of the best CV error (docs/MODEL.md §5).\n",
         r.machine,
         r.size,
         r.lights,
@@ -389,14 +438,14 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
         b.cv.folds,
         b.cv.stride,
         b.cv.tile,
-        b.cost.lambda,
-        b.cost.bytes_per_coefficient
+        b.rule.budget,
+        100.0 * b.rule.tolerance
     );
     let _ = writeln!(
         s,
-        "| scene | model | held-out RMSE | est. B/texel | RMSE at est. | fit | × ptm | × floor | coefficients/texel | tiles per rung 1–4 |"
+        "| scene | model | held-out RMSE | coded B/texel | RMSE coded | fit | × ptm | × floor | coefficients/texel | tiles per rung 1–4 | CV noise |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.rows {
         let tiles = row
             .tiles_per_rung
@@ -404,7 +453,7 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
             .unwrap_or_default();
         let _ = writeln!(
             s,
-            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.3} s | {:.2} | {:.1} | {:.1} | {} |",
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.3} s | {:.2} | {:.1} | {:.1} | {} | {} |",
             row.scene,
             row.model,
             row.held_rmse,
@@ -414,18 +463,19 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
             row.fit_over_ptm,
             row.fit_over_floor,
             row.coefficients_per_texel,
-            tiles
+            tiles,
+            row.cv_noise.map(|n| format!("{n:.2}")).unwrap_or_default()
         );
     }
     for (scene, label, bytes, rmse) in REFERENCE_POINTS {
         let _ = writeln!(
             s,
-            "| {scene} | {label}, measured elsewhere | | {bytes} | {rmse:.2} | | | | | |"
+            "| {scene} | {label}, measured elsewhere | | {bytes} | {rmse:.2} | | | | | | |"
         );
     }
     let _ = writeln!(
         s,
-        "| bumps / slippery | relume LRGB PTM today (`bench sweep` at 1024², issue 19), measured elsewhere | | | 4.53 / 8.90 | | | | | |"
+        "| bumps / slippery | relume LRGB PTM today (`bench sweep` at 1024², issue 19), measured elsewhere | | | 4.53 / 8.90 | | | | | | |"
     );
     let _ = writeln!(s, "\n## Rung 2's basis: held-out RMSE (LRGB)\n");
     let _ = writeln!(s, "| scene | basis | terms | held-out RMSE |\n|---|---|---|---|");
@@ -451,6 +501,29 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
             c.terms,
             c.condition_number,
             c.dropped_terms.join(", ")
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\n## Cross-validation without refits\n\nThe hat-matrix identity against a refit per fold \
+         (base colours refitted per fold), one run each, same options.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| scene | no refit | refit | ratio | fell back | max rel. diff of tile CV errors | tiles choosing differently |\n|---|---|---|---|---|---|---|"
+    );
+    for c in &r.cv_check {
+        let _ = writeln!(
+            s,
+            "| {} | {:.3} s | {:.3} s | {:.2} | {} | {:.2e} | {} / {} |",
+            c.scene,
+            c.fast_s,
+            c.refit_s,
+            c.fast_s / c.refit_s,
+            c.fell_back,
+            c.max_rel_diff,
+            c.choice_differs,
+            c.tiles
         );
     }
     let _ = writeln!(s, "\nwall time {:.1} s", r.wall_s);

@@ -115,15 +115,17 @@ pub(super) enum BenchCommand {
         /// Repetitions per timing (the median is reported).
         #[arg(long, default_value_t = 3)]
         runs: usize,
-        /// Cross-validation folds of `auto`.
-        #[arg(long, default_value_t = 5)]
+        /// Cross-validation folds of `auto` (0: leave-one-out).
+        #[arg(long, default_value_t = relume::model::ladder::LEAVE_ONE_OUT)]
         folds: usize,
         /// `auto` validates every STRIDE-th texel in each direction.
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = relume::model::ladder::CvOptions::default().stride)]
         stride: u32,
-        /// λ of the chooser (8-bit units² per byte per texel).
-        #[arg(long, default_value_t = relume::model::ladder::cv::DEFAULT_LAMBDA)]
-        lambda: f64,
+        /// The chooser's error budget E (8-bit units, as `fit --max-error`):
+        /// the fewest bytes among the rungs within E or within the CV noise
+        /// of the best (docs/MODEL.md §5).
+        #[arg(long, default_value_t = relume::model::ladder::DEFAULT_BUDGET)]
+        budget: f64,
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -246,7 +248,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             runs,
             folds,
             stride,
-            lambda,
+            budget,
             json,
         } => {
             use relume::bench::ladder::{self, LadderBench};
@@ -254,7 +256,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             b.reps = runs;
             b.cv.folds = folds;
             b.cv.stride = stride;
-            b.cost.lambda = lambda;
+            b.rule.budget = budget;
             let report = ladder::run(&b, &|line| eprintln!("{line}"))?;
             if let Some(path) = json {
                 relume::atomic_file::write_bytes(&path, &serde_json::to_vec_pretty(&report)?)

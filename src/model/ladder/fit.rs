@@ -338,7 +338,12 @@ pub fn fit_rungs(
 
 /// Per-texel, per-channel least-squares coefficients K (3·M f32 per texel,
 /// channel-major) of the set's texels from `lights`.
-fn accumulate(obs: &Observations, solver: &BasisSolver, lights: &[usize], set: &TexelSet) -> Vec<f32> {
+pub(super) fn accumulate(
+    obs: &Observations,
+    solver: &BasisSolver,
+    lights: &[usize],
+    set: &TexelSet,
+) -> Vec<f32> {
     let m = solver.terms();
     let cols = set.cols();
     let width = obs.width as usize;
@@ -365,7 +370,7 @@ fn accumulate(obs: &Observations, solver: &BasisSolver, lights: &[usize], set: &
 }
 
 /// Solves every texel of the set for `rung` from its accumulated K.
-fn finish_all(
+pub(super) fn finish_all(
     obs: &Observations,
     rung: Rung,
     solver: &BasisSolver,
@@ -445,12 +450,8 @@ fn finish_texel(
         return note;
     }
     let kc = |ch: usize| channel(k, m, ch);
-    let from_ambient = ambient.and_then(|v| {
-        let mx = v[0].max(v[1]).max(v[2]);
-        (mx > 1e-6 && v.iter().all(|x| x.is_finite())).then(|| v.map(|x| f64::from(x.max(0.0) / mx)))
-    });
-    note.ambient_fallback = ambient.is_some() && from_ambient.is_none();
-    let base = from_ambient.unwrap_or_else(|| fitted_base(m, k, gram));
+    let (base, fallback) = texel_base(m, k, gram, ambient);
+    note.ambient_fallback = fallback;
     let n2 = base.iter().map(|b| b * b).sum::<f64>();
     out[..3].copy_from_slice(&base.map(|b| b as f32));
     // K·e for a colour vector e: Σ_c e_c K_c
@@ -486,6 +487,52 @@ fn finish_texel(
         Rung::Rgb(_) => unreachable!("handled above"),
     }
     note
+}
+
+/// The base colour of rungs 1–3 at one texel (largest channel 1): the
+/// ambient photo's, else the fitted one; and whether an ambient colour was
+/// given but black (so the fitted one was used).
+pub(super) fn texel_base(
+    m: usize,
+    k: &[f32],
+    gram: &DMatrix<f64>,
+    ambient: Option<[f32; 3]>,
+) -> ([f64; 3], bool) {
+    let from_ambient = ambient.and_then(|v| {
+        let mx = v[0].max(v[1]).max(v[2]);
+        (mx > 1e-6 && v.iter().all(|x| x.is_finite())).then(|| v.map(|x| f64::from(x.max(0.0) / mx)))
+    });
+    let fallback = ambient.is_some() && from_ambient.is_none();
+    (from_ambient.unwrap_or_else(|| fitted_base(m, k, gram)), fallback)
+}
+
+/// The colour projector Q (3×3, row-major) of `rung` at a texel of base
+/// colour `base`: once the base is fixed, every rung's least-squares fit of
+/// the three channels is Q applied to the per-channel fit K (rungs 1–2: the
+/// projection on the base; rung 3: on the plane of the base and white, or on
+/// the base alone within [`GREY_NU`] of grey, as [`fit`] does; rung 4: the
+/// identity). `cv` uses it to get every rung's held-out values from rung 4's.
+pub(super) fn colour_projector(rung: Rung, base: [f64; 3]) -> [[f64; 3]; 3] {
+    let outer =
+        |e: [f64; 3]| -> [[f64; 3]; 3] { std::array::from_fn(|r| std::array::from_fn(|c| e[r] * e[c])) };
+    let norm = base.iter().map(|b| b * b).sum::<f64>().sqrt();
+    let e1 = base.map(|b| b / norm);
+    match rung {
+        Rung::Rgb(_) => std::array::from_fn(|r| std::array::from_fn(|c| f64::from(u8::from(r == c)))),
+        Rung::Ptm | Rung::Lrgb(_) => outer(e1),
+        Rung::TwoLobe(_) => {
+            let w = 1.0 / 3f64.sqrt();
+            let we1 = w * (e1[0] + e1[1] + e1[2]);
+            let d = e1.map(|e| w - we1 * e);
+            let nu = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let p1 = outer(e1);
+            if nu < GREY_NU {
+                return p1;
+            }
+            let p2 = outer(d.map(|x| x / nu));
+            std::array::from_fn(|r| std::array::from_fn(|c| p1[r][c] + p2[r][c]))
+        }
+    }
 }
 
 /// Channel `ch`'s M coefficients of a texel's channel-major K.

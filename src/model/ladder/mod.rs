@@ -9,8 +9,9 @@
 //!    uncoloured specular lobe with its own coefficients.
 //! 4. [`Rung::Rgb`]: one function per channel, C_c = f_c(l).
 //!
-//! [`cv`] measures each rung's leave-k-lights-out error per tile and picks a
-//! rung per tile by error against bytes. Pure and synchronous; this layer
+//! [`cv`] measures each rung's leave-k-lights-out error per tile (without
+//! refits: the hat-matrix identity) and picks a rung per tile by held-out
+//! error against coded bytes ([`rate`]). Pure and synchronous; this layer
 //! does not touch the archive format (a later step wires it in).
 
 #![forbid(unsafe_code)]
@@ -18,13 +19,18 @@
 pub mod basis;
 pub mod cv;
 pub mod fit;
+pub mod rate;
 pub mod solver;
 
 pub use basis::{Basis, LightBasis, MAX_TERMS, POLY_EXPONENTS};
-pub use cv::{choose, cross_validate, fit_auto, AutoFit, CostModel, CvOptions, TileCv};
+pub use cv::{
+    choose, cross_validate, cross_validate_refit, fit_auto, AutoFit, Chooser, CvOptions, TileCv,
+    DEFAULT_BUDGET, DEFAULT_TOLERANCE, LEAVE_ONE_OUT,
+};
 pub use fit::{
     fit, fit_rungs, BaseColour, FitOptions, LadderFit, LadderMaps, LadderReport, Observations, TexelSet,
 };
+pub use rate::code_planes;
 pub use solver::{BasisConditioning, BasisSolver, DroppedTerms, LADDER_RCOND};
 
 /// rung 2's luminance basis, chosen by measured held-out accuracy and
@@ -63,6 +69,9 @@ pub enum LadderError {
     /// folds than lights, a zero tile side).
     #[error("bad cross-validation options: {0}")]
     BadCv(String),
+    /// The byte coder (zstd) failed while pricing a rung's planes.
+    #[error("coding the coefficient planes: {0}")]
+    Compress(String),
 }
 
 /// One rung of the ladder and its luminance basis.

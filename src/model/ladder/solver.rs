@@ -52,6 +52,10 @@ pub struct BasisSolver {
     pinv_cols: Vec<f32>,
     /// G = AᵀA (M×M, f64), the metric of the rank-1 colour split.
     gram: DMatrix<f64>,
+    /// A (N×M) and P (M×N) in f64, for the hat matrix H = A·P of the
+    /// cross-validation without refits (`cv`).
+    design: DMatrix<f64>,
+    pinv: DMatrix<f64>,
     conditioning: BasisConditioning,
 }
 
@@ -106,6 +110,7 @@ impl BasisSolver {
             terms: m,
             pinv_cols,
             gram: a.transpose() * &a,
+            pinv,
             conditioning: BasisConditioning {
                 lights: n,
                 terms: m,
@@ -119,6 +124,7 @@ impl BasisSolver {
                 singular_values: sigma,
                 dropped,
             },
+            design: a,
         })
     }
 
@@ -135,6 +141,23 @@ impl BasisSolver {
     /// G = AᵀA.
     pub fn gram(&self) -> &DMatrix<f64> {
         &self.gram
+    }
+
+    /// The hat matrix H = A·A⁺ (N×N, f64): the fitted values at every light
+    /// are H times the observed ones (the projector onto the kept column
+    /// space of A).
+    pub fn hat(&self) -> DMatrix<f64> {
+        &self.design * &self.pinv
+    }
+
+    /// The basis row of light i (row i of A), f64.
+    pub fn design_row(&self, i: usize) -> Vec<f64> {
+        self.design.row(i).iter().copied().collect()
+    }
+
+    /// Every singular value was kept: the fit is the unique least-squares one.
+    pub fn full_rank(&self) -> bool {
+        self.conditioning.rank == self.terms
     }
 
     pub fn conditioning(&self) -> &BasisConditioning {

@@ -24,7 +24,10 @@ use std::path::Path;
 use crate::archive::{self, ArchiveError, ArchiveIndex, Manifest, RangeRead, TileQuantiser};
 use crate::capture::sphere::SphereOptions;
 use crate::capture::{Capture, CaptureError, CaptureLimits};
-use crate::model::fit::{normal_mips, normals_possible, BandedFit, StereoRefiner, STEREO_REFINEMENTS};
+use crate::model::fit::{
+    normal_mips, normals_possible, BandedFit, LeftOutPhoto, StereoRefiner, STEREO_REFINEMENTS,
+};
+use crate::model::image::ClipCount;
 use crate::model::image::SampleKind;
 use crate::model::{
     Accumulator, Bits, CaptureNormals, ColorMode, FitReport, FitResult, Image, LightSolver, ModelError,
@@ -54,6 +57,14 @@ pub enum PipelineError {
     /// Uploaded normal (+ albedo, specular) maps that cannot be converted.
     #[error(transparent)]
     NormalMaps(#[from] crate::interchange::normal_maps::NormalMapError),
+    /// The fit's decode pass found these light photos (index in `.lp`
+    /// order) clipped, black or saturated almost everywhere: they are to be
+    /// left out of the light matrix ([`Capture::leave_out`]) and the capture
+    /// fitted again. [`fit_to_archive`] and [`fit_to_archive_streamed`] do
+    /// so ([`fit_leaving_out`]); a caller of [`fit_capture`] or [`fit_maps`]
+    /// sees it.
+    #[error("photos to leave out of the fit (clipped): {}", .0.iter().map(|(_, p)| p.name.as_str()).collect::<Vec<_>>().join(", "))]
+    ClippedPhotos(Vec<(usize, LeftOutPhoto)>),
     /// The job was cancelled through its progress sink.
     #[error("cancelled")]
     Cancelled,
@@ -201,14 +212,8 @@ pub fn fit_to_archive_report(
     progress: &dyn Progress,
     out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport, Option<archive::StorageReport>), PipelineError> {
-    let mut cap = Capture::open_with(capture, &opts.limits, &opts.spheres)?;
-    if cap.needs_lights() {
-        if !progress.report("lights", 0.0) {
-            return Err(PipelineError::Cancelled);
-        }
-        cap.locate_lights()?;
-    }
-    let (fitted, report) = fit_capture(&cap, opts, progress)?;
+    let mut cap = open_capture(capture, opts, progress)?;
+    let (fitted, report) = fit_leaving_out(&mut cap, |cap| fit_capture(cap, opts, progress))?;
     if !progress.report("write", 0.95) {
         return Err(PipelineError::Cancelled);
     }
@@ -219,6 +224,66 @@ pub fn fit_to_archive_report(
     tracing::debug!(seconds = started.elapsed().as_secs_f64(), "archive written");
     progress.report("done", 1.0);
     Ok((manifest, report, storage))
+}
+
+/// Opens the capture at `path` for a fit: checked (`Capture::open_with`
+/// with the fit's limits and sphere settings) and, without a light file, its
+/// lights found from the spheres. The one handle the fit decodes from.
+pub fn open_capture(
+    path: &Path,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+) -> Result<Capture, PipelineError> {
+    let mut cap = Capture::open_with(path, &opts.limits, &opts.spheres)?;
+    if cap.needs_lights() {
+        if !progress.report("lights", 0.0) {
+            return Err(PipelineError::Cancelled);
+        }
+        cap.locate_lights()?;
+    }
+    Ok(cap)
+}
+
+/// Runs `fit` on `cap`; when its decode pass finds clipped photos
+/// ([`PipelineError::ClippedPhotos`]), leaves them out of the capture (at
+/// least [`crate::model::TERMS`] photos must remain, else
+/// `CaptureError::TooFewUsablePhotos` names them) and runs it once more on the
+/// rest, whose counts are the same: the second pass finds none. What a clean
+/// capture costs is the counting alone; a capture with clipped photos is
+/// decoded twice. Why not less: the light matrix's pseudo-inverse weighs
+/// every photo into every texel's sums before the last row of any photo is
+/// decoded, and a photo's share of clipped texels is known only then.
+pub fn fit_leaving_out<T>(
+    cap: &mut Capture,
+    mut fit: impl FnMut(&Capture) -> Result<T, PipelineError>,
+) -> Result<T, PipelineError> {
+    match fit(cap) {
+        Err(PipelineError::ClippedPhotos(photos)) => {
+            for (_, p) in &photos {
+                tracing::warn!(photo = %p.name, black = p.black, saturated = p.saturated, "photo left out of the fit");
+            }
+            cap.leave_out(&photos, crate::model::TERMS)?;
+            fit(cap)
+        }
+        other => other,
+    }
+}
+
+/// The light photos whose [`ClipCount`] (`counts`, in `.lp` order) says
+/// they are to be left out ([`LeftOutPhoto::judge`]).
+fn clipped_photos(cap: &Capture, counts: &[ClipCount]) -> Result<(), PipelineError> {
+    let texels = cap.width() as u64 * cap.height() as u64;
+    let names = cap.image_names();
+    let clipped: Vec<(usize, LeftOutPhoto)> = counts
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &c)| LeftOutPhoto::judge(&names[i], c, texels).map(|p| (i, p)))
+        .collect();
+    if clipped.is_empty() {
+        Ok(())
+    } else {
+        Err(PipelineError::ClippedPhotos(clipped))
+    }
 }
 
 /// Whether a file starts like an HP PTM (`PTM_1.2`), the one upload that is
@@ -503,10 +568,11 @@ pub fn fit_maps(
 ) -> Result<FitResult, PipelineError> {
     let solver = LightSolver::new(cap.lights(), opts.rcond)?;
     let mut fit = banded_fit(cap, opts, &solver, true)?;
-    run_bands(cap, opts, progress, &mut fit, &mut |fit, refs, ambient, clock| {
+    let counts = run_bands(cap, opts, progress, &mut fit, &mut |fit, refs, ambient, clock| {
         fit.add_band_with(refs, ambient, &mut |phase| clock.lap(phase))?;
         Ok(())
     })?;
+    clipped_photos(cap, &counts)?;
     Ok(fit.finish(rmse_unit(cap))?)
 }
 
@@ -576,14 +642,15 @@ type OnBand<'a, 's> = dyn FnMut(
 
 /// The band loop of the fit: every photo read by its own band reader, the
 /// readers spread over one thread per core, and each band's rows of all
-/// photos handed to `on_band` before the next band is read.
+/// photos handed to `on_band` before the next band is read. Returns every
+/// light photo's clipped texels, counted by the decoding threads.
 fn run_bands<'s>(
     cap: &Capture,
     opts: &FitOptions,
     progress: &dyn Progress,
     fit: &mut BandedFit<'s>,
     on_band: &mut OnBand<'_, 's>,
-) -> Result<(), PipelineError> {
+) -> Result<Vec<ClipCount>, PipelineError> {
     let lights = cap.lights();
     let height = cap.height();
     let with_ambient = fits_with_ambient(cap, opts);
@@ -593,6 +660,9 @@ fn run_bands<'s>(
     }
     let threads = rayon::current_num_threads().clamp(1, photos);
     let started = std::time::Instant::now();
+    // one per light photo (the ambient one is not judged), each owned by one thread
+    let tallies: Vec<std::sync::Mutex<ClipCount>> = (0..lights.len()).map(|_| Default::default()).collect();
+    let tallies = &tallies;
     std::thread::scope(|scope| -> Result<(), PipelineError> {
         use std::sync::mpsc;
         let (done_tx, done_rx) = mpsc::channel::<(usize, DecodedBand)>();
@@ -603,7 +673,7 @@ fn run_bands<'s>(
             jobs.push(job_tx);
             let done = done_tx.clone();
             let mine: Vec<usize> = (t..photos).step_by(threads).collect();
-            workers.push(scope.spawn(move || decode_rows(cap, t, &mine, job_rx, done)));
+            workers.push(scope.spawn(move || decode_rows(cap, t, &mine, tallies, job_rx, done)));
         }
         drop(done_tx);
         // Waits for one answer per thread; a thread that ended without one
@@ -657,7 +727,10 @@ fn run_bands<'s>(
         threads,
         "decoded and fitted in bands"
     );
-    Ok(())
+    Ok(tallies
+        .iter()
+        .map(|t| *t.lock().unwrap_or_else(|p| p.into_inner()))
+        .collect())
 }
 
 /// Fits the capture at `capture` and writes it as a version-2 archive
@@ -671,16 +744,15 @@ pub fn fit_to_archive_streamed(
     progress: &dyn Progress,
     out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport), PipelineError> {
-    let mut cap = Capture::open_with(capture, &opts.limits, &opts.spheres)?;
-    if cap.needs_lights() {
-        if !progress.report("lights", 0.0) {
-            return Err(PipelineError::Cancelled);
-        }
-        cap.locate_lights()?;
-    }
+    let mut cap = open_capture(capture, opts, progress)?;
     // the PMTiles writer needs to seek: into a temporary file, then copied
     let mut tmp = tempfile::tempfile().map_err(ArchiveError::Io)?;
-    let (manifest, report, _) = fit_capture_streamed(&cap, opts, quantiser, progress, &mut tmp)?;
+    let (manifest, report, _) = fit_leaving_out(&mut cap, |cap| {
+        // a pass that found clipped photos may have written; start afresh
+        tmp.set_len(0).map_err(ArchiveError::Io)?;
+        std::io::Seek::rewind(&mut tmp).map_err(ArchiveError::Io)?;
+        fit_capture_streamed(cap, opts, quantiser, progress, &mut tmp)
+    })?;
     let mut clock = stage_cpu::Clock::new();
     (|| -> std::io::Result<()> {
         use std::io::Seek;
@@ -712,7 +784,7 @@ pub fn fit_capture_streamed(
     let mut fit = banded_fit(cap, opts, &solver, false)?;
     let wopts = write_options(opts);
     let mut writer: Option<archive::StreamWriter> = None;
-    run_bands(cap, opts, progress, &mut fit, &mut |fit, refs, ambient, clock| {
+    let counts = run_bands(cap, opts, progress, &mut fit, &mut |fit, refs, ambient, clock| {
         let rows = fit.solve_band_with(refs, ambient, &mut |phase| clock.lap(phase))?;
         if writer.is_none() {
             // the normal group is stored when the fit gives normals (the
@@ -734,6 +806,7 @@ pub fn fit_capture_streamed(
         })?;
         Ok(())
     })?;
+    clipped_photos(cap, &counts)?;
     let mut report = fit.finish_streamed(rmse_unit(cap))?;
     add_light_detection(cap, &mut report);
     if !progress.report("write", 0.95) {
@@ -795,12 +868,17 @@ fn write_options(opts: &FitOptions) -> archive::WriteOptions {
     }
 }
 
-/// The light detection's warnings and record, added to the fit's report.
+/// What the capture says beyond the fit, added to its report: the light
+/// detection's warnings and record, and the photos left out as clipped.
 fn add_light_detection(cap: &Capture, report: &mut FitReport) {
     if let Some(d) = cap.light_detection() {
         report.warnings.extend(d.warnings.iter().cloned());
         report.light_detection = Some(d.clone());
     }
+    report
+        .warnings
+        .extend(cap.left_out().iter().map(LeftOutPhoto::warning));
+    report.left_out_photos = cap.left_out().to_vec();
 }
 
 /// The version-2 manifest of a fit of `cap` with a residual (and the normal
@@ -848,6 +926,7 @@ fn decode_rows(
     cap: &Capture,
     thread: usize,
     mine: &[usize],
+    tallies: &[std::sync::Mutex<ClipCount>],
     jobs: std::sync::mpsc::Receiver<(u32, Vec<Image>)>,
     done: std::sync::mpsc::Sender<(usize, DecodedBand)>,
 ) {
@@ -874,6 +953,13 @@ fn decode_rows(
                     data: crate::model::image::PixelData::U8(Vec::new()),
                 });
                 r.read_band(rows, &mut img)?;
+                if let Some(tally) = tallies.get(p) {
+                    // counted here, on the decoding thread, while the rows are in cache
+                    let c = img.clip_count();
+                    let mut t = tally.lock().unwrap_or_else(|e| e.into_inner());
+                    t.black += c.black;
+                    t.saturated += c.saturated;
+                }
                 out.push((p, img));
             }
             Ok(out)
@@ -995,10 +1081,7 @@ pub fn fit_capture(
         return Err(PipelineError::Cancelled);
     }
     let mut report = result.report;
-    if let Some(d) = cap.light_detection() {
-        report.warnings.extend(d.warnings.iter().cloned());
-        report.light_detection = Some(d.clone());
-    }
+    add_light_detection(cap, &mut report);
     let pyr = pyramid::build_from(result.maps, result.residual, opts.mip_filter);
     let mut fitted = quantise_pyramid(
         pyr,

@@ -170,6 +170,15 @@ pub enum CaptureError {
         missing: Vec<String>,
         ambiguous: Vec<String>,
     },
+    /// Too few photos are left once the clipped ones (black or saturated
+    /// almost everywhere, docs/CAPTURES.md) are left out.
+    #[error("only {remaining} of {total} photos can be fitted (at least {needed} needed): {} are black or saturated in almost every texel", left_out.join(", "))]
+    TooFewUsablePhotos {
+        remaining: usize,
+        total: usize,
+        needed: usize,
+        left_out: Vec<String>,
+    },
     /// A `.dome` light file that does not parse.
     #[error("{file}: {reason}")]
     DomeSyntax { file: String, reason: String },

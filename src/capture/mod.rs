@@ -59,7 +59,7 @@ pub(crate) use images::has_image_extension;
 use images::Header;
 pub use lp::parse_lp;
 use open::*;
-pub use source::{sniff, ArchiveKind};
+pub use source::{inflate_tar_gz, inflations, sniff, ArchiveKind};
 use source::{Entry, Source};
 
 /// Bounds on what a capture may make the reader read, allocate and decode.
@@ -196,6 +196,8 @@ pub struct Capture {
     title: Option<String>,
     /// capture.json says the photos' codes are linear (not sRGB-encoded).
     linear_photos: bool,
+    /// Photos the fit found clipped and left out ([`Capture::leave_out`]).
+    left_out: Vec<crate::model::fit::LeftOutPhoto>,
 }
 
 impl Capture {
@@ -300,6 +302,7 @@ impl Capture {
             source,
             entries,
             limits: limits.clone(),
+            left_out: Vec::new(),
         })
     }
 
@@ -372,6 +375,49 @@ impl Capture {
             *located = true;
         }
         Ok(())
+    }
+
+    /// Leaves the light photos `photos` (indices in `.lp` order) out of the
+    /// capture: the fit found them clipped (docs/CAPTURES.md, "What a fit
+    /// leaves out"). Refused, naming them, when fewer than `needed` photos
+    /// would remain; then the capture is unchanged.
+    pub fn leave_out(
+        &mut self,
+        photos: &[(usize, crate::model::fit::LeftOutPhoto)],
+        needed: usize,
+    ) -> Result<(), CaptureError> {
+        let out: HashSet<usize> = photos
+            .iter()
+            .map(|(i, _)| *i)
+            .filter(|&i| i < self.images.len())
+            .collect();
+        let remaining = self.images.len() - out.len();
+        if remaining < needed {
+            let mut left_out: Vec<usize> = out.into_iter().collect();
+            left_out.sort_unstable();
+            return Err(CaptureError::TooFewUsablePhotos {
+                remaining,
+                total: self.images.len(),
+                needed,
+                left_out: left_out.iter().map(|&i| self.names[i].clone()).collect(),
+            });
+        }
+        let dropped: HashSet<usize> = out.iter().map(|&i| self.images[i].entry).collect();
+        let keep = |i: &usize| !out.contains(i);
+        let mut index = 0..;
+        self.images.retain(|_| keep(&index.next().expect("unbounded")));
+        let mut index = 0..;
+        self.lights.retain(|_| keep(&index.next().expect("unbounded")));
+        let mut index = 0..;
+        self.names.retain(|_| keep(&index.next().expect("unbounded")));
+        self.members.retain(|e| !dropped.contains(e));
+        self.left_out.extend(photos.iter().map(|(_, p)| p.clone()));
+        Ok(())
+    }
+
+    /// The photos [`Capture::leave_out`] left out, in the order it was told.
+    pub fn left_out(&self) -> &[crate::model::fit::LeftOutPhoto] {
+        &self.left_out
     }
 
     /// Light directions in `.lp` order, normalised.

@@ -141,6 +141,7 @@ pub(super) fn open_photos(
         source,
         entries,
         limits: limits.clone(),
+        left_out: Vec::new(),
     })
 }
 

@@ -154,6 +154,13 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
         for w in &report.warnings {
             eprintln!("warning: {w}");
         }
+        if report.black_texels > 0 {
+            // not a warning: a black background is usual; they are counted, not solved
+            eprintln!(
+                "black texels: {} (below the noise floor in every photo: not solved, stored as zero)",
+                report.black_texels
+            );
+        }
         eprintln!(
             "normals from the capture: {}",
             if manifest.has_normals() {

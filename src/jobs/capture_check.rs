@@ -69,6 +69,28 @@ pub fn check_upload(path: &Path, limits: &UploadLimits) -> Result<(), super::Job
     }
 }
 
+/// [`check_upload`] at the service's intake: a `.tar.gz` capture is first
+/// inflated into the new file `inflated` and the tar is checked, so that
+/// the tar is what is stored and fitted and the gzip stream is inflated once
+/// in the upload's life (not at the check and again in the worker). Returns
+/// whether it was; on an error `inflated` is removed.
+pub fn check_upload_inflating(
+    path: &Path,
+    inflated: &Path,
+    limits: &UploadLimits,
+) -> Result<bool, super::JobError> {
+    match crate::capture::inflate_tar_gz(path, inflated, &limits.capture_limits())? {
+        Some(_) => {
+            let checked = check_capture(inflated, limits);
+            if checked.is_err() {
+                let _ = std::fs::remove_file(inflated);
+            }
+            checked.map(|_| true).map_err(Into::into)
+        }
+        None => check_upload(path, limits).map(|()| false),
+    }
+}
+
 /// The first `max_header + 1` bytes of an uploaded file (enough to refuse an
 /// over-long header) and the file's length.
 fn read_head(path: &Path, max_header: usize) -> Result<(Vec<u8>, u64), super::JobError> {

@@ -90,6 +90,7 @@ pub fn capture_code(err: &CaptureError) -> &'static str {
         C::NoSphereFound { .. } => "no_sphere_found",
         C::SphereNotInAllPhotos { .. } => "sphere_not_in_all_photos",
         C::TooFewHighlights { .. } => "too_few_highlights",
+        C::TooFewUsablePhotos { .. } => "too_few_usable_photos",
         C::DomeSyntax { .. } => "bad_dome",
     }
 }
@@ -118,6 +119,8 @@ pub fn pipeline_code(err: &PipelineError) -> &'static str {
         PipelineError::Ptm(p) => ptm_code(p),
         PipelineError::Rti(r) => rti_code(r),
         PipelineError::NormalMaps(n) => normal_maps_code(n),
+        // handled inside the fit (the photos left out, the fit run again)
+        PipelineError::ClippedPhotos(_) => "internal",
         PipelineError::Cancelled => "cancelled",
     }
 }

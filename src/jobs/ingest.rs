@@ -206,12 +206,32 @@ pub async fn submit(
         });
     }
 
-    // Headers, light file and limits, before anything is queued.
+    // Headers, light file and limits, before anything is queued. A .tar.gz
+    // is inflated here, once: its tar is stored and fitted (the hash stays
+    // the upload's, which names the texture).
     let path = upload.path.clone();
     let limits = ctx.limits.clone();
-    tokio::task::spawn_blocking(move || capture_check::check_upload(&path, &limits))
-        .await
-        .map_err(|e| JobError::Crashed(e.to_string()))??;
+    let tar = spool_path(&ctx.spool, "inflated");
+    let tar_path = tar.clone();
+    let inflated =
+        tokio::task::spawn_blocking(move || capture_check::check_upload_inflating(&path, &tar_path, &limits))
+            .await
+            .map_err(|e| JobError::Crashed(e.to_string()))??;
+    let upload = if inflated {
+        let mut tar = Spooled {
+            path: tar,
+            sha256: upload.sha256.clone(),
+            bytes: 0,
+            armed: true,
+        };
+        drop(upload); // removes the gzip file
+        tar.bytes = std::fs::metadata(&tar.path)
+            .map_err(|e| JobError::io(&tar.path, e))?
+            .len();
+        tar
+    } else {
+        upload
+    };
 
     let now = now_ms();
     let texture = NewTexture {

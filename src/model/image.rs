@@ -51,6 +51,80 @@ impl Image {
     }
 }
 
+/// A sample at most this (of full scale) is below the noise floor: codes 0 to 2
+/// of 8 bits (0 to 642 of 16). A texel this dark in every photo carries no
+/// shading a photo could show above a camera's read noise and JPEG
+/// rounding (docs/CAPTURES.md, "What a fit leaves out"). Float (EXR)
+/// samples have no scale to take a fraction of: only values ≤ 0 are black.
+pub const NOISE_FLOOR: f32 = 2.5 / 255.0;
+
+/// A sample at least this (of full scale) is at the clip value: codes 253 to
+/// 255 of 8 bits (64 893 to 65 535 of 16), the tolerance of [`NOISE_FLOOR`]
+/// at the other end. Float samples have no clip value.
+pub const CLIP_LEVEL: f32 = 1.0 - NOISE_FLOOR;
+
+/// How many texels of an image (or a band of its rows) are clipped: black
+/// (every channel at most [`NOISE_FLOOR`]) or saturated (every channel at
+/// least [`CLIP_LEVEL`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ClipCount {
+    pub black: u64,
+    pub saturated: u64,
+}
+
+impl Image {
+    /// Counts the black and the saturated texels ([`ClipCount`]); grey
+    /// images have one channel, others are judged on their first three.
+    pub fn clip_count(&self) -> ClipCount {
+        let ch = (self.channels as usize).max(1);
+        let used = ch.min(3);
+        // branch-free per texel: its largest channel against the floor, its
+        // smallest against the clip value (this runs on every decoded band)
+        fn count<T: Copy + PartialOrd>(
+            d: &[T],
+            ch: usize,
+            used: usize,
+            floor: T,
+            clip: Option<T>,
+        ) -> ClipCount {
+            let (mut black, mut saturated) = (0u64, 0u64);
+            for px in d.chunks_exact(ch) {
+                let (mut hi, mut lo) = (px[0], px[0]);
+                for &v in &px[1..used] {
+                    hi = if v > hi { v } else { hi };
+                    lo = if v < lo { v } else { lo };
+                }
+                black += (hi <= floor) as u64;
+                saturated += clip.is_some_and(|c| lo >= c) as u64;
+            }
+            ClipCount { black, saturated }
+        }
+        // the integer thresholds: the codes whose value is within the float ones
+        let (b8, s8) = ((NOISE_FLOOR * 255.0) as u8, (CLIP_LEVEL * 255.0).ceil() as u8);
+        let (b16, s16) = (
+            (NOISE_FLOOR * 65535.0) as u16,
+            (CLIP_LEVEL * 65535.0).ceil() as u16,
+        );
+        let n = self.texels() * ch;
+        match &self.data {
+            PixelData::U8(d) => count(&d[..n.min(d.len())], ch, used, b8, Some(s8)),
+            PixelData::U16(d) => count(&d[..n.min(d.len())], ch, used, b16, Some(s16)),
+            PixelData::F32(d) => count(&d[..n.min(d.len())], ch, used, 0.0, None),
+        }
+    }
+}
+
+/// The value [`NOISE_FLOOR`] maps to in `space` for integer samples (for
+/// float samples, 0): a texel whose every value of every photo is at most
+/// this is black ([`crate::model::FitReport::black_texels`]).
+pub fn black_level(space: ValueSpace, kind: SampleKind) -> f32 {
+    match (kind, space) {
+        (SampleKind::F32, _) => 0.0,
+        (_, ValueSpace::Encoded) => NOISE_FLOOR,
+        (_, ValueSpace::Linear) => srgb_to_linear(NOISE_FLOOR),
+    }
+}
+
 /// The sample type of the capture's images.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -210,6 +284,62 @@ impl ValueMap {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clip_counts_use_the_tolerances_at_both_ends() {
+        let img = |channels: u8, data: PixelData| Image {
+            width: (match &data {
+                PixelData::U8(d) => d.len(),
+                PixelData::U16(d) => d.len(),
+                PixelData::F32(d) => d.len(),
+            } / channels as usize) as u32,
+            height: 1,
+            channels,
+            data,
+        };
+        let grey = img(1, PixelData::U8(vec![0, 2, 3, 252, 253, 255]));
+        assert_eq!(
+            grey.clip_count(),
+            ClipCount {
+                black: 2,
+                saturated: 2
+            }
+        );
+        // a texel is clipped only when every channel is
+        let rgb = img(
+            3,
+            PixelData::U8(vec![0, 0, 0, 0, 9, 0, 255, 254, 253, 255, 255, 10]),
+        );
+        assert_eq!(
+            rgb.clip_count(),
+            ClipCount {
+                black: 1,
+                saturated: 1
+            }
+        );
+        let wide = img(1, PixelData::U16(vec![642, 643, 64892, 64893]));
+        assert_eq!(
+            wide.clip_count(),
+            ClipCount {
+                black: 1,
+                saturated: 1
+            }
+        );
+        let float = img(1, PixelData::F32(vec![-1.0, 0.0, 1e-9, 1e9]));
+        assert_eq!(
+            float.clip_count(),
+            ClipCount {
+                black: 2,
+                saturated: 0
+            }
+        );
+        // the mapped floor separates the same codes
+        let map = ValueMap::new(ValueSpace::Linear);
+        let floor = black_level(ValueSpace::Linear, SampleKind::U8);
+        assert!(map.u8(2) <= floor && map.u8(3) > floor);
+        assert!(2.0 / 255.0 <= black_level(ValueSpace::Encoded, SampleKind::U8));
+        assert!(3.0 / 255.0 > black_level(ValueSpace::Encoded, SampleKind::U8));
+    }
 
     #[test]
     fn srgb_round_trips() {

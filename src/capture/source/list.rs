@@ -223,13 +223,38 @@ pub(super) fn list_tar(file: &File, file_len: u64, list: &mut Lister) -> Result<
     Ok(())
 }
 
+/// Gzip streams inflated by this process ([`inflate_into`]): how a test
+/// proves a `.tar.gz` is inflated once per upload, not once per reader.
+static INFLATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// How many gzip streams this process has inflated so far.
+pub fn inflations() -> u64 {
+    INFLATIONS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Inflates a gzip file into an anonymous temporary file, at most `limit` bytes.
 pub(super) fn inflate_to_temp(file: &File, limit: u64) -> Result<(File, u64), CaptureError> {
-    let temp_err = |source| CaptureError::Io {
+    let temp = tempfile::tempfile().map_err(|source| CaptureError::Io {
         name: "temporary file".into(),
         source,
+    })?;
+    inflate_into(file, temp, "temporary file", limit)
+}
+
+/// Inflates a gzip file into `temp` (empty, opened for reading and
+/// writing; `temp_name` names it in errors), at most `limit` bytes; returns
+/// it rewound, and its length.
+pub(super) fn inflate_into(
+    file: &File,
+    mut temp: File,
+    temp_name: &str,
+    limit: u64,
+) -> Result<(File, u64), CaptureError> {
+    INFLATIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let temp_err = |source| CaptureError::Io {
+        name: temp_name.into(),
+        source,
     };
-    let mut temp = tempfile::tempfile().map_err(temp_err)?;
     let mut gz = MultiGzDecoder::new(BufReader::new(Region::whole(file))).take(limit.saturating_add(1));
     let mut out = io::BufWriter::new(&mut temp);
     let len = io::copy(&mut gz, &mut out).map_err(|e| match e.kind() {

@@ -17,7 +17,8 @@ use super::{CaptureError, CaptureLimits};
 mod list;
 mod read;
 
-use list::{inflate_to_temp, list_dir, list_tar, list_zip};
+pub use list::inflations;
+use list::{inflate_into, inflate_to_temp, list_dir, list_tar, list_zip};
 pub(crate) use read::EntryStream;
 use read::{read_exact_at, read_prefix, Region};
 
@@ -149,6 +150,51 @@ pub(crate) fn open(path: &Path, limits: &CaptureLimits) -> Result<(Source, Vec<E
         Source::File(file)
     };
     finish(source, list)
+}
+
+/// If the file at `path` is a gzip stream (a `.tar.gz` capture), inflates it
+/// into a new file `dest` (at most `limits.max_total_bytes`, as
+/// [`open`] would) and checks that it holds a tar; returns its length, or
+/// None (nothing written) when `path` is not gzip. What the service stores of
+/// a `.tar.gz` upload, so that its check and its fit read a plain tar and the
+/// stream is inflated once.
+pub fn inflate_tar_gz(path: &Path, dest: &Path, limits: &CaptureLimits) -> Result<Option<u64>, CaptureError> {
+    let io_err = |name: &Path| {
+        let name = name.display().to_string();
+        move |source| CaptureError::Io { name, source }
+    };
+    let meta = fs::metadata(path).map_err(io_err(path))?;
+    if meta.is_dir() {
+        return Ok(None);
+    }
+    if meta.len() > limits.max_archive_bytes {
+        return Err(CaptureError::ArchiveTooLarge {
+            size: meta.len(),
+            limit: limits.max_archive_bytes,
+        });
+    }
+    let file = File::open(path).map_err(io_err(path))?;
+    if sniff(&read_prefix(&file, 512).map_err(io_err(path))?) != ArchiveKind::TarGz {
+        return Ok(None);
+    }
+    let out = fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create_new(true)
+        .open(dest)
+        .map_err(io_err(dest))?;
+    let inflated = inflate_into(&file, out, &dest.display().to_string(), limits.max_total_bytes).and_then(
+        |(tar, len)| {
+            if sniff(&read_prefix(&tar, 512).map_err(io_err(dest))?) != ArchiveKind::Tar {
+                return Err(corrupt("the gzip stream does not hold a tar archive"));
+            }
+            Ok(len)
+        },
+    );
+    if inflated.is_err() {
+        let _ = fs::remove_file(dest);
+    }
+    inflated.map(Some)
 }
 
 fn finish(source: Source, list: Lister) -> Result<(Source, Vec<Entry>), CaptureError> {

@@ -44,6 +44,10 @@ impl Accumulator {
                 band.resize(len, 0f32);
                 band
             })
+            .collect::<Vec<Vec<f32>>>();
+        let peaks = bands
+            .iter()
+            .map(|b| vec![f32::NEG_INFINITY; b.len() / ACC])
             .collect();
         let sample_stride = sample_stride(image_texels, lights);
         let first_sample = first_texel.div_ceil(sample_stride);
@@ -62,6 +66,8 @@ impl Accumulator {
             samples: (0..lights).map(|_| vec![0f32; n_samples * 3]).collect(),
             stereo: None,
             stereo_map: None,
+            peaks,
+            black_level: None,
         })
     }
 
@@ -105,6 +111,9 @@ impl Accumulator {
         if batch.is_empty() {
             return Ok(());
         }
+        let kind = batch[0].1.sample_kind();
+        self.black_level
+            .get_or_insert(image::black_level(self.space, kind));
         let band_texels = BAND_ROWS * self.width as usize;
         let map = &self.map;
         let stereo_map = self.stereo_map.as_ref();
@@ -133,11 +142,12 @@ impl Accumulator {
         const CHUNK: usize = 1024;
         self.bands
             .par_iter_mut()
+            .zip(self.peaks.par_iter_mut())
             .zip(stereo_bands.into_par_iter())
             .enumerate()
             .for_each_init(
                 || (Vec::new(), Vec::new()),
-                |(y, ys2), (b, (band, mut stereo_band))| {
+                |(y, ys2), (b, ((band, peaks), mut stereo_band))| {
                     let start = b * band_texels;
                     let n = band.len() / ACC;
                     y.resize(MAX_BATCH * 3 * CHUNK, 0f32);
@@ -168,12 +178,16 @@ impl Accumulator {
                             }
                             let p = (ACC - 1) * n + t0;
                             let yy = &mut band[p..p + m];
+                            let peak = &mut peaks[t0..t0 + m];
                             for i in 0..images {
                                 let yi = &y[i * 3 * CHUNK..i * 3 * CHUNK + 3 * m];
                                 let (yr, rest) = yi.split_at(m);
                                 let (yg, yb) = rest.split_at(m);
-                                for (d, ((r, g), b)) in yy.iter_mut().zip(yr.iter().zip(yg).zip(yb)) {
+                                for ((d, k), ((r, g), b)) in
+                                    yy.iter_mut().zip(peak.iter_mut()).zip(yr.iter().zip(yg).zip(yb))
+                                {
                                     *d += r * r + g * g + b * b;
+                                    *k = k.max(r.max(*g).max(*b));
                                 }
                             }
                             if let Some(sb) = stereo_band.as_deref_mut() {

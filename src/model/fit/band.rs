@@ -13,9 +13,10 @@ use super::finish::{assemble, Solved, Whole};
 use super::*;
 
 /// Bytes per texel a band needs besides its photo rows, at most (with
-/// normals): the accumulator (76), the stereo sums (36), the robust pass's
-/// sums and prior (48) and the band's solved maps, residual and normals (60).
-pub const BAND_BYTES_PER_TEXEL: usize = 76 + 36 + 48 + 60;
+/// normals): the accumulator (76) and its peak value (4, for the black
+/// texels), the stereo sums (36), the robust pass's sums and prior (48) and
+/// the band's solved maps, residual and normals (60).
+pub const BAND_BYTES_PER_TEXEL: usize = 76 + 4 + 36 + 48 + 60;
 
 /// One band's solved rows, as [`BandedFit::solve_band_with`] hands them out.
 pub struct SolvedRows {

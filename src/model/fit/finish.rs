@@ -10,8 +10,9 @@ pub(super) struct Solved {
     pub mode: ColorMode,
     pub maps: FloatMaps,
     pub residual: Vec<f32>,
-    /// Per [`BAND_ROWS`]-row band, in order: (ambient fallbacks, Σ RSS).
-    pub parts: Vec<(u64, f64)>,
+    /// Per [`BAND_ROWS`]-row band, in order: (ambient fallbacks, Σ RSS,
+    /// black texels).
+    pub parts: Vec<(u64, f64, u64)>,
     /// The per-light samples the accumulator held (its `first_sample` on).
     pub samples: Vec<Vec<f32>>,
     /// The first-pass normals; None without stereo sums or lights for them.
@@ -91,16 +92,19 @@ impl Accumulator {
         let mut residual = vec![0f32; texels];
         let map = &self.map;
         let ambient_mode = mode == ColorMode::Ambient;
-        let parts: Vec<(u64, f64)> = self
+        let black_level = self.black_level.unwrap_or(f32::NEG_INFINITY);
+        let parts: Vec<(u64, f64, u64)> = self
             .bands
             .into_par_iter()
+            .zip(self.peaks.into_par_iter())
             .zip(maps.color.par_chunks_mut(band_texels * 3))
             .zip(maps.coef.par_chunks_mut(band_texels * TERMS))
             .zip(residual.par_chunks_mut(band_texels))
             .enumerate()
-            .map(|(b, (((band, color), coef), res))| {
+            .map(|(b, ((((band, peaks), color), coef), res))| {
                 let mut fallback = 0u64;
                 let mut rss_sum = 0f64;
+                let mut blacks = 0u64;
                 let n = band.len() / ACC;
                 let mut amb = vec![0f32; if ambient_mode { n * 3 } else { 0 }];
                 if let (true, Some(a)) = (ambient_mode, ambient) {
@@ -127,7 +131,28 @@ impl Accumulator {
                         }
                         a
                     });
-                    let s = solve_lanes(&k, &yy, &g, amb_lanes.as_ref());
+                    // Black texels are not solved: their model is zero, so
+                    // their RSS is Σy² exactly. A group of them only is skipped.
+                    let black: [bool; LANES] =
+                        std::array::from_fn(|l| l < lanes && peaks[t0 + l] <= black_level);
+                    let s = if black[..lanes].iter().all(|&b| b) {
+                        solve::LaneSolution {
+                            base: [[0f32; LANES]; 3],
+                            k: [[0f32; LANES]; TERMS],
+                            rss: yy,
+                            fell_back: [false; LANES],
+                        }
+                    } else {
+                        let mut s = solve_lanes(&k, &yy, &g, amb_lanes.as_ref());
+                        for l in (0..lanes).filter(|&l| black[l]) {
+                            (0..3).for_each(|c| s.base[c][l] = 0.0);
+                            (0..TERMS).for_each(|j| s.k[j][l] = 0.0);
+                            s.rss[l] = yy[l];
+                            s.fell_back[l] = false;
+                        }
+                        s
+                    };
+                    blacks += black.iter().filter(|&&b| b).count() as u64;
                     for l in 0..lanes {
                         let t = t0 + l;
                         for c in 0..3 {
@@ -141,7 +166,7 @@ impl Accumulator {
                         fallback += s.fell_back[l] as u64;
                     }
                 }
-                (fallback, rss_sum)
+                (fallback, rss_sum, blacks)
             })
             .collect();
         Ok(Solved {
@@ -195,7 +220,9 @@ pub(super) fn assemble(whole: Whole, solver: &LightSolver, s: Solved) -> FitResu
     let n_lights = samples.len();
     let texels = width as usize * height as usize;
     let values_per_texel = (3 * n_lights) as f64;
-    let (fallback, rss_total) = parts.iter().fold((0u64, 0f64), |a, b| (a.0 + b.0, a.1 + b.1));
+    let (fallback, rss_total, black_texels) = parts
+        .iter()
+        .fold((0u64, 0f64, 0u64), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
     // per-light RMSE on the sample, with the final model
     let n_samples = texels.div_ceil(stride);
     let lights = solver.lights();
@@ -258,6 +285,8 @@ pub(super) fn assemble(whole: Whole, solver: &LightSolver, s: Solved) -> FitResu
         training_rmse_per_light: per_light,
         per_light_sample_texels: n_samples,
         ambient_fallback_texels: fallback,
+        black_texels,
+        left_out_photos: Vec::new(),
         warnings,
         light_detection: None,
     };

@@ -3,10 +3,14 @@
 //! Images arrive one batch at a time, in any order. For every texel the
 //! accumulator keeps the per-channel coefficients k_c = P y_c for c ∈ {R, G, B}
 //! (18 values; image i adds column i of the pseudo-inverse P times its value)
-//! and Σ y² (one value): 19 f32, 76 bytes per texel whatever N is. A batch of B
+//! and Σ y² (one value): 19 f32, 76 bytes per texel whatever N is, and the
+//! largest value seen (4 bytes). A batch of B
 //! images is added in one pass over the accumulator, band by band, so the band
 //! stays in cache. [`Accumulator::finish`] then solves, per texel:
 //!
+//! - a texel whose largest value is at most the noise floor
+//!   ([`image::black_level`]) is black: not solved, its model zero, its RSS
+//!   Σy² (and counted in the report);
 //! - `fit` colour mode: the best rank-1 factor K ≈ k_f · baseᵀ of K = [k_R k_G
 //!   k_B] in the metric of the light set's Gram matrix G = AᵀA, which is the
 //!   least-squares optimum of base · f over all lights and channels (the error
@@ -45,7 +49,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::basis::{LightDir, TERMS};
-use super::image::{Image, ValueMap, ValueSpace};
+use super::image::{self, Image, ValueMap, ValueSpace};
 use super::lightset::{Conditioning, LightSolver};
 use super::maps::FloatMaps;
 use super::ModelError;
@@ -135,11 +139,72 @@ pub struct FitReport {
     pub per_light_sample_texels: usize,
     /// Texels where `ambient` mode fell back to `fit` (black ambient photo).
     pub ambient_fallback_texels: u64,
+    /// Texels below the noise floor in every photo ([`image::NOISE_FLOOR`]):
+    /// not solved: their colour and coefficients are zero.
+    /// Not written when 0, so archives of captures without them are as before.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub black_texels: u64,
+    /// Photos left out of the light matrix: clipped (black or saturated) in
+    /// at least [`CLIPPED_PHOTO_SHARE`] of their texels. Not written when none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub left_out_photos: Vec<LeftOutPhoto>,
     pub warnings: Vec<String>,
     /// How the lights were obtained when the capture had no `.lp` (spheres or
     /// a `.dome` file): the detected `.lp`, per-photo confidences, warnings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub light_detection: Option<crate::model::LightDetection>,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
+/// A photo carries no shading to fit when at least this share of its texels
+/// is clipped, black or saturated ([`image::ClipCount`]): it is left out of
+/// the light matrix, not fitted as data.
+pub const CLIPPED_PHOTO_SHARE: f64 = 0.995;
+
+/// A photo the fit left out, and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LeftOutPhoto {
+    /// Its name in the capture.
+    pub name: String,
+    /// The share of its texels below the noise floor.
+    pub black: f64,
+    /// The share of its texels at the clip value.
+    pub saturated: f64,
+}
+
+impl LeftOutPhoto {
+    /// The photo `name` with `counts` of its `texels`, if it is to be left
+    /// out ([`CLIPPED_PHOTO_SHARE`]).
+    pub fn judge(name: &str, counts: image::ClipCount, texels: u64) -> Option<LeftOutPhoto> {
+        let share = |n: u64| n as f64 / texels.max(1) as f64;
+        let (black, saturated) = (share(counts.black), share(counts.saturated));
+        (black + saturated >= CLIPPED_PHOTO_SHARE).then(|| LeftOutPhoto {
+            name: name.to_string(),
+            black,
+            saturated,
+        })
+    }
+
+    /// The report's warning about it.
+    pub fn warning(&self) -> String {
+        let what = if self.black >= CLIPPED_PHOTO_SHARE {
+            "black"
+        } else if self.saturated >= CLIPPED_PHOTO_SHARE {
+            "saturated"
+        } else {
+            "black or saturated"
+        };
+        format!(
+            "photo '{}' left out of the fit: {:.1}% of its texels are {what} ({:.1}% black, {:.1}% saturated)",
+            self.name,
+            100.0 * (self.black + self.saturated),
+            100.0 * self.black,
+            100.0 * self.saturated
+        )
+    }
 }
 
 /// The result of a fit: float maps, the RMS-residual map, the report.
@@ -180,6 +245,13 @@ pub struct Accumulator {
     stereo: Option<Vec<Vec<f32>>>,
     /// The stereo samples' mapping when it differs from the fit's.
     stereo_map: Option<ValueMap>,
+    /// Per band, every texel's largest value over the images and channels
+    /// added: a texel at most [`image::black_level`] in every photo is black,
+    /// left unsolved (zero) and counted ([`FitReport::black_texels`]).
+    peaks: Vec<Vec<f32>>,
+    /// The black level of the images added (set by the first batch, from
+    /// its sample kind).
+    black_level: Option<f32>,
 }
 
 /// Fits an in-memory capture in one call (synthetic data, tests, benchmarks).

@@ -249,7 +249,8 @@ pub fn open_capture(
 /// least [`crate::model::TERMS`] photos must remain, else
 /// `CaptureError::TooFewUsablePhotos` names them) and runs it once more on the
 /// rest, whose counts are the same: the second pass finds none. What a clean
-/// capture costs is the counting alone; a capture with clipped photos is
+/// capture costs is the counting of each photo's first band or so
+/// (`ClipTally`); a capture with clipped photos is
 /// decoded twice. Why not less: the light matrix's pseudo-inverse weighs
 /// every photo into every texel's sums before the last row of any photo is
 /// decoded, and a photo's share of clipped texels is known only then.
@@ -661,7 +662,7 @@ fn run_bands<'s>(
     let threads = rayon::current_num_threads().clamp(1, photos);
     let started = std::time::Instant::now();
     // one per light photo (the ambient one is not judged), each owned by one thread
-    let tallies: Vec<std::sync::Mutex<ClipCount>> = (0..lights.len()).map(|_| Default::default()).collect();
+    let tallies: Vec<std::sync::Mutex<ClipTally>> = (0..lights.len()).map(|_| Default::default()).collect();
     let tallies = &tallies;
     std::thread::scope(|scope| -> Result<(), PipelineError> {
         use std::sync::mpsc;
@@ -729,8 +730,35 @@ fn run_bands<'s>(
     );
     Ok(tallies
         .iter()
-        .map(|t| *t.lock().unwrap_or_else(|p| p.into_inner()))
+        .map(|t| t.lock().unwrap_or_else(|p| p.into_inner()).counts)
         .collect())
+}
+
+/// One photo's clipped texels as its bands are decoded, until enough are
+/// not clipped for it to be kept whatever its other rows hold (then its
+/// count stops: a clean photo costs the counting of its first band or so).
+#[derive(Default)]
+struct ClipTally {
+    counts: ClipCount,
+    /// Texels counted so far.
+    seen: u64,
+}
+
+impl ClipTally {
+    /// Counts `band` unless the photo (of `texels` texels) is known to be
+    /// kept: more than 1 − [`crate::model::fit::CLIPPED_PHOTO_SHARE`] of it
+    /// is not clipped, so its share of clipped texels, counted or not, stays
+    /// below the share that leaves a photo out.
+    fn add(&mut self, band: &Image, texels: u64) {
+        let unclipped = self.seen - self.counts.black - self.counts.saturated;
+        if unclipped as f64 > (1.0 - crate::model::fit::CLIPPED_PHOTO_SHARE) * texels as f64 {
+            return;
+        }
+        let c = band.clip_count();
+        self.counts.black += c.black;
+        self.counts.saturated += c.saturated;
+        self.seen += band.texels() as u64;
+    }
 }
 
 /// Fits the capture at `capture` and writes it as a version-2 archive
@@ -926,7 +954,7 @@ fn decode_rows(
     cap: &Capture,
     thread: usize,
     mine: &[usize],
-    tallies: &[std::sync::Mutex<ClipCount>],
+    tallies: &[std::sync::Mutex<ClipTally>],
     jobs: std::sync::mpsc::Receiver<(u32, Vec<Image>)>,
     done: std::sync::mpsc::Sender<(usize, DecodedBand)>,
 ) {
@@ -955,10 +983,8 @@ fn decode_rows(
                 r.read_band(rows, &mut img)?;
                 if let Some(tally) = tallies.get(p) {
                     // counted here, on the decoding thread, while the rows are in cache
-                    let c = img.clip_count();
-                    let mut t = tally.lock().unwrap_or_else(|e| e.into_inner());
-                    t.black += c.black;
-                    t.saturated += c.saturated;
+                    let texels = cap.width() as u64 * cap.height() as u64;
+                    tally.lock().unwrap_or_else(|e| e.into_inner()).add(&img, texels);
                 }
                 out.push((p, img));
             }

@@ -146,17 +146,17 @@ fn black_and_saturated_photos_are_left_out_of_the_light_matrix() {
     let mut rest_v2 = Vec::new();
     pipeline::fit_to_archive_streamed(&rest, &options(), &ranges, &NoProgress, &mut rest_v2).unwrap();
     // the same tiles: the archives differ only by the manifest's report
-    assert_eq!(tiles_of(&v2), tiles_of(&rest_v2));
+    assert_eq!(tiles_of(v2), tiles_of(rest_v2));
 }
 
 /// Every tile's bytes of an archive, in tile-id order.
-fn tiles_of(archive: &Vec<u8>) -> Vec<Vec<u8>> {
-    let index = relume::archive::open(archive).unwrap();
+fn tiles_of(archive: Vec<u8>) -> Vec<Vec<u8>> {
+    let index = relume::archive::open(&archive).unwrap();
     let mut tiles = Vec::new();
     for l in &index.manifest.levels {
         for y in 0..l.tiles_y {
             for x in 0..l.tiles_x {
-                tiles.push(relume::archive::read_tile(&index, archive, l.level, x, y).unwrap());
+                tiles.push(relume::archive::read_tile(&index, &archive, l.level, x, y).unwrap());
             }
         }
     }

@@ -261,8 +261,9 @@ pub fn fit_leaving_out<T>(
     match fit(cap) {
         Err(PipelineError::ClippedPhotos(photos)) => {
             for (_, p) in &photos {
-                // info, not warn: the report's warnings say it (and `relume fit` prints them)
-                tracing::info!(photo = %p.name, black = p.black, saturated = p.saturated, "photo left out of the fit");
+                // debug: the report's warnings say it (`relume fit` prints them; the
+                // service keeps them in the texture's manifest)
+                tracing::debug!(photo = %p.name, black = p.black, saturated = p.saturated, "photo left out of the fit");
             }
             cap.leave_out(&photos, crate::model::TERMS)?;
             fit(cap)

@@ -48,6 +48,30 @@ fn files_under(dir: &Path) -> Vec<(String, PathBuf)> {
     out
 }
 
+/// The service's one stored archive (the only blob under `textures/`),
+/// copied to `tmp/t.relume` and exported by the CLI as the relight web
+/// format's Deep Zoom layout into `tmp/dz`: (the copy, the export folder).
+fn export_stored_deepzoom(s: &TestServer, tmp: &Path) -> (PathBuf, PathBuf) {
+    let blobs: Vec<PathBuf> = files_under(s.dir.path())
+        .into_iter()
+        .filter(|(rel, _)| rel.contains("textures/"))
+        .map(|(_, p)| p)
+        .collect();
+    assert_eq!(blobs.len(), 1, "{blobs:?}");
+    let archive = tmp.join("t.relume");
+    std::fs::copy(&blobs[0], &archive).unwrap();
+    let out = tmp.join("dz");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("export")
+        .arg(&archive)
+        .args(["--format", "relight", "--layout", "deepzoom", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    (archive, out)
+}
+
 /// A texture imported from a PTM of `maps(40, 24)` with 16-texel tiles; its id.
 async fn texture(s: &TestServer) -> String {
     let r = s
@@ -70,25 +94,9 @@ async fn the_live_folder_equals_the_deepzoom_export() {
     let s = TestServer::start(|_| {}).await;
     let id = texture(&s).await;
 
-    // the stored archive, exported by the CLI (it is the only blob under textures/)
-    let blobs: Vec<PathBuf> = files_under(s.dir.path())
-        .into_iter()
-        .filter(|(rel, _)| rel.contains("textures/"))
-        .map(|(_, p)| p)
-        .collect();
-    assert_eq!(blobs.len(), 1, "{blobs:?}");
+    // the stored archive, exported by the CLI
     let tmp = tempfile::tempdir().unwrap();
-    let archive = tmp.path().join("t.relume");
-    std::fs::copy(&blobs[0], &archive).unwrap();
-    let out = tmp.path().join("dz");
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
-        .arg("export")
-        .arg(&archive)
-        .args(["--format", "relight", "--layout", "deepzoom", "-o"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let (_, out) = export_stored_deepzoom(&s, tmp.path());
 
     let files = files_under(&out);
     // info.json, 3 descriptors, and tiles of 7 levels (40×24: ⌈log2 40⌉ = 6)
@@ -217,7 +225,7 @@ async fn a_world_light_in_a_tangent_frame_relights_as_the_tangent_light() {
 #[tokio::test]
 async fn a_budget_texture_is_served_in_the_web_format() {
     use relume::archive;
-    use relume::model::{LightDir, Region};
+    use relume::model::Region;
     let s = TestServer::start(|_| {}).await;
     let r = s
         .upload("?name=web2&tile=16&max_error=1", common::capture_zip(40, 24, 12))
@@ -231,24 +239,8 @@ async fn a_budget_texture_is_served_in_the_web_format() {
     assert_eq!(manifest["version"], 2, "{manifest}");
     assert_eq!(manifest["storage"]["max_error"], 1.0, "{manifest}");
 
-    let blobs: Vec<PathBuf> = files_under(s.dir.path())
-        .into_iter()
-        .filter(|(rel, _)| rel.contains("textures/"))
-        .map(|(_, p)| p)
-        .collect();
-    assert_eq!(blobs.len(), 1, "{blobs:?}");
     let tmp = tempfile::tempdir().unwrap();
-    let stored_path = tmp.path().join("t.relume");
-    std::fs::copy(&blobs[0], &stored_path).unwrap();
-    let out = tmp.path().join("dz");
-    let st = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
-        .arg("export")
-        .arg(&stored_path)
-        .args(["--format", "relight", "--layout", "deepzoom", "-o"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let (stored_path, out) = export_stored_deepzoom(&s, tmp.path());
 
     let live = tmp.path().join("live");
     let files = files_under(&out);
@@ -277,25 +269,7 @@ async fn a_budget_texture_is_served_in_the_web_format() {
     let full = Region::full(40, 24);
     let stored = archive::read_values(&index, &file, 0, full).unwrap();
     let served = relume::interchange::relight_web::read_folder(&live.join("info.json")).unwrap();
-    let (mut worst, mut total, mut count) = (0u8, 0f64, 0usize);
-    for [x, y, z] in [[0.0, 0.0, 1.0], [0.6, 0.2, 0.77], [-0.5, -0.5, 0.71]] {
-        let l = LightDir::new(x, y, z).unwrap();
-        let relit = |m: &FloatMaps| -> Vec<u8> {
-            relume::model::relight_float(m, full, &l, 1.0)
-                .unwrap()
-                .rgb
-                .iter()
-                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-                .collect()
-        };
-        for (a, b) in relit(&served).iter().zip(relit(&stored)) {
-            let d = a.abs_diff(b);
-            worst = worst.max(d);
-            total += f64::from(d);
-            count += 1;
-        }
-    }
-    let mean = total / count as f64;
+    let (worst, mean) = common::relit_difference(&served, &stored);
     eprintln!("version 2 served live, quality 95: relit mean {mean:.3} max {worst} (8-bit)");
     // measured mean 0.08, max 1: the JPEGs' loss on a smooth capture
     assert!(worst <= 3 && mean <= 0.5, "mean {mean} max {worst}");

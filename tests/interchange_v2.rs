@@ -3,12 +3,14 @@
 //! succeeds, and what can be read back relights within that format's own
 //! loss of the stored texture (docs/INTERCHANGE.md).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use relume::archive;
 use relume::interchange::{exr_maps, png_maps, ptm, relight_web};
-use relume::model::{Bits, FloatMaps, LightDir, Region};
+use relume::model::{Bits, Region};
 use relume::pipeline::{self, FitOptions, NoProgress, Storage};
 use relume::synth::{self, ImageFormat, Scene, SynthOptions};
 
@@ -53,30 +55,6 @@ fn export(tex: &Path, out: &Path, args: &[&str]) {
     );
 }
 
-/// Max and mean |relit a − relit b| in 8-bit values over three lights.
-fn relit_difference(a: &FloatMaps, b: &FloatMaps) -> (u8, f64) {
-    let full = Region::full(a.width, a.height);
-    let (mut worst, mut total, mut count) = (0u8, 0f64, 0usize);
-    for [x, y, z] in [[0.0, 0.0, 1.0], [0.6, 0.2, 0.77], [-0.5, -0.5, 0.71]] {
-        let l = LightDir::new(x, y, z).unwrap();
-        let relit = |m: &FloatMaps| -> Vec<u8> {
-            relume::model::relight_float(m, full, &l, 1.0)
-                .unwrap()
-                .rgb
-                .iter()
-                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-                .collect()
-        };
-        for (p, q) in relit(a).iter().zip(relit(b)) {
-            let d = p.abs_diff(q);
-            worst = worst.max(d);
-            total += f64::from(d);
-            count += 1;
-        }
-    }
-    (worst, total / count as f64)
-}
-
 #[test]
 fn every_export_of_a_budget_texture_works() {
     let tmp = tempfile::tempdir().unwrap();
@@ -91,7 +69,7 @@ fn every_export_of_a_budget_texture_works() {
     // HP PTM (8-bit LRGB, its own scale and bias per coefficient)
     export(&tex, &out("t.ptm"), &["--format", "ptm"]);
     let back = ptm::read_file(&out("t.ptm")).unwrap();
-    let (worst, mean) = relit_difference(&back, &stored);
+    let (worst, mean) = common::relit_difference(&back, &stored);
     eprintln!("ptm: relit mean {mean:.3} max {worst}");
     assert!(worst <= 3 && mean <= 0.5, "ptm: mean {mean} max {worst}");
 
@@ -105,7 +83,7 @@ fn every_export_of_a_budget_texture_works() {
     export(&tex, &out("png"), &["--format", "png"]);
     let back = png_maps::read_png_maps(&out("png")).unwrap();
     assert_eq!(back, stored.quantise(Bits::B16), "png: the level at 16 bits");
-    let (worst, mean) = relit_difference(&back.dequantise(), &stored);
+    let (worst, mean) = common::relit_difference(&back.dequantise(), &stored);
     eprintln!("png: relit mean {mean:.3} max {worst}");
     assert!(worst <= 2 && mean <= 0.1, "png: mean {mean} max {worst}");
 
@@ -114,7 +92,7 @@ fn every_export_of_a_budget_texture_works() {
     export(&tex, &out("dz"), &["--format", "relight", "--layout", "deepzoom"]);
     for dir in ["web", "dz"] {
         let back = relight_web::read_folder(&out(dir).join("info.json")).unwrap();
-        let (worst, mean) = relit_difference(&back, &stored);
+        let (worst, mean) = common::relit_difference(&back, &stored);
         eprintln!("relight {dir}: relit mean {mean:.3} max {worst}");
         assert!(worst <= 10 && mean <= 2.0, "{dir}: mean {mean} max {worst}");
         assert!(out(dir).join(relight_web::NORMALS_FILE).exists(), "{dir}");

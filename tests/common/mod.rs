@@ -211,3 +211,31 @@ pub async fn call(router: &Router, req: Request<Body>) -> Reply {
         body,
     }
 }
+
+/// Max and mean |relit a − relit b| in 8-bit values over three lights (the
+/// zenith and two oblique ones), each map relit as floats over its whole
+/// extent and rounded to 8 bits: how far two readings of one texture relight
+/// apart (an export, a live folder, the stored archive).
+pub fn relit_difference(a: &relume::model::FloatMaps, b: &relume::model::FloatMaps) -> (u8, f64) {
+    use relume::model::{LightDir, Region};
+    let full = Region::full(a.width, a.height);
+    let (mut worst, mut total, mut count) = (0u8, 0f64, 0usize);
+    for [x, y, z] in [[0.0, 0.0, 1.0], [0.6, 0.2, 0.77], [-0.5, -0.5, 0.71]] {
+        let l = LightDir::new(x, y, z).unwrap();
+        let relit = |m: &relume::model::FloatMaps| -> Vec<u8> {
+            relume::model::relight_float(m, full, &l, 1.0)
+                .unwrap()
+                .rgb
+                .iter()
+                .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect()
+        };
+        for (p, q) in relit(a).iter().zip(relit(b)) {
+            let d = p.abs_diff(q);
+            worst = worst.max(d);
+            total += f64::from(d);
+            count += 1;
+        }
+    }
+    (worst, total / count as f64)
+}

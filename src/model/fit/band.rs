@@ -230,11 +230,7 @@ impl<'s> BandedFit<'s> {
         let normals = match band.normals {
             Some(mut normals) => {
                 let space = self.stereo.unwrap_or(self.space);
-                for _ in 0..STEREO_REFINEMENTS {
-                    let mut refiner = StereoRefiner::new(&normals, self.solver.lights(), space)?;
-                    refiner.add_batch(images)?;
-                    normals = refiner.finish()?;
-                }
+                normals = stereo::refine(normals, images, self.solver.lights(), space, STEREO_REFINEMENTS)?;
                 if !self.keep {
                     // what the report needs to know: that there were normals
                     let seen = out.normals.get_or_insert_with(|| CaptureNormals {

@@ -337,14 +337,17 @@ fn fit_in_memory(
         acc.add_batch(&solver, &batch)?;
     }
     let mut result = acc.finish(&solver, mode, ambient, unit)?;
-    let refinements = if normals.is_some() { STEREO_REFINEMENTS } else { 0 };
-    for _ in 0..refinements {
-        let Some(previous) = &result.normals else { break };
-        let mut refiner = StereoRefiner::new(previous, lights, normals.unwrap_or(space))?;
-        for batch in batches() {
-            refiner.add_batch(&batch)?;
+    if let Some(stereo_space) = normals {
+        if let Some(first) = result.normals.take() {
+            let all: Vec<(usize, &Image)> = images.iter().enumerate().collect();
+            result.normals = Some(stereo::refine(
+                first,
+                &all,
+                lights,
+                stereo_space,
+                STEREO_REFINEMENTS,
+            )?);
         }
-        result.normals = Some(refiner.finish()?);
     }
     Ok(result)
 }

@@ -178,10 +178,23 @@ pub(super) fn add_chunk(
 ) {
     let mut lum = [0f32; CHUNK_MAX];
     let mut w = [0f32; CHUNK_MAX];
+    // cos(cone) · ρ₀ per texel: the same for every light, so out of their loop
+    let mut cone_rho = [0f32; CHUNK_MAX];
     let cone = SPECULAR_CONE_DEG.to_radians().cos();
     for start in (0..m).step_by(CHUNK_MAX) {
         let len = CHUNK_MAX.min(m - start);
         let at = t0 + start;
+        if let Some(g) = prior {
+            let (gx, gy, gz) = (
+                &g[at..at + len],
+                &g[n + at..n + at + len],
+                &g[2 * n + at..2 * n + at + len],
+            );
+            for t in 0..len {
+                let (x, yv, z) = (gx[t], gy[t], gz[t]);
+                cone_rho[t] = cone * (x * x + yv * yv + z * z).sqrt();
+            }
+        }
         for (i, l) in lights.iter().enumerate() {
             let yi = &y[i * stride..i * stride + 3 * m];
             let (yr, rest) = yi.split_at(m);
@@ -208,11 +221,10 @@ pub(super) fn add_chunk(
                 for t in 0..len {
                     let (x, yv, z) = (gx[t], gy[t], gz[t]);
                     let pred = x * l[0] + yv * l[1] + z * l[2];
-                    let rho = (x * x + yv * yv + z * z).sqrt();
                     let gh = x * h[0] + yv * h[1] + z * h[2];
                     let keep = pred > SHADOW_LEVEL
                         && lum[t] <= pred * (1.0 + SPECULAR_MARGIN) + SHADOW_LEVEL
-                        && gh <= cone * rho;
+                        && gh <= cone_rho[t];
                     if !keep {
                         w[t] = 0.0;
                     }
@@ -245,6 +257,62 @@ pub(super) fn add_chunk(
 /// Texels per pass of [`add_chunk`]'s scratch (on the stack).
 const CHUNK_MAX: usize = 256;
 
+/// A texel's estimate from its sums: g = M⁻¹ b (the light set's M when the
+/// kept lights are too ill-conditioned), as unit normal, albedo |g| and
+/// confidence. None when no g could be solved (the texel keeps the defaults
+/// (0, 0, 1), 0, 0). The bool says whether it fell back to the light set's M.
+///
+/// Without `confidence` (a pass whose estimate is only the next pass's prior)
+/// the fallback is decided by whether M − τI is positive semidefinite, τ the
+/// conditioning limit (the same test as λ_min(M) ≥ τ, without the closed
+/// form's acos and cos, a third of a pass's cost), and the confidence is 0.
+#[inline]
+fn solve_texel(
+    m: &[f64; 6],
+    b: [f64; 3],
+    lights: &StereoLights,
+    confidence: bool,
+) -> (Option<([f32; 3], f32, f32)>, bool) {
+    let (kept, ratio) = if confidence {
+        let ratio = min_eigenvalue(m) / lights.lambda_all;
+        (ratio >= MIN_KEPT_CONDITIONING, ratio)
+    } else {
+        (
+            at_least_eigenvalue(m, MIN_KEPT_CONDITIONING * lights.lambda_all),
+            0.0,
+        )
+    };
+    let g = if kept {
+        solve3(m, b)
+    } else {
+        solve3(&lights.m_all, b)
+    };
+    let Some(g) = g else { return (None, !kept) };
+    let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+    if len > 1e-12 && len.is_finite() {
+        let n = g.map(|v| (v / len) as f32);
+        (Some((n, len as f32, ratio.clamp(0.0, 1.0) as f32)), !kept)
+    } else {
+        (None, !kept)
+    }
+}
+
+/// Whether every eigenvalue of the symmetric M (packed as in
+/// [`min_eigenvalue`]) is at least `tau`: M − τI is positive semidefinite,
+/// i.e. all its principal minors are ≥ 0.
+fn at_least_eigenvalue(m: &[f64; 6], tau: f64) -> bool {
+    let [a, b, c, d, e, f] = *m;
+    let (a, b, c) = (a - tau, b - tau, c - tau);
+    if a < 0.0 || b < 0.0 || c < 0.0 {
+        return false;
+    }
+    let (m01, m02, m12) = (a * b - d * d, a * c - e * e, b * c - f * f);
+    if m01 < 0.0 || m02 < 0.0 || m12 < 0.0 {
+        return false;
+    }
+    a * m12 - d * (d * c - f * e) + e * (d * f - b * e) >= 0.0
+}
+
 /// Solves every texel of the bands (each planar, SUMS planes).
 pub(super) fn solve_bands(
     bands: &[Vec<f32>],
@@ -268,20 +336,12 @@ pub(super) fn solve_bands(
             for t in 0..n {
                 let m: [f64; 6] = std::array::from_fn(|p| band[p * n + t] as f64);
                 let b: [f64; 3] = std::array::from_fn(|c| band[(6 + c) * n + t] as f64);
-                let lambda = min_eigenvalue(&m);
-                let ratio = lambda / lights.lambda_all;
-                let g = if ratio >= MIN_KEPT_CONDITIONING {
-                    solve3(&m, b)
-                } else {
-                    fell += 1;
-                    solve3(&lights.m_all, b)
-                };
-                let Some(g) = g else { continue };
-                let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-                if len > 1e-12 && len.is_finite() {
-                    nrm[t] = g.map(|v| (v / len) as f32);
-                    alb[t] = len as f32;
-                    conf[t] = ratio.clamp(0.0, 1.0) as f32;
+                let (solved, fell_back) = solve_texel(&m, b, lights, true);
+                fell += fell_back as u64;
+                if let Some((v, a, c)) = solved {
+                    nrm[t] = v;
+                    alb[t] = a;
+                    conf[t] = c;
                 }
             }
             fell
@@ -295,6 +355,97 @@ pub(super) fn solve_bands(
         confidence,
         fallbacks,
     }
+}
+
+/// Texels per chunk of [`refine`]: the chunk's samples of every photo (40
+/// photos: 3 · 40 · 512 · 4 bytes = 240 KB) stay in a core's L2 cache through
+/// every pass.
+const REFINE_CHUNK: usize = 512;
+
+/// `passes` robust passes of `first` over `images` (every light once, rows
+/// as `first`'s), fused: the texels are independent, so each chunk of
+/// texels makes every pass on its photos' samples, converted once and kept
+/// in cache, where a [`StereoRefiner`] per pass converts and streams every
+/// photo again. The result is the same, bit for bit, as `passes` refiners in
+/// turn, but for the fallback of the passes before the last, decided by
+/// [`at_least_eigenvalue`] (which can differ from the closed form only for a
+/// λ_min within rounding of the limit).
+pub fn refine(
+    first: CaptureNormals,
+    images: &[(usize, &Image)],
+    lights: &[LightDir],
+    space: crate::model::ValueSpace,
+    passes: usize,
+) -> Result<CaptureNormals, ModelError> {
+    if passes == 0 {
+        return Ok(first);
+    }
+    let stereo = StereoLights::new(lights).ok_or(ModelError::NoLights)?;
+    let mut added = vec![false; lights.len()];
+    for &(i, img) in images {
+        if i >= added.len() {
+            return Err(ModelError::LightIndex(i));
+        }
+        if img.width != first.width || img.height != first.height {
+            return Err(ModelError::SizeMismatch {
+                expected: (first.width, first.height),
+                found: (img.width, img.height),
+            });
+        }
+        if std::mem::replace(&mut added[i], true) {
+            return Err(ModelError::DuplicateImage(i));
+        }
+    }
+    if let Some(missing) = added.iter().position(|a| !a) {
+        return Err(ModelError::MissingImage(missing));
+    }
+    let map = ValueMap::new(space);
+    let order: Vec<[f32; 3]> = images.iter().map(|&(i, _)| stereo.lights[i]).collect();
+    let mut out = first;
+    let photos = images.len();
+    let stereo = &stereo;
+    let fallbacks: u64 = out
+        .normals
+        .par_chunks_mut(REFINE_CHUNK)
+        .zip(out.albedo.par_chunks_mut(REFINE_CHUNK))
+        .zip(out.confidence.par_chunks_mut(REFINE_CHUNK))
+        .enumerate()
+        .map_init(
+            || (Vec::new(), Vec::new(), Vec::new()),
+            |(y, sums, prior), (c, ((nrm, alb), conf))| {
+                let (start, m) = (c * REFINE_CHUNK, nrm.len());
+                y.resize(photos * 3 * m, 0f32);
+                for (i, &(_, img)) in images.iter().enumerate() {
+                    map.rgb_planes_into(img, start, &mut y[i * 3 * m..(i + 1) * 3 * m]);
+                }
+                let mut fell = 0u64;
+                for pass in 0..passes {
+                    let last = pass + 1 == passes;
+                    // g₀ = ρ·n as the previous pass left it (StereoRefiner::new)
+                    prior.clear();
+                    prior.resize(3 * m, 0f32);
+                    for (t, (v, a)) in nrm.iter().zip(alb.iter()).enumerate() {
+                        for ch in 0..3 {
+                            prior[ch * m + t] = v[ch] * a;
+                        }
+                    }
+                    sums.clear();
+                    sums.resize(SUMS * m, 0f32);
+                    add_chunk(sums, m, 0, m, y, 3 * m, &order, Some(prior));
+                    for t in 0..m {
+                        let mm: [f64; 6] = std::array::from_fn(|p| sums[p * m + t] as f64);
+                        let b: [f64; 3] = std::array::from_fn(|ch| sums[(6 + ch) * m + t] as f64);
+                        let (solved, fell_back) = solve_texel(&mm, b, stereo, last);
+                        fell += (last && fell_back) as u64;
+                        (nrm[t], alb[t], conf[t]) = solved.unwrap_or(([0.0, 0.0, 1.0], 0.0, 0.0));
+                    }
+                }
+                fell
+            },
+        )
+        .sum();
+    out.fallbacks = fallbacks;
+    Ok(out)
 }
 
 /// Allocates zeroed sum bands matching the accumulator's bands.
@@ -550,6 +701,99 @@ mod tests {
             first.0, first.1, robust.0, robust.1, from_coefs.0, from_coefs.1
         );
         Figures { first, robust, est }
+    }
+
+    /// The fused passes ([`refine`]) against a [`StereoRefiner`] per pass,
+    /// images added in batches of 3: the same normals, albedo, confidence and
+    /// fallbacks, bit for bit, on a glossy scene with shadows and highlights
+    /// and a size that is no multiple of the chunk.
+    #[test]
+    fn fused_refinement_is_the_refiner_chain_to_the_bit() {
+        for (scene, size, lights) in [
+            (Scene::Bumps, 45, spread_lights(24)),
+            (Scene::Slippery, 37, default_lights()),
+        ] {
+            let (_, images) = capture(scene, size, &lights);
+            let first = first_pass(&lights, &images);
+            let mut chained = first.clone();
+            for _ in 0..STEREO_REFINEMENTS_UNDER_TEST {
+                let mut refiner = StereoRefiner::new(&chained, &lights, ValueSpace::Encoded).unwrap();
+                let all: Vec<(usize, &Image)> = images.iter().enumerate().collect();
+                for batch in all.chunks(3) {
+                    refiner.add_batch(batch).unwrap();
+                }
+                chained = refiner.finish().unwrap();
+            }
+            let all: Vec<(usize, &Image)> = images.iter().enumerate().collect();
+            let fused = refine(
+                first,
+                &all,
+                &lights,
+                ValueSpace::Encoded,
+                STEREO_REFINEMENTS_UNDER_TEST,
+            )
+            .unwrap();
+            let bits = |n: &CaptureNormals| -> Vec<u32> {
+                n.normals
+                    .iter()
+                    .flatten()
+                    .chain(&n.albedo)
+                    .chain(&n.confidence)
+                    .map(|v| v.to_bits())
+                    .collect()
+            };
+            assert_eq!(fused.fallbacks, chained.fallbacks, "{scene:?}");
+            assert_eq!(bits(&fused).len(), bits(&chained).len());
+            let differing = bits(&fused)
+                .iter()
+                .zip(bits(&chained))
+                .filter(|(a, b)| **a != *b)
+                .count();
+            assert_eq!(differing, 0, "{scene:?}: {differing} values differ");
+        }
+    }
+
+    /// Passes of the test above (the fit's own count).
+    const STEREO_REFINEMENTS_UNDER_TEST: usize = crate::model::fit::STEREO_REFINEMENTS;
+
+    /// [`at_least_eigenvalue`] against the closed form on random symmetric
+    /// positive semidefinite matrices (sums of outer products, as M is) and
+    /// limits around their λ_min.
+    #[test]
+    fn semidefinite_test_agrees_with_the_closed_form() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut checked = 0;
+        for _ in 0..2000 {
+            let mut m = [0f64; 6];
+            let k = 1 + (next() * 6.0) as usize;
+            for _ in 0..k {
+                let l = [next() * 2.0 - 1.0, next() * 2.0 - 1.0, next()];
+                add_outer(&mut m, l, 1.0);
+            }
+            let lambda = min_eigenvalue(&m);
+            let trace = m[0] + m[1] + m[2];
+            // limits as the fit sets them (a share of the light set's λ_min,
+            // far above rounding at M's scale), near λ_min when it has one
+            let mut limits = vec![0.02 * trace, 0.3 * trace];
+            if lambda > 1e-6 * trace {
+                limits.extend([0.5, 0.9, 0.999, 1.001, 1.1, 2.0].map(|f| lambda * f));
+            }
+            for tau in limits {
+                assert_eq!(
+                    at_least_eigenvalue(&m, tau),
+                    lambda >= tau,
+                    "{m:?} τ {tau} λ {lambda}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 5000, "{checked}");
     }
 
     #[test]

@@ -16,6 +16,10 @@ pub const FORMAT_VERSION: u32 = 1;
 /// Version 2: version-2 tiles, each with its own quantisation
 /// (docs/FORMAT.md §5.2); the manifest says `quantisation: "per_tile"`.
 pub const FORMAT_VERSION_2: u32 = 2;
+/// Version 3: a model-ladder texture (docs/FORMAT.md §9): version-3 tiles,
+/// each one rung of the ladder with its own quantisation; the manifest says
+/// `quantisation: "per_tile"` and names the ladder in `model`.
+pub const FORMAT_VERSION_3: u32 = 3;
 /// The `quantisation` of a version-2 manifest.
 pub const PER_TILE: &str = "per_tile";
 
@@ -88,6 +92,49 @@ pub struct Manifest {
     /// in version-2 archives written before it existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub storage: Option<StorageSummary>,
+    /// Version 3 only: the model ladder the tiles store (docs/FORMAT.md §9).
+    /// Absent in versions 1 and 2, so their manifests are unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<LadderModel>,
+}
+
+/// The `model` of a version-3 manifest: which ladder the tiles store.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LadderModel {
+    /// What was asked of the fit: `auto` (a rung per tile by
+    /// cross-validation) or one rung's name (`lrgb-hsh16`, …).
+    pub choice: String,
+    /// The basis of rungs 2–4 (`hsh16`, docs/MODEL.md §2).
+    pub basis: String,
+    /// Per level, level 0 first, how many tiles store each rung.
+    pub levels: Vec<LevelRungs>,
+}
+
+/// Tiles per rung of one level of a ladder texture.
+#[derive(Clone, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LevelRungs {
+    pub level: u32,
+    pub ptm: u64,
+    pub lrgb: u64,
+    pub twolobe: u64,
+    pub rgb: u64,
+}
+
+impl LevelRungs {
+    /// Counts one more tile of `rung`.
+    pub fn add(&mut self, rung: crate::model::ladder::Rung) {
+        use crate::model::ladder::Rung;
+        match rung {
+            Rung::Ptm => self.ptm += 1,
+            Rung::Lrgb(_) => self.lrgb += 1,
+            Rung::TwoLobe(_) => self.twolobe += 1,
+            Rung::Rgb(_) => self.rgb += 1,
+        }
+    }
+    /// Every tile counted.
+    pub fn total(&self) -> u64 {
+        self.ptm + self.lrgb + self.twolobe + self.rgb
+    }
 }
 
 /// What a version-2 archive's tiles cost and add (docs/FORMAT.md §5.5):
@@ -272,6 +319,7 @@ pub fn build_manifest(input: ManifestInput) -> Result<Manifest, ArchiveError> {
         source_sha256: input.source_sha256,
         mip_filter: input.mip_filter.name().into(),
         storage: None,
+        model: None,
     };
     manifest.check().map_err(ManifestProblem::when_writing)?;
     Ok(manifest)
@@ -281,6 +329,33 @@ impl Manifest {
     /// True when every tile carries its own quantisation (version 2).
     pub fn per_tile_quantisation(&self) -> bool {
         self.version == FORMAT_VERSION_2
+    }
+
+    /// True for a model-ladder texture (version 3, docs/FORMAT.md §9).
+    pub fn is_ladder(&self) -> bool {
+        self.version == FORMAT_VERSION_3
+    }
+
+    /// Refuses a ladder texture for a path that only reads the paper's
+    /// biquadratic (version 1 and 2 tiles): `what` names the path, the
+    /// error the rungs the texture stores.
+    pub fn require_ptm(&self, what: &str) -> Result<(), ArchiveError> {
+        match &self.model {
+            Some(m) if self.is_ladder() => Err(ArchiveError::ModelNotSupported(format!(
+                "{what} reads the biquadratic (ptm) model only; this texture stores the model ladder \
+                 '{}' (basis {}, level 0 tiles: {})",
+                m.choice,
+                m.basis,
+                m.levels.first().map_or_else(String::new, |l| format!(
+                    "ptm {}, lrgb {}, twolobe {}, rgb {}",
+                    l.ptm, l.lrgb, l.twolobe, l.rgb
+                ))
+            ))),
+            _ if self.is_ladder() => Err(ArchiveError::ModelNotSupported(format!(
+                "{what} reads the biquadratic (ptm) model only; this texture stores the model ladder"
+            ))),
+            _ => Ok(()),
+        }
     }
 
     /// One coefficient quantisation for the whole texture at the manifest's
@@ -425,19 +500,20 @@ impl Manifest {
         }
         match (self.version, self.quantisation.as_deref()) {
             (FORMAT_VERSION, None) => {}
-            (FORMAT_VERSION_2, Some(PER_TILE)) => {}
-            (FORMAT_VERSION | FORMAT_VERSION_2, q) => {
+            (FORMAT_VERSION_2 | FORMAT_VERSION_3, Some(PER_TILE)) => {}
+            (FORMAT_VERSION | FORMAT_VERSION_2 | FORMAT_VERSION_3, q) => {
                 return Err(Invalid(format!(
-                    "version {} with quantisation {q:?} (version 1 has none, version 2 '{PER_TILE}')",
+                    "version {} with quantisation {q:?} (version 1 has none, versions 2 and 3 '{PER_TILE}')",
                     self.version
                 )))
             }
             (v, _) => {
                 return Err(Foreign(format!(
-                    "format version {v} (this reader knows {FORMAT_VERSION} and {FORMAT_VERSION_2})"
+                    "format version {v} (this reader knows {FORMAT_VERSION}, {FORMAT_VERSION_2} and {FORMAT_VERSION_3})"
                 )))
             }
         }
+        self.check_model()?;
         let (w, h) = (self.width, self.height);
         if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
             return Err(Invalid(format!(
@@ -519,6 +595,41 @@ impl Manifest {
 }
 
 impl Manifest {
+    /// A `model` exactly in version 3, with a known basis and one rung count
+    /// per level that adds up to the level's tiles.
+    fn check_model(&self) -> Result<(), ManifestProblem> {
+        match (&self.model, self.is_ladder()) {
+            (None, false) => Ok(()),
+            (Some(_), false) => Err(Invalid(format!(
+                "a model ladder in a version-{} manifest",
+                self.version
+            ))),
+            (None, true) => Err(Invalid("a version-3 manifest without its model".into())),
+            (Some(m), true) => {
+                if crate::model::ladder::Basis::from_name(&m.basis).is_none() {
+                    return Err(Invalid(format!("unknown ladder basis '{}'", m.basis)));
+                }
+                if m.levels.len() != self.levels.len() {
+                    return Err(Invalid(format!(
+                        "the model lists {} levels, the texture has {}",
+                        m.levels.len(),
+                        self.levels.len()
+                    )));
+                }
+                for (i, (r, info)) in m.levels.iter().zip(&self.levels).enumerate() {
+                    let tiles = info.tiles_x as u64 * info.tiles_y as u64;
+                    if r.level as usize != i || r.total() != tiles {
+                        return Err(Invalid(format!(
+                            "model level entry {i} counts {} tiles, the level has {tiles}",
+                            r.total()
+                        )));
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+
     /// A storage summary belongs to version 2 and lists every level in
     /// order with finite, non-negative numbers.
     fn check_storage(&self, storage: &StorageSummary) -> Result<(), ManifestProblem> {

@@ -18,6 +18,7 @@
 //! streams into an anonymous temporary file and copies it to any `Write`.
 
 mod directory;
+pub mod ladder;
 pub mod manifest;
 mod read;
 mod stream;
@@ -31,13 +32,14 @@ use pmtiles::{Compression, PmTilesWriter, TileCoord, TileId, TileType};
 use rayon::prelude::*;
 
 pub use manifest::{
-    build_manifest, LevelInfo, LevelStorage, Manifest, ManifestInput, PlaneInfo, StorageSummary, FORMAT_NAME,
-    FORMAT_VERSION, FORMAT_VERSION_2, NORMAL_PLANES, PER_TILE,
+    build_manifest, LadderModel, LevelInfo, LevelRungs, LevelStorage, Manifest, ManifestInput, PlaneInfo,
+    StorageSummary, FORMAT_NAME, FORMAT_VERSION, FORMAT_VERSION_2, FORMAT_VERSION_3, NORMAL_PLANES, PER_TILE,
 };
 
 use crate::codec::tile::{self, GroupSet, TileGeometry};
 use crate::model::{CaptureNormals, QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
+pub use ladder::{decode_ladder_payload, ladder_manifest, read_ladder_tile, write_ladder};
 pub use read::{
     check_tile, decode_checked, normal_from_xy, open, read_level, read_normal_codes, read_normals,
     read_region, read_tile, read_values, tile_geometry, tile_values, RangeRead, StoredNormals, TileShape,
@@ -70,6 +72,10 @@ pub enum ArchiveError {
     /// The manifest, maps or options given to the writer disagree or are out of range.
     #[error("cannot write texture archive: {0}")]
     BadInput(String),
+    /// A model-ladder texture (version 3) given to a path that reads the
+    /// biquadratic only (an export, the viewer's raw tiles, the normals).
+    #[error("model not supported: {0}")]
+    ModelNotSupported(String),
     /// Reading or writing the underlying file failed.
     #[error("archive I/O: {0}")]
     Io(#[from] std::io::Error),

@@ -166,6 +166,9 @@ pub fn decode_checked(
     y: u32,
     groups: GroupSet,
 ) -> Result<(TileGeometry, tile::DecodedTile), ArchiveError> {
+    // every reader of version 1 and 2 tiles comes here: a ladder texture's
+    // tiles (version 3) are refused by name, not misread
+    index.manifest.require_ptm("this reader")?;
     let geom = tile_geometry(index, level, x, y)?;
     let decoded = tile::decode_tile_groups(payload, index.manifest.max_tile_texels(), groups, true)
         .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;

@@ -14,7 +14,7 @@
 //!
 //! Statuses: 400 a bad request value; 401 missing/wrong/expired/revoked token
 //! or an expired signed link; 403 a token of too small a scope; 404 unknown
-//! resource (also a private texture the caller may not read); 409 texture not ready / fit failed; 413 upload too large; 422 a
+//! resource (also a private texture the caller may not read); 409 texture not ready / fit failed / a model-ladder texture on a path that reads the biquadratic only (`model_not_supported`); 413 upload too large; 422 a
 //! capture that is well-formed HTTP but not a usable capture; 429 too many
 //! event streams open or a client past its rate limit (with `Retry-After`); 500 our fault
 //! (storage, database, a corrupt stored archive); 501 a IIIF feature relume
@@ -207,7 +207,9 @@ fn status_of(code: &str) -> (StatusCode, Option<u64>) {
             StatusCode::PAYLOAD_TOO_LARGE
         }
         "no_such_tile" => StatusCode::NOT_FOUND,
-        "duplicate" => StatusCode::CONFLICT,
+        // a ladder texture (docs/FORMAT.md §9) on a path that reads the
+        // biquadratic only: the texture's state, not the request's syntax
+        "duplicate" | "model_not_supported" => StatusCode::CONFLICT,
         "storage_error" | "corrupt_texture" | "internal" | "database_error" | "blob_missing"
         | "bad_configuration" => INTERNAL,
         "database_unavailable" => return (UNAVAILABLE, Some(5)),

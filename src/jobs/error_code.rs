@@ -104,6 +104,7 @@ pub fn archive_code(err: &ArchiveError) -> &'static str {
         ArchiveError::NoSuchLevel(_) => "bad_level",
         ArchiveError::BadRegion(_) => "bad_region",
         ArchiveError::BadInput(_) => "internal",
+        ArchiveError::ModelNotSupported(_) => "model_not_supported",
         ArchiveError::Io(e) if disk_full(e) => "storage_full",
         ArchiveError::Io(_) => "storage_error",
     }

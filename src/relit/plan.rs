@@ -289,6 +289,7 @@ mod tests {
             imported_from: None,
             import_rmse: None,
             storage: None,
+            model: None,
             source_sha256: None,
             mip_filter: "refactor".into(),
         }

@@ -260,7 +260,7 @@ fn assemble(version: u8, bits: Bits, geom: &TileGeometry, blocks: Vec<Block>) ->
 
 /// Chooses a group's prediction filter by measured size (and decode cost,
 /// within `slack`) and compresses it.
-struct GroupCompressor {
+pub(super) struct GroupCompressor {
     probe: zstd::bulk::Compressor<'static>,
     last: zstd::bulk::Compressor<'static>,
     slack: f64,
@@ -271,7 +271,7 @@ struct GroupCompressor {
 }
 
 impl GroupCompressor {
-    fn new(zstd_level: i32, slack: f64) -> Result<GroupCompressor, TileError> {
+    pub(super) fn new(zstd_level: i32, slack: f64) -> Result<GroupCompressor, TileError> {
         Ok(GroupCompressor {
             probe: zstd_compressor(PROBE_LEVEL)?,
             last: zstd_compressor(zstd_level)?,
@@ -284,7 +284,7 @@ impl GroupCompressor {
     }
 
     /// `original`: whole planes of sw × sh codes of `bits`, planar.
-    fn compress(
+    pub(super) fn compress(
         &mut self,
         original: &[u16],
         sw: usize,
@@ -354,7 +354,7 @@ fn choose(probes: &[(usize, Filter)], slack: f64) -> Option<Filter> {
 }
 
 /// Checks that a tile's geometry can be described by a header.
-fn check_geometry(geom: &TileGeometry) -> Result<(), TileError> {
+pub(super) fn check_geometry(geom: &TileGeometry) -> Result<(), TileError> {
     let b = geom.border;
     if geom.core_width == 0
         || geom.core_height == 0

@@ -30,6 +30,7 @@ mod decode;
 mod encode;
 mod filter;
 mod header;
+pub mod ladder;
 mod layout;
 
 pub use coding::{
@@ -46,6 +47,7 @@ pub use encode::{
 pub use filter::Filter;
 use filter::{filter_group, unfilter_planes};
 pub use header::{header_check, parse_header, GroupEntry, TileHeader};
+pub use ladder::{decode_ladder_tile, encode_ladder_tile, is_ladder_payload, LadderTile, VERSION_3};
 pub use layout::{tiles_across, Borders, TileGeometry};
 
 /// First bytes of every tile payload.

@@ -18,6 +18,8 @@
 //! they complete and reduces them into the mips, so not even the output maps
 //! are held whole.
 
+pub mod ladder;
+
 use std::io::Write;
 use std::path::Path;
 

@@ -89,6 +89,28 @@ pub struct LadderRow {
     /// auto only: median over tiles of the chosen rung's CV noise (8-bit
     /// units, [`ladder::TileCv::noise`]).
     pub cv_noise: Option<f64>,
+    /// ptm and auto only: bytes of the version-3 archive `relume fit
+    /// --model` writes from the same images (every level, headers and
+    /// directories; 8-bit planes per tile, docs/FORMAT.md §9) per texel.
+    pub archive_bytes_per_texel: Option<f64>,
+}
+
+/// Bytes per texel of the ladder archive of `choice` for these observations.
+fn archive_bytes(obs: &Observations, choice: crate::pipeline::ladder::ModelChoice) -> Result<f64> {
+    let mut file = tempfile::tempfile()?;
+    let opts = crate::pipeline::FitOptions::default();
+    let (_, report) = crate::pipeline::ladder::fit_ladder_observations(
+        obs,
+        ladder::BaseColour::Fitted,
+        crate::model::ValueSpace::Encoded,
+        None,
+        &opts,
+        choice,
+        &crate::pipeline::NoProgress,
+        &mut file,
+        Instant::now(),
+    )?;
+    Ok(report.bytes_per_texel)
 }
 
 /// The hat-matrix CV against the refit CV on one scene.
@@ -249,9 +271,15 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             let e = held_error(&[&f.maps], &cap.data, &cap.held);
             let (bytes, q) = bytes_estimate(&f.maps)?;
             let e8 = held_error(&[&q], &cap.data, &cap.held);
-            if rung == Rung::Ptm {
+            let archive = if rung == Rung::Ptm {
                 ptm_time = t.as_secs_f64();
-            }
+                Some(archive_bytes(
+                    &obs,
+                    crate::pipeline::ladder::ModelChoice::Rung(Rung::Ptm),
+                )?)
+            } else {
+                None
+            };
             rows.push(LadderRow {
                 scene: scene.name().into(),
                 model: rung.name(),
@@ -265,6 +293,7 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
                 held_rmse_8bit: e8.rmse(),
                 tiles_per_rung: None,
                 cv_noise: None,
+                archive_bytes_per_texel: archive,
             });
             log(&format!(
                 "{scene} {}: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s",
@@ -331,6 +360,7 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             held_rmse_8bit: e8.rmse(),
             tiles_per_rung: Some(per),
             cv_noise,
+            archive_bytes_per_texel: Some(archive_bytes(&obs, crate::pipeline::ladder::ModelChoice::Auto)?),
         });
         log(&format!(
             "{scene} auto: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s, tiles {per:?}",
@@ -443,9 +473,9 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
     );
     let _ = writeln!(
         s,
-        "| scene | model | held-out RMSE | coded B/texel | RMSE coded | fit | × ptm | × floor | coefficients/texel | tiles per rung 1–4 | CV noise |"
+        "| scene | model | held-out RMSE | coded B/texel | RMSE coded | fit | × ptm | × floor | coefficients/texel | tiles per rung 1–4 | CV noise | archive B/texel |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.rows {
         let tiles = row
             .tiles_per_rung
@@ -453,7 +483,7 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
             .unwrap_or_default();
         let _ = writeln!(
             s,
-            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.3} s | {:.2} | {:.1} | {:.1} | {} | {} |",
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.3} s | {:.2} | {:.1} | {:.1} | {} | {} | {} |",
             row.scene,
             row.model,
             row.held_rmse,
@@ -464,18 +494,21 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
             row.fit_over_floor,
             row.coefficients_per_texel,
             tiles,
-            row.cv_noise.map(|n| format!("{n:.2}")).unwrap_or_default()
+            row.cv_noise.map(|n| format!("{n:.2}")).unwrap_or_default(),
+            row.archive_bytes_per_texel
+                .map(|b| format!("{b:.3}"))
+                .unwrap_or_default()
         );
     }
     for (scene, label, bytes, rmse) in REFERENCE_POINTS {
         let _ = writeln!(
             s,
-            "| {scene} | {label}, measured elsewhere | | {bytes} | {rmse:.2} | | | | | | |"
+            "| {scene} | {label}, measured elsewhere | | {bytes} | {rmse:.2} | | | | | | | |"
         );
     }
     let _ = writeln!(
         s,
-        "| bumps / slippery | relume LRGB PTM today (`bench sweep` at 1024², issue 19), measured elsewhere | | | 4.53 / 8.90 | | | | | | |"
+        "| bumps / slippery | relume LRGB PTM today (`bench sweep` at 1024², issue 19), measured elsewhere | | | 4.53 / 8.90 | | | | | | | |"
     );
     let _ = writeln!(s, "\n## Rung 2's basis: held-out RMSE (LRGB)\n");
     let _ = writeln!(s, "| scene | basis | terms | held-out RMSE |\n|---|---|---|---|");

@@ -71,6 +71,13 @@ pub(super) struct FitArgs {
     /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
     #[arg(long, hide = true)]
     stats: bool,
+    /// The model: ptm (the paper's biquadratic, default), lrgb, twolobe or
+    /// rgb (one rung of the model ladder with its hsh16 basis for every
+    /// tile) or auto (a rung per tile by cross-validation). Any but ptm
+    /// writes a version-3 ladder archive (docs/FORMAT.md §9) with border 0,
+    /// holding every photo in memory.
+    #[arg(long, default_value = "ptm")]
+    model: String,
 }
 
 pub(super) fn fit(a: FitArgs) -> Result<()> {
@@ -98,6 +105,12 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
     };
     if a.tile < 16 || a.tile > 4096 {
         bail!("--tile {} is outside 16..4096", a.tile);
+    }
+    let Some(model) = pipeline::ladder::ModelChoice::parse(&a.model) else {
+        bail!("--model {} is not ptm, lrgb, twolobe, rgb or auto", a.model);
+    };
+    if model != pipeline::ladder::ModelChoice::Ptm {
+        return fit_ladder(&a, &opts, model);
     }
     let started = std::time::Instant::now();
     let progress = BarProgress::new();
@@ -192,6 +205,41 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
                 d.photos.len(),
                 d.camera
             );
+        }
+    }
+    Ok(())
+}
+
+/// `relume fit --model lrgb|twolobe|rgb|auto`: a version-3 ladder archive.
+fn fit_ladder(a: &FitArgs, opts: &pipeline::FitOptions, model: pipeline::ladder::ModelChoice) -> Result<()> {
+    if a.per_tile || a.max_error.is_some() || a.lossless {
+        bail!(
+            "--model {} writes a ladder archive (fixed depth per tile at --bits): \
+             --per-tile, --max-error and --lossless apply to --model ptm only",
+            a.model
+        );
+    }
+    let progress = BarProgress::new();
+    let (_, report) = write_atomically(&a.output, |file| {
+        pipeline::ladder::fit_ladder_to_file(&a.capture, opts, model, &progress, file)
+            .with_context(|| format!("fitting {}", a.capture.display()))
+    })?;
+    drop(progress);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        eprintln!(
+            "fitted the model ladder '{}' (basis {}) from {} lights in {:.2} s: {:.4} bytes/texel (every level)",
+            report.model.choice, report.model.basis, report.lights, report.fit_seconds, report.bytes_per_texel
+        );
+        for l in &report.model.levels {
+            eprintln!(
+                "  level {}: tiles ptm {}, lrgb {}, twolobe {}, rgb {}",
+                l.level, l.ptm, l.lrgb, l.twolobe, l.rgb
+            );
+        }
+        if a.no_normals {
+            eprintln!("normals: not stored (a ladder archive stores none yet)");
         }
     }
     Ok(())

@@ -45,6 +45,7 @@ pub(super) enum WebLayout {
 pub(super) fn export(a: ExportArgs) -> Result<()> {
     let (index, file) = open_texture(&a.texture)?;
     let m = &index.manifest;
+    m.require_ptm(&format!("relume export --format {}", format_name(a.format)))?;
     let info = m
         .levels
         .get(a.level as usize)
@@ -260,4 +261,16 @@ fn levels_from(
         )?);
     }
     Ok(levels)
+}
+
+/// The `--format` value, for messages.
+fn format_name(f: ExportFormat) -> &'static str {
+    match f {
+        ExportFormat::Ptm => "ptm",
+        ExportFormat::Exr => "exr",
+        ExportFormat::Png => "png",
+        ExportFormat::Relight => "relight",
+        ExportFormat::Ktx2 => "ktx2",
+        ExportFormat::Normals => "normals",
+    }
 }

@@ -46,6 +46,7 @@ pub async fn normal_tile(
         parse_tile_coordinate(y)?,
     );
     let open = ready_archive(&state, &id).await?;
+    open.index.manifest.require_ptm("the normals route")?;
     // the stored payload through the tile cache, decoded and checked by the
     // archive's one bit-depth and geometry check
     let stored = super::source::stored(&state, &open, level, x, y).await?;

@@ -105,6 +105,7 @@ pub async fn raw_tile(
     );
     let open = ready_archive(&state, &id).await?;
     let m = &open.index.manifest;
+    m.require_ptm("the raw tile route (the viewer's planes)")?;
     let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
     let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
         .ok_or(ArchiveError::NoSuchTile { level, x, y })?;

@@ -93,6 +93,7 @@ pub async fn descriptor(
         return Err(unknown(&file));
     }
     let open = ready_archive(&state, &id).await?;
+    open.index.manifest.require_ptm("the relight web format")?;
     let dz = geometry(&open)?;
     let m = &open.index.manifest;
     let (bytes, content_type) = if is_info {
@@ -139,6 +140,7 @@ pub async fn tile(
         parse_tile_coordinate(y)?,
     );
     let open = ready_archive(&state, &id).await?;
+    open.index.manifest.require_ptm("the relight web format")?;
     let dz = geometry(&open)?;
     let top = dz.top_level();
     if level > top {

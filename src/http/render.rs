@@ -43,6 +43,9 @@ pub async fn relit(
     }
     let light = key.light.light()?;
     let tiles = relit::tiles_under(&open.index.manifest, plan.source);
+    if open.index.manifest.is_ladder() {
+        return ladder_relit(state, open, plan, &light, k, format, headers, key, &tiles).await;
+    }
     let claimed = super::source::claim(state, &open, plan.level, &tiles).await?;
     // One CPU task from stored bytes to the response body, its ETag included
     // (hashing the image is CPU work too, and each hand-over between threads
@@ -76,6 +79,78 @@ pub async fn relit(
         .relit
         .insert(key, body.clone(), body.bytes.len() as u64 + 256);
     Ok(relit_response(headers, &body, &key))
+}
+
+/// A ladder texture's relit response (docs/FORMAT.md §9): the stored
+/// payloads from the tile source's cache (one ranged read each otherwise),
+/// decoded and relit on one CPU task. The decoded-core cache and its single
+/// flight hold biquadratic cores only, so ladder tiles are decoded per
+/// response (the relit-response cache still answers repeats).
+#[allow(clippy::too_many_arguments)]
+async fn ladder_relit(
+    state: &Arc<AppState>,
+    open: Arc<OpenArchive>,
+    plan: RelightPlan,
+    light: &LightDir,
+    k: f32,
+    format: OutputFormat,
+    headers: &HeaderMap,
+    key: RelitKey,
+    tiles: &[(u32, u32)],
+) -> Result<Response, ApiError> {
+    let payloads = futures::future::try_join_all(
+        tiles
+            .iter()
+            .map(|&(x, y)| super::source::stored(state, &open, plan.level, x, y)),
+    )
+    .await?;
+    let light = *light;
+    let coords = tiles.to_vec();
+    let body = state
+        .cpu
+        .run(move || -> Result<CachedBody, RelitError> {
+            let index = &open.index;
+            let placed = tiles_of(index, plan.level, &payloads, coords)?;
+            let encoded = relit::ladder::encode_ladder_plan(
+                &placed,
+                &plan,
+                &light,
+                k,
+                index.manifest.value_space,
+                format,
+            )?;
+            let etag = etag_of(&encoded);
+            Ok(CachedBody {
+                etag,
+                bytes: encoded.into(),
+            })
+        })
+        .await
+        .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+    let body = Arc::new(body);
+    state
+        .caches
+        .relit
+        .insert(key, body.clone(), body.bytes.len() as u64 + 256);
+    Ok(relit_response(headers, &body, &key))
+}
+
+/// Decodes stored ladder payloads (in the order of `coords`) in parallel.
+fn tiles_of(
+    index: &crate::archive::ArchiveIndex,
+    level: u32,
+    payloads: &[Arc<super::source::StoredTile>],
+    coords: Vec<(u32, u32)>,
+) -> Result<Vec<relit::ladder::PlacedTile>, RelitError> {
+    use rayon::prelude::*;
+    coords
+        .into_par_iter()
+        .zip(payloads.par_iter())
+        .map(|((x, y), p)| {
+            let tile = crate::archive::decode_ladder_payload(index, &p.bytes, level, x, y)?;
+            Ok(relit::ladder::place(index, level, x, y, tile)?)
+        })
+        .collect()
 }
 
 /// The relit image response (200 or 304), naming the light and level used.

@@ -212,6 +212,8 @@ pub fn decode_core(
     x: u32,
     y: u32,
 ) -> Result<TileCore, ArchiveError> {
+    // a ladder tile (version 3) is relit by `relit::ladder`, never as a core
+    index.manifest.require_ptm("the biquadratic relighter")?;
     let geom = crate::archive::tile_geometry(index, level, x, y)?;
     let core = tile::decode_relight_core(payload, index.manifest.max_tile_texels())
         .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;

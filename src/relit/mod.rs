@@ -14,6 +14,7 @@
 //!    `codec::image_out`.
 
 pub mod core;
+pub mod ladder;
 pub mod plan;
 mod resample;
 
@@ -165,6 +166,9 @@ pub fn render(
     light: &LightDir,
     k: f32,
 ) -> Result<RelitImage, RelitError> {
+    if index.manifest.is_ladder() {
+        return ladder::render_ladder(index, src, plan, light, k);
+    }
     let cores = read_cores(index, src, plan)?;
     let refs: Vec<&TileCore> = cores.iter().collect();
     Ok(relight_plan(&refs, plan, &index.quant_params(), light, k))

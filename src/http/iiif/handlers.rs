@@ -203,6 +203,9 @@ async fn transformed(
     format: OutputFormat,
     headers: &HeaderMap,
 ) -> Result<Response, ApiError> {
+    open.index
+        .manifest
+        .require_ptm("IIIF rotation, mirroring and gray quality")?;
     let light = snap_light(&id.light)?;
     let (k, rotation, gray) = (id.k, request.rotation, request.quality == Quality::Gray);
     let tiles = relit::tiles_under(&open.index.manifest, plan.source);

@@ -1,0 +1,457 @@
+//! Model-ladder archives (version 3, docs/FORMAT.md §9): every rung's tile
+//! round-trips its codes exactly; hostile ladder tiles are refused without
+//! a panic; the f32 evaluator equals the f64 reference within one 8-bit
+//! code; an archive written by `fit --model` relights as the ladder's own
+//! fit within the quantisation bound; the paths that read the biquadratic
+//! only refuse it by name.
+
+use rand::{Rng, SeedableRng};
+use relume::archive::{self, ArchiveError};
+use relume::codec::tile::ladder::{basis_id, rung_of_ids, LADDER_FIXED_LEN};
+use relume::codec::tile::{
+    decode_ladder_tile, decode_tile, encode_ladder_tile, header_check, Filter, PlaneCoding, TileError,
+    TileGeometry, DEFAULT_FILTERS,
+};
+use relume::model::image::ValueMap;
+use relume::model::ladder::{self, Basis, LightBasis, Observations, Rung, LADDER_BASIS};
+use relume::model::{Bits, LightDir, PlaneQuant, Region, ValueSpace};
+use relume::pipeline::ladder::{fit_ladder_to_file, ModelChoice};
+use relume::pipeline::{FitOptions, NoProgress};
+use relume::relit::ladder::{reference_texel, LadderWeights};
+use relume::synth::{write_capture, ImageFormat, Scene, SynthOptions};
+
+const RUNGS: [Rung; 5] = [
+    Rung::Ptm,
+    Rung::Lrgb(Basis::Hsh16),
+    Rung::TwoLobe(Basis::Hsh16),
+    Rung::Rgb(Basis::Hsh16),
+    Rung::Lrgb(Basis::Poly4),
+];
+
+/// A 17 × 12 stored rectangle: tile (1, 1) of a 40 × 30 level in tiles of
+/// 16 with border 1 (every side has a neighbour but the bottom one... no:
+/// 30 − 16 − 12 = 2 rows below, so all four borders are 1).
+fn geom() -> TileGeometry {
+    TileGeometry::for_tile(40, 30, 16, 1, 1, 1).unwrap()
+}
+
+/// Random planes of `rung` over `n` texels, planar: plane 1 constant, the
+/// last plane zero (so all three modes occur), the rest smooth plus noise.
+fn planes(rung: Rung, n: usize, rng: &mut rand::rngs::SmallRng) -> Vec<f32> {
+    let p = rung.coefficients();
+    let mut v = Vec::with_capacity(p * n);
+    for plane in 0..p {
+        let (lo, hi) = (rng.gen_range(-1.0f32..0.2), rng.gen_range(0.3f32..1.5));
+        for t in 0..n {
+            v.push(match plane {
+                1 => 0.375,
+                _ if plane == p - 1 => 0.0,
+                _ => lo + (hi - lo) * ((t as f32 * 0.13).sin() * 0.5 + 0.5) + rng.gen_range(-0.01..0.01),
+            });
+        }
+    }
+    v
+}
+
+#[test]
+fn every_rung_round_trips_its_codes_exactly() {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(19);
+    let g = geom();
+    let n = (g.stored_width() * g.stored_height()) as usize;
+    for rung in RUNGS {
+        for bits in [Bits::B8, Bits::B16] {
+            let values = planes(rung, n, &mut rng);
+            let payload = encode_ladder_tile(rung, &values, &g, bits, 3, &DEFAULT_FILTERS).unwrap();
+            let t = decode_ladder_tile(&payload, n).unwrap();
+            assert_eq!((t.rung, t.bits), (rung, bits), "{}", rung.name());
+            assert_eq!(
+                (t.core_width, t.core_height, t.border),
+                (g.core_width, g.core_height, g.border)
+            );
+            assert_eq!(t.planes.len(), rung.coefficients());
+            for (p, plane) in values.chunks_exact(n).enumerate() {
+                let (lo, hi) = plane
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                        (a.min(v), b.max(v))
+                    });
+                let want = if p == 1 {
+                    PlaneCoding::Constant(0.375)
+                } else if p == rung.coefficients() - 1 {
+                    PlaneCoding::Absent
+                } else {
+                    PlaneCoding::Coded(PlaneQuant::for_range(lo, hi, bits))
+                };
+                assert_eq!(t.planes[p], want, "{} plane {p}", rung.name());
+                let codes: Vec<u16> = match want {
+                    PlaneCoding::Coded(q) => plane.iter().map(|&v| q.encode(v, bits)).collect(),
+                    _ => vec![0; n],
+                };
+                assert_eq!(t.plane(p), &codes[..], "{} plane {p} {bits:?}", rung.name());
+            }
+            // the version-1/2 decoder refuses it with its own "unknown version"
+            assert_eq!(decode_tile(&payload, n), Err(TileError::UnsupportedVersion(3)));
+        }
+    }
+    // every header pair of rung and basis ids: exactly the rungs
+    for r in 0..=5u8 {
+        for b in 0..=5u8 {
+            let want = match (r, b) {
+                (1, 0) => Some(Rung::Ptm),
+                (2..=4, 1..=4) => Some(RUNGS[r as usize - 1].with_basis(b)),
+                _ => None,
+            };
+            assert_eq!(rung_of_ids(r, b), want, "rung {r} basis {b}");
+        }
+    }
+}
+
+trait WithBasis {
+    fn with_basis(self, id: u8) -> Rung;
+}
+
+impl WithBasis for Rung {
+    fn with_basis(self, id: u8) -> Rung {
+        let b = Basis::ALL.into_iter().find(|&b| basis_id(b) == id).unwrap();
+        match self {
+            Rung::Lrgb(_) => Rung::Lrgb(b),
+            Rung::TwoLobe(_) => Rung::TwoLobe(b),
+            Rung::Rgb(_) => Rung::Rgb(b),
+            Rung::Ptm => Rung::Ptm,
+        }
+    }
+}
+
+/// `payload` with bytes changed by `edit` and the header check recomputed.
+fn patched(payload: &[u8], edit: impl Fn(&mut Vec<u8>)) -> Vec<u8> {
+    let mut p = payload.to_vec();
+    edit(&mut p);
+    let count = u16::from_le_bytes([p[22], p[23]]) as usize;
+    let end = (LADDER_FIXED_LEN + 12 * count).min(p.len());
+    let check = header_check(&p[..end]);
+    p[16..20].copy_from_slice(&check.to_le_bytes());
+    p
+}
+
+#[test]
+fn hostile_ladder_tiles_are_refused_without_panic() {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(5);
+    let g = geom();
+    let n = (g.stored_width() * g.stored_height()) as usize;
+    let rung = Rung::TwoLobe(Basis::Hsh16);
+    let good = encode_ladder_tile(
+        rung,
+        &planes(rung, n, &mut rng),
+        &g,
+        Bits::B8,
+        3,
+        &[Filter::Plane],
+    )
+    .unwrap();
+    decode_ladder_tile(&good, n).unwrap();
+    let header = |p: &[u8]| decode_ladder_tile(p, n).unwrap_err();
+    // an unknown rung id, and a known rung with a basis it cannot have
+    assert!(
+        matches!(header(&patched(&good, |p| p[5] = 5)), TileError::BadHeader(m) if m.contains("rung id 5"))
+    );
+    assert!(
+        matches!(header(&patched(&good, |p| p[5] = 1)), TileError::BadHeader(m) if m.contains("rung id 1"))
+    );
+    assert!(
+        matches!(header(&patched(&good, |p| p[6] = 9)), TileError::BadHeader(m) if m.contains("basis id 9"))
+    );
+    // the plane count lying: one more (the entries then run into the block)
+    // or one fewer than the rung has, and a count past any rung
+    let more = patched(&good, |p| p[22] += 1);
+    assert!(matches!(header(&more), TileError::BadHeader(m) if m.contains("planes for rung twolobe-hsh16")));
+    let fewer = patched(&good, |p| p[22] -= 1);
+    assert!(matches!(header(&fewer), TileError::BadHeader(m) if m.contains("34 planes for rung")));
+    let huge = patched(&good, |p| p[22..24].copy_from_slice(&60000u16.to_le_bytes()));
+    assert!(matches!(
+        header(&huge),
+        TileError::BadHeader(_) | TileError::Truncated { .. }
+    ));
+    // depth, codec, filter, geometry
+    assert!(matches!(
+        header(&patched(&good, |p| p[7] = 12)),
+        TileError::BadHeader(_)
+    ));
+    assert_eq!(
+        header(&patched(&good, |p| p[21] = 1)),
+        TileError::UnknownCodec {
+            group: "ladder",
+            codec: 1
+        }
+    );
+    assert!(matches!(
+        header(&patched(&good, |p| p[20] = 9)),
+        TileError::BadHeader(_)
+    ));
+    assert!(matches!(
+        header(&patched(&good, |p| p[8..10].copy_from_slice(&[0, 0]))),
+        TileError::BadHeader(_)
+    ));
+    // more texels than the caller allows
+    assert!(matches!(
+        decode_ladder_tile(&good, n - 1),
+        Err(TileError::TooLarge { .. })
+    ));
+    // a corrupted header byte without a recomputed check
+    let mut bad = good.clone();
+    bad[12] ^= 1;
+    assert!(matches!(header(&bad), TileError::BadCheck { .. }));
+    // trailing bytes, every truncation, every single-byte change: an error or
+    // (for block bytes zstd's checksum lets through) codes, never a panic
+    let mut long = good.clone();
+    long.push(0);
+    assert!(matches!(header(&long), TileError::BadLayout(_)));
+    for len in 0..good.len() {
+        assert!(decode_ladder_tile(&good[..len], n).is_err(), "truncated to {len}");
+    }
+    for i in 0..good.len() {
+        for bit in [1u8, 0x80] {
+            let mut p = good.clone();
+            p[i] ^= bit;
+            let _ = decode_ladder_tile(&p, n);
+            let _ = decode_ladder_tile(&patched(&p, |_| ()), n);
+        }
+    }
+}
+
+/// The 8-bit output code of a value (docs/FORMAT.md §7.3, encoded texture).
+fn code(v: f64) -> i32 {
+    (v.clamp(0.0, 1.0) * 255.0 + 0.5).floor() as i32
+}
+
+#[test]
+fn the_f32_evaluator_equals_the_f64_reference_within_one_code() {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(7);
+    let g = geom();
+    let n = (g.stored_width() * g.stored_height()) as usize;
+    let (mut compared, mut off) = (0usize, 0usize);
+    for rung in RUNGS {
+        for bits in [Bits::B8, Bits::B16] {
+            let values: Vec<f32> = planes(rung, n, &mut rng).iter().map(|v| v * 0.6 + 0.1).collect();
+            let payload = encode_ladder_tile(rung, &values, &g, bits, 1, &DEFAULT_FILTERS).unwrap();
+            let t = decode_ladder_tile(&payload, n).unwrap();
+            for _ in 0..8 {
+                let (az, el) = (rng.gen_range(0.0..360f64), rng.gen_range(5.0..90f64));
+                let light = LightDir::parse(&format!("{az}:{el}")).unwrap();
+                let k = rng.gen_range(0.5f32..2.0);
+                let w = LadderWeights::new(&t, &light, k);
+                for texel in 0..n {
+                    let fast = w.texel(&t, texel);
+                    let slow = reference_texel(&t, texel, &light, f64::from(k));
+                    for c in 0..3 {
+                        let d = (code(f64::from(fast[c])) - code(slow[c])).abs();
+                        assert!(
+                            d <= 1,
+                            "{} {bits:?} texel {texel}: {} vs {}",
+                            rung.name(),
+                            fast[c],
+                            slow[c]
+                        );
+                        compared += 1;
+                        off += (d == 1) as usize;
+                    }
+                }
+            }
+        }
+    }
+    // ties within a few ulps of a half: rare
+    eprintln!("{off} of {compared} codes differ by one");
+    assert!(off * 1000 < compared, "{off} of {compared} codes differ by one");
+}
+
+/// A slippery capture (glossy, coloured highlights) of 64² under 40 spread
+/// lights, 8-bit PNG.
+fn slippery_capture(dir: &std::path::Path) -> std::path::PathBuf {
+    let opts = SynthOptions {
+        scene: Scene::Slippery,
+        size: 64,
+        lights: Some(40),
+        held: 0,
+        ambient: false,
+        seed: 1,
+        format: ImageFormat::Png8,
+    };
+    write_capture(&opts, &dir.join("slippery.zip")).unwrap().capture
+}
+
+/// The capture's photos as the ladder fit reads them (encoded values in [0, 1]).
+fn photos(capture: &std::path::Path) -> (u32, u32, Vec<LightDir>, Vec<Vec<f32>>) {
+    let cap = relume::capture::Capture::open(capture, &Default::default()).unwrap();
+    let values = ValueMap::new(ValueSpace::Encoded);
+    let n = (cap.width() * cap.height()) as usize;
+    let images = (0..cap.lights().len())
+        .map(|i| {
+            let mut out = vec![0f32; n * 3];
+            values.rgb_into(&cap.decode(i).unwrap(), 0, &mut out);
+            out
+        })
+        .collect();
+    (cap.width(), cap.height(), cap.lights().to_vec(), images)
+}
+
+/// The bound on |relit(stored) − relit(float)| of one texel and channel:
+/// every coded plane moves at most half its step (constant and absent
+/// planes are exact), propagated through the rung's formula to first
+/// order plus the product of two errors (docs/FORMAT.md §9.5).
+fn quantisation_bound(rung: Rung, coefs: &[f32], half: &[f64], b: &[f64], c: usize) -> f64 {
+    let m = b.len();
+    let lobe = |first: usize| -> (f64, f64) {
+        let f = (0..m).map(|j| f64::from(coefs[first + j]) * b[j]).sum::<f64>();
+        let e = (0..m).map(|j| half[first + j] * b[j].abs()).sum::<f64>();
+        (f, e)
+    };
+    let base = f64::from(coefs[c]);
+    match rung {
+        Rung::Ptm | Rung::Lrgb(_) => {
+            let (f, e) = lobe(3);
+            half[c] * (f.abs() + e) + base.abs() * e
+        }
+        Rung::TwoLobe(_) => {
+            let ((fd, ed), (_, es)) = (lobe(3), lobe(3 + m));
+            half[c] * (fd.abs() + ed) + base.abs() * ed + es
+        }
+        Rung::Rgb(_) => lobe(c * m).1,
+    }
+}
+
+#[test]
+fn ladder_archives_relight_as_their_fit_within_the_quantisation_bound() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = slippery_capture(dir.path());
+    let (w, h, lights, images) = photos(&capture);
+    let obs = Observations::new(w, h, &lights, images.iter().map(Vec::as_slice).collect(), None).unwrap();
+    let opts = FitOptions {
+        tile_size: 32,
+        normals: false,
+        ..FitOptions::default()
+    };
+    let probes = ["0,0,1", "40:35", "200:60"].map(|l| LightDir::parse(l).unwrap());
+    for choice in ["lrgb", "twolobe", "rgb", "auto"] {
+        let model = ModelChoice::parse(choice).unwrap();
+        let path = dir.path().join(format!("{choice}.pmtiles"));
+        let mut file = rw_file(&path);
+        let (manifest, report) = fit_ladder_to_file(&capture, &opts, model, &NoProgress, &mut file).unwrap();
+        drop(file);
+        assert_eq!(manifest.version, 3);
+        assert_eq!((manifest.border, manifest.bits), (0, 8));
+        let m = manifest.model.as_ref().unwrap();
+        assert_eq!(
+            (m.choice.as_str(), m.basis.as_str()),
+            (model.name().as_str(), "hsh16")
+        );
+        assert_eq!(m.levels[0].total(), 4);
+        // levels ≥ 1 store the ptm rung (§9.3)
+        assert!(m.levels[1..].iter().all(|l| l.ptm == l.total() && l.total() > 0));
+        assert_eq!(report.tiles.len(), 4);
+        // the reference: the ladder's own fit of the same photos
+        let reference: Vec<(Rung, ladder::LadderMaps)> = match model {
+            ModelChoice::Rung(rung) => {
+                let f = ladder::fit(&obs, rung, &ladder::FitOptions::default()).unwrap();
+                assert_eq!(m.levels[0].total(), 4);
+                vec![(rung, f.maps)]
+            }
+            _ => {
+                let cv = ladder::CvOptions {
+                    tile: 32,
+                    ..ladder::CvOptions::default()
+                };
+                let auto =
+                    ladder::fit_auto(&obs, &Rung::ladder(LADDER_BASIS), &cv, &Default::default()).unwrap();
+                let mut counts = relume::archive::LevelRungs::default();
+                auto.tiles.iter().for_each(|t| counts.add(t.chosen));
+                assert_eq!((counts.ptm, counts.lrgb, counts.twolobe, counts.rgb), {
+                    let l = &m.levels[0];
+                    (l.ptm, l.lrgb, l.twolobe, l.rgb)
+                });
+                // slippery's highlights climb the ladder
+                assert!(counts.ptm < 4, "{counts:?}");
+                auto.tiles.into_iter().map(|t| (t.chosen, t.fit.maps)).collect()
+            }
+        };
+        let src = std::fs::File::open(&path).unwrap();
+        let index = archive::open(&src).unwrap();
+        let plan = relume::relit::plan(
+            &index.manifest,
+            None,
+            relume::relit::SizeRequest::Level(0),
+            &Default::default(),
+        )
+        .unwrap();
+        let mut worst = 0f64;
+        for light in &probes {
+            let img = relume::relit::render(&index, &src, &plan, light, 1.0).unwrap();
+            assert_eq!((img.width, img.height), (w, h));
+            for (rung, maps) in &reference {
+                let b = rung.basis().row(light);
+                let float = maps.relight(light);
+                for row in 0..maps.set.rows() {
+                    for col in 0..maps.set.cols() {
+                        let (x, y) = maps.set.texel(col, row);
+                        let (tx, ty) = (x / 32, y / 32);
+                        let t = archive::read_ladder_tile(&index, &src, 0, tx, ty).unwrap();
+                        assert_eq!(t.rung, *rung);
+                        let half: Vec<f64> = t
+                            .planes
+                            .iter()
+                            .map(|p| match p {
+                                PlaneCoding::Coded(q) => 0.5 * f64::from(q.scale),
+                                _ => 0.0,
+                            })
+                            .collect();
+                        let i = row * maps.set.cols() + col;
+                        for c in 0..3 {
+                            let stored = f64::from(img.rgb[((y * w + x) * 3) as usize + c]);
+                            let want = f64::from(float[i * 3 + c]);
+                            let bound = quantisation_bound(*rung, maps.texel(i), &half, &b, c) + 1e-5;
+                            let d = (stored - want).abs();
+                            assert!(
+                                d <= bound,
+                                "{choice} ({x}, {y}) c{c}: {stored} vs {want}, bound {bound}"
+                            );
+                            worst = worst.max(d * 255.0);
+                        }
+                    }
+                }
+            }
+        }
+        // 8-bit planes over each tile's range: measured 0.50–0.96 (8-bit units)
+        eprintln!(
+            "{choice}: level-0 tiles {:?}, worst |stored − fit| {worst:.3} (8-bit units)",
+            m.levels[0]
+        );
+        assert!(worst < 1.5, "{choice}: worst difference {worst} (8-bit units)");
+        // a mip level relights (the ptm rung)
+        let plan1 = relume::relit::plan(
+            &index.manifest,
+            None,
+            relume::relit::SizeRequest::Level(1),
+            &Default::default(),
+        )
+        .unwrap();
+        let img = relume::relit::render(&index, &src, &plan1, &probes[1], 1.0).unwrap();
+        assert!(img.rgb.iter().all(|v| v.is_finite() && *v >= 0.0));
+        // the readers of the biquadratic refuse it by name
+        let err = archive::read_level(&index, &src, 0).unwrap_err();
+        assert!(
+            matches!(&err, ArchiveError::ModelNotSupported(m) if m.contains("model ladder")),
+            "{err}"
+        );
+        let err = archive::read_values(&index, &src, 0, Region::full(w, h)).unwrap_err();
+        assert!(matches!(err, ArchiveError::ModelNotSupported(_)), "{err}");
+    }
+}
+
+/// A new file open for reading and writing (the PMTiles writer reads back).
+fn rw_file(path: &std::path::Path) -> std::fs::File {
+    std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(path)
+        .unwrap()
+}

@@ -118,15 +118,32 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
         &relume::archive::read_tile(&index, &src, 0, 1, 0).unwrap()[..]
     );
 
+    // a plain IIIF image is the relit path: the same pixels as /relight
+    let r = s
+        .get(&format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/0/default.png"))
+        .await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text());
+    let plan = relume::relit::plan(&manifest, None, SizeRequest::Level(0), &Default::default()).unwrap();
+    let want = relume::relit::render(&index, &src, &plan, &snapped, 1.0).unwrap();
+    assert_eq!(png_rgb(&r.body).2, image_out::to_u8(&want, manifest.value_space));
+
     // the biquadratic's readers: 409 model_not_supported, naming the ladder
     for uri in [
+        format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/90/default.png"),
+        format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/0/gray.png"),
         format!("/v1/textures/{tid}/tiles/0/0/0/raw"),
         format!("/v1/textures/{tid}/normals/0/0/0.png"),
         format!("/v1/textures/{tid}/relight/info.json"),
     ] {
         let r = s.get(&uri).await;
         assert_eq!(r.status, StatusCode::CONFLICT, "{uri}: {}", r.text());
-        assert_eq!(r.code(), "model_not_supported", "{uri}");
+        // the IIIF routes answer in plain text, `code: message`
+        let code = if uri.starts_with("/iiif") {
+            r.text().split(':').next().unwrap_or("").to_string()
+        } else {
+            r.code()
+        };
+        assert_eq!(code, "model_not_supported", "{uri}");
         assert!(r.text().contains("model ladder 'auto'"), "{uri}: {}", r.text());
     }
     s.stop().await;

@@ -455,3 +455,63 @@ fn rw_file(path: &std::path::Path) -> std::fs::File {
         .open(path)
         .unwrap()
 }
+
+fn relume(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn cli_fit_model_writes_a_ladder_that_relights_and_exports_refuse_it_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = slippery_capture(dir.path());
+    let cap = capture.to_str().unwrap();
+    let out = dir.path().join("auto.pmtiles");
+    let out_s = out.to_str().unwrap();
+    let o = relume(&[
+        "fit", cap, "-o", out_s, "--model", "auto", "--tile", "32", "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let l0 = &report["model"]["levels"][0];
+    let total: u64 = ["ptm", "lrgb", "twolobe", "rgb"]
+        .iter()
+        .map(|r| l0[r].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, 4, "{report}");
+    assert_eq!(report["tiles"].as_array().unwrap().len(), 4);
+    let png = dir.path().join("relit.png");
+    let o = relume(&["relight", out_s, "--light", "30:40", "-o", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(image::open(&png).unwrap().width(), 64);
+    let counts = format!(
+        "ptm {}, lrgb {}, twolobe {}, rgb {}",
+        l0["ptm"], l0["lrgb"], l0["twolobe"], l0["rgb"]
+    );
+    for format in ["ptm", "exr", "png", "relight", "ktx2", "normals"] {
+        let target = dir.path().join(format!("export-{format}"));
+        let o = relume(&[
+            "export",
+            out_s,
+            "--format",
+            format,
+            "-o",
+            target.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{format}");
+        assert!(
+            err.contains(&format!("relume export --format {format} reads the biquadratic"))
+                && err.contains("model ladder 'auto'")
+                && err.contains(&counts),
+            "{format}: {err}"
+        );
+        assert!(!target.exists(), "{format}: nothing is written");
+    }
+    let o = relume(&["fit", cap, "-o", out_s, "--model", "hsh"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--model hsh is not ptm, lrgb, twolobe, rgb or auto"));
+    let o = relume(&["fit", cap, "-o", out_s, "--model", "rgb", "--max-error", "1"]);
+    assert!(!o.status.success());
+}

@@ -353,7 +353,12 @@ async function start() {
 
   const { view: fromHash, problems } = parseHash(location.hash);
   const forceServer = new URLSearchParams(location.search).get("renderer") === "server";
+  // a model-ladder texture (docs/FORMAT.md §9): the shader evaluates the
+  // biquadratic only and the raw tiles refuse it (409), so the server
+  // relights its tiles, every rung exactly (§9.4)
+  const ladder = t.version === 3 || Boolean(t.model);
   try {
+    if (ladder) throw new Error("ladder");
     if (forceServer) throw new Error("server rendering asked for");
     renderer = new Renderer(canvas);
     cache = new TileCache({
@@ -372,7 +377,11 @@ async function start() {
     fallbackBox.hidden = false;
     server = new ServerTiles(fallbackBox, t.id, t, requestFrame);
     interactive(fallbackBox);
-    showNotice(`WebGL2 is unavailable (${e.message}): the server relights the tiles, which is slower.`);
+    showNotice(
+      ladder
+        ? `This texture stores the model ladder (${t.model ? t.model.choice : "version 3"}): the server relights its tiles, which is slower (the WebGL viewer renders the biquadratic only).`
+        : `WebGL2 is unavailable (${e.message}): the server relights the tiles, which is slower.`,
+    );
   }
   if (problems.length) showNotice(problems.join("; "));
   panel.hidden = false;

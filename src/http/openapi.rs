@@ -423,7 +423,7 @@ fn paths_document() -> Value {
                         "200": {"description": "The raw tile.", "content": {"application/vnd.relume.raw-tile": {"schema": {"type": "string", "format": "binary"}}}},
                         "304": {"description": "If-None-Match matched."},
                         "400": error("bad_level, bad_planes"), "404": error("not_found, no_such_tile, no_such_planes"),
-                        "409": error("not_ready"), "503": error("overloaded")
+                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)"), "503": error("overloaded")
                     }
                 }
             },
@@ -440,7 +440,7 @@ fn paths_document() -> Value {
                         "200": image(&["image/png"]),
                         "304": {"description": "If-None-Match matched."},
                         "400": error("bad_level"), "404": error("not_found, no_such_tile"),
-                        "409": error("not_ready"), "503": error("overloaded")
+                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)"), "503": error("overloaded")
                     }
                 }
             },
@@ -457,7 +457,7 @@ fn paths_document() -> Value {
                         "200": {"description": "The file.", "content": {"application/json": {"schema": {"type": "object"}}, "application/xml": {"schema": {"type": "string"}}}},
                         "304": {"description": "If-None-Match matched."},
                         "404": error("not_found (another file, or info.json of a linear-light texture)"),
-                        "409": error("not_ready")
+                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)")
                     }
                 }
             },
@@ -472,7 +472,7 @@ fn paths_document() -> Value {
                         "200": image(&["image/jpeg"]),
                         "304": {"description": "If-None-Match matched."},
                         "400": error("bad_level"), "404": error("not_found, no_such_tile"),
-                        "409": error("not_ready"), "503": error("overloaded")
+                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)"), "503": error("overloaded")
                     }
                 }
             },

@@ -515,3 +515,85 @@ fn cli_fit_model_writes_a_ladder_that_relights_and_exports_refuse_it_by_name() {
     let o = relume(&["fit", cap, "-o", out_s, "--model", "rgb", "--max-error", "1"]);
     assert!(!o.status.success());
 }
+
+/// Cold-tile relighting of a ladder texture against the biquadratic's
+/// (issue 19's target: ≤ 1.5 ×): per 256² tile of a 1024² slippery fit,
+/// read + decode + relight at one light (`relit::render` of the tile's
+/// core, the CPU work of a cold relit tile), median over the 16 tiles × 3
+/// rounds, for the default ptm archive (version 1) and `--model auto`. A
+/// measurement, not a check: `cargo test --release --test ladder_archive
+/// cold_tile -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn cold_tile_relight_time_ladder_against_ptm() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = SynthOptions {
+        scene: Scene::Slippery,
+        size: 1024,
+        lights: Some(40),
+        held: 0,
+        ambient: false,
+        seed: 1,
+        format: ImageFormat::Png8,
+    };
+    let capture = write_capture(&opts, &dir.path().join("s.zip")).unwrap().capture;
+    let fit = FitOptions {
+        normals: false,
+        ..FitOptions::default()
+    };
+    let ptm = dir.path().join("ptm.pmtiles");
+    let mut out = std::io::BufWriter::new(rw_file(&ptm));
+    relume::pipeline::fit_to_archive(&capture, &fit, &NoProgress, &mut out).unwrap();
+    drop(out);
+    let auto = dir.path().join("auto.pmtiles");
+    let mut file = rw_file(&auto);
+    let (m, _) = fit_ladder_to_file(&capture, &fit, ModelChoice::Auto, &NoProgress, &mut file).unwrap();
+    drop(file);
+    let light = LightDir::parse("40:35").unwrap();
+    let mut medians = Vec::new();
+    for path in [&ptm, &auto] {
+        let src = std::fs::File::open(path).unwrap();
+        let index = archive::open(&src).unwrap();
+        let mut times = Vec::new();
+        for _ in 0..3 {
+            for ty in 0..4 {
+                for tx in 0..4 {
+                    let core = relume::relit::tile_core(&index.manifest, 0, tx, ty).unwrap();
+                    let plan = relume::relit::RelightPlan {
+                        level: 0,
+                        source: core,
+                        width: core.w,
+                        height: core.h,
+                    };
+                    let t = std::time::Instant::now();
+                    let img = relume::relit::render(&index, &src, &plan, &light, 1.0).unwrap();
+                    times.push(t.elapsed().as_secs_f64() * 1e3);
+                    assert_eq!(img.width, 256);
+                }
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        medians.push(times[times.len() / 2]);
+        if index.manifest.is_ladder() {
+            // the decode alone, for where the time goes
+            let mut decode = Vec::new();
+            for ty in 0..4 {
+                for tx in 0..4 {
+                    let p = archive::read_tile(&index, &src, 0, tx, ty).unwrap();
+                    let t = std::time::Instant::now();
+                    archive::decode_ladder_payload(&index, &p, 0, tx, ty).unwrap();
+                    decode.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            decode.sort_by(f64::total_cmp);
+            eprintln!("ladder decode alone: median {:.3} ms", decode[decode.len() / 2]);
+        }
+    }
+    eprintln!(
+        "cold tile (read + decode + relight, 256², 1024² slippery): ptm {:.3} ms, auto {:.3} ms ({:?}) = {:.2} × ptm",
+        medians[0],
+        medians[1],
+        m.model.unwrap().levels[0],
+        medians[1] / medians[0]
+    );
+}

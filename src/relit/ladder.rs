@@ -158,7 +158,10 @@ pub struct PlacedTile {
 }
 
 /// The relit values of `region` (texels of one level, RGB interleaved, row
-/// 0 at the top) from the tiles under it.
+/// 0 at the top) from the tiles under it. Each lobe is accumulated plane by
+/// plane over a row (W0, then + q_j·w_j for j = 0, 1, …: per texel the same
+/// f32 operations in the same order as [`LadderWeights::texel`], so the same
+/// values, in loops the compiler vectorises).
 pub fn relight_ladder(tiles: &[PlacedTile], region: Region, light: &LightDir, k: f32) -> RelitImage {
     let mut rgb = vec![0f32; region.texels() * 3];
     for placed in tiles {
@@ -166,15 +169,55 @@ pub fn relight_ladder(tiles: &[PlacedTile], region: Region, light: &LightDir, k:
             continue;
         };
         let t = &placed.tile;
-        let weights = LadderWeights::new(t, light, k);
-        let sw = t.stored_width() as usize;
+        let wts = LadderWeights::new(t, light, k);
+        let (sw, n) = (t.stored_width() as usize, t.stored_texels());
+        let pw = part.w as usize;
+        let nl = lobes(wts.rung);
+        let mut lobe = vec![0f32; nl * pw];
         for y in part.y..part.y + part.h {
             let sy = (y - placed.region.y + t.border.top) as usize;
-            for x in part.x..part.x + part.w {
-                let sx = (x - placed.region.x + t.border.left) as usize;
-                let v = weights.texel(t, sy * sw + sx);
-                let o = (((y - region.y) * region.w + (x - region.x)) * 3) as usize;
-                rgb[o..o + 3].copy_from_slice(&v);
+            let sx0 = (part.x - placed.region.x + t.border.left) as usize;
+            let row = sy * sw + sx0;
+            for (l, acc) in lobe.chunks_exact_mut(pw).enumerate() {
+                acc.fill(wts.w0[l]);
+                let first = lobe_start(wts.rung, l);
+                for j in 0..wts.terms {
+                    let w = wts.w[l][j];
+                    let codes = &t.codes[(first + j) * n + row..(first + j) * n + row + pw];
+                    for (a, &q) in acc.iter_mut().zip(codes) {
+                        *a += f32::from(q) * w;
+                    }
+                }
+            }
+            let o0 = (((y - region.y) * region.w + (part.x - region.x)) * 3) as usize;
+            let out = &mut rgb[o0..o0 + pw * 3];
+            let base = |c: usize, i: usize| {
+                (f32::from(t.codes[c * n + row + i]) - wts.color[c].bias) * wts.color[c].scale
+            };
+            match wts.rung {
+                Rung::Ptm | Rung::Lrgb(_) => {
+                    for (i, o) in out.chunks_exact_mut(3).enumerate() {
+                        let g = wts.k * lobe[i];
+                        for (c, v) in o.iter_mut().enumerate() {
+                            *v = clamp_value(base(c, i) * g);
+                        }
+                    }
+                }
+                Rung::TwoLobe(_) => {
+                    let (fd, fs) = lobe.split_at(pw);
+                    for (i, o) in out.chunks_exact_mut(3).enumerate() {
+                        for (c, v) in o.iter_mut().enumerate() {
+                            *v = clamp_value(wts.k * (base(c, i) * fd[i] + fs[i]));
+                        }
+                    }
+                }
+                Rung::Rgb(_) => {
+                    for (i, o) in out.chunks_exact_mut(3).enumerate() {
+                        for (c, v) in o.iter_mut().enumerate() {
+                            *v = clamp_value(wts.k * lobe[c * pw + i]);
+                        }
+                    }
+                }
             }
         }
     }

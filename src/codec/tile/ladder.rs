@@ -11,7 +11,7 @@
 //! enters every relit texel).
 
 use super::encode::{check_geometry, GroupCompressor};
-use super::filter::unfilter_planes;
+use super::filter::unfilter_group;
 use super::*;
 use crate::model::ladder::{Basis, Rung};
 use crate::model::PlaneQuant;
@@ -317,14 +317,28 @@ pub fn decode_ladder_tile(payload: &[u8], max_texels: usize) -> Result<LadderTil
                 found,
             });
         }
-        let mut block: Vec<u16> = match bits {
-            Bits::B8 => raw.iter().map(|&v| u16::from(v)).collect(),
-            Bits::B16 => raw
-                .chunks_exact(2)
-                .map(|c| u16::from_le_bytes([c[0], c[1]]))
-                .collect(),
+        // each plane un-filtered on its own at the codes' width (the fast
+        // inverse of version 1 and 2; one plane per call, so a hostile
+        // filter id never meets more planes than the lockstep inverse holds)
+        let sw = sw as usize;
+        let block: Vec<u16> = match bits {
+            Bits::B8 => {
+                for plane in raw.chunks_exact_mut(n) {
+                    unfilter_group::<u8>(plane, n, sw, filter);
+                }
+                raw.iter().map(|&v| u16::from(v)).collect()
+            }
+            Bits::B16 => {
+                let mut wide: Vec<u16> = raw
+                    .chunks_exact(2)
+                    .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                    .collect();
+                for plane in wide.chunks_exact_mut(n) {
+                    unfilter_group::<u16>(plane, n, sw, filter);
+                }
+                wide
+            }
         };
-        unfilter_planes(&mut block, n, sw as usize, filter, bits.max_code() as u16);
         let coded_at = (0..count).filter(|&i| planes[i].is_coded());
         for (src, i) in block.chunks_exact(n).zip(coded_at) {
             codes[i * n..(i + 1) * n].copy_from_slice(src);

@@ -84,12 +84,13 @@ async fn concurrent_cold_requests_decode_each_tile_once() {
 
 #[tokio::test]
 async fn tile_caches_stay_within_their_budgets_over_a_scan_of_every_tile() {
-    // Room for about three decoded 8-bit cores (32² × 9 bytes + overhead) and
-    // a few stored payloads.
-    let (decoded_budget, tile_budget) = (30_000u64, 12_000u64);
+    // Room for about three decoded 8-bit cores (32² × 9 bytes + overhead), a
+    // few stored payloads, and two spare cores.
+    let (decoded_budget, tile_budget, spare_budget) = (30_000u64, 12_000u64, 2 * 9 * 32 * 32);
     let s = TestServer::start(|c| {
         c.cache.decoded_bytes = decoded_budget;
         c.cache.tile_bytes = tile_budget;
+        c.cache.spare_bytes = spare_budget;
     })
     .await;
     let tid = fitted(&s).await;
@@ -115,6 +116,11 @@ async fn tile_caches_stay_within_their_budgets_over_a_scan_of_every_tile() {
                         "{base}: decoded cache holds {decoded:?}"
                     );
                     assert!(tiles.1 <= tile_budget, "{base}: tile cache holds {tiles:?}");
+                    let spares = caches.spares.usage();
+                    assert!(
+                        spares.1 <= spare_budget as usize,
+                        "{base}: spare cores hold {spares:?}"
+                    );
                 }
             }
         }
@@ -169,4 +175,34 @@ async fn a_cold_relit_tile_reads_its_payload_once_into_the_shared_tile_cache() {
         assert!(!raw.body.is_empty(), "memory {memory}");
         s.stop().await;
     }
+}
+
+/// A tile decoded for the first time goes into a spare core buffer made
+/// (touched) after an earlier decode, off the request's path; the spare then
+/// belongs to the cache, and the spares stay within their budget.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cold_tile_is_decoded_into_a_spare_made_after_an_earlier_decode() {
+    let s = TestServer::start(|c| c.cache.spare_bytes = 9 * 32 * 32).await;
+    let tid = fitted(&s).await;
+    let caches = &state(&s).caches;
+    let relit = |x: u32| format!("/v1/textures/{tid}/tiles/0/{x}/0/relit.png?light=0.3,0.2,0.9");
+    assert_eq!(s.get(&relit(0)).await.status, StatusCode::OK);
+    // the refill runs on a blocking thread once the response is computed
+    for _ in 0..1000 {
+        if caches.spares.usage().0 == 1 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+    assert_eq!(
+        caches.spares.usage(),
+        (1, 9 * 32 * 32),
+        "one spare of a 32² 8-bit core"
+    );
+    let taken = caches.spares.taken();
+    let decodes = caches.loading.decodes();
+    assert_eq!(s.get(&relit(1)).await.status, StatusCode::OK);
+    assert_eq!(caches.loading.decodes() - decodes, 1);
+    assert_eq!(caches.spares.taken() - taken, 1, "decoded into the spare");
+    s.stop().await;
 }

@@ -23,6 +23,10 @@ pub struct CacheSizes {
     pub decoded_bytes: u64,
     /// Encoded relit responses.
     pub relit_bytes: u64,
+    /// Spare core buffers, already touched, that tiles decoded for the first
+    /// time are decoded into (`relit::SparePlanes`): 4 MiB holds six 8-bit
+    /// 256² cores. 0 turns them off.
+    pub spare_bytes: u64,
 }
 
 impl Default for CacheSizes {
@@ -32,6 +36,7 @@ impl Default for CacheSizes {
             tile_bytes: 128 << 20,
             decoded_bytes: 256 << 20,
             relit_bytes: 128 << 20,
+            spare_bytes: 4 << 20,
         }
     }
 }

@@ -55,6 +55,21 @@ impl<K: Clone + Eq + std::hash::Hash, V: Clone> CacheStats for ByteLru<K, V> {
     }
 }
 
+impl CacheStats for crate::relit::SparePlanes {
+    /// (name, spares taken, decodes that found none, spares, bytes, budget)
+    fn stats(&self) -> (&'static str, u64, u64, usize, u64, u64) {
+        let (spares, bytes) = self.usage();
+        (
+            "spare_cores",
+            self.taken(),
+            self.missed(),
+            spares,
+            bytes as u64,
+            self.budget() as u64,
+        )
+    }
+}
+
 /// Escapes a label value.
 fn label(v: &str) -> String {
     v.replace('\\', "\\\\").replace('"', "\\\"").replace('\n', "\\n")

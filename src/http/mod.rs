@@ -59,7 +59,7 @@ use crate::archive::ArchiveIndex;
 use crate::codec::image_out::OutputFormat;
 use crate::codec::tile::GroupSet;
 use crate::jobs::{self, JobContext, Workers};
-use crate::relit::{RelightPlan, TileCore};
+use crate::relit::{RelightPlan, SparePlanes, TileCore};
 use crate::store::{BlobSource, BlobStore, MetaStore};
 use cache::ByteLru;
 use cpu::CpuPool;
@@ -125,6 +125,8 @@ pub struct Caches {
     pub relit: ByteLru<RelitKey, Arc<CachedBody>>,
     /// Tile decodes in flight (single flight).
     pub loading: Loading,
+    /// Touched buffers for the cores of tiles decoded for the first time.
+    pub spares: Arc<SparePlanes>,
 }
 
 impl Caches {
@@ -135,6 +137,7 @@ impl Caches {
             decoded: ByteLru::new("decoded", sizes.decoded_bytes),
             relit: ByteLru::new("relit", sizes.relit_bytes),
             loading: Loading::default(),
+            spares: Arc::new(SparePlanes::new(sizes.spare_bytes as usize)),
         }
     }
 

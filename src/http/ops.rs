@@ -42,7 +42,7 @@ pub async fn metrics(State(state): State<Arc<AppState>>) -> Response {
         }
     };
     let c = &state.caches;
-    let caches: [&dyn CacheStats; 4] = [&c.index, &c.tiles, &c.decoded, &c.relit];
+    let caches: [&dyn CacheStats; 5] = [&c.index, &c.tiles, &c.decoded, &c.relit, &*c.spares];
     let text = state.metrics.render(jobs.as_deref(), &caches, state.cpu.stats());
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],

@@ -2,7 +2,9 @@
 //! (`relit::plan`), the relit-response cache, the tiles claimed from the tile
 //! source (`source`, single flight), then one CPU task that reads (from a
 //! local file) and decodes the tiles this request leads, relights, encodes
-//! (`relit::encode_plan`) and hashes the ETag.
+//! (`relit::encode_plan`) and hashes the ETag. A request that decoded a tile
+//! then has the next spare core buffer made (`relit::SparePlanes`) on a
+//! blocking thread, after its response is computed.
 //!
 //! The light is snapped to a grid of 10⁻⁶ per component ([`LightKey`]) before
 //! relighting, so that the response is a function of the cache key: two
@@ -44,32 +46,44 @@ pub async fn relit(
     let light = key.light.light()?;
     let tiles = relit::tiles_under(&open.index.manifest, plan.source);
     let claimed = super::source::claim(state, &open, plan.level, &tiles).await?;
+    let decodes = claimed.decodes();
+    let one_tile = tiles.len() == 1;
     // One CPU task from stored bytes to the response body, its ETag included
     // (hashing the image is CPU work too, and each hand-over between threads
     // costs a wake-up, dearest on a loaded machine).
-    let body = state
-        .cpu
-        .run(move || -> Result<CachedBody, RelitError> {
-            let cores = claimed.decode(&open.index)?;
-            let cores: Vec<&relit::TileCore> = cores.iter().map(|c| &**c).collect();
-            let m = &open.index.manifest;
-            let encoded = relit::encode_plan(
-                &cores,
-                &plan,
-                &open.index.quant_params(),
-                &light,
-                k,
-                m.value_space,
-                format,
-            )?;
-            let etag = etag_of(&encoded);
-            Ok(CachedBody {
-                etag,
-                bytes: encoded.into(),
-            })
+    let task = move || -> Result<CachedBody, RelitError> {
+        let cores = claimed.decode(&open.index)?;
+        let cores: Vec<&relit::TileCore> = cores.iter().map(|c| &**c).collect();
+        let m = &open.index.manifest;
+        let encoded = relit::encode_plan(
+            &cores,
+            &plan,
+            &open.index.quant_params(),
+            &light,
+            k,
+            m.value_space,
+            format,
+        )?;
+        let etag = etag_of(&encoded);
+        Ok(CachedBody {
+            etag,
+            bytes: encoded.into(),
         })
-        .await
-        .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+    };
+    // a relit tile's task is short: in place on this worker (`CpuPool::run_short`)
+    let body = if one_tile {
+        state.cpu.run_short(task).await
+    } else {
+        state.cpu.run(task).await
+    }
+    .map_err(|e| cpu_error(&e, state.config.retry_after_secs));
+    // The next spare core buffer is made now that this response is computed,
+    // on a blocking thread: off this request's path (`relit::SparePlanes`).
+    if decodes && state.caches.spares.wants_refill() {
+        let spares = state.caches.spares.clone();
+        tokio::task::spawn_blocking(move || spares.refill());
+    }
+    let body = body??;
     let body = Arc::new(body);
     state
         .caches

@@ -20,7 +20,9 @@
 //! two (a blocking read, then the CPU task), which the serving profile of
 //! issue 15 found to be most of a cold tile's time beyond decode, relight and
 //! encode on a loaded machine. From an object store they are fetched before
-//! (one ranged GET each), so no CPU slot waits on the network.
+//! (one ranged GET each), so no CPU slot waits on the network. A tile is
+//! decoded into a spare core buffer when one is ready (`relit::SparePlanes`,
+//! pages already mapped), else into new memory.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -34,7 +36,7 @@ use super::error::ApiError;
 use super::{AppState, DecodedKey, OpenArchive, TileKey};
 use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
 use crate::codec::tile::GroupSet;
-use crate::relit::{decode_core, TileCore};
+use crate::relit::{decode_core_into, TileCore};
 
 /// A tile payload as stored (or with some groups dropped), its ETag computed
 /// when a response first needs it (relighting never does).
@@ -263,6 +265,12 @@ pub async fn claim(
 }
 
 impl Claimed {
+    /// Whether this request decodes any tile (and so may have used a spare
+    /// core buffer, [`crate::relit::SparePlanes`]).
+    pub fn decodes(&self) -> bool {
+        !self.leads.is_empty()
+    }
+
     /// Decodes the led tiles (in parallel when there are several), puts them
     /// in the cache, publishes them to the requests waiting for them, and
     /// returns every core of the request. Runs on a CPU thread.
@@ -279,8 +287,11 @@ impl Claimed {
                 Some(payload) => payload.clone(),
                 None => stored_here(&lead.state, &open, level, x, y)?,
             };
-            let core = Arc::new(decode_core(index, &payload.bytes, level, x, y)?);
             let caches = &lead.state.caches;
+            let core = decode_core_into(index, &payload.bytes, (level, x, y), |shape| {
+                caches.spares.take(shape)
+            })?;
+            let core = Arc::new(core);
             caches.loading.decodes.fetch_add(1, Ordering::Relaxed);
             // Cache first, then publish: a request arriving in between finds
             // the flight already answered, one arriving after finds the cache.

@@ -5,7 +5,7 @@
 
 use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
 use crate::codec::image_out::encoded_u8;
-use crate::codec::tile::{self, DecodedTile, Group, RelightCore, TileError, TileGeometry};
+use crate::codec::tile::{self, DecodedTile, Group, PlanesShape, RelightCore, TileError, TileGeometry};
 use crate::model::{Bits, Code, LightDir, PlaneQuant, Region, TexelEvaluator, ValueSpace, TERMS};
 
 /// Planes of a core: 3 colour planes then 6 coefficient planes of
@@ -212,8 +212,20 @@ pub fn decode_core(
     x: u32,
     y: u32,
 ) -> Result<TileCore, ArchiveError> {
+    decode_core_into(index, payload, (level, x, y), |_| None)
+}
+
+/// As [`decode_core`], into the planes `buffer` offers for the core's shape
+/// ([`tile::decode_relight_core_into`]; the server's spare buffers,
+/// [`crate::relit::SparePlanes`]).
+pub fn decode_core_into(
+    index: &ArchiveIndex,
+    payload: &[u8],
+    (level, x, y): (u32, u32, u32),
+    buffer: impl FnOnce(PlanesShape) -> Option<CorePlanes>,
+) -> Result<TileCore, ArchiveError> {
     let geom = crate::archive::tile_geometry(index, level, x, y)?;
-    let core = tile::decode_relight_core(payload, index.manifest.max_tile_texels())
+    let core = tile::decode_relight_core_into(payload, index.manifest.max_tile_texels(), buffer)
         .map_err(|e| ArchiveError::Corrupt(format!("tile {level}/{x}/{y}: {e}")))?;
     // the one bit-depth and geometry check, shared with the archive's readers
     crate::archive::check_tile(
@@ -374,6 +386,19 @@ mod tests {
                                 let want = TileCore::from_decoded(&reference, &geom).unwrap();
                                 let got = TileCore::decode(&payload, &geom, max).unwrap();
                                 assert_eq!(got, want, "{filter:?} {bits:?} {lw}×{lh} tile ({tx}, {ty})");
+                                // into a used buffer of the core's shape (a spare): the same
+                                let dirty = |shape: PlanesShape| {
+                                    Some(match shape.zeroed() {
+                                        CorePlanes::U8(v) => CorePlanes::U8(vec![0xa5; v.len()]),
+                                        CorePlanes::U16(v) => CorePlanes::U16(vec![0xa5a5; v.len()]),
+                                    })
+                                };
+                                let into = tile::decode_relight_core_into(&payload, max, dirty).unwrap();
+                                assert_eq!(
+                                    TileCore::from_relight(into, &geom),
+                                    want,
+                                    "into a used buffer: {filter:?} {bits:?} {lw}×{lh} tile ({tx}, {ty})"
+                                );
                                 checked += 1;
                             }
                         }

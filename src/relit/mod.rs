@@ -16,8 +16,13 @@
 pub mod core;
 pub mod plan;
 mod resample;
+mod spare;
 
-pub use self::core::{decode_core, read_core, CorePlanes, CoreQuant, Output, TileCore, CORE_PLANES};
+pub use self::core::{
+    decode_core, decode_core_into, read_core, CorePlanes, CoreQuant, Output, TileCore, CORE_PLANES,
+};
+pub use self::spare::SparePlanes;
+pub use crate::codec::tile::PlanesShape;
 pub use plan::{
     level_region, output_size, plan, tile_core, tiles_under, RelightLimits, RelightPlan, SizeRequest,
 };

@@ -233,6 +233,58 @@ thread_local! {
 /// `decode_tile_groups(payload, max_texels, GroupSet::RELIGHT, true)` cropped
 /// to the core, and every error is the one that call gives.
 pub fn decode_relight_core(payload: &[u8], max_texels: usize) -> Result<RelightCore, TileError> {
+    decode_relight_core_into(payload, max_texels, |_| None)
+}
+
+/// The shape of a core's planes: 8-bit or 16-bit codes, and how many (9 ×
+/// core width × core height). What a buffer must be to take a decode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct PlanesShape {
+    pub eight_bit: bool,
+    pub len: usize,
+}
+
+impl PlanesShape {
+    /// The shape of `planes`.
+    pub fn of(planes: &CorePlanes) -> PlanesShape {
+        match planes {
+            CorePlanes::U8(v) => PlanesShape {
+                eight_bit: true,
+                len: v.len(),
+            },
+            CorePlanes::U16(v) => PlanesShape {
+                eight_bit: false,
+                len: v.len(),
+            },
+        }
+    }
+
+    /// Bytes of such planes.
+    pub fn bytes(&self) -> usize {
+        self.len * if self.eight_bit { 1 } else { 2 }
+    }
+
+    /// New zeroed planes of this shape.
+    pub fn zeroed(&self) -> CorePlanes {
+        if self.eight_bit {
+            CorePlanes::U8(vec![0; self.len])
+        } else {
+            CorePlanes::U16(vec![0; self.len])
+        }
+    }
+}
+
+/// As [`decode_relight_core`], into planes `buffer` offers for the core's
+/// shape (any contents: every code is written, uncoded planes as 0), else
+/// into new memory. The server offers already-touched spare buffers
+/// (`relit::SparePlanes`), so that a tile decoded for the first time does
+/// not fault its core's pages in while a request waits. A buffer of another
+/// shape is dropped.
+pub fn decode_relight_core_into(
+    payload: &[u8],
+    max_texels: usize,
+    buffer: impl FnOnce(PlanesShape) -> Option<CorePlanes>,
+) -> Result<RelightCore, TileError> {
     let header = parse_header(payload)?;
     let texels = header.stored_texels();
     if texels > max_texels as u64 {
@@ -252,10 +304,27 @@ pub fn decode_relight_core(payload: &[u8], max_texels: usize) -> Result<RelightC
     let (color, coef) = (entry(Group::Color)?, entry(Group::Coef)?);
     let (cw, ch) = (header.core_width as usize, header.core_height as usize);
     let m = cw * ch;
-    let mut planes = if color.bits == Bits::B8 && coef.bits == Bits::B8 {
-        CorePlanes::U8(vec![0; m * 9])
-    } else {
-        CorePlanes::U16(vec![0; m * 9])
+    let shape = PlanesShape {
+        eight_bit: color.bits == Bits::B8 && coef.bits == Bits::B8,
+        len: m * 9,
+    };
+    let mut planes = match buffer(shape) {
+        Some(mut given) if PlanesShape::of(&given) == shape => {
+            // every coded plane is written whole below; the others read as 0
+            for (e, first) in [(&color, 0), (&coef, 3)] {
+                for p in 0..e.group.planes() {
+                    if !e.codings().is_none_or(|c| c[p].is_coded()) {
+                        let plane = (first + p) * m..(first + p + 1) * m;
+                        match &mut given {
+                            CorePlanes::U8(v) => v[plane].fill(0),
+                            CorePlanes::U16(v) => v[plane].fill(0),
+                        }
+                    }
+                }
+            }
+            given
+        }
+        _ => shape.zeroed(),
     };
     SCRATCH.with(|cell| {
         let mut slot = cell.borrow_mut();

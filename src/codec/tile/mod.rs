@@ -37,7 +37,8 @@ pub use coding::{
     MODE_CODED, MODE_CONSTANT,
 };
 pub use decode::{
-    decode_relight_core, decode_tile, decode_tile_groups, select_groups, CorePlanes, DecodedTile, RelightCore,
+    decode_relight_core, decode_relight_core_into, decode_tile, decode_tile_groups, select_groups,
+    CorePlanes, DecodedTile, PlanesShape, RelightCore,
 };
 pub use encode::{
     encode_tile, encode_tile_planes, encode_tile_slack, encode_tile_v2, encode_tile_with, DECODE_SLACK,

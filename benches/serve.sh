@@ -41,6 +41,8 @@ rows = [
     ("read of a stored tile alone (ms)", med(lambda r: r["read_ms"]), ""),
     ("decode of the stored tile alone, same tile (ms)", med(lambda r: r["decode_ms"]), ""),
     ("decode of the stored tile alone, each tile once (ms)", med(lambda r: r["decode_new_ms"]), ""),
+    ("decode alone, each tile once, into a touched spare (ms)", med(lambda r: r["decode_spare_ms"]), ""),
+    ("zstd alone on the tile's colour and coefficient blocks (ms)", med(lambda r: r["zstd_ms"]), ""),
     ("server's evaluator alone (ms)", med(lambda r: r["relight8_ms"]), ""),
     ("preview large ÷ small", med(lambda r: r["preview_large_ms"] / max(r["preview_small_ms"], 1e-9)), "target ≤ 1.5"),
     (f"cold {runs[0]['cold_preview_width']}² preview (ms)", med(lambda r: r["cold_preview_ms"]),

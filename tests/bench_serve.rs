@@ -46,6 +46,7 @@ fn run_tiny(load: LoadGenerator) {
         clients: 3,
         work: work.path().to_path_buf(),
         load,
+        spare_bytes: relume::http::CacheSizes::default().spare_bytes,
     };
     let r = relume::bench::serve::run(&bench).unwrap();
     for (phase, l) in [
@@ -65,6 +66,8 @@ fn run_tiny(load: LoadGenerator) {
         ("evaluate", r.evaluate_ms),
         ("decode", r.decode_ms),
         ("decode, each tile once", r.decode_new_ms),
+        ("decode, each tile once, into a spare", r.decode_spare_ms),
+        ("zstd alone", r.zstd_ms),
         ("read", r.read_ms),
         ("relight8", r.relight8_ms),
         ("preview large", r.preview_large_ms),

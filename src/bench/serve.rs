@@ -37,6 +37,7 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
 use crate::codec::image_out::{self, OutputFormat};
+use crate::codec::tile::Group;
 use crate::http::{ServeConfig, Server};
 use crate::model::{LightDir, Region};
 
@@ -67,6 +68,8 @@ pub struct ServeBench {
     pub work: PathBuf,
     /// What sends the timed requests.
     pub load: LoadGenerator,
+    /// The server's spare core buffers (`cache.spare_bytes`).
+    pub spare_bytes: u64,
 }
 
 /// The client side of the timed phases.
@@ -116,6 +119,8 @@ pub struct ServeBenchReport {
     pub tile: u32,
     pub quality: u8,
     pub phase_seconds: f64,
+    /// The server's spare core buffers, bytes (`cache.spare_bytes`).
+    pub spare_bytes: u64,
     /// Median time to JPEG-encode the relit tile alone.
     pub floor_ms: f64,
     /// Median time to relight the decoded tile alone (`model::relight`).
@@ -128,6 +133,12 @@ pub struct ServeBenchReport {
     /// kept alive, as the decoded-tile cache keeps it (each tile of level 0
     /// once, up to 256).
     pub decode_new_ms: f64,
+    /// As `decode_new_ms`, each core decoded into a spare buffer touched
+    /// before the decode (`relit::SparePlanes`), as the server does.
+    pub decode_spare_ms: f64,
+    /// Median time of zstd alone on the tile's colour and coefficient
+    /// blocks (into a warm buffer): the floor of a decode.
+    pub zstd_ms: f64,
     /// Median positional read of a tile's stored payload from the archive
     /// file (from the page cache), each tile of level 0 once.
     pub read_ms: f64,
@@ -135,6 +146,9 @@ pub struct ServeBenchReport {
     pub relight8_ms: f64,
     /// Tiles never requested before, new light each.
     pub cold_tile: Latencies,
+    /// Of the cold-tile phase's decodes: (into a spare core buffer, into new
+    /// memory because no spare was ready).
+    pub cold_tile_spares: (u64, u64),
     /// Decoded tiles, new light each.
     pub cold: Latencies,
     pub warm: Latencies,
@@ -210,16 +224,19 @@ pub fn light_number(i: u64) -> String {
 /// The running server and what the clients need to reach it.
 struct Running {
     base: String,
+    state: Arc<crate::http::AppState>,
     data: tempfile::TempDir,
     stop: tokio::sync::oneshot::Sender<()>,
     task: tokio::task::JoinHandle<Result<()>>,
 }
 
-async fn start_server() -> Result<Running> {
+async fn start_server(spare_bytes: u64) -> Result<Running> {
     let data = tempfile::tempdir().context("creating the data folder")?;
     let mut config = ServeConfig::with_data_dir(data.path());
+    config.cache.spare_bytes = spare_bytes;
     config.queue.poll = Duration::from_millis(100);
     let server = Server::start(config).await?;
+    let state = server.state.clone();
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let base = format!("http://{}", listener.local_addr()?);
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -228,6 +245,7 @@ async fn start_server() -> Result<Running> {
     }));
     Ok(Running {
         base,
+        state,
         data,
         stop,
         task,
@@ -489,6 +507,10 @@ struct PartTimes {
     decode: Duration,
     /// The same for tiles decoded once each, their cores kept.
     decode_new: Duration,
+    /// The same, each into a spare buffer touched before.
+    decode_spare: Duration,
+    /// zstd alone on the tile's colour and coefficient blocks.
+    zstd: Duration,
     /// Reading a tile's stored payload.
     read: Duration,
     /// The server's evaluator: core to 8-bit samples (`relit::rgb8_plan`).
@@ -544,6 +566,48 @@ fn floor_times(archive: &Path, tile: u32, quality: u8, phase: Duration) -> Resul
     }
     drop(kept);
     let (read, decode_new) = (super::median(reads), super::median(decodes));
+    // The same, each core decoded into a spare buffer made (and touched)
+    // before the decode, as the server does (`relit::SparePlanes`).
+    let first = crate::relit::decode_core(&index, &payload, 0, 0, 0)?;
+    let spares = crate::relit::SparePlanes::new(first.bytes());
+    let shape = crate::relit::PlanesShape::of(&first.planes);
+    drop(first);
+    let _ = spares.take(shape);
+    let (mut spare_decodes, mut kept) = (Vec::new(), Vec::new());
+    for &(x, y) in &coords {
+        let payload = crate::archive::read_tile(&index, &file, 0, x, y)?;
+        spares.refill();
+        let t = Instant::now();
+        kept.push(crate::relit::decode_core_into(
+            &index,
+            &payload,
+            (0, x, y),
+            |s| spares.take(s),
+        )?);
+        spare_decodes.push(t.elapsed());
+    }
+    drop(kept);
+    let decode_spare = super::median(spare_decodes);
+    // zstd alone on the tile's colour and coefficient blocks, into a warm
+    // buffer: the part of a decode no un-filter or layout can remove.
+    let header = crate::codec::tile::parse_header(&payload)?;
+    let blocks: Vec<(&[u8], usize)> = header
+        .groups
+        .iter()
+        .filter(|e| matches!(e.group, Group::Color | Group::Coef) && e.length > 0)
+        .map(|e| {
+            let len = e.coded_planes() * header.stored_texels() as usize * e.bits.bytes();
+            (&payload[e.offset as usize..(e.offset + e.length) as usize], len)
+        })
+        .collect();
+    let mut zstd = zstd::bulk::Decompressor::new()?;
+    let mut raw = vec![0u8; blocks.iter().map(|b| b.1).max().unwrap_or(0)];
+    let zstd_alone = repeat(&mut || {
+        for &(block, len) in &blocks {
+            zstd.decompress_to_buffer(block, &mut raw[..len])?;
+        }
+        Ok(())
+    })?;
     let tile_core = crate::relit::decode_core(&index, &payload, 0, 0, 0)?;
     let plan = crate::relit::RelightPlan {
         level: 0,
@@ -581,6 +645,8 @@ fn floor_times(archive: &Path, tile: u32, quality: u8, phase: Duration) -> Resul
     Ok(PartTimes {
         decode,
         decode_new,
+        decode_spare,
+        zstd: zstd_alone,
         read,
         relight8,
         evaluate,
@@ -603,7 +669,7 @@ pub fn run(b: &ServeBench) -> Result<ServeBenchReport> {
     let (main_capture, large_capture, small_capture) = (main_capture?, large_capture?, small_capture?);
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(async {
-        let server = start_server().await?;
+        let server = start_server(b.spare_bytes).await?;
         let report = measure(b, &server, &main_capture, &large_capture, &small_capture).await;
         let _ = server.stop.send(());
         server.task.await??;
@@ -638,6 +704,9 @@ async fn measure(
         },
     )
     .await?;
+
+    let spares = &server.state.caches.spares;
+    let cold_tile_spares = (spares.taken(), spares.missed());
 
     // Warm-up: every tile decoded once (the decoded-tile cache), connections open.
     let warm_spec = PhaseSpec {
@@ -715,13 +784,17 @@ async fn measure(
         tile: b.tile,
         quality: q,
         phase_seconds: b.phase.as_secs_f64(),
+        spare_bytes: b.spare_bytes,
         floor_ms,
         evaluate_ms: parts.evaluate.as_secs_f64() * 1e3,
         decode_ms: parts.decode.as_secs_f64() * 1e3,
         decode_new_ms: parts.decode_new.as_secs_f64() * 1e3,
+        decode_spare_ms: parts.decode_spare.as_secs_f64() * 1e3,
+        zstd_ms: parts.zstd.as_secs_f64() * 1e3,
         read_ms: parts.read.as_secs_f64() * 1e3,
         relight8_ms: parts.relight8.as_secs_f64() * 1e3,
         cold_tile,
+        cold_tile_spares,
         cold,
         warm,
         clients: b.clients.max(1),
@@ -828,8 +901,10 @@ pub fn markdown(r: &ServeBenchReport) -> String {
     s += &format!(
         "\nFloor (same run, same tile): JPEG encode of the 8-bit samples alone {:.3} ms \
          (median); the other parts alone: read of a stored tile {:.3} ms, decode of the stored \
-         tile {:.3} ms (the same tile repeatedly) and {:.3} ms (each tile once, its core kept), the server's \
-         evaluator (core to 8-bit samples) {:.3} ms, the reference evaluator (`model::relight`) \
+         tile {:.3} ms (the same tile repeatedly), {:.3} ms (each tile once, its core kept) and {:.3} ms \
+         (each tile once, into a spare buffer touched before, as the server does; in the server {} of the \
+         cold-tile phase's decodes found a spare ready, {} did not), zstd alone on the \
+         tile's colour and coefficient blocks {:.3} ms, the server's evaluator (core to 8-bit samples) {:.3} ms, the reference evaluator (`model::relight`) \
          {:.3} ms; cores ÷ floor = {:.0} /s.\n\n\
          Preview {pw}×{pw} JPEG (cold lights, median): of a {}² texture {:.3} ms, of a {}² \
          texture {:.3} ms.\n\nProcess RSS (the server's, and the clients' when they are in process) after the concurrent phase {:.0} MiB, \
@@ -839,6 +914,10 @@ pub fn markdown(r: &ServeBenchReport) -> String {
         r.read_ms,
         r.decode_ms,
         r.decode_new_ms,
+        r.decode_spare_ms,
+        r.cold_tile_spares.0,
+        r.cold_tile_spares.1,
+        r.zstd_ms,
         r.relight8_ms,
         r.evaluate_ms,
         r.floor_throughput,
@@ -900,13 +979,17 @@ mod tests {
             tile: 32,
             quality: 90,
             phase_seconds: 1.0,
+            spare_bytes: 0,
             floor_ms,
             evaluate_ms: 0.1,
             decode_ms: 0.1,
             decode_new_ms: 0.12,
+            decode_spare_ms: 0.11,
+            zstd_ms: 0.05,
             read_ms: 0.02,
             relight8_ms: 0.05,
             cold_tile: phase(cold_tile_p50_ms),
+            cold_tile_spares: (9, 1),
             cold: phase(cold_p50_ms),
             warm: phase(0.05),
             clients: 4,

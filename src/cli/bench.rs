@@ -81,6 +81,10 @@ pub(super) enum BenchCommand {
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Bytes of spare core buffers (the server's `cache.spare_bytes`; 0:
+        /// none, each tile decoded for the first time into new memory).
+        #[arg(long, default_value_t = relume::http::CacheSizes::default().spare_bytes)]
+        spare_bytes: u64,
         /// What sends the timed requests: `wrk` (an external process; `auto`
         /// picks it when it is on the PATH), `in-process` (reqwest clients in
         /// the benchmark's process), or a path to a wrk binary.
@@ -184,6 +188,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             clients,
             work,
             json,
+            spare_bytes,
             load_generator,
         } => {
             use relume::bench::serve::LoadGenerator;
@@ -214,6 +219,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
                 clients,
                 work,
                 load,
+                spare_bytes,
             })?;
             if let Some(path) = json {
                 relume::atomic_file::write_bytes(&path, &serde_json::to_vec_pretty(&report)?)

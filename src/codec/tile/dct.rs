@@ -240,45 +240,40 @@ fn encode_coefficients(
             stream.extend(z.iter().map(|&v| (v >> (8 * byte)) as u8));
         }
     }
+    compress_stream(&stream, zstd_level)
+}
+
+/// A codec-1 block of `planes` planes of w × h recompressed at
+/// `zstd_level`: the same content (so the same codes), usually fewer bytes
+/// at a higher level. The error-budget writer searches its steps at a fast
+/// level and recompresses only the block it keeps (docs/FORMAT.md §5.3).
+pub fn recompress(
+    block: &[u8],
+    planes: usize,
+    w: usize,
+    h: usize,
+    zstd_level: i32,
+) -> Result<Vec<u8>, TileError> {
+    let stream =
+        zstd::bulk::decompress(block, max_stream_len(planes, w, h)).map_err(|e| TileError::Decompress {
+            group: "transform",
+            message: e.to_string(),
+        })?;
+    compress_stream(&stream, zstd_level)
+}
+
+/// One zstd frame with a content checksum.
+fn compress_stream(stream: &[u8], zstd_level: i32) -> Result<Vec<u8>, TileError> {
     let mut c = zstd::bulk::Compressor::new(zstd_level).map_err(|e| TileError::Compress(e.to_string()))?;
     c.include_checksum(true)
         .map_err(|e| TileError::Compress(e.to_string()))?;
-    c.compress(&stream)
-        .map_err(|e| TileError::Compress(e.to_string()))
+    c.compress(stream).map_err(|e| TileError::Compress(e.to_string()))
 }
 
 /// The inverse of [`zigzag`].
 #[inline(always)]
 fn unzigzag(z: u32) -> i32 {
     ((z >> 1) as i32) ^ -((z & 1) as i32)
-}
-
-/// One block's inverse transform, in the order docs/FORMAT.md §5.4 fixes:
-/// T[u][x] = Σ_v F[u][v] M[v][x], then b[y][x] = Σ_u M[u][y] T[u][x], each
-/// sum in increasing index from 0.
-#[inline(always)]
-fn inverse(f: &[[f32; 8]; 8], m: &[[f32; 8]; 8], out: &mut [[f32; 8]; 8]) {
-    let mut t = [[0f32; 8]; 8];
-    for u in 0..8 {
-        let mut acc = [0f32; 8];
-        for v in 0..8 {
-            let c = f[u][v];
-            for x in 0..8 {
-                acc[x] += c * m[v][x];
-            }
-        }
-        t[u] = acc;
-    }
-    for (y, row) in out.iter_mut().enumerate() {
-        let mut acc = [0f32; 8];
-        for u in 0..8 {
-            let c = m[u][y];
-            for x in 0..8 {
-                acc[x] += c * t[u][x];
-            }
-        }
-        *row = acc;
-    }
 }
 
 /// Decodes a codec-1 block of `planes` planes of w × h into codes of `bits`
@@ -301,10 +296,58 @@ pub fn decode_planes(
         )));
     }
     let limit = max_stream_len(planes, w, h);
-    let stream = zstd::bulk::decompress(block, limit).map_err(|e| TileError::Decompress {
-        group,
-        message: e.to_string(),
-    })?;
+    STREAM.with(|cell| {
+        let mut slot = cell.borrow_mut();
+        let (zstd, buffer) = match &mut *slot {
+            Some(s) => s,
+            None => {
+                let d = zstd::bulk::Decompressor::new().map_err(|e| TileError::Decompress {
+                    group,
+                    message: e.to_string(),
+                })?;
+                slot.insert((d, Vec::new()))
+            }
+        };
+        if buffer.len() < limit {
+            buffer.resize(limit, 0);
+        }
+        // a destination of exactly `limit` bytes: a larger frame fails
+        let found = zstd
+            .decompress_to_buffer(block, &mut buffer[..limit])
+            .map_err(|e| TileError::Decompress {
+                group,
+                message: e.to_string(),
+            })?;
+        let result = decode_stream(&buffer[..found], planes, w, h, bits, group, out);
+        if buffer.len() > RETAINED_BYTES {
+            *buffer = Vec::new();
+        }
+        result
+    })
+}
+
+/// Bytes of decompression buffer a thread keeps between blocks (a 256²
+/// tile's six 8-bit planes with border 1 need 1.25 MB at most).
+const RETAINED_BYTES: usize = 4 << 20;
+
+thread_local! {
+    /// Per thread: one zstd context and the buffer a block inflates into,
+    /// reused from block to block.
+    static STREAM: std::cell::RefCell<Option<(zstd::bulk::Decompressor<'static>, Vec<u8>)>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// [`decode_planes`] from the block's inflated content.
+fn decode_stream(
+    stream: &[u8],
+    planes: usize,
+    w: usize,
+    h: usize,
+    bits: Bits,
+    group: &'static str,
+    out: &mut [u16],
+) -> Result<(), TileError> {
+    let n = w * h;
     let bad = |m: String| TileError::BadLayout(format!("{group} block (transform codec): {m}"));
     if stream.len() < PLANE_HEADER * planes {
         return Err(bad(format!(
@@ -335,11 +378,19 @@ pub fn decode_planes(
         )));
     }
     let m = basis();
-    let order = frequency_order();
     let top = bits.max_code() as f32;
     let count = nb * 64;
-    // frequency-major levels of one plane: level k of block b at k·nb + b
+    // k_of[u][v]: the storage index of frequency (u, v)
+    let mut k_of = [[0usize; 8]; 8];
+    for (k, &(u, v)) in frequency_order().iter().enumerate() {
+        k_of[u][v] = k;
+    }
+    // frequency-major levels of one plane: level k of block b at k·nb + b;
+    // per block, bit u of rows[b] / bit v of cols[b] set when some level of
+    // row u / column v is non-zero
     let mut levels = vec![0i32; count];
+    let mut rows = vec![0u8; nb];
+    let mut cols = vec![0u8; nb];
     let mut at = PLANE_HEADER * planes;
     for (p, &(step, width)) in entries.iter().enumerate() {
         let bytes = &stream[at..at + width * count];
@@ -381,46 +432,77 @@ pub fn decode_planes(
                 left = dc;
             }
         }
+        // which rows and columns of each block hold a non-zero level: one
+        // pass per frequency over contiguous levels (vectorised)
+        rows.fill(0);
+        cols.fill(0);
+        for (k, &(u, v)) in frequency_order().iter().enumerate() {
+            let src = &levels[k * nb..(k + 1) * nb];
+            for ((r, c), &q) in rows.iter_mut().zip(cols.iter_mut()).zip(src) {
+                let nz = (q != 0) as u8;
+                *r |= nz << u;
+                *c |= nz << v;
+            }
+        }
         let plane = &mut out[p * n..(p + 1) * n];
-        let mut f = [[0f32; 8]; 8];
         let mut b8 = [[0f32; 8]; 8];
         for j in 0..by {
             for i in 0..bx {
                 let b = j * bx + i;
-                let mut any_ac = 0i32;
-                for (k, &(u, v)) in order.iter().enumerate() {
-                    let q = levels[k * nb + b];
-                    any_ac |= q * (k > 0) as i32;
-                    f[u][v] = q as f32 * step;
-                }
-                if any_ac != 0 {
-                    inverse(&f, &m, &mut b8);
+                let (r, c) = (rows[b], cols[b]);
+                if r == 0 {
+                    // every level 0: every sum is an exact 0
+                    b8 = [[0f32; 8]; 8];
                 } else {
-                    // the same sums with only F[0][0] non-zero: every other
-                    // term is an exact zero, so this is bit-identical
-                    let dc = f[0][0];
-                    for (y, row) in b8.iter_mut().enumerate() {
-                        for (x, v) in row.iter_mut().enumerate() {
-                            *v = 0.0 + m[0][y] * (0.0 + dc * m[0][x]);
+                    // docs/FORMAT.md §5.4's sums without the terms whose
+                    // level is 0 (rows u of r's zero bits, columns v past
+                    // the last non-zero one): those terms are exact zeros,
+                    // so every value is the same
+                    let vn = 8 - c.leading_zeros() as usize;
+                    let mut t = [[0f32; 8]; 8];
+                    let mut rest = r;
+                    while rest != 0 {
+                        let u = rest.trailing_zeros() as usize;
+                        rest &= rest - 1;
+                        let mut acc = [0f32; 8];
+                        for v in 0..vn {
+                            let f = levels[k_of[u][v] * nb + b] as f32 * step;
+                            for x in 0..8 {
+                                acc[x] += f * m[v][x];
+                            }
                         }
+                        t[u] = acc;
+                    }
+                    for (y, row) in b8.iter_mut().enumerate() {
+                        let mut acc = [0f32; 8];
+                        let mut rest = r;
+                        while rest != 0 {
+                            let u = rest.trailing_zeros() as usize;
+                            rest &= rest - 1;
+                            let c = m[u][y];
+                            for x in 0..8 {
+                                acc[x] += c * t[u][x];
+                            }
+                        }
+                        *row = acc;
                     }
                 }
-                // round(v) clamped to the codes: floor(clamp(v) + ½), the
-                // same as clamping floor(v + ½) since the bounds are integers
-                let code = |v: f32| (v.clamp(0.0, top) + 0.5) as i32 as u16;
-                let rows = 8.min(h - j * 8);
-                let cols = 8.min(w - i * 8);
-                for (y, row) in b8.iter().enumerate().take(rows) {
-                    let dst = &mut plane[(j * 8 + y) * w + i * 8..][..cols];
-                    if let Ok(dst) = <&mut [u16; 8]>::try_from(&mut *dst) {
-                        for (d, &v) in dst.iter_mut().zip(row) {
-                            *d = code(v);
-                        }
-                    } else {
-                        for (d, &v) in dst.iter_mut().zip(row) {
-                            *d = code(v);
-                        }
+                // round(v) clamped to the codes: floor(min(max(v, 0), top) + ½)
+                // (a NaN, which max drops, reads as 0), the same as clamping
+                // floor(v + ½) since the bounds are integers
+                let rows_here = 8.min(h - j * 8);
+                let cols_here = 8.min(w - i * 8);
+                for (y, row) in b8.iter().enumerate().take(rows_here) {
+                    let mut codes = [0u16; 8];
+                    for (q, &v) in codes.iter_mut().zip(row) {
+                        // an integer in [0, 65535] plus 2²³ is exact, and its
+                        // low mantissa bits are the integer: a conversion the
+                        // compiler vectorises (an `as` cast is a scalar
+                        // saturating one)
+                        let code = (v.max(0.0).min(top) + 0.5).floor();
+                        *q = ((code + 8_388_608.0).to_bits() & 0xffff) as u16;
                     }
+                    plane[(j * 8 + y) * w + i * 8..][..cols_here].copy_from_slice(&codes[..cols_here]);
                 }
             }
         }
@@ -564,6 +646,138 @@ pub fn encode_within(
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// One block's inverse transform, in the order docs/FORMAT.md §5.4 fixes:
+    /// T[u][x] = Σ_v F[u][v] M[v][x], then b[y][x] = Σ_u M[u][y] T[u][x], each
+    /// sum in increasing index from 0.
+    #[inline(always)]
+    fn inverse(f: &[[f32; 8]; 8], m: &[[f32; 8]; 8], out: &mut [[f32; 8]; 8]) {
+        let mut t = [[0f32; 8]; 8];
+        for u in 0..8 {
+            let mut acc = [0f32; 8];
+            for v in 0..8 {
+                let c = f[u][v];
+                for x in 0..8 {
+                    acc[x] += c * m[v][x];
+                }
+            }
+            t[u] = acc;
+        }
+        for (y, row) in out.iter_mut().enumerate() {
+            let mut acc = [0f32; 8];
+            for u in 0..8 {
+                let c = m[u][y];
+                for x in 0..8 {
+                    acc[x] += c * t[u][x];
+                }
+            }
+            *row = acc;
+        }
+    }
+
+    /// docs/FORMAT.md §5.4 read literally: every block through the full
+    /// sums of [`inverse`] (no term skipped), from the inflated content.
+    fn reference_decode(stream: &[u8], planes: usize, w: usize, h: usize, bits: Bits) -> Vec<u16> {
+        let (bx, by) = blocks_of(w, h);
+        let nb = bx * by;
+        let m = basis();
+        let order = frequency_order();
+        let top = bits.max_code() as f32;
+        let mut out = vec![0u16; planes * w * h];
+        let mut at = PLANE_HEADER * planes;
+        for p in 0..planes {
+            let e = &stream[p * PLANE_HEADER..(p + 1) * PLANE_HEADER];
+            let step = f32::from_le_bytes([e[0], e[1], e[2], e[3]]);
+            let width = e[4] as usize;
+            let z = |i: usize| -> u32 {
+                (0..width)
+                    .map(|byte| (stream[at + byte * nb * 64 + i] as u32) << (8 * byte))
+                    .sum()
+            };
+            let mut levels: Vec<i32> = (0..nb * 64).map(|i| unzigzag(z(i))).collect();
+            at += width * nb * 64;
+            let mut above = 0;
+            for j in 0..by {
+                let mut left = 0;
+                for i in 0..bx {
+                    let b = j * bx + i;
+                    levels[b] += if i == 0 { above } else { left };
+                    if i == 0 {
+                        above = levels[b];
+                    }
+                    left = levels[b];
+                }
+            }
+            for j in 0..by {
+                for i in 0..bx {
+                    let b = j * bx + i;
+                    let mut f = [[0f32; 8]; 8];
+                    for (k, &(u, v)) in order.iter().enumerate() {
+                        f[u][v] = levels[k * nb + b] as f32 * step;
+                    }
+                    let mut b8 = [[0f32; 8]; 8];
+                    inverse(&f, &m, &mut b8);
+                    for y in 0..8.min(h - 8 * j) {
+                        for x in 0..8.min(w - 8 * i) {
+                            out[p * w * h + (8 * j + y) * w + 8 * i + x] =
+                                (b8[y][x].clamp(0.0, top) + 0.5).floor() as u16;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The decoder skips the terms of zero levels (and whole zero blocks):
+    /// on random sparse levels of every width, odd sizes and both depths it
+    /// gives exactly the codes of the literal sums.
+    #[test]
+    fn decoding_equals_the_literal_sums() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(19);
+        for &(w, h) in &[(1, 1), (8, 8), (13, 21), (40, 17), (258, 30)] {
+            for &bits in &[Bits::B8, Bits::B16] {
+                for &(width, density) in &[(1u8, 0.05), (1, 0.4), (2, 0.2), (3, 0.1), (1, 0.0)] {
+                    let (bx, by) = blocks_of(w, h);
+                    let nb = bx * by;
+                    let planes = 2;
+                    let mut stream = Vec::new();
+                    for p in 0..planes {
+                        let step = [0.5f32, 1.7, 13.25][(p + width as usize) % 3];
+                        stream.extend_from_slice(&step.to_le_bytes());
+                        stream.push(width);
+                    }
+                    let limit = match width {
+                        1 => 255u32,
+                        2 => 4000,
+                        _ => 300_000,
+                    };
+                    for _ in 0..planes {
+                        let z: Vec<u32> = (0..nb * 64)
+                            .map(|i| {
+                                // DC levels (predicted) kept small, so the DC stays in range
+                                if i < nb {
+                                    rng.gen_range(0..64)
+                                } else if rng.gen_bool(density) {
+                                    rng.gen_range(0..=limit)
+                                } else {
+                                    0
+                                }
+                            })
+                            .collect();
+                        for byte in 0..width as u32 {
+                            stream.extend(z.iter().map(|&v| (v >> (8 * byte)) as u8));
+                        }
+                    }
+                    let want = reference_decode(&stream, planes, w, h, bits);
+                    let block = zstd::bulk::compress(&stream, 1).unwrap();
+                    let mut got = vec![7u16; planes * w * h];
+                    decode_planes(&block, planes, w, h, bits, "coef", &mut got).unwrap();
+                    assert_eq!(got, want, "{w}×{h} {bits:?} width {width} density {density}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn basis_is_orthonormal() {

@@ -52,7 +52,11 @@ struct Written {
 
 fn write_budget(m: &FloatMaps, max_error: f32, border: u32) -> Written {
     let residual: Vec<f32> = (0..m.texels()).map(|t| (t % 13) as f32 * 0.002).collect();
-    let pyr = pyramid::build(m, &residual, MipFilter::Refactor);
+    write_budget_residual(m, max_error, border, &residual)
+}
+
+fn write_budget_residual(m: &FloatMaps, max_error: f32, border: u32, residual: &[f32]) -> Written {
+    let pyr = pyramid::build(m, residual, MipFilter::Refactor);
     let manifest = build_manifest(ManifestInput {
         width: m.width,
         height: m.height,
@@ -330,6 +334,73 @@ fn black_and_flat_tiles_relight_as_their_implied_values() {
             .map(|g| g.length as usize),
     );
     assert_eq!(Some(black_len), residual_block.map(|r| 176 + r), "black tile");
+}
+
+/// The residual is stored within its own bound (docs/FORMAT.md §5.3): at
+/// E > 0 every tile's decoded residual is within `RESIDUAL_MAX_ERROR` RMSE
+/// (8-bit units, over its core texels) of the unquantised level's, the
+/// manifest says so, and a smooth residual takes the transform codec; at
+/// E = 0 it stays in uniform steps (half a step per texel, no bound stated).
+#[test]
+fn the_residual_stays_within_its_own_bound() {
+    let m = maps(5, 1.0);
+    // smooth, a few 8-bit units of range, with a little noise
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(4);
+    let residual: Vec<f32> = (0..m.texels())
+        .map(|t| {
+            let (x, y) = ((t % 48) as f32, (t / 48) as f32);
+            (0.02 + 0.015 * (x * 0.21).sin() * (y * 0.17).cos() + rng.gen_range(0.0..0.002)).max(0.0)
+        })
+        .collect();
+    let w = write_budget_residual(&m, 1.0, 1, &residual);
+    let bound = archive::RESIDUAL_MAX_ERROR;
+    assert_eq!(w.report.residual_max_error, Some(bound));
+    let storage = w.index.manifest.storage.as_ref().unwrap();
+    assert_eq!(storage.residual_max_error, Some(bound));
+    let max = w.index.manifest.max_tile_texels();
+    let mut transformed = 0;
+    for (l, info) in w.index.manifest.levels.iter().enumerate() {
+        let want = &w.pyramid.residual[l];
+        let cores = tiles(info.width, info.height);
+        for ty in 0..info.tiles_y {
+            for tx in 0..info.tiles_x {
+                let p = archive::read_tile(&w.index, &w.file, l as u32, tx, ty).unwrap();
+                let header = relume::codec::tile::parse_header(&p).unwrap();
+                let entry = header.groups.iter().find(|g| g.group == Group::Residual).unwrap();
+                transformed += (entry.codec == relume::codec::tile::dct::CODEC_ID) as usize;
+                let d = decode_tile(&p, max).unwrap();
+                let q = d.plane_quant(Group::Residual, 0).unwrap();
+                let codes = d.plane(Group::Residual, 0).unwrap();
+                let (sw, bl, bt) = (d.width as usize, d.border.left as usize, d.border.top as usize);
+                let core = &cores[(ty * info.tiles_x + tx) as usize];
+                let se: f64 = core
+                    .iter()
+                    .map(|&t| {
+                        let (x, y) = (t % info.width as usize, t / info.width as usize);
+                        let (sx, sy) = (
+                            x - tx as usize * T as usize + bl,
+                            y - ty as usize * T as usize + bt,
+                        );
+                        let got = q.decode(codes[sy * sw + sx]) as f64;
+                        ((got - want[t] as f64) * 255.0).powi(2)
+                    })
+                    .sum();
+                let rmse = (se / core.len() as f64).sqrt();
+                assert!(
+                    rmse <= bound as f64,
+                    "level {l} tile ({tx}, {ty}): residual RMSE {rmse}"
+                );
+            }
+        }
+    }
+    assert!(transformed > 0, "no residual took the transform codec");
+    // E = 0: uniform steps, no bound stated
+    let w = write_budget_residual(&m, 0.0, 1, &residual);
+    assert_eq!(w.report.residual_max_error, None);
+    assert_eq!(
+        w.index.manifest.storage.as_ref().unwrap().residual_max_error,
+        None
+    );
 }
 
 #[test]

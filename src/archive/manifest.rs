@@ -108,6 +108,12 @@ pub struct StorageSummary {
     pub coef_range: [[f32; 2]; TERMS],
     /// One entry per level, level 0 first.
     pub levels: Vec<LevelStorage>,
+    /// The bound the residual plane is stored within: its RMSE (8-bit units,
+    /// against the unquantised residual, over each tile's core texels);
+    /// absent when the archive has no residual plane or its writer states
+    /// none (then each residual code is within half its tile's step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_max_error: Option<f32>,
 }
 
 /// One level of a [`StorageSummary`].
@@ -533,7 +539,8 @@ impl Manifest {
             )));
         }
         let fine = |v: f64| v.is_finite() && v >= 0.0;
-        let budget_fine = storage.max_error.is_none_or(|e| fine(e as f64));
+        let budget_fine = storage.max_error.is_none_or(|e| fine(e as f64))
+            && storage.residual_max_error.is_none_or(|e| fine(e as f64));
         let ranges_fine = storage
             .coef_range
             .iter()

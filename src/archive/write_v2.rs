@@ -64,6 +64,18 @@ pub trait TileQuantiser: Sync {
     fn max_error(&self) -> Option<f32> {
         None
     }
+
+    /// The zstd level the writer compresses this quantiser's codec-0 groups
+    /// at, given the one the options ask for.
+    fn payload_zstd_level(&self, requested: i32) -> i32 {
+        requested
+    }
+
+    /// The bound the residual plane is stored within (RMSE, 8-bit units, per
+    /// tile), if it has one (recorded in the storage summary).
+    fn residual_max_error(&self) -> Option<f32> {
+        None
+    }
 }
 
 /// Per-tile ranges at a fixed depth per group: a plane whose values are all
@@ -128,9 +140,11 @@ impl TileQuantiser for TileRanges {
 ///    budget of 0, every plane is coded at 16 bits over its range (the
 ///    finest the format holds; the bound then holds whenever that can meet it).
 ///
-/// The residual plane is coarse (8-bit codes no finer than one 8-bit unit,
-/// [`RESIDUAL_STEP`]: it is a diagnostic), the normals at `normal` bits per
-/// tile range. Every level gets the same E.
+/// The kept payload is compressed at [`BUDGET_ZSTD_LEVEL`] (the searches
+/// at level 3). The residual plane is coarse (8-bit codes no finer than one
+/// 8-bit unit, [`RESIDUAL_STEP`], or for E > 0 the transform codec within
+/// [`RESIDUAL_MAX_ERROR`] RMSE when smaller: it is a diagnostic), the
+/// normals at `normal` bits per tile range. Every level gets the same E.
 #[derive(Clone, Debug)]
 pub struct BudgetQuantiser {
     max_error: f32,
@@ -441,21 +455,122 @@ impl TileQuantiser for BudgetQuantiser {
             None => [None, None],
         };
         let (mut color, mut coef) = (color, coef);
+        // the transform blocks were searched at a fast level: the kept ones
+        // at the final one
+        let recompressed = |mut g: GroupCodes| -> Result<GroupCodes, TileError> {
+            if let Some(block) = &g.transform {
+                let (sw, sh) = (
+                    tile.geom.stored_width() as usize,
+                    tile.geom.stored_height() as usize,
+                );
+                g.transform = Some(crate::codec::tile::dct::recompress(
+                    block,
+                    g.coded_planes(),
+                    sw,
+                    sh,
+                    BUDGET_ZSTD_LEVEL,
+                )?);
+            }
+            Ok(g)
+        };
         tile.groups
             .iter()
             .map(|(group, values)| match group {
                 Group::Color if color.is_some() => Ok(color.take().expect("checked")),
                 Group::Coef if coef.is_some() => Ok(coef.take().expect("checked")),
-                Group::Residual => coarse_residual(values, texels),
+                Group::Residual => self.residual(tile, values),
                 Group::Normal => GroupCodes::quantise(*group, self.normal, values, texels),
                 // a lone colour or coefficient group: nothing to weigh it by
                 _ => GroupCodes::quantise(*group, Bits::B16, values, texels),
             })
+            .map(|g| g.and_then(recompressed))
             .collect()
     }
 
     fn max_error(&self) -> Option<f32> {
         Some(self.max_error)
+    }
+
+    fn payload_zstd_level(&self, requested: i32) -> i32 {
+        requested.max(BUDGET_ZSTD_LEVEL)
+    }
+
+    fn residual_max_error(&self) -> Option<f32> {
+        (self.max_error > 0.0).then_some(RESIDUAL_MAX_ERROR)
+    }
+}
+
+/// The zstd level of a budgeted tile's final blocks. The step searches
+/// compress every trial at level 3; only the payload kept is compressed at
+/// this level (the transform blocks recompressed, the same content), which
+/// measured 14 % smaller archives for bumps at E = 1 than level 3 for no
+/// measurable decode cost (docs/FORMAT.md §5.3, README "Error budget").
+pub const BUDGET_ZSTD_LEVEL: i32 = 15;
+
+/// The residual plane's own bound in a budgeted archive: its RMSE (8-bit
+/// units, against the unquantised residual, over each tile's core texels)
+/// when E > 0 (docs/FORMAT.md §5.3). The residual is a diagnostic, not part
+/// of the relit image, so E does not cover it.
+pub const RESIDUAL_MAX_ERROR: f32 = 0.5;
+
+impl BudgetQuantiser {
+    /// The residual plane: [`coarse_residual`]'s uniform codes, or, when
+    /// E > 0, the transform codec (docs/FORMAT.md §5.4) on the same grid with
+    /// its steps searched so that the decoded residual stays within
+    /// [`RESIDUAL_MAX_ERROR`] RMSE over the core texels (every stored texel
+    /// counted, so at least the core's error), when that payload is smaller.
+    /// A transform blurs where a coarser uniform step would posterise.
+    fn residual(&self, tile: &TileValues, values: &[f32]) -> Result<GroupCodes, TileError> {
+        use crate::codec::tile::dct;
+        let texels = tile.texels();
+        let uniform = coarse_residual(values, texels)?;
+        let Some(PlaneCoding::Coded(q)) = uniform.planes.first().copied() else {
+            return Ok(uniform);
+        };
+        let Some(bound) = self.residual_max_error() else {
+            return Ok(uniform);
+        };
+        let bound = bound as f64;
+        let (sw, sh) = (
+            tile.geom.stored_width() as usize,
+            tile.geom.stored_height() as usize,
+        );
+        let top = Bits::B8.max_code() as f32;
+        let grid: Vec<f32> = values
+            .iter()
+            .map(|&v| {
+                if v.is_finite() {
+                    (v / q.scale + q.bias).clamp(0.0, top)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        // code units to 8-bit units: one code is scale · 255 of them
+        let unit = (q.scale as f64 * 255.0).powi(2) as f32;
+        let weights = vec![unit; texels];
+        let core = tile.core_indices().len() as f64;
+        let Some(found) = dct::encode_within(&grid, &weights, sw, sh, Bits::B8, bound * bound * core, 3)?
+        else {
+            return Ok(uniform);
+        };
+        let size = |c: &GroupCodes| -> Result<usize, TileError> {
+            Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &tile::DEFAULT_FILTERS)?.len())
+        };
+        let mut codes = vec![0u16; texels];
+        dct::decode_planes(&found.block, 1, sw, sh, Bits::B8, "residual", &mut codes)?;
+        let candidate = GroupCodes {
+            group: Group::Residual,
+            bits: Bits::B8,
+            planes: uniform.planes.clone(),
+            codes,
+            transform: Some(found.block),
+        };
+        Ok(if size(&candidate)? < size(&uniform)? {
+            candidate
+        } else {
+            uniform
+        })
     }
 }
 
@@ -540,6 +655,9 @@ pub struct StorageReport {
     /// As in the manifest's summary.
     pub coef_range: [[f32; 2]; TERMS],
     pub levels: Vec<LevelStorage>,
+    /// As in the manifest's summary: the residual's own bound, if stated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_max_error: Option<f32>,
 }
 
 impl StorageReport {
@@ -551,6 +669,7 @@ impl StorageReport {
             tile_bytes_per_texel: summary.tile_bytes_per_texel,
             coef_range: summary.coef_range,
             levels: summary.levels.clone(),
+            residual_max_error: summary.residual_max_error,
         }
     }
 
@@ -561,6 +680,7 @@ impl StorageReport {
             tile_bytes_per_texel: self.tile_bytes_per_texel,
             coef_range: self.coef_range,
             levels: self.levels.clone(),
+            residual_max_error: self.residual_max_error,
         }
     }
 }
@@ -635,6 +755,7 @@ pub(super) fn storage_summary(
         tile_bytes_per_texel: total as f64 / texels0 as f64,
         coef_range: range.map(|[lo, hi]| if lo <= hi { [lo, hi] } else { [0.0, 0.0] }),
         levels,
+        residual_max_error: None,
     }
 }
 
@@ -646,6 +767,7 @@ pub(super) fn write_encoded(
     manifest: &Manifest,
     tiles: Vec<Vec<Mutex<EncodedTile>>>,
     max_error: Option<f32>,
+    residual_max_error: Option<f32>,
 ) -> Result<(Manifest, WriteStats, StorageReport), ArchiveError> {
     let tiles: Vec<Vec<EncodedTile>> = tiles
         .into_iter()
@@ -655,7 +777,10 @@ pub(super) fn write_encoded(
                 .collect()
         })
         .collect();
-    let summary = storage_summary(manifest, &tiles, max_error);
+    let mut summary = storage_summary(manifest, &tiles, max_error);
+    if manifest.residual_quant().is_some() {
+        summary.residual_max_error = residual_max_error;
+    }
     let mut written = manifest.clone();
     written.storage = Some(summary.clone());
     written.check().map_err(manifest::ManifestProblem::when_writing)?;
@@ -791,7 +916,12 @@ pub(super) fn encode_tile(
             }
         }
     }
-    let payload = tile::encode_tile_v2(&codes, tile.geom, zstd_level, &tile::DEFAULT_FILTERS)?;
+    let payload = tile::encode_tile_v2(
+        &codes,
+        tile.geom,
+        quantiser.payload_zstd_level(zstd_level),
+        &tile::DEFAULT_FILTERS,
+    )?;
     Ok(EncodedTile {
         payload,
         squared_error,
@@ -919,6 +1049,12 @@ pub fn write_per_tile_report(
             .collect::<Result<Vec<_>, _>>()?;
         tiles.push(encoded);
     }
-    let (_, stats, report) = write_encoded(file, manifest, tiles, quantiser.max_error())?;
+    let (_, stats, report) = write_encoded(
+        file,
+        manifest,
+        tiles,
+        quantiser.max_error(),
+        quantiser.residual_max_error(),
+    )?;
     Ok((stats, report))
 }

@@ -3,7 +3,8 @@
 //!
 //! A running job reports progress through [`pipeline::Progress`] into shared
 //! state; a companion task writes it to the job row at most every
-//! `progress_interval` and heartbeats every `heartbeat`. The archive is written
+//! `progress_interval` (and at once when the stage changes) and heartbeats
+//! every `heartbeat`. The archive is written
 //! to a local spool file and only then stored as a blob and committed together
 //! with the texture's `ready` state, so a texture is never visible half
 //! written. On shutdown the fit is cancelled through `Progress` and the job is
@@ -77,6 +78,10 @@ async fn worker_loop(ctx: Arc<JobContext>, worker: String, stop: CancellationTok
 /// Progress of one running fit, shared between the fit thread and the writer task.
 struct JobProgress {
     latest: Mutex<(String, f64)>,
+    /// Woken when the stage changes: a new stage is written at once, not at
+    /// the next `progress_interval` (a stage shorter than it, such as the
+    /// archive write, would otherwise never reach the row or the events).
+    stage_changed: tokio::sync::Notify,
     /// Set when the claim is lost or on shutdown: the fit should stop.
     stop: AtomicBool,
     shutdown: CancellationToken,
@@ -84,15 +89,23 @@ struct JobProgress {
 
 impl Progress for JobProgress {
     fn report(&self, stage: &str, fraction: f64) -> bool {
-        {
+        let new_stage = {
             let mut latest = self.latest.lock().unwrap_or_else(|p| p.into_inner());
-            latest.0.clear();
-            latest.0.push_str(stage);
+            let new_stage = latest.0 != stage;
+            if new_stage {
+                latest.0.clear();
+                latest.0.push_str(stage);
+            }
             latest.1 = if fraction.is_finite() {
                 fraction.clamp(0.0, 1.0)
             } else {
                 0.0
             };
+            new_stage
+        };
+        if new_stage {
+            // a permit is kept when the writer is busy, so no change is lost
+            self.stage_changed.notify_one();
         }
         !(self.stop.load(Ordering::Relaxed) || self.shutdown.is_cancelled())
     }
@@ -103,6 +116,7 @@ async fn run_job(ctx: &Arc<JobContext>, worker: &str, job: JobRow, shutdown: &Ca
     tracing::info!(job = %job.id, texture = %job.texture_id, attempt = job.attempts, "fit started");
     let progress = Arc::new(JobProgress {
         latest: Mutex::new(("starting".to_string(), 0.0)),
+        stage_changed: tokio::sync::Notify::new(),
         stop: AtomicBool::new(false),
         shutdown: shutdown.clone(),
     });
@@ -237,6 +251,7 @@ async fn report_progress(
     loop {
         tokio::select! {
             _ = tick.tick() => {}
+            _ = progress.stage_changed.notified() => {}
             _ = done.cancelled() => return,
         }
         let latest = progress.latest.lock().unwrap_or_else(|p| p.into_inner()).clone();

@@ -6,7 +6,7 @@
 mod common;
 
 use axum::http::StatusCode;
-use common::TestServer;
+use common::{rw_file, TestServer};
 use relume::codec::image_out;
 use relume::model::LightDir;
 use relume::pipeline::ladder::{fit_ladder_to_file, ModelChoice};
@@ -147,15 +147,4 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
         assert!(r.text().contains("model ladder 'auto'"), "{uri}: {}", r.text());
     }
     s.stop().await;
-}
-
-/// A new file open for reading and writing (the PMTiles writer reads back).
-fn rw_file(path: &std::path::Path) -> std::fs::File {
-    std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .open(path)
-        .unwrap()
 }

@@ -5,6 +5,9 @@
 //! fit within the quantisation bound; the paths that read the biquadratic
 //! only refuse it by name.
 
+mod common;
+
+use common::rw_file;
 use rand::{Rng, SeedableRng};
 use relume::archive::{self, ArchiveError};
 use relume::codec::tile::ladder::{basis_id, rung_of_ids, LADDER_FIXED_LEN};
@@ -443,17 +446,6 @@ fn ladder_archives_relight_as_their_fit_within_the_quantisation_bound() {
         let err = archive::read_values(&index, &src, 0, Region::full(w, h)).unwrap_err();
         assert!(matches!(err, ArchiveError::ModelNotSupported(_)), "{err}");
     }
-}
-
-/// A new file open for reading and writing (the PMTiles writer reads back).
-fn rw_file(path: &std::path::Path) -> std::fs::File {
-    std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .open(path)
-        .unwrap()
 }
 
 fn relume(args: &[&str]) -> std::process::Output {

@@ -143,12 +143,14 @@ impl CpuPool {
 mod tests {
     use super::*;
 
-    #[tokio::test]
-    async fn runs_tasks_and_sheds_load_past_the_queue() {
-        let pool = CpuPool::new(1, 1);
-        assert_eq!(pool.run(|| 6 * 7).await, Ok(42));
-
-        // Hold the only thread and the only queue slot, then ask for a third.
+    /// Runs a task on `pool` that holds its thread until the returned sender
+    /// is sent to (then it returns 1); returns once the task has started.
+    async fn hold_the_thread(
+        pool: &CpuPool,
+    ) -> (
+        std::sync::mpsc::Sender<()>,
+        tokio::task::JoinHandle<Result<i32, CpuError>>,
+    ) {
         let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
         let (started_tx, started_rx) = tokio::sync::oneshot::channel::<()>();
         let p = pool.clone();
@@ -161,6 +163,16 @@ mod tests {
             .await
         });
         started_rx.await.unwrap();
+        (release_tx, first)
+    }
+
+    #[tokio::test]
+    async fn runs_tasks_and_sheds_load_past_the_queue() {
+        let pool = CpuPool::new(1, 1);
+        assert_eq!(pool.run(|| 6 * 7).await, Ok(42));
+
+        // Hold the only thread and the only queue slot, then ask for a third.
+        let (release_tx, first) = hold_the_thread(&pool).await;
         let p = pool.clone();
         let second = tokio::spawn(async move { p.run(|| 2).await });
         // Wait until the second task is admitted (it waits for the permit).
@@ -209,18 +221,7 @@ mod tests {
                 .await
                 .unwrap();
                 // hold the only thread: a short task is refused as any other
-                let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
-                let (started_tx, started_rx) = tokio::sync::oneshot::channel::<()>();
-                let p = pool.clone();
-                let first = tokio::spawn(async move {
-                    p.run(move || {
-                        let _ = started_tx.send(());
-                        release_rx.recv().unwrap();
-                        1
-                    })
-                    .await
-                });
-                started_rx.await.unwrap();
+                let (release_tx, first) = hold_the_thread(&pool).await;
                 assert_eq!(
                     pool.run_short(|| 2).await,
                     Err(CpuError::Overloaded {

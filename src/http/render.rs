@@ -67,11 +67,7 @@ pub async fn relit(
             m.value_space,
             format,
         )?;
-        let etag = etag_of(&encoded);
-        Ok(CachedBody {
-            etag,
-            bytes: encoded.into(),
-        })
+        Ok(cached_body(encoded))
     };
     // a relit tile's task is short: in place on this worker (`CpuPool::run_short`)
     let body = if one_tile {
@@ -86,13 +82,26 @@ pub async fn relit(
         let spares = state.caches.spares.clone();
         tokio::task::spawn_blocking(move || spares.refill());
     }
-    let body = body??;
+    Ok(keep_and_answer(state, headers, key, body??))
+}
+
+/// The body of an encoded relit image with its ETag (computed on the CPU
+/// task: hashing the image is CPU work too).
+fn cached_body(encoded: Vec<u8>) -> CachedBody {
+    CachedBody {
+        etag: etag_of(&encoded),
+        bytes: encoded.into(),
+    }
+}
+
+/// Keeps a computed relit body in the relit cache and answers with it.
+fn keep_and_answer(state: &AppState, headers: &HeaderMap, key: RelitKey, body: CachedBody) -> Response {
     let body = Arc::new(body);
     state
         .caches
         .relit
         .insert(key, body.clone(), body.bytes.len() as u64 + 256);
-    Ok(relit_response(headers, &body, &key))
+    relit_response(headers, &body, &key)
 }
 
 /// A ladder texture's relit response (docs/FORMAT.md §9): the stored
@@ -133,20 +142,11 @@ async fn ladder_relit(
                 index.manifest.value_space,
                 format,
             )?;
-            let etag = etag_of(&encoded);
-            Ok(CachedBody {
-                etag,
-                bytes: encoded.into(),
-            })
+            Ok(cached_body(encoded))
         })
         .await
         .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
-    let body = Arc::new(body);
-    state
-        .caches
-        .relit
-        .insert(key, body.clone(), body.bytes.len() as u64 + 256);
-    Ok(relit_response(headers, &body, &key))
+    Ok(keep_and_answer(state, headers, key, body))
 }
 
 /// Decodes stored ladder payloads (in the order of `coords`) in parallel.

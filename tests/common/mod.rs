@@ -239,3 +239,14 @@ pub fn relit_difference(a: &relume::model::FloatMaps, b: &relume::model::FloatMa
     }
     (worst, total / count as f64)
 }
+
+/// A new file open for reading and writing (the PMTiles writer reads back).
+pub fn rw_file(path: &std::path::Path) -> std::fs::File {
+    std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(path)
+        .unwrap()
+}

@@ -113,6 +113,31 @@ pub struct GroupCodes {
     pub transform: Option<Vec<u8>>,
 }
 
+/// Each plane of `values` (planar, `texels` each) over its own range, as
+/// [`GroupCodes::quantise`] describes: its mode, and the codes of the coded
+/// planes (planar, in plane order). Shared with the ladder tiles (§9).
+pub(super) fn quantise_planes(values: &[f32], texels: usize, bits: Bits) -> (Vec<PlaneCoding>, Vec<u16>) {
+    let mut planes = Vec::with_capacity(values.len() / texels.max(1));
+    let mut codes = Vec::new();
+    for plane in values.chunks_exact(texels) {
+        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+        for &v in plane.iter().filter(|v| v.is_finite()) {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        if lo > hi || (lo == 0.0 && hi == 0.0) {
+            planes.push(PlaneCoding::Absent);
+        } else if lo == hi {
+            planes.push(PlaneCoding::Constant(lo));
+        } else {
+            let q = PlaneQuant::for_range(lo, hi, bits);
+            codes.extend(plane.iter().map(|&v| q.encode(v, bits)));
+            planes.push(PlaneCoding::Coded(q));
+        }
+    }
+    (planes, codes)
+}
+
 impl GroupCodes {
     /// Quantises one group's values over a tile's stored rectangle (`values`:
     /// the group's planes, planar, `texels` each) with the tile's own ranges:
@@ -132,24 +157,7 @@ impl GroupCodes {
                 group.planes()
             )));
         }
-        let mut planes = Vec::with_capacity(group.planes());
-        let mut codes = Vec::new();
-        for plane in values.chunks_exact(texels) {
-            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-            for &v in plane.iter().filter(|v| v.is_finite()) {
-                lo = lo.min(v);
-                hi = hi.max(v);
-            }
-            if lo > hi || (lo == 0.0 && hi == 0.0) {
-                planes.push(PlaneCoding::Absent);
-            } else if lo == hi {
-                planes.push(PlaneCoding::Constant(lo));
-            } else {
-                let q = PlaneQuant::for_range(lo, hi, bits);
-                codes.extend(plane.iter().map(|&v| q.encode(v, bits)));
-                planes.push(PlaneCoding::Coded(q));
-            }
-        }
+        let (planes, codes) = quantise_planes(values, texels, bits);
         Ok(GroupCodes {
             group,
             bits,

@@ -118,24 +118,7 @@ pub fn encode_ladder_tile(
             rung.name()
         )));
     }
-    let mut planes = Vec::with_capacity(p);
-    let mut codes = Vec::new();
-    for plane in values.chunks_exact(n) {
-        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
-        for &v in plane.iter().filter(|v| v.is_finite()) {
-            lo = lo.min(v);
-            hi = hi.max(v);
-        }
-        if lo > hi || (lo == 0.0 && hi == 0.0) {
-            planes.push(PlaneCoding::Absent);
-        } else if lo == hi {
-            planes.push(PlaneCoding::Constant(lo));
-        } else {
-            let q = PlaneQuant::for_range(lo, hi, bits);
-            codes.extend(plane.iter().map(|&v| q.encode(v, bits)));
-            planes.push(PlaneCoding::Coded(q));
-        }
-    }
+    let (planes, codes) = super::coding::quantise_planes(values, n, bits);
     let (filter, block) = if codes.is_empty() {
         (Filter::None, Vec::new())
     } else {

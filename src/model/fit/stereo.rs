@@ -716,7 +716,7 @@ mod tests {
             let (_, images) = capture(scene, size, &lights);
             let first = first_pass(&lights, &images);
             let mut chained = first.clone();
-            for _ in 0..STEREO_REFINEMENTS_UNDER_TEST {
+            for _ in 0..crate::model::fit::STEREO_REFINEMENTS {
                 let mut refiner = StereoRefiner::new(&chained, &lights, ValueSpace::Encoded).unwrap();
                 let all: Vec<(usize, &Image)> = images.iter().enumerate().collect();
                 for batch in all.chunks(3) {
@@ -730,7 +730,7 @@ mod tests {
                 &all,
                 &lights,
                 ValueSpace::Encoded,
-                STEREO_REFINEMENTS_UNDER_TEST,
+                crate::model::fit::STEREO_REFINEMENTS,
             )
             .unwrap();
             let bits = |n: &CaptureNormals| -> Vec<u32> {
@@ -743,18 +743,12 @@ mod tests {
                     .collect()
             };
             assert_eq!(fused.fallbacks, chained.fallbacks, "{scene:?}");
-            assert_eq!(bits(&fused).len(), bits(&chained).len());
-            let differing = bits(&fused)
-                .iter()
-                .zip(bits(&chained))
-                .filter(|(a, b)| **a != *b)
-                .count();
+            let (a, b) = (bits(&fused), bits(&chained));
+            assert_eq!(a.len(), b.len());
+            let differing = a.iter().zip(&b).filter(|(x, y)| x != y).count();
             assert_eq!(differing, 0, "{scene:?}: {differing} values differ");
         }
     }
-
-    /// Passes of the test above (the fit's own count).
-    const STEREO_REFINEMENTS_UNDER_TEST: usize = crate::model::fit::STEREO_REFINEMENTS;
 
     /// [`at_least_eigenvalue`] against the closed form on random symmetric
     /// positive semidefinite matrices (sums of outer products, as M is) and

@@ -51,4 +51,14 @@ rows = [
 ]
 for name, v, t in rows:
     print(f"| {name} | {v:.3f} | {t} |")
+# The server's own stage profile (mean ms per computed response, per run;
+# the median of the runs' means), and what the client saw beyond the stages.
+for phase, latency, label in [("cold_tile_stages", "cold_tile", "tile never requested before"),
+                              ("cold_stages", "cold", "decoded tile")]:
+    names = [n for n, _ in runs[0][phase]["stages_ms"]]
+    stage = lambda r, n: dict(r[phase]["stages_ms"])[n]
+    cells = [f"{n} {med(lambda r: stage(r, n)):.3f}" for n in names]
+    total = med(lambda r: sum(ms for _, ms in r[phase]["stages_ms"]))
+    beyond = med(lambda r: r[latency]["p50_ms"] - sum(ms for _, ms in r[phase]["stages_ms"]))
+    print(f"| server stages, {label} (ms) | {', '.join(cells)}; sum {total:.3f} | p50 − sum {beyond:.3f} |")
 PY

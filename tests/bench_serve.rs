@@ -91,7 +91,34 @@ fn run_tiny(load: LoadGenerator) {
     let expected = r.cores as f64 / (r.floor_ms / 1e3);
     assert!((r.floor_throughput - expected).abs() <= 1e-9 * expected);
 
+    // The server's own profile: every cold-tile response decoded (a new tile
+    // each), every decoded-phase response found its core cached; in-flight
+    // requests at a phase's end are computed but not counted by the client.
+    for (phase, p, l) in [
+        ("cold tile", &r.cold_tile_stages, &r.cold_tile),
+        ("decoded", &r.cold_stages, &r.cold),
+    ] {
+        assert!(
+            p.responses as usize >= l.requests - l.errors && p.responses > 0,
+            "{phase}: {p:?} {l:?}"
+        );
+        let names: Vec<&str> = p.stages_ms.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            names,
+            ["claim", "queue", "decode", "relight", "encode", "hash"],
+            "{phase}"
+        );
+        for (n, ms) in &p.stages_ms {
+            assert!(ms.is_finite() && *ms >= 0.0, "{phase} {n}: {ms}");
+        }
+        let stage = |n: &str| p.stages_ms.iter().find(|(m, _)| m == n).unwrap().1;
+        assert!(stage("relight") > 0.0 && stage("encode") > 0.0, "{phase}: {p:?}");
+    }
+    let decode = |p: &relume::bench::serve::StageProfile| p.stages_ms[2].1;
+    assert!(decode(&r.cold_tile_stages) > decode(&r.cold_stages), "{r:?}");
+
     let md = relume::bench::serve::markdown(&r);
+    assert!(md.contains("| tiles never requested before | "), "{md}");
     for l in [&r.cold, &r.warm, &r.concurrent] {
         let row = format!(
             "| {} | {} | {:.3} | {:.3} |",

@@ -38,6 +38,7 @@ use serde::Serialize;
 
 use crate::codec::image_out::{self, OutputFormat};
 use crate::codec::tile::Group;
+use crate::http::metrics::{RelitPath, RelitStagesSnapshot};
 use crate::http::{ServeConfig, Server};
 use crate::model::{LightDir, Region};
 
@@ -107,6 +108,35 @@ pub struct Latencies {
     pub per_second: f64,
 }
 
+/// The server's own stage profile of one phase's computed relit responses
+/// (`http::metrics::RelitStages`, the difference of two snapshots).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct StageProfile {
+    /// Responses computed in the phase on its path.
+    pub responses: u64,
+    /// Mean milliseconds per response of each stage, in the order of the path.
+    pub stages_ms: Vec<(String, f64)>,
+}
+
+impl StageProfile {
+    fn of(d: &RelitStagesSnapshot, path: RelitPath) -> StageProfile {
+        StageProfile {
+            responses: d.responses(path),
+            stages_ms: d
+                .stage_means_ms(path)
+                .into_iter()
+                .map(|(n, ms)| (n.to_string(), ms))
+                .collect(),
+        }
+    }
+
+    /// The stages' sum: the server's time for a response, from its tiles'
+    /// claim to its hashed body.
+    pub fn total_ms(&self) -> f64 {
+        self.stages_ms.iter().fold(0.0, |sum, (_, ms)| sum + ms)
+    }
+}
+
 /// Everything measured in one run.
 #[derive(Clone, Debug, Serialize)]
 pub struct ServeBenchReport {
@@ -149,8 +179,12 @@ pub struct ServeBenchReport {
     /// Of the cold-tile phase's decodes: (into a spare core buffer, into new
     /// memory because no spare was ready).
     pub cold_tile_spares: (u64, u64),
+    /// The server's stages of the cold-tile phase's responses.
+    pub cold_tile_stages: StageProfile,
     /// Decoded tiles, new light each.
     pub cold: Latencies,
+    /// The server's stages of the decoded-tile phase's responses.
+    pub cold_stages: StageProfile,
     pub warm: Latencies,
     pub clients: usize,
     pub concurrent: Latencies,
@@ -694,7 +728,9 @@ async fn measure(
     let tile_count = across * across;
     let q = b.quality;
 
+    let stages = &server.state.metrics.relit;
     // Tiles never requested before, each with a new light (at most every tile once).
+    let before = stages.snapshot();
     let cold_tile = run_phase(
         b,
         base,
@@ -705,6 +741,7 @@ async fn measure(
     )
     .await?;
 
+    let cold_tile_stages = StageProfile::of(&stages.snapshot().since(&before), RelitPath::Cold);
     let spares = &server.state.caches.spares;
     let cold_tile_spares = (spares.taken(), spares.missed());
 
@@ -720,7 +757,9 @@ async fn measure(
         )
         .await?;
     }
+    let before = stages.snapshot();
     let cold = run_phase(b, base, &PhaseSpec::tiles(&main, across, 0, 1)).await?;
+    let cold_stages = StageProfile::of(&stages.snapshot().since(&before), RelitPath::Decoded);
     let warm = run_phase(b, base, &warm_spec).await?;
 
     let archive = archive_path(server.data.path(), &main)?;
@@ -794,8 +833,10 @@ async fn measure(
         read_ms: parts.read.as_secs_f64() * 1e3,
         relight8_ms: parts.relight8.as_secs_f64() * 1e3,
         cold_tile,
+        cold_tile_stages,
         cold_tile_spares,
         cold,
+        cold_stages,
         warm,
         clients: b.clients.max(1),
         concurrent,
@@ -908,8 +949,7 @@ pub fn markdown(r: &ServeBenchReport) -> String {
          {:.3} ms; cores ÷ floor = {:.0} /s.\n\n\
          Preview {pw}×{pw} JPEG (cold lights, median): of a {}² texture {:.3} ms, of a {}² \
          texture {:.3} ms.\n\nProcess RSS (the server's, and the clients' when they are in process) after the concurrent phase {:.0} MiB, \
-         peak {:.0} MiB (caches: the defaults of `src/http/README.md`).\n\n\
-         | target | measured | limit | |\n|---|---|---|---|\n",
+         peak {:.0} MiB (caches: the defaults of `src/http/README.md`).\n\n",
         r.floor_ms,
         r.read_ms,
         r.decode_ms,
@@ -929,6 +969,8 @@ pub fn markdown(r: &ServeBenchReport) -> String {
         r.peak_rss_mib,
         pw = r.preview_width,
     );
+    s += &stage_table(r);
+    s += "\n| target | measured | limit | |\n|---|---|---|---|\n";
     for t in targets(r) {
         s += &format!(
             "| {} | {} | {} | **{}** |\n",
@@ -936,6 +978,51 @@ pub fn markdown(r: &ServeBenchReport) -> String {
             t.measured,
             t.limit,
             if t.met { "MET" } else { "MISSED" }
+        );
+    }
+    s
+}
+
+/// The server's stage profile of the two single-client phases: mean
+/// milliseconds per computed response of each stage, their sum, and what the
+/// client saw beyond it (p50 − sum: HTTP, the runtime's wake-ups, the
+/// network stack; compare the cache-hit phase's p50, a round trip with no
+/// work).
+fn stage_table(r: &ServeBenchReport) -> String {
+    let names: Vec<&str> = r
+        .cold_tile_stages
+        .stages_ms
+        .iter()
+        .chain(&r.cold_stages.stages_ms)
+        .map(|(n, _)| n.as_str())
+        .fold(Vec::new(), |mut v, n| {
+            if !v.contains(&n) {
+                v.push(n);
+            }
+            v
+        });
+    let mut s = format!(
+        "Server stages, mean ms per computed response (`/metrics`: `relume_relit_stage_seconds_total`):\n\n\
+         | phase | responses | {} | sum | p50 − sum |\n|---|---|{}---|---|\n",
+        names.join(" | "),
+        "---|".repeat(names.len())
+    );
+    for (name, p, l) in [
+        ("tiles never requested before", &r.cold_tile_stages, &r.cold_tile),
+        ("decoded tiles", &r.cold_stages, &r.cold),
+    ] {
+        let cell = |n: &str| {
+            p.stages_ms
+                .iter()
+                .find(|(m, _)| m == n)
+                .map_or("–".to_string(), |(_, ms)| format!("{ms:.3}"))
+        };
+        s += &format!(
+            "| {name} | {} | {} | {:.3} | {:.3} |\n",
+            p.responses,
+            names.iter().map(|n| cell(n)).collect::<Vec<_>>().join(" | "),
+            p.total_ms(),
+            l.p50_ms - p.total_ms()
         );
     }
     s
@@ -989,8 +1076,13 @@ mod tests {
             read_ms: 0.02,
             relight8_ms: 0.05,
             cold_tile: phase(cold_tile_p50_ms),
+            cold_tile_stages: StageProfile {
+                responses: 10,
+                stages_ms: vec![("decode".into(), 0.3), ("encode".into(), 0.2)],
+            },
             cold_tile_spares: (9, 1),
             cold: phase(cold_p50_ms),
+            cold_stages: StageProfile::default(),
             warm: phase(0.05),
             clients: 4,
             concurrent: phase(cold_p50_ms),
@@ -1081,6 +1173,20 @@ mod tests {
         assert_eq!(
             (md.matches("**MISSED**").count(), md.matches("**MET**").count()),
             (1, 4),
+            "{md}"
+        );
+        // the stage table: the union of both phases' stages, a dash where a
+        // phase has none, the sum and what the client saw beyond it
+        assert!(
+            md.contains("| phase | responses | decode | encode | sum | p50 − sum |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| tiles never requested before | 10 | 0.300 | 0.200 | 0.500 | 1.710 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| decoded tiles | 0 | – | – | 0.000 | 1.000 |"),
             "{md}"
         );
     }

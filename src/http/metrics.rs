@@ -4,7 +4,9 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
+use std::time::Duration;
 
 use super::cache::ByteLru;
 use crate::store::JobState;
@@ -33,6 +35,140 @@ struct Inner {
 #[derive(Default)]
 pub struct Metrics {
     inner: Mutex<Inner>,
+    /// Where the time of biquadratic relit responses goes.
+    pub relit: RelitStages,
+}
+
+/// Which path a relit response took: `Cold` decoded at least one stored
+/// tile, `Decoded` found every core in the decoded-tile cache.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RelitPath {
+    Cold = 0,
+    Decoded = 1,
+}
+
+impl RelitPath {
+    const ALL: [RelitPath; 2] = [RelitPath::Cold, RelitPath::Decoded];
+    fn name(self) -> &'static str {
+        match self {
+            RelitPath::Cold => "cold",
+            RelitPath::Decoded => "decoded",
+        }
+    }
+}
+
+/// The stages of a computed relit response (`http::render::relit`), in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RelitStage {
+    /// Claiming the tiles: decoded-cache lookups, single-flight registration,
+    /// the stored payloads' reads when the store is remote.
+    Claim = 0,
+    /// From the CPU task's creation to its start (pool admission, a thread).
+    Queue = 1,
+    /// Reading (a local file) and decoding the tiles this request leads.
+    Decode = 2,
+    /// Relighting the cores into samples.
+    Relight = 3,
+    /// Encoding the samples (JPEG, PNG, WebP, EXR).
+    Encode = 4,
+    /// Hashing the body for its ETag.
+    Hash = 5,
+}
+
+impl RelitStage {
+    const ALL: [RelitStage; 6] = [
+        RelitStage::Claim,
+        RelitStage::Queue,
+        RelitStage::Decode,
+        RelitStage::Relight,
+        RelitStage::Encode,
+        RelitStage::Hash,
+    ];
+    fn name(self) -> &'static str {
+        match self {
+            RelitStage::Claim => "claim",
+            RelitStage::Queue => "queue",
+            RelitStage::Decode => "decode",
+            RelitStage::Relight => "relight",
+            RelitStage::Encode => "encode",
+            RelitStage::Hash => "hash",
+        }
+    }
+}
+
+/// Total time per path and stage of the relit responses computed (not
+/// those answered from the relit cache), with their counts: the server's
+/// own profile of a relit tile (README, "Serving"), lock-free so that
+/// measuring costs a few atomic adds per response.
+#[derive(Default)]
+pub struct RelitStages {
+    nanos: [[AtomicU64; RelitStage::ALL.len()]; RelitPath::ALL.len()],
+    responses: [AtomicU64; RelitPath::ALL.len()],
+}
+
+/// A copy of [`RelitStages`] at one moment; differences of two give a phase's share.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RelitStagesSnapshot {
+    pub nanos: [[u64; RelitStage::ALL.len()]; RelitPath::ALL.len()],
+    pub responses: [u64; RelitPath::ALL.len()],
+}
+
+impl RelitStages {
+    /// Adds one computed response's stage times.
+    pub fn record(&self, path: RelitPath, stages: &[(RelitStage, Duration)]) {
+        let row = &self.nanos[path as usize];
+        for &(stage, d) in stages {
+            row[stage as usize].fetch_add(d.as_nanos().min(u64::MAX as u128) as u64, Ordering::Relaxed);
+        }
+        self.responses[path as usize].fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn snapshot(&self) -> RelitStagesSnapshot {
+        let mut s = RelitStagesSnapshot::default();
+        for (p, row) in self.nanos.iter().enumerate() {
+            for (i, n) in row.iter().enumerate() {
+                s.nanos[p][i] = n.load(Ordering::Relaxed);
+            }
+            s.responses[p] = self.responses[p].load(Ordering::Relaxed);
+        }
+        s
+    }
+}
+
+impl RelitStagesSnapshot {
+    /// What happened between `earlier` and this snapshot.
+    pub fn since(&self, earlier: &RelitStagesSnapshot) -> RelitStagesSnapshot {
+        let mut d = *self;
+        for p in 0..d.nanos.len() {
+            for i in 0..d.nanos[p].len() {
+                d.nanos[p][i] = d.nanos[p][i].saturating_sub(earlier.nanos[p][i]);
+            }
+            d.responses[p] = d.responses[p].saturating_sub(earlier.responses[p]);
+        }
+        d
+    }
+
+    /// Responses of a path.
+    pub fn responses(&self, path: RelitPath) -> u64 {
+        self.responses[path as usize]
+    }
+
+    /// Mean milliseconds per response of one stage on one path (0 without responses).
+    pub fn mean_ms(&self, path: RelitPath, stage: RelitStage) -> f64 {
+        let n = self.responses[path as usize];
+        if n == 0 {
+            return 0.0;
+        }
+        self.nanos[path as usize][stage as usize] as f64 / n as f64 / 1e6
+    }
+
+    /// Mean milliseconds per response of every stage of a path, in stage order.
+    pub fn stage_means_ms(&self, path: RelitPath) -> Vec<(&'static str, f64)> {
+        RelitStage::ALL
+            .iter()
+            .map(|&s| (s.name(), self.mean_ms(path, s)))
+            .collect()
+    }
 }
 
 /// What a cache reports.
@@ -193,6 +329,35 @@ impl Metrics {
              # TYPE relume_overloaded_total counter\n",
         );
         let _ = writeln!(out, "relume_overloaded_total {rejected}");
+        let relit = self.relit.snapshot();
+        out.push_str(
+            "# HELP relume_relit_stage_seconds_total Time of computed relit responses by path \
+             (cold: decoded a stored tile; decoded: every tile cached) and stage.\n\
+             # TYPE relume_relit_stage_seconds_total counter\n",
+        );
+        for path in RelitPath::ALL {
+            for stage in RelitStage::ALL {
+                let _ = writeln!(
+                    out,
+                    "relume_relit_stage_seconds_total{{path=\"{}\",stage=\"{}\"}} {}",
+                    path.name(),
+                    stage.name(),
+                    relit.nanos[path as usize][stage as usize] as f64 / 1e9
+                );
+            }
+        }
+        out.push_str(
+            "# HELP relume_relit_responses_total Computed relit responses by path.\n\
+             # TYPE relume_relit_responses_total counter\n",
+        );
+        for path in RelitPath::ALL {
+            let _ = writeln!(
+                out,
+                "relume_relit_responses_total{{path=\"{}\"}} {}",
+                path.name(),
+                relit.responses[path as usize]
+            );
+        }
         out
     }
 }
@@ -239,5 +404,54 @@ mod tests {
         assert!(text.lines().any(|l| l == "relume_database_up 0"), "{text}");
         assert!(!text.contains("relume_jobs"), "{text}");
         assert!(text.lines().any(|l| l == "relume_overloaded_total 0"), "{text}");
+    }
+
+    #[test]
+    fn relit_stages_add_up_per_path_and_render_in_seconds() {
+        let m = Metrics::default();
+        let ms = Duration::from_millis;
+        m.relit.record(
+            RelitPath::Cold,
+            &[(RelitStage::Decode, ms(3)), (RelitStage::Encode, ms(1))],
+        );
+        let before = m.relit.snapshot();
+        m.relit.record(
+            RelitPath::Cold,
+            &[(RelitStage::Decode, ms(5)), (RelitStage::Relight, ms(2))],
+        );
+        m.relit.record(RelitPath::Decoded, &[(RelitStage::Encode, ms(4))]);
+        let all = m.relit.snapshot();
+        assert_eq!(all.responses(RelitPath::Cold), 2);
+        assert_eq!(all.mean_ms(RelitPath::Cold, RelitStage::Decode), 4.0);
+        assert_eq!(all.mean_ms(RelitPath::Cold, RelitStage::Encode), 0.5);
+        assert_eq!(all.mean_ms(RelitPath::Cold, RelitStage::Hash), 0.0);
+        let phase = all.since(&before);
+        assert_eq!(phase.responses(RelitPath::Cold), 1);
+        assert_eq!(phase.mean_ms(RelitPath::Cold, RelitStage::Decode), 5.0);
+        assert_eq!(phase.mean_ms(RelitPath::Cold, RelitStage::Encode), 0.0);
+        assert_eq!(phase.mean_ms(RelitPath::Decoded, RelitStage::Encode), 4.0);
+        assert_eq!(
+            phase.stage_means_ms(RelitPath::Decoded),
+            vec![
+                ("claim", 0.0),
+                ("queue", 0.0),
+                ("decode", 0.0),
+                ("relight", 0.0),
+                ("encode", 4.0),
+                ("hash", 0.0)
+            ]
+        );
+        // no responses: means are 0, not NaN
+        assert_eq!(
+            before.since(&all).mean_ms(RelitPath::Decoded, RelitStage::Encode),
+            0.0
+        );
+        let text = m.render(None, &[], (0, 0, 0));
+        let has = |line: &str| assert!(text.lines().any(|l| l == line), "missing {line}\n{text}");
+        has("relume_relit_stage_seconds_total{path=\"cold\",stage=\"decode\"} 0.008");
+        has("relume_relit_stage_seconds_total{path=\"decoded\",stage=\"encode\"} 0.004");
+        has("relume_relit_stage_seconds_total{path=\"decoded\",stage=\"claim\"} 0");
+        has("relume_relit_responses_total{path=\"cold\"} 2");
+        has("relume_relit_responses_total{path=\"decoded\"} 1");
     }
 }

@@ -2,7 +2,8 @@
 //! (`relit::plan`), the relit-response cache, the tiles claimed from the tile
 //! source (`source`, single flight), then one CPU task that reads (from a
 //! local file) and decodes the tiles this request leads, relights, encodes
-//! (`relit::encode_plan`) and hashes the ETag. A request that decoded a tile
+//! (`relit::encode_plan`) and hashes the ETag, timing each stage for
+//! `/metrics` (`metrics::RelitStages`). A request that decoded a tile
 //! then has the next spare core buffer made (`relit::SparePlanes`) on a
 //! blocking thread, after its response is computed.
 //!
@@ -12,12 +13,14 @@
 //! the `X-Relume-Light` header says which light was used.
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use axum::http::HeaderMap;
 use axum::response::Response;
 
 use super::caching::{cached_response, etag_of};
 use super::error::{cpu_error, ApiError};
+use super::metrics::{RelitPath, RelitStage};
 use super::{AppState, CachedBody, OpenArchive, RelitKey, X_RELUME_LEVEL, X_RELUME_LIGHT};
 use crate::codec::image_out::OutputFormat;
 use crate::model::{LightDir, ModelError};
@@ -48,17 +51,25 @@ pub async fn relit(
     if open.index.manifest.is_ladder() {
         return ladder_relit(state, open, plan, &light, k, format, headers, key, &tiles).await;
     }
+    let started = Instant::now();
     let claimed = super::source::claim(state, &open, plan.level, &tiles).await?;
+    let claim = started.elapsed();
     let decodes = claimed.decodes();
     let one_tile = tiles.len() == 1;
+    let stages_of = state.clone();
     // One CPU task from stored bytes to the response body, its ETag included
     // (hashing the image is CPU work too, and each hand-over between threads
     // costs a wake-up, dearest on a loaded machine).
+    let queued = Instant::now();
     let task = move || -> Result<CachedBody, RelitError> {
+        let start = Instant::now();
+        let queue = start - queued;
         let cores = claimed.decode(&open.index)?;
+        let decode = start.elapsed();
         let cores: Vec<&relit::TileCore> = cores.iter().map(|c| &**c).collect();
         let m = &open.index.manifest;
-        let encoded = relit::encode_plan(
+        let encode_start = Instant::now();
+        let (encoded, relight) = relit::encode_plan_timed(
             &cores,
             &plan,
             &open.index.quant_params(),
@@ -67,7 +78,26 @@ pub async fn relit(
             m.value_space,
             format,
         )?;
-        Ok(cached_body(encoded))
+        let encode = encode_start.elapsed().saturating_sub(relight);
+        let hash_start = Instant::now();
+        let body = cached_body(encoded);
+        let path = if decodes {
+            RelitPath::Cold
+        } else {
+            RelitPath::Decoded
+        };
+        stages_of.metrics.relit.record(
+            path,
+            &[
+                (RelitStage::Claim, claim),
+                (RelitStage::Queue, queue),
+                (RelitStage::Decode, decode),
+                (RelitStage::Relight, relight),
+                (RelitStage::Encode, encode),
+                (RelitStage::Hash, hash_start.elapsed()),
+            ],
+        );
+        Ok(body)
     };
     // a relit tile's task is short: in place on this worker (`CpuPool::run_short`)
     let body = if one_tile {

@@ -150,16 +150,36 @@ pub fn encode_plan(
     space: ValueSpace,
     format: OutputFormat,
 ) -> Result<Vec<u8>, RelitError> {
+    Ok(encode_plan_timed(cores, plan, params, light, k, space, format)?.0)
+}
+
+/// As [`encode_plan`], with how long the relighting took (the rest is the
+/// encoder's): the server's stage profile (`/metrics`, issue 15).
+pub fn encode_plan_timed(
+    cores: &[&TileCore],
+    plan: &RelightPlan,
+    params: &QuantParams,
+    light: &LightDir,
+    k: f32,
+    space: ValueSpace,
+    format: OutputFormat,
+) -> Result<(Vec<u8>, std::time::Duration), RelitError> {
+    let start = std::time::Instant::now();
     let eight_bit = matches!(
         format,
         OutputFormat::Png8 | OutputFormat::Jpeg { .. } | OutputFormat::Webp
     );
     if eight_bit {
         let rgb = rgb8_plan(cores, plan, params, light, k, space);
-        return Ok(image_out::encode_rgb8(&rgb, plan.width, plan.height, format)?);
+        let relit = start.elapsed();
+        return Ok((
+            image_out::encode_rgb8(&rgb, plan.width, plan.height, format)?,
+            relit,
+        ));
     }
     let image = relight_plan(cores, plan, params, light, k);
-    Ok(image_out::encode(&image, space, format)?)
+    let relit = start.elapsed();
+    Ok((image_out::encode(&image, space, format)?, relit))
 }
 
 /// Reads the tiles of a plan from a range source and relights them (what

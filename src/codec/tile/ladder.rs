@@ -6,7 +6,9 @@
 //! planes, so none are stored), each with version 2's modes and per-tile
 //! quantisation (coded / constant / absent, [`PlaneCoding`]), and one block
 //! of the coded planes through a prediction filter and zstd, exactly as a
-//! version-2 codec-0 group stores its planes. One block and one bit depth
+//! version-2 codec-0 group stores its planes, or through the transform codec
+//! (codec 1, [`super::dct`], the stream of a version-2 codec-1 group) when
+//! the error budget's writer found it smaller. One block and one bit depth
 //! per tile, because a rung's planes are read together (every one of them
 //! enters every relit texel).
 
@@ -94,6 +96,68 @@ impl LadderTile {
     }
 }
 
+/// A ladder tile as a quantiser chose it, ready to encode: the rung, the
+/// depth, every plane's mode, the codes of the coded planes and, for codec 1,
+/// the transform block that decodes to exactly those codes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LadderCodes {
+    pub rung: Rung,
+    pub bits: Bits,
+    /// One per plane of the rung, in storage order.
+    pub planes: Vec<PlaneCoding>,
+    /// The coded planes only, in plane order, each stored-width ×
+    /// stored-height codes row-major (planar).
+    pub codes: Vec<u16>,
+    /// A block of the transform codec (docs/FORMAT.md §5.4) of the coded
+    /// planes, decoding to exactly `codes`: stored as codec 1. None: the
+    /// codes through a prediction filter and zstd (codec 0).
+    pub transform: Option<Vec<u8>>,
+}
+
+impl LadderCodes {
+    /// Each plane of `values` (the rung's planes over `texels` texels,
+    /// planar) over its own range at `bits`, as [`encode_ladder_tile`] does.
+    pub fn quantise(rung: Rung, values: &[f32], texels: usize, bits: Bits) -> Result<LadderCodes, TileError> {
+        let p = rung.coefficients();
+        if texels == 0 || values.len() != p * texels {
+            return Err(TileError::BadInput(format!(
+                "{} values for the {p} planes of rung {} over {texels} texels",
+                values.len(),
+                rung.name()
+            )));
+        }
+        let (planes, codes) = super::coding::quantise_planes(values, texels, bits);
+        Ok(LadderCodes {
+            rung,
+            bits,
+            planes,
+            codes,
+            transform: None,
+        })
+    }
+
+    /// Number of coded planes.
+    pub fn coded_planes(&self) -> usize {
+        self.planes.iter().filter(|p| p.is_coded()).count()
+    }
+
+    /// The value every texel of plane `plane` reads back as (implied values
+    /// for constant and absent planes): `out[t]` for the `texels` texels.
+    pub fn decoded_plane(&self, plane: usize, texels: usize, out: &mut [f32]) {
+        let coding = self.planes[plane];
+        let q = coding.as_quant();
+        if coding.is_coded() {
+            let index = self.planes[..plane].iter().filter(|p| p.is_coded()).count();
+            let codes = &self.codes[index * texels..(index + 1) * texels];
+            for (o, &c) in out.iter_mut().zip(codes) {
+                *o = q.decode(c);
+            }
+        } else {
+            out[..texels].fill(q.decode(0));
+        }
+    }
+}
+
 /// Quantises a rung's planes over a tile's stored rectangle (`values`: the
 /// rung's coefficients planar, `stored texels` each) with the tile's own
 /// ranges at `bits` (as [`GroupCodes::quantise`]: equal values make a
@@ -108,21 +172,52 @@ pub fn encode_ladder_tile(
     filters: &[Filter],
 ) -> Result<Vec<u8>, TileError> {
     check_geometry(geom)?;
+    let n = geom.stored_width() as usize * geom.stored_height() as usize;
+    let codes = LadderCodes::quantise(rung, values, n, bits)?;
+    encode_ladder_codes(&codes, geom, zstd_level, filters)
+}
+
+/// Encodes a version-3 payload from a quantiser's codes: codec 1 (the
+/// transform block as given, no filter) when `codes.transform` is set, else
+/// codec 0 with the filter chosen among `filters` by measured size.
+pub fn encode_ladder_codes(
+    codes: &LadderCodes,
+    geom: &TileGeometry,
+    zstd_level: i32,
+    filters: &[Filter],
+) -> Result<Vec<u8>, TileError> {
+    check_geometry(geom)?;
     let (sw, sh) = (geom.stored_width() as usize, geom.stored_height() as usize);
     let n = sw * sh;
+    let rung = codes.rung;
     let p = rung.coefficients();
-    if values.len() != p * n {
+    let coded = codes.coded_planes();
+    if codes.planes.len() != p || codes.codes.len() != coded * n {
         return Err(TileError::BadInput(format!(
-            "{} values for the {p} planes of rung {} over {n} texels",
-            values.len(),
+            "{} plane entries and {} codes for rung {} ({p} planes) with {coded} coded over {n} texels",
+            codes.planes.len(),
+            codes.codes.len(),
             rung.name()
         )));
     }
-    let (planes, codes) = super::coding::quantise_planes(values, n, bits);
-    let (filter, block) = if codes.is_empty() {
-        (Filter::None, Vec::new())
-    } else {
-        GroupCompressor::new(zstd_level, DECODE_SLACK)?.compress(&codes, sw, sh, bits, filters)?
+    let (filter, codec, block) = match &codes.transform {
+        Some(_) if coded == 0 => {
+            return Err(TileError::BadInput(
+                "a transform block for a ladder tile without coded planes".into(),
+            ))
+        }
+        Some(block) => (Filter::None, super::dct::CODEC_ID, block.clone()),
+        None if coded == 0 => (Filter::None, CODEC_FILTER_ZSTD, Vec::new()),
+        None => {
+            let (f, b) = GroupCompressor::new(zstd_level, DECODE_SLACK)?.compress(
+                &codes.codes,
+                sw,
+                sh,
+                codes.bits,
+                filters,
+            )?;
+            (f, CODEC_FILTER_ZSTD, b)
+        }
     };
     let length = u32::try_from(block.len()).map_err(|_| TileError::Compress("block over 4 GiB".into()))?;
     let mut out = Vec::with_capacity(LADDER_FIXED_LEN + PLANE_ENTRY_LEN * p + block.len());
@@ -131,17 +226,17 @@ pub fn encode_ladder_tile(
         VERSION_3,
         rung_id(rung),
         basis_id(rung.basis()),
-        bits.count() as u8,
+        codes.bits.count() as u8,
     ]);
     out.extend_from_slice(&(geom.core_width as u16).to_le_bytes());
     out.extend_from_slice(&(geom.core_height as u16).to_le_bytes());
     let b = geom.border;
     out.extend_from_slice(&[b.left as u8, b.top as u8, b.right as u8, b.bottom as u8]);
     out.extend_from_slice(&[0; 4]);
-    out.extend_from_slice(&[filter as u8, CODEC_FILTER_ZSTD]);
+    out.extend_from_slice(&[filter as u8, codec]);
     out.extend_from_slice(&(p as u16).to_le_bytes());
     out.extend_from_slice(&length.to_le_bytes());
-    for c in &planes {
+    for c in &codes.planes {
         c.write(&mut out);
     }
     let check = header_check(&out);
@@ -233,11 +328,18 @@ pub fn decode_ladder_tile(payload: &[u8], max_texels: usize) -> Result<LadderTil
     };
     let filter = Filter::from_id(payload[20])
         .ok_or_else(|| TileError::BadHeader(format!("filter id {}", payload[20])))?;
-    if payload[21] != CODEC_FILTER_ZSTD {
+    let codec = payload[21];
+    if codec != CODEC_FILTER_ZSTD && codec != super::dct::CODEC_ID {
         return Err(TileError::UnknownCodec {
             group: "ladder",
-            codec: payload[21],
+            codec,
         });
+    }
+    if codec == super::dct::CODEC_ID && filter != Filter::None {
+        return Err(TileError::BadHeader(format!(
+            "the transform codec with filter {} (it takes none)",
+            filter as u8
+        )));
     }
     let length = super::header::u32_at(payload, 24) as u64;
     let mut planes = Vec::with_capacity(count);
@@ -252,9 +354,9 @@ pub fn decode_ladder_tile(payload: &[u8], max_texels: usize) -> Result<LadderTil
     if coded > 0 && length == 0 {
         return Err(TileError::BadLayout("the block is empty".into()));
     }
-    if coded == 0 && (length != 0 || filter != Filter::None) {
+    if coded == 0 && (length != 0 || filter != Filter::None || codec != CODEC_FILTER_ZSTD) {
         return Err(TileError::BadLayout(format!(
-            "no plane is coded but the tile has a {length}-byte block and filter {}",
+            "no plane is coded but the tile has a {length}-byte block, filter {} and codec {codec}",
             filter as u8
         )));
     }
@@ -284,7 +386,24 @@ pub fn decode_ladder_tile(payload: &[u8], max_texels: usize) -> Result<LadderTil
     }
     let n = texels as usize;
     let mut codes = vec![0u16; count * n];
-    if coded > 0 {
+    if coded > 0 && codec == super::dct::CODEC_ID {
+        // the transform codec decodes straight to codes (docs/FORMAT.md §5.4;
+        // its frame is refused above its bound before it is inflated)
+        let mut block = vec![0u16; coded * n];
+        super::dct::decode_planes(
+            &payload[header_len..],
+            coded,
+            sw as usize,
+            sh as usize,
+            bits,
+            "ladder",
+            &mut block,
+        )?;
+        let coded_at = (0..count).filter(|&i| planes[i].is_coded());
+        for (src, i) in block.chunks_exact(n).zip(coded_at) {
+            codes[i * n..(i + 1) * n].copy_from_slice(src);
+        }
+    } else if coded > 0 {
         let expected = coded * n * bits.bytes();
         let mut raw = vec![0u8; expected];
         let found = zstd::bulk::Decompressor::new()

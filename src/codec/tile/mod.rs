@@ -48,7 +48,10 @@ pub use encode::{
 pub use filter::Filter;
 use filter::{filter_group, unfilter_planes};
 pub use header::{header_check, parse_header, GroupEntry, TileHeader};
-pub use ladder::{decode_ladder_tile, encode_ladder_tile, is_ladder_payload, LadderTile, VERSION_3};
+pub use ladder::{
+    decode_ladder_tile, encode_ladder_codes, encode_ladder_tile, is_ladder_payload, LadderCodes, LadderTile,
+    VERSION_3,
+};
 pub use layout::{tiles_across, Borders, TileGeometry};
 
 /// First bytes of every tile payload.

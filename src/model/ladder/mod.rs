@@ -17,12 +17,14 @@
 #![forbid(unsafe_code)]
 
 pub mod basis;
+pub mod budget;
 pub mod cv;
 pub mod fit;
 pub mod rate;
 pub mod solver;
 
 pub use basis::{Basis, LightBasis, MAX_TERMS, POLY_EXPONENTS};
+pub use budget::LadderMetric;
 pub use cv::{
     choose, cross_validate, cross_validate_refit, fit_auto, AutoFit, Chooser, CvOptions, TileCv,
     DEFAULT_BUDGET, DEFAULT_TOLERANCE, LEAVE_ONE_OUT,

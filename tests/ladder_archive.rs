@@ -180,12 +180,17 @@ fn hostile_ladder_tiles_are_refused_without_panic() {
         TileError::BadHeader(_)
     ));
     assert_eq!(
-        header(&patched(&good, |p| p[21] = 1)),
+        header(&patched(&good, |p| p[21] = 2)),
         TileError::UnknownCodec {
             group: "ladder",
-            codec: 1
+            codec: 2
         }
     );
+    // codec 1 (the transform codec) takes no filter
+    assert!(matches!(
+        header(&patched(&good, |p| p[21] = 1)),
+        TileError::BadHeader(m) if m.contains("transform codec with filter")
+    ));
     assert!(matches!(
         header(&patched(&good, |p| p[20] = 9)),
         TileError::BadHeader(_)
@@ -588,4 +593,340 @@ fn cold_tile_relight_time_ladder_against_ptm() {
         m.model.unwrap().levels[0],
         medians[1] / medians[0]
     );
+}
+
+/// A transform-coded (codec 1) ladder tile of every rung decodes to exactly
+/// the codes its block decodes to, constant and absent planes as implied;
+/// its block truncated or replaced is refused with the tile error, never
+/// a panic.
+#[test]
+fn codec_1_ladder_tiles_round_trip_and_refuse_broken_blocks() {
+    use relume::codec::tile::{dct, encode_ladder_codes, LadderCodes};
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(17);
+    let g = geom();
+    let (sw, sh) = (g.stored_width() as usize, g.stored_height() as usize);
+    let n = sw * sh;
+    for rung in RUNGS {
+        for bits in [Bits::B8, Bits::B16] {
+            let values = planes(rung, n, &mut rng);
+            let mut codes = LadderCodes::quantise(rung, &values, n, bits).unwrap();
+            let coded = codes.coded_planes();
+            assert_eq!(
+                coded,
+                rung.coefficients() - 2,
+                "plane 1 constant, the last absent"
+            );
+            let grid: Vec<f32> = codes.codes.iter().map(|&c| c as f32 + 0.3).collect();
+            let steps = vec![4.0f32; coded];
+            let block = dct::encode_planes(&grid, sw, sh, &steps, 3).unwrap();
+            let mut want = vec![0u16; coded * n];
+            dct::decode_planes(&block, coded, sw, sh, bits, "ladder", &mut want).unwrap();
+            codes.codes = want.clone();
+            codes.transform = Some(block.clone());
+            let payload = encode_ladder_codes(&codes, &g, 3, &DEFAULT_FILTERS).unwrap();
+            assert_eq!(payload[20..22], [Filter::None as u8, dct::CODEC_ID]);
+            let t = decode_ladder_tile(&payload, n).unwrap();
+            assert_eq!((t.rung, t.bits), (rung, bits));
+            assert_eq!(t.planes, codes.planes);
+            let mut at = 0;
+            for (p, coding) in t.planes.iter().enumerate() {
+                if coding.is_coded() {
+                    assert_eq!(
+                        t.plane(p),
+                        &want[at * n..(at + 1) * n],
+                        "{} plane {p}",
+                        rung.name()
+                    );
+                    at += 1;
+                } else {
+                    assert!(t.plane(p).iter().all(|&c| c == 0));
+                }
+            }
+            assert_eq!(t.plane(1).len(), n);
+            assert_eq!(t.planes[1], PlaneCoding::Constant(0.375));
+            assert_eq!(t.planes[rung.coefficients() - 1], PlaneCoding::Absent);
+            // the block truncated (the header's length then lies)
+            let header_len = payload.len() - block.len();
+            for cut in [1, block.len() / 2, block.len() - 1] {
+                let short = &payload[..payload.len() - cut];
+                assert!(
+                    matches!(decode_ladder_tile(short, n), Err(TileError::Truncated { .. })),
+                    "{} cut {cut}",
+                    rung.name()
+                );
+            }
+            // a block of the right length that is not a zstd frame
+            let mut garbage = payload.clone();
+            garbage[header_len..].fill(0xA5);
+            assert!(matches!(
+                decode_ladder_tile(&garbage, n),
+                Err(TileError::Decompress { group: "ladder", .. })
+            ));
+            // a valid frame of another tile's planes: its stream does not
+            // hold this tile's planes
+            let other = dct::encode_planes(&grid[..n], sw, sh, &steps[..1], 3).unwrap();
+            let mut swapped = payload[..header_len].to_vec();
+            swapped.extend_from_slice(&other);
+            swapped[24..28].copy_from_slice(&(other.len() as u32).to_le_bytes());
+            let swapped = patched(&swapped, |_| ());
+            assert!(matches!(
+                decode_ladder_tile(&swapped, n),
+                Err(TileError::BadLayout(m)) if m.contains("transform codec")
+            ));
+            // every truncation is refused
+            for len in 0..payload.len() {
+                assert!(
+                    decode_ladder_tile(&payload[..len], n).is_err(),
+                    "truncated to {len}"
+                );
+            }
+        }
+    }
+    // a transform block for a tile without coded planes is refused
+    let zero = vec![0f32; 9 * n];
+    let mut none = LadderCodes::quantise(Rung::Ptm, &zero, n, Bits::B8).unwrap();
+    none.transform = Some(vec![1, 2, 3]);
+    assert!(matches!(
+        encode_ladder_codes(&none, &g, 3, &DEFAULT_FILTERS),
+        Err(TileError::BadInput(_))
+    ));
+}
+
+/// The mean over many lights (uniform in solid angle above 10°, a dense
+/// grid) of the per-channel squared difference of two tiles' relit colours
+/// (unclamped lobes), 8-bit units², over the core texels.
+fn sampled_tile_mse(rung: Rung, a: &[f32], b: &[f32], g: &TileGeometry) -> f64 {
+    let lights = relume::model::budget::hemisphere_lights(100, 12);
+    let (sw, n) = (
+        g.stored_width() as usize,
+        (g.stored_width() * g.stored_height()) as usize,
+    );
+    let (p, m) = (rung.coefficients(), rung.basis().terms());
+    let mut row = vec![0.0; m];
+    let mut sum = 0.0;
+    let texel = |v: &[f32], at: usize| -> Vec<f64> { (0..p).map(|i| f64::from(v[i * n + at])).collect() };
+    let relit = |c: &[f64], row: &[f64]| -> [f64; 3] {
+        let dot = |k: &[f64]| k.iter().zip(row).map(|(x, y)| x * y).sum::<f64>();
+        match rung {
+            Rung::Ptm | Rung::Lrgb(_) => [0, 1, 2].map(|ch| c[ch] * dot(&c[3..3 + m])),
+            Rung::TwoLobe(_) => [0, 1, 2].map(|ch| c[ch] * dot(&c[3..3 + m]) + dot(&c[3 + m..3 + 2 * m])),
+            Rung::Rgb(_) => [0, 1, 2].map(|ch| dot(&c[ch * m..(ch + 1) * m])),
+        }
+    };
+    let (l, t) = (g.border.left as usize, g.border.top as usize);
+    let mut count = 0usize;
+    for y in 0..g.core_height as usize {
+        for x in 0..g.core_width as usize {
+            let at = (t + y) * sw + l + x;
+            let (ca, cb) = (texel(a, at), texel(b, at));
+            for light in &lights {
+                rung.basis().row_into(light[0], light[1], &mut row);
+                let (u, v) = (relit(&ca, &row), relit(&cb, &row));
+                sum += (0..3).map(|ch| (u[ch] - v[ch]).powi(2)).sum::<f64>() / 3.0;
+            }
+            count += lights.len();
+        }
+    }
+    sum / count as f64 * 255.0 * 255.0
+}
+
+/// Smooth planes of `rung` over the stored rectangle (a gently varying
+/// surface, as fitted tiles are), planar.
+fn smooth_planes(rung: Rung, g: &TileGeometry, rng: &mut rand::rngs::SmallRng) -> Vec<f32> {
+    let (sw, sh) = (g.stored_width() as usize, g.stored_height() as usize);
+    let p = rung.coefficients();
+    let mut v = Vec::with_capacity(p * sw * sh);
+    for plane in 0..p {
+        let (a, fx, fy) = (
+            rng.gen_range(0.05f32..0.4),
+            rng.gen_range(0.05f32..0.3),
+            rng.gen_range(0.05f32..0.3),
+        );
+        let base = if plane < 3 {
+            0.6
+        } else {
+            rng.gen_range(-0.3f32..0.3)
+        };
+        for y in 0..sh {
+            for x in 0..sw {
+                v.push(
+                    base + a * (x as f32 * fx).sin() * (y as f32 * fy).cos() + rng.gen_range(-0.002..0.002),
+                );
+            }
+        }
+    }
+    v
+}
+
+/// Within a budget E, every rung's tile adds at most E² in the G-metric
+/// (exact, as the writer measures it, and sampled with relit colours over
+/// many lights within 1%), smooth tiles go through the transform codec and
+/// get smaller as E grows, and E = 0 keeps 16-bit uniform codes (the
+/// finest the format holds: their error, ~1e-7, is what E = 0 gets).
+#[test]
+fn ladder_tiles_within_a_budget_meet_it() {
+    use relume::archive::LadderBudget;
+    use relume::codec::tile::{dct, LadderCodes};
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(23);
+    let g = TileGeometry::for_tile(64, 64, 32, 0, 1, 0).unwrap();
+    let n = (g.stored_width() * g.stored_height()) as usize;
+    for rung in RUNGS {
+        let values = smooth_planes(rung, &g, &mut rng);
+        let lossless = encode_ladder_tile(rung, &values, &g, Bits::B8, 3, &DEFAULT_FILTERS).unwrap();
+        let mut last = usize::MAX;
+        for e in [0.0f32, 0.5, 1.0, 2.0, 4.0] {
+            let budget = LadderBudget::new(e).unwrap();
+            let within = budget.encode(rung, &values, &g, Bits::B16).unwrap();
+            let t = decode_ladder_tile(&within.payload, n).unwrap();
+            assert_eq!(t.rung, rung);
+            let decoded: Vec<f32> = (0..rung.coefficients())
+                .flat_map(|p| {
+                    let q = t.planes[p].as_quant();
+                    t.plane(p).iter().map(move |&c| q.decode(c)).collect::<Vec<_>>()
+                })
+                .collect();
+            let codes = LadderCodes {
+                rung,
+                bits: t.bits,
+                planes: t.planes.clone(),
+                codes: (0..rung.coefficients())
+                    .filter(|&p| t.planes[p].is_coded())
+                    .flat_map(|p| t.plane(p).to_vec())
+                    .collect(),
+                transform: None,
+            };
+            let exact = budget.added_mse(&codes, &values, &g);
+            assert!(
+                (exact - within.added_mse).abs() <= 1e-9 * exact.max(1e-12),
+                "{exact} vs {}",
+                within.added_mse
+            );
+            if e > 0.0 {
+                assert!(exact <= f64::from(e * e), "{} E {e}: added {exact}", rung.name());
+            } else {
+                // E = 0: the finest codes the format holds, 16-bit over each range
+                assert!(exact < 1e-5, "{} E 0: added {exact}", rung.name());
+            }
+            let sampled = sampled_tile_mse(rung, &values, &decoded, &g);
+            assert!(
+                (sampled - exact).abs() <= 0.01 * exact + 1e-9,
+                "{} E {e}: sampled {sampled} vs metric {exact}",
+                rung.name()
+            );
+            if e == 0.0 {
+                assert_eq!((t.bits, within.transform), (Bits::B16, false));
+                assert_eq!(within.payload[21], 0);
+            } else {
+                assert_eq!(within.transform, within.payload[21] == dct::CODEC_ID);
+                assert!(
+                    within.payload.len() <= last,
+                    "{} E {e}: {} after {last}",
+                    rung.name(),
+                    within.payload.len()
+                );
+                last = within.payload.len();
+            }
+            if e >= 1.0 {
+                assert!(
+                    within.transform,
+                    "{} E {e}: a smooth tile is transform-coded",
+                    rung.name()
+                );
+                assert!(within.payload.len() < lossless.len(), "{} E {e}", rung.name());
+            }
+            eprintln!(
+                "{} E {e}: {} bytes (lossless 8-bit {}), added RMSE {:.3}",
+                rung.name(),
+                within.payload.len(),
+                lossless.len(),
+                exact.sqrt()
+            );
+        }
+    }
+    assert!(LadderBudget::new(-1.0).is_err() && LadderBudget::new(f32::NAN).is_err());
+}
+
+/// `fit --model auto --max-error E`: a version-3 archive whose manifest
+/// records E (depth 16: the deepest a tile may use), every level's tiles
+/// within E as the writer measured them, smaller than the lossless one, and
+/// relit within E of the lossless archive's rendering plus its own
+/// quantisation (checked loosely at the probes: RMSE ≤ E + 1).
+#[test]
+fn fit_model_auto_within_a_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = slippery_capture(dir.path());
+    let mut sizes = Vec::new();
+    let mut renders = Vec::new();
+    for storage in [
+        relume::pipeline::Storage::Lossless,
+        relume::pipeline::Storage::Budget(1.0),
+    ] {
+        let opts = FitOptions {
+            tile_size: 32,
+            normals: false,
+            storage,
+            ..FitOptions::default()
+        };
+        let path = dir.path().join(format!("{storage:?}.pmtiles"));
+        let mut file = rw_file(&path);
+        let (manifest, report) =
+            fit_ladder_to_file(&capture, &opts, ModelChoice::Auto, &NoProgress, &mut file).unwrap();
+        drop(file);
+        let m = manifest.model.as_ref().unwrap();
+        match storage {
+            relume::pipeline::Storage::Budget(e) => {
+                assert_eq!(
+                    (m.max_error, manifest.bits, report.max_error),
+                    (Some(e), 16, Some(e))
+                );
+                let levels = report.storage.as_ref().unwrap();
+                assert_eq!(levels.len(), manifest.levels.len());
+                for l in levels {
+                    assert!(l.max_tile_rmse <= f64::from(e) + 1e-9, "{l:?}");
+                    assert!(l.added_rmse <= l.max_tile_rmse + 1e-12);
+                }
+                assert!(levels[0].transform_tiles > 0, "{levels:?}");
+            }
+            relume::pipeline::Storage::Lossless => {
+                assert_eq!(
+                    (m.max_error, manifest.bits, report.storage.is_none()),
+                    (None, 8, true)
+                );
+            }
+        }
+        sizes.push(report.archive_bytes);
+        let src = std::fs::File::open(&path).unwrap();
+        let index = archive::open(&src).unwrap();
+        let plan = relume::relit::plan(
+            &index.manifest,
+            None,
+            relume::relit::SizeRequest::Level(0),
+            &Default::default(),
+        )
+        .unwrap();
+        let light = LightDir::parse("40:35").unwrap();
+        renders.push(
+            relume::relit::render(&index, &src, &plan, &light, 1.0)
+                .unwrap()
+                .rgb,
+        );
+    }
+    assert!(
+        sizes[1] < sizes[0],
+        "within E = 1 {} bytes, lossless {}",
+        sizes[1],
+        sizes[0]
+    );
+    let mse: f64 = renders[0]
+        .iter()
+        .zip(&renders[1])
+        .map(|(a, b)| (f64::from(*a) - f64::from(*b)).powi(2))
+        .sum::<f64>()
+        / renders[0].len() as f64;
+    let rmse = mse.sqrt() * 255.0;
+    eprintln!(
+        "auto within E = 1: {} bytes against {} lossless, relit RMSE {rmse:.3} apart",
+        sizes[1], sizes[0]
+    );
+    assert!(rmse <= 2.0, "{rmse}");
 }

@@ -108,6 +108,11 @@ pub struct LadderModel {
     pub basis: String,
     /// Per level, level 0 first, how many tiles store each rung.
     pub levels: Vec<LevelRungs>,
+    /// The error budget E the tiles were stored within (docs/FORMAT.md
+    /// §9.5, `fit --max-error`); absent: each plane at 8 bits over its
+    /// tile's range, as before budgets (such manifests are unchanged).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_error: Option<f32>,
 }
 
 /// Tiles per rung of one level of a ladder texture.

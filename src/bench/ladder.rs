@@ -43,6 +43,9 @@ pub struct LadderBench {
     pub reps: usize,
     pub cv: CvOptions,
     pub rule: Chooser,
+    /// The archives' error budget (`fit --max-error`); None: lossless
+    /// (8-bit planes per tile range).
+    pub max_error: Option<f32>,
 }
 
 impl LadderBench {
@@ -60,6 +63,7 @@ impl LadderBench {
                 ..CvOptions::default()
             },
             rule: Chooser::default(),
+            max_error: None,
         }
     }
 }
@@ -93,12 +97,29 @@ pub struct LadderRow {
     /// --model` writes from the same images (every level, headers and
     /// directories; 8-bit planes per tile, docs/FORMAT.md §9) per texel.
     pub archive_bytes_per_texel: Option<f64>,
+    /// ptm and auto only: held-out RMSE of that archive's level-0 tiles as
+    /// stored (decoded codes; within the budget when one is set).
+    pub archive_held_rmse: Option<f64>,
 }
 
-/// Bytes per texel of the ladder archive of `choice` for these observations.
-fn archive_bytes(obs: &Observations, choice: crate::pipeline::ladder::ModelChoice) -> Result<f64> {
+/// The ladder archive of `choice` for these observations, lossless or
+/// within `max_error` (`fit --model X --max-error E`): its bytes per texel
+/// (every level) and the held-out RMSE of its level-0 tiles as stored.
+fn archive_bytes(
+    obs: &Observations,
+    choice: crate::pipeline::ladder::ModelChoice,
+    max_error: Option<f32>,
+    data: &SceneData,
+    held: &[LightDir],
+) -> Result<(f64, f64)> {
     let mut file = tempfile::tempfile()?;
-    let opts = crate::pipeline::FitOptions::default();
+    let opts = crate::pipeline::FitOptions {
+        storage: max_error.map_or(
+            crate::pipeline::Storage::Lossless,
+            crate::pipeline::Storage::Budget,
+        ),
+        ..crate::pipeline::FitOptions::default()
+    };
     let (_, report) = crate::pipeline::ladder::fit_ladder_observations(
         obs,
         ladder::BaseColour::Fitted,
@@ -110,7 +131,31 @@ fn archive_bytes(obs: &Observations, choice: crate::pipeline::ladder::ModelChoic
         &mut file,
         Instant::now(),
     )?;
-    Ok(report.bytes_per_texel)
+    let index = crate::archive::open(&file)?;
+    let level = &index.manifest.levels[0];
+    let ts = index.manifest.tile_size;
+    let mut tiles = Vec::with_capacity((level.tiles_x * level.tiles_y) as usize);
+    for ty in 0..level.tiles_y {
+        for tx in 0..level.tiles_x {
+            let t = crate::archive::read_ladder_tile(&index, &file, 0, tx, ty)?;
+            let (p, n) = (t.rung.coefficients(), t.stored_texels());
+            let mut coefs = vec![0f32; p * n];
+            for (i, coding) in t.planes.iter().enumerate() {
+                let q = coding.as_quant();
+                for (texel, &code) in t.plane(i).iter().enumerate() {
+                    coefs[texel * p + i] = q.decode(code);
+                }
+            }
+            // border 0 (§9.1): the stored rectangle is the core
+            tiles.push(LadderMaps {
+                rung: t.rung,
+                set: ladder::TexelSet::region(tx * ts, ty * ts, t.core_width, t.core_height),
+                coefs,
+            });
+        }
+    }
+    let stored = held_error(&tiles.iter().collect::<Vec<_>>(), data, held);
+    Ok((report.bytes_per_texel, stored.rmse()))
 }
 
 /// The hat-matrix CV against the refit CV on one scene.
@@ -276,6 +321,9 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
                 Some(archive_bytes(
                     &obs,
                     crate::pipeline::ladder::ModelChoice::Rung(Rung::Ptm),
+                    b.max_error,
+                    &cap.data,
+                    &cap.held,
                 )?)
             } else {
                 None
@@ -293,7 +341,8 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
                 held_rmse_8bit: e8.rmse(),
                 tiles_per_rung: None,
                 cv_noise: None,
-                archive_bytes_per_texel: archive,
+                archive_bytes_per_texel: archive.map(|a| a.0),
+                archive_held_rmse: archive.map(|a| a.1),
             });
             log(&format!(
                 "{scene} {}: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s",
@@ -347,6 +396,21 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
         noise.sort_by(f64::total_cmp);
         let cv_noise = noise.get(noise.len() / 2).copied();
         let e8 = held_error(&quant.iter().collect::<Vec<_>>(), &cap.data, &cap.held);
+        let archive = archive_bytes(
+            &obs,
+            crate::pipeline::ladder::ModelChoice::Auto,
+            b.max_error,
+            &cap.data,
+            &cap.held,
+        )?;
+        log(&format!(
+            "{scene} auto archive{}: {:.3} B/texel, held-out RMSE {:.3} as stored",
+            b.max_error
+                .map(|e| format!(" within E = {e}"))
+                .unwrap_or_default(),
+            archive.0,
+            archive.1
+        ));
         rows.push(LadderRow {
             scene: scene.name().into(),
             model: "auto".into(),
@@ -360,7 +424,8 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             held_rmse_8bit: e8.rmse(),
             tiles_per_rung: Some(per),
             cv_noise,
-            archive_bytes_per_texel: Some(archive_bytes(&obs, crate::pipeline::ladder::ModelChoice::Auto)?),
+            archive_bytes_per_texel: Some(archive.0),
+            archive_held_rmse: Some(archive.1),
         });
         log(&format!(
             "{scene} auto: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s, tiles {per:?}",
@@ -458,7 +523,8 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
          differences, zstd 3, × 4/3 for mips; not the archive codec); fit times are medians of {} runs, \
          in memory on all cores; read floor (one pass over every value) {:.3} s. \
          auto: {} folds (0: leave-one-out), texel stride {}, {}² tiles; chooser: the fewest coded bytes among the rungs \
-         within the budget E = {} or within {}% of the best CV error (docs/MODEL.md §5).\n",
+         within the budget E = {} or within {}% of the best CV error (docs/MODEL.md §5). \
+         Archives (ptm, auto): {}; archive RMSE is the held-out RMSE of their level-0 tiles as stored.\n",
         r.machine,
         r.size,
         r.lights,
@@ -469,13 +535,16 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
         b.cv.stride,
         b.cv.tile,
         b.rule.budget,
-        100.0 * b.rule.tolerance
+        100.0 * b.rule.tolerance,
+        b.max_error
+            .map(|e| format!("tiles within the error budget E = {e} (`fit --max-error`, docs/FORMAT.md §9.5)"))
+            .unwrap_or_else(|| "lossless (8-bit planes per tile range)".into())
     );
     let _ = writeln!(
         s,
-        "| scene | model | held-out RMSE | coded B/texel | RMSE coded | fit | × ptm | × floor | coefficients/texel | tiles per rung 1–4 | CV noise | archive B/texel |"
+        "| scene | model | held-out RMSE | coded B/texel | RMSE coded | fit | × ptm | × floor | coefficients/texel | tiles per rung 1–4 | CV noise | archive B/texel | archive RMSE |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.rows {
         let tiles = row
             .tiles_per_rung
@@ -483,7 +552,7 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
             .unwrap_or_default();
         let _ = writeln!(
             s,
-            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.3} s | {:.2} | {:.1} | {:.1} | {} | {} | {} |",
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.3} s | {:.2} | {:.1} | {:.1} | {} | {} | {} | {} |",
             row.scene,
             row.model,
             row.held_rmse,
@@ -497,18 +566,21 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
             row.cv_noise.map(|n| format!("{n:.2}")).unwrap_or_default(),
             row.archive_bytes_per_texel
                 .map(|b| format!("{b:.3}"))
+                .unwrap_or_default(),
+            row.archive_held_rmse
+                .map(|e| format!("{e:.2}"))
                 .unwrap_or_default()
         );
     }
     for (scene, label, bytes, rmse) in REFERENCE_POINTS {
         let _ = writeln!(
             s,
-            "| {scene} | {label}, measured elsewhere | | {bytes} | {rmse:.2} | | | | | | | |"
+            "| {scene} | {label}, measured elsewhere | | {bytes} | {rmse:.2} | | | | | | | | |"
         );
     }
     let _ = writeln!(
         s,
-        "| bumps / slippery | relume LRGB PTM today (`bench sweep` at 1024², issue 19), measured elsewhere | | | 4.53 / 8.90 | | | | | | | |"
+        "| bumps / slippery | relume LRGB PTM today (`bench sweep` at 1024², issue 19), measured elsewhere | | | 4.53 / 8.90 | | | | | | | | |"
     );
     let _ = writeln!(s, "\n## Rung 2's basis: held-out RMSE (LRGB)\n");
     let _ = writeln!(s, "| scene | basis | terms | held-out RMSE |\n|---|---|---|---|");

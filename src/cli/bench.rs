@@ -130,6 +130,11 @@ pub(super) enum BenchCommand {
         /// of the best (docs/MODEL.md §5).
         #[arg(long, default_value_t = relume::model::ladder::DEFAULT_BUDGET)]
         budget: f64,
+        /// Store the ptm and auto archives within this error budget (as
+        /// `fit --model X --max-error E`, docs/FORMAT.md §9.5); default:
+        /// lossless (8-bit planes per tile range).
+        #[arg(long, value_name = "E")]
+        max_error: Option<f32>,
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -255,6 +260,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             folds,
             stride,
             budget,
+            max_error,
             json,
         } => {
             use relume::bench::ladder::{self, LadderBench};
@@ -263,6 +269,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             b.cv.folds = folds;
             b.cv.stride = stride;
             b.rule.budget = budget;
+            b.max_error = max_error;
             let report = ladder::run(&b, &|line| eprintln!("{line}"))?;
             if let Some(path) = json {
                 relume::atomic_file::write_bytes(&path, &serde_json::to_vec_pretty(&report)?)

@@ -56,7 +56,9 @@ pub(super) struct FitArgs {
     /// Store within an error budget: the RMSE (8-bit units, per channel, over
     /// the hemisphere of lights above 10°) that storage may add to the relit
     /// image, per tile and level. Writes a version-2 archive (per-tile planes
-    /// dropped, constant or quantised; docs/FORMAT.md §5.3).
+    /// dropped, constant or quantised; docs/FORMAT.md §5.3); with --model
+    /// other than ptm, the version-3 ladder archive's tiles within E
+    /// (uniform or transform-coded planes, docs/FORMAT.md §9.5).
     #[arg(
         long,
         value_name = "E",
@@ -65,7 +67,8 @@ pub(super) struct FitArgs {
     )]
     max_error: Option<f32>,
     /// Store as a version-1 archive with one quantisation at --bits (what
-    /// relume always wrote).
+    /// relume always wrote); with --model other than ptm, each ladder tile's
+    /// planes at --bits over the tile's range (the default there too).
     #[arg(long)]
     lossless: bool,
     /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
@@ -212,10 +215,9 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
 
 /// `relume fit --model lrgb|twolobe|rgb|auto`: a version-3 ladder archive.
 fn fit_ladder(a: &FitArgs, opts: &pipeline::FitOptions, model: pipeline::ladder::ModelChoice) -> Result<()> {
-    if a.per_tile || a.max_error.is_some() || a.lossless {
+    if a.per_tile {
         bail!(
-            "--model {} writes a ladder archive (fixed depth per tile at --bits): \
-             --per-tile, --max-error and --lossless apply to --model ptm only",
+            "--model {} writes a ladder archive (docs/FORMAT.md §9): --per-tile applies to --model ptm only",
             a.model
         );
     }
@@ -237,6 +239,15 @@ fn fit_ladder(a: &FitArgs, opts: &pipeline::FitOptions, model: pipeline::ladder:
                 "  level {}: tiles ptm {}, lrgb {}, twolobe {}, rgb {}",
                 l.level, l.ptm, l.lrgb, l.twolobe, l.rgb
             );
+        }
+        if let (Some(e), Some(levels)) = (report.max_error, &report.storage) {
+            eprintln!("stored within --max-error {e} (G-metric, 8-bit units, per tile and level):");
+            for l in levels {
+                eprintln!(
+                    "  level {}: {} tile bytes, added RMSE {:.4} (largest tile {:.4}), {} of {} tiles transform-coded",
+                    l.level, l.tile_bytes, l.added_rmse, l.max_tile_rmse, l.transform_tiles, l.tiles
+                );
+            }
         }
         if a.no_normals {
             eprintln!("normals: not stored (a ladder archive stores none yet)");

@@ -10,7 +10,7 @@
 //! mip filter exactly as a ptm texture's levels are (§9.3).
 
 use super::*;
-use crate::archive::{ladder_manifest, write_ladder, ManifestInput};
+use crate::archive::{ladder_manifest, write_ladder_within, LadderLevelStorage, ManifestInput};
 use crate::codec::tile::TileGeometry;
 use crate::model::image::ValueMap;
 use crate::model::ladder::{
@@ -74,6 +74,13 @@ pub struct LadderFitReport {
     /// Archive bytes per level-0 texel (every level, headers and directories).
     pub bytes_per_texel: f64,
     pub fit_seconds: f64,
+    /// The error budget E the tiles were stored within (`--max-error`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_error: Option<f32>,
+    /// Within a budget: per level, the tile bytes and the added error
+    /// measured in the G-metric (docs/FORMAT.md §9.5).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub storage: Option<Vec<LadderLevelStorage>>,
 }
 
 /// Level 0's tiles: the rung and fitted maps of each, row-major.
@@ -241,7 +248,21 @@ pub fn fit_ladder_observations(
     for info in &base_manifest.levels[1..] {
         rungs.push(vec![Rung::Ptm; (info.tiles_x * info.tiles_y) as usize]);
     }
-    let manifest = ladder_manifest(base_manifest, &choice.name(), LADDER_BASIS, &rungs, opts.bits)?;
+    // within a budget a tile may need 16-bit codes (docs/FORMAT.md §9.5)
+    let budget = match opts.storage {
+        Storage::Budget(e) => Some(crate::archive::LadderBudget::new(e)?),
+        _ => None,
+    };
+    let bits = if budget.is_some() { Bits::B16 } else { opts.bits };
+    let max_error = budget.as_ref().map(|b| b.max_error());
+    let manifest = ladder_manifest(
+        base_manifest,
+        &choice.name(),
+        LADDER_BASIS,
+        &rungs,
+        bits,
+        max_error,
+    )?;
     if !progress.report("write", 0.85) {
         return Err(PipelineError::Cancelled);
     }
@@ -255,7 +276,8 @@ pub fn fit_ladder_observations(
             Level0::Tiles(tiles) => (tiles[i].rung, ladder_values(&tiles[i], geom)),
         })
     };
-    let stats = write_ladder(file, &manifest, opts.zstd_level, tile_values)?;
+    let (stats, storage) =
+        write_ladder_within(file, &manifest, opts.zstd_level, budget.as_ref(), tile_values)?;
     let model = manifest.model.clone().expect("a ladder manifest");
     let tile_reports = (0..tiles_x * tiles_y)
         .map(|i| LadderTileReport {
@@ -276,6 +298,8 @@ pub fn fit_ladder_observations(
             archive_bytes: stats.bytes,
             bytes_per_texel: stats.bytes as f64 / n as f64,
             fit_seconds: started.elapsed().as_secs_f64(),
+            max_error,
+            storage: max_error.map(|_| storage),
         },
     ))
 }

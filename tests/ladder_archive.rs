@@ -509,8 +509,17 @@ fn cli_fit_model_writes_a_ladder_that_relights_and_exports_refuse_it_by_name() {
     }
     let o = relume(&["fit", cap, "-o", out_s, "--model", "hsh"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--model hsh is not ptm, lrgb, twolobe, rgb or auto"));
-    let o = relume(&["fit", cap, "-o", out_s, "--model", "rgb", "--max-error", "1"]);
+    let o = relume(&["fit", cap, "-o", out_s, "--model", "rgb", "--per-tile"]);
     assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--per-tile applies to --model ptm only"));
+    // within an error budget (docs/FORMAT.md §9.5)
+    let o = relume(&["fit", cap, "-o", out_s, "--model", "rgb", "--max-error", "1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("stored within --max-error 1"), "{err}");
+    let src = std::fs::File::open(&out).unwrap();
+    let index = archive::open(&src).unwrap();
+    assert_eq!(index.manifest.model.as_ref().unwrap().max_error, Some(1.0));
 }
 
 /// Cold-tile relighting of a ladder texture against the biquadratic's

@@ -121,7 +121,9 @@ pub enum Storage {
     Lossless,
     /// A version-2 archive whose tiles add at most this RMSE (8-bit units,
     /// per channel, G-metric over the hemisphere; finite, ≥ 0) to the relit
-    /// image, per tile and level (`--max-error E`, `archive::BudgetQuantiser`).
+    /// image, per tile and level (`--max-error E`, `archive::BudgetQuantiser`);
+    /// for a model-ladder fit, a version-3 archive whose tiles keep the same
+    /// bound in their rung's metric (`archive::LadderBudget`, docs/FORMAT.md §9.5).
     Budget(f32),
 }
 

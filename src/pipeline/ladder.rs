@@ -7,7 +7,8 @@
 //! the streamed fit of the biquadratic is not used here. Level 0 stores
 //! the rung asked for (or each tile's `auto` choice); levels ≥ 1 store the
 //! ptm rung (rung 1), fitted from the same photos and filtered by the fit's
-//! mip filter exactly as a ptm texture's levels are (§9.3).
+//! mip filter exactly as a ptm texture's levels are (§9.3). With
+//! `Storage::Budget(E)` every tile is stored within E (§9.5).
 
 use super::*;
 use crate::archive::{ladder_manifest, write_ladder_within, LadderLevelStorage, ManifestInput};

@@ -6,7 +6,12 @@
 // filters the relit colours bilinearly, reading across tile seams from the
 // tile's stored border. A version-2 tile (docs/FORMAT.md §7.5) brings its own
 // scale and bias per plane: its weights are computed per light and tile, and
-// its colour is (q − bias)·scale.
+// its colour is (q − bias)·scale. A model-ladder tile (version 3, §8.1,
+// §9.4) packs its rung's planes the same way, p in layer p >> 2, and the
+// shader sums its lobes with the weights web/ladder.js computes per light
+// and tile, as src/relit/ladder.rs does.
+
+import { ladderWeights } from "./ladder.js";
 
 const VERTEX = `#version 300 es
 precision highp float;
@@ -43,6 +48,14 @@ uniform vec3 u_colorScale;
 uniform vec3 u_colorBias;
 uniform int u_mode;            // 0 relit, 1 colour map, 2 residual, 3 + j plane k_j
 uniform bool u_linear;         // value space linear: sRGB-encode for display
+// A ladder tile (docs/FORMAT.md §9.4): its rung 1 … 4 (0 for a version-1 or
+// -2 tile), M, LadderWeights::new's numbers (lobe l's w_j at u_lw[16·l + j],
+// its W0 at u_lw0[l]) and k'; its colour numbers in u_colorScale/u_colorBias.
+uniform int u_rung;
+uniform int u_terms;
+uniform float u_lw[48];
+uniform vec3 u_lw0;
+uniform float u_k;
 out vec4 outColor;
 
 // The value one texel contributes in the current mode.
@@ -67,6 +80,52 @@ vec3 texel(ivec2 p) {
   }
   float q = u_mode == 2 ? c.g : u_mode == 3 ? a.a : u_mode == 8 ? c.r : b[u_mode - 4];
   return vec3(q / u_maxCode);
+}
+
+// LadderWeights::lobe: W0 + Σ q_j·w_j in f32, in increasing j (plane
+// first + j in layer p >> 2, channel p & 3; each layer fetched once).
+float ladderLobe(ivec2 p, int l, int first) {
+  float f = u_lw0[l];
+  int layer = -1;
+  vec4 v = vec4(0.0);
+  for (int j = 0; j < 16; j += 1) {
+    if (j >= u_terms) break;
+    int plane = first + j;
+    if ((plane >> 2) != layer) {
+      layer = plane >> 2;
+      v = vec4(texelFetch(u_planes, ivec3(p, layer), 0));
+    }
+    f += v[plane & 3] * u_lw[l * 16 + j];
+  }
+  return f;
+}
+
+// LadderWeights::texel: the rung's formula, × k', clamped at 0 (lobes as
+// lobe_start places them: rungs 1–3 after the colour planes, rung 4 R, G, B).
+vec3 ladderTexel(ivec2 p) {
+  if (u_mode >= 3) {
+    // plane k_j: the first lobe's term j
+    int plane = (u_rung == 4 ? 0 : 3) + u_mode - 3;
+    return vec3(float(texelFetch(u_planes, ivec3(p, plane >> 2), 0)[plane & 3]) / u_maxCode);
+  }
+  if (u_rung == 4) {
+    // no colour planes: the colour view shows the relit value too
+    vec3 f = vec3(ladderLobe(p, 0, 0), ladderLobe(p, 1, u_terms), ladderLobe(p, 2, 2 * u_terms));
+    return max(u_k * f, vec3(0.0));
+  }
+  vec3 base = (vec4(texelFetch(u_planes, ivec3(p, 0), 0)).rgb - u_colorBias) * u_colorScale;
+  if (u_mode == 1) return base;
+  float fd = ladderLobe(p, 0, 3);
+  if (u_rung == 3) {
+    float fs = ladderLobe(p, 1, 3 + u_terms);
+    return max(u_k * (base * fd + fs), vec3(0.0));
+  }
+  float g = u_k * fd;
+  return max(base * g, vec3(0.0));
+}
+
+vec3 value(ivec2 p) {
+  return u_rung > 0 ? ladderTexel(p) : texel(p);
 }
 
 // Turbo colour map (polynomial fit by A. Mikhailov, Google, 2019), for planes in false colour.
@@ -98,7 +157,7 @@ void main() {
   ivec2 b = clamp(ivec2(i0) + 1, ivec2(0), hi);
   // bilinear filtering of the relit values (not of the codes: relighting is
   // not linear in them); at a texel centre the weights are exactly 1 and 0
-  vec3 c = mix(mix(texel(a), texel(ivec2(b.x, a.y)), f.x), mix(texel(ivec2(a.x, b.y)), texel(b), f.x), f.y);
+  vec3 c = mix(mix(value(a), value(ivec2(b.x, a.y)), f.x), mix(value(ivec2(a.x, b.y)), value(b), f.x), f.y);
   if (u_mode >= 2) {
     c = turbo(c.r);
   } else {
@@ -172,14 +231,18 @@ export class Renderer {
     this.vao = gl.createVertexArray();
   }
 
-  /** Uploads a parsed raw tile (colour and coefficients, residual optional); returns its GPU handle and size in bytes. */
+  /**
+   * Uploads a parsed raw tile (colour and coefficients, residual optional;
+   * or a ladder tile's planes); returns its GPU handle and size in bytes.
+   */
   upload(raw) {
-    if (raw.colorLayer !== 0 || raw.coefLayer !== 3) throw new Error("a raw tile without its colour and coefficient planes");
+    if (!raw.ladder && (raw.colorLayer !== 0 || raw.coefLayer !== 3)) throw new Error("a raw tile without its colour and coefficient planes");
     const gl = this.gl;
     const n = raw.width * raw.height;
     const sixteen = raw.bits === 16;
+    const layers = raw.ladder ? Math.ceil(raw.planes / 4) : 3;
     // planes 0…P−1 to layer p >> 2, channel p & 3
-    const packed = sixteen ? new Uint16Array(n * 12) : new Uint8Array(n * 12);
+    const packed = sixteen ? new Uint16Array(n * 4 * layers) : new Uint8Array(n * 4 * layers);
     for (let p = 0; p < raw.planes; p += 1) {
       const plane = raw.data.subarray(p * n, (p + 1) * n);
       const base = (p >> 2) * n * 4 + (p & 3);
@@ -194,7 +257,7 @@ export class Renderer {
       sixteen ? gl.RGBA16UI : gl.RGBA8UI,
       raw.width,
       raw.height,
-      3,
+      layers,
       0,
       gl.RGBA_INTEGER,
       sixteen ? gl.UNSIGNED_SHORT : gl.UNSIGNED_BYTE,
@@ -231,6 +294,21 @@ export class Renderer {
     gl.activeTexture(gl.TEXTURE0);
     for (const d of frame.draws) {
       const t = d.tile;
+      gl.uniform1i(L.u_rung, t.ladder ? t.rung : 0);
+      if (t.ladder) {
+        // version 3: LadderWeights::new per light and tile
+        const lw = ladderWeights(t, frame.light, frame.k);
+        gl.uniform1i(L.u_terms, lw.terms);
+        gl.uniform1fv(L.u_lw, lw.w);
+        gl.uniform3f(L.u_lw0, lw.w0[0], lw.w0[1], lw.w0[2]);
+        gl.uniform1f(L.u_k, lw.k);
+        gl.uniform1f(L.u_maxCode, 2 ** t.bits - 1);
+        const c = lw.color;
+        gl.uniform3f(L.u_colorScale, c[0].scale, c[1].scale, c[2].scale);
+        gl.uniform3f(L.u_colorBias, c[0].bias, c[1].bias, c[2].bias);
+        this.drawTile(t, d);
+        continue;
+      }
       // version 1: the texture's evaluator; version 2: the tile's own
       const ev = t.quant ? tileEvaluator(t, frame.basisRow, frame.k) : frame.eval;
       gl.uniform1fv(L.u_w, ev.w);
@@ -243,14 +321,21 @@ export class Renderer {
         gl.uniform3f(L.u_colorScale, c[0].scale, c[1].scale, c[2].scale);
         gl.uniform3f(L.u_colorBias, c[0].bias, c[1].bias, c[2].bias);
       }
-      gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.gpu.texture);
-      gl.uniform4f(L.u_rect, t.coreX, t.coreY, t.coreX + t.coreW, t.coreY + t.coreH);
-      gl.uniform2f(L.u_origin, d.origin[0], d.origin[1]);
-      gl.uniform1f(L.u_texelsPerPixel, d.texelsPerPixel);
-      gl.uniform2i(L.u_stored, t.width, t.height);
-      gl.uniform2f(L.u_storedOrigin, t.coreX - t.border.left, t.coreY - t.border.top);
-      gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
+      this.drawTile(t, d);
     }
+  }
+
+  /** One tile's quad (its evaluator's uniforms already set). */
+  drawTile(t, d) {
+    const gl = this.gl;
+    const L = this.loc;
+    gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.gpu.texture);
+    gl.uniform4f(L.u_rect, t.coreX, t.coreY, t.coreX + t.coreW, t.coreY + t.coreH);
+    gl.uniform2f(L.u_origin, d.origin[0], d.origin[1]);
+    gl.uniform1f(L.u_texelsPerPixel, d.texelsPerPixel);
+    gl.uniform2i(L.u_stored, t.width, t.height);
+    gl.uniform2f(L.u_storedOrigin, t.coreX - t.border.left, t.coreY - t.border.top);
+    gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
   }
 
   /** The canvas's RGBA bytes, row 0 at the top. */

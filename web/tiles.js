@@ -5,6 +5,7 @@
 // bounded LRU cache of uploaded tiles (a limit in bytes).
 
 import { withLink } from "./api.js";
+import { terms } from "./ladder.js";
 
 /** The level for `deviceZoom` device pixels per level-0 texel: the nearest in log2, so a level-L texel spans 1/√2 … √2 pixels (at most 2 texels per pixel) when the level exists. */
 export function chooseLevel(levels, deviceZoom) {
@@ -50,6 +51,8 @@ export function visibleTiles(manifest, level, view, width, height, dpr) {
  * must be stored in full, so the residual is asked for only when it exists.
  */
 export function viewerPlanes(manifest) {
+  // a ladder tile's raw form always holds every plane of its rung (§8.1)
+  if (manifest.version === 3 || manifest.model) return null;
   return manifest.planes.some((p) => p.name === "residual") ? "color,coef,residual" : "color,coef";
 }
 
@@ -64,6 +67,7 @@ export function parseRaw(buffer) {
   const b = new Uint8Array(buffer);
   if (b.length < 16 || String.fromCharCode(b[0], b[1], b[2], b[3]) !== "RLRW") throw new Error("not a raw tile");
   const version = b[4];
+  if (version === 3) return parseRawLadder(buffer);
   if (version !== 1 && version !== 2) throw new Error(`raw tile version ${version} is not supported`);
   const bits = b[5];
   const planes = b[6];
@@ -96,6 +100,51 @@ export function parseRaw(buffer) {
     if (groups & bit) layer += count;
   }
   return { version, bits, planes, groups, width, height, border, data, quant, colorLayer: at.color, coefLayer: at.coef, residualLayer: at.residual };
+}
+
+/** The planes of a raw tile's body as one typed array (16-bit little-endian). */
+function planeCodes(buffer, start, n, bits) {
+  const b = new Uint8Array(buffer);
+  if (bits === 8) return new Uint8Array(buffer, start, n);
+  if (LITTLE_ENDIAN) return new Uint16Array(buffer, start, n);
+  const data = new Uint16Array(n);
+  for (let i = 0; i < n; i += 1) data[i] = b[start + 2 * i] | (b[start + 1 + 2 * i] << 8);
+  return data;
+}
+
+/** Coefficient counts of rungs 1 … 4 by terms M: codec::tile::ladder's check. */
+function rungPlanes(rung, m) {
+  return rung <= 2 ? 3 + m : rung === 3 ? 3 + 2 * m : 3 * m;
+}
+
+/**
+ * Parses a version-3 raw tile (a model-ladder tile, docs/FORMAT.md §8.1):
+ * its rung, basis id, each plane's mode and {scale, bias}, and the planes.
+ */
+export function parseRawLadder(buffer) {
+  const b = new Uint8Array(buffer);
+  if (b.length < 20) throw new Error(`raw ladder tile of ${b.length} bytes`);
+  const bits = b[5];
+  const planes = b[6];
+  const rung = b[7];
+  const width = b[8] | (b[9] << 8);
+  const height = b[10] | (b[11] << 8);
+  const border = { left: b[12], top: b[13], right: b[14], bottom: b[15] };
+  const basisId = b[16];
+  if (bits !== 8 && bits !== 16) throw new Error(`raw tile with ${bits} bits`);
+  if (rung < 1 || rung > 4 || (rung === 1) !== (basisId === 0)) throw new Error(`rung ${rung} with basis id ${basisId}`);
+  if (planes !== rungPlanes(rung, terms(basisId))) throw new Error(`${planes} planes for rung ${rung}`);
+  const start = 20 + 12 * planes;
+  const n = width * height * planes;
+  if (b.length !== start + n * (bits / 8)) throw new Error(`raw tile of ${b.length} bytes, expected ${start + n * (bits / 8)}`);
+  const view = new DataView(buffer, 20, 12 * planes);
+  const quant = [];
+  const modes = [];
+  for (let p = 0; p < planes; p += 1) {
+    modes.push(view.getUint8(12 * p));
+    quant.push({ scale: view.getFloat32(12 * p + 4, true), bias: view.getFloat32(12 * p + 8, true) });
+  }
+  return { version: 3, ladder: true, rung, basisId, bits, planes, width, height, border, data: planeCodes(buffer, start, n, bits), quant, modes, colorLayer: rung === 4 ? -1 : 0, coefLayer: -1, residualLayer: -1 };
 }
 
 /**
@@ -169,7 +218,8 @@ export class TileCache {
   async fetchTile(t, k) {
     this.requests += 1;
     try {
-      const r = await fetch(withLink(`${this.base}/${t.level}/${t.x}/${t.y}/raw?planes=${this.planes}`));
+      const query = this.planes ? `?planes=${this.planes}` : "";
+      const r = await fetch(withLink(`${this.base}/${t.level}/${t.x}/${t.y}/raw${query}`));
       if (!r.ok) {
         let message = `${r.status}`;
         try {
@@ -200,6 +250,9 @@ export class TileCache {
         residualLayer: raw.residualLayer,
         bits: raw.bits,
         quant: raw.quant,
+        ladder: Boolean(raw.ladder),
+        rung: raw.rung,
+        basisId: raw.basisId,
       };
       this.tiles.set(k, entry);
       this.bytes += entry.bytes;

@@ -152,8 +152,9 @@ function frame() {
     maxCode: 2 ** manifest.bits - 1,
     linear: manifest.value_space === "linear",
     eval: evaluatorUniforms(coefParams, basis(snapLight(view.light)), view.k, 2 ** manifest.bits - 1),
-    // version-2 tiles compute their own weights from these
+    // version-2 and ladder tiles compute their own weights from these
     basisRow: basis(snapLight(view.light)),
+    light: snapLight(view.light),
     k: view.k,
   });
   stats.tilesInView = needed.length;
@@ -353,12 +354,10 @@ async function start() {
 
   const { view: fromHash, problems } = parseHash(location.hash);
   const forceServer = new URLSearchParams(location.search).get("renderer") === "server";
-  // a model-ladder texture (docs/FORMAT.md §9): the shader evaluates the
-  // biquadratic only and the raw tiles refuse it (409), so the server
-  // relights its tiles, every rung exactly (§9.4)
-  const ladder = t.version === 3 || Boolean(t.model);
+  // a model-ladder texture (docs/FORMAT.md §9) takes the same path: the
+  // shader evaluates each tile's rung from its raw form (§8.1) as the
+  // server does (§9.4)
   try {
-    if (ladder) throw new Error("ladder");
     if (forceServer) throw new Error("server rendering asked for");
     renderer = new Renderer(canvas);
     cache = new TileCache({
@@ -378,9 +377,7 @@ async function start() {
     server = new ServerTiles(fallbackBox, t.id, t, requestFrame);
     interactive(fallbackBox);
     showNotice(
-      ladder
-        ? `This texture stores the model ladder (${t.model ? t.model.choice : "version 3"}): the server relights its tiles, which is slower (the WebGL viewer renders the biquadratic only).`
-        : `WebGL2 is unavailable (${e.message}): the server relights the tiles, which is slower.`,
+      `WebGL2 is unavailable (${e.message}): the server relights the tiles, which is slower.`,
     );
   }
   if (problems.length) showNotice(problems.join("; "));

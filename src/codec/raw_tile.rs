@@ -4,9 +4,15 @@
 //! array). Compression is left to HTTP `Content-Encoding`, which browsers
 //! undo natively, so a client needs no codec at all. The byte layout is
 //! specified in docs/FORMAT.md §8; this module is its reference
-//! implementation.
+//! implementation. A model-ladder tile (payload version 3) has its own raw
+//! form, version 3 (§8.1): the rung, its basis and every plane's mode and
+//! quantisation, then the rung's planes in storage order.
 
-use super::tile::{Borders, DecodedTile, Group};
+use super::tile::ladder::{basis_id, rung_id, rung_of_ids, MAX_LADDER_PLANES};
+use super::tile::{
+    Borders, DecodedTile, Group, LadderTile, PlaneCoding, MODE_ABSENT, MODE_CODED, MODE_CONSTANT,
+};
+use crate::model::ladder::Rung;
 use crate::model::{Bits, PlaneQuant};
 
 /// First bytes of every raw tile.
@@ -16,6 +22,13 @@ pub const RAW_VERSION: u8 = 1;
 /// The raw form of a version-2 tile: each plane's scale and bias follow the
 /// header (docs/FORMAT.md §8).
 pub const RAW_VERSION_2: u8 = 2;
+/// The raw form of a version-3 (model-ladder) tile (docs/FORMAT.md §8.1).
+pub const RAW_VERSION_3: u8 = 3;
+/// Version 3: bytes before the plane entries (the 16 of every version, then
+/// the basis id and 3 reserved bytes).
+pub const RAW_LADDER_FIXED_LEN: usize = 20;
+/// Version 3: bytes of one plane entry (mode, 3 reserved, f32 scale, f32 bias).
+pub const RAW_LADDER_ENTRY_LEN: usize = 12;
 /// Bytes per plane of a version-2 raw tile's quantisation table (f32 scale, f32 bias).
 pub const RAW_PLANE_QUANT_LEN: usize = 8;
 /// Header length; the planes start here (a multiple of 4, so a client can view
@@ -32,7 +45,7 @@ pub enum RawTileError {
     #[error("not a raw tile (bad magic)")]
     BadMagic,
     /// A version this reader does not know.
-    #[error("raw tile version {0} is not supported (expected 1 or 2)")]
+    #[error("raw tile version {0} is not supported (expected 1, 2 or 3)")]
     BadVersion(u8),
     /// Bits other than 8 or 16, a group mask with unknown bits, or a plane
     /// count that does not match the groups.
@@ -147,6 +160,11 @@ pub fn parse_raw_header(bytes: &[u8]) -> Result<RawHeader, RawTileError> {
         return Err(RawTileError::BadMagic);
     }
     let version = bytes[4];
+    if version == RAW_VERSION_3 {
+        return Err(RawTileError::BadHeader(
+            "version 3 is a model-ladder tile (parse_raw_ladder)".into(),
+        ));
+    }
     if version != RAW_VERSION && version != RAW_VERSION_2 {
         return Err(RawTileError::BadVersion(version));
     }
@@ -221,6 +239,153 @@ pub fn parse_raw_header(bytes: &[u8]) -> Result<RawHeader, RawTileError> {
         header.quant = Some(quant);
     }
     Ok(header)
+}
+
+/// A parsed version-3 raw tile: a ladder tile's rung, geometry, per-plane
+/// mode and quantisation, and where its planes start.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawLadder {
+    pub rung: Rung,
+    pub bits: Bits,
+    pub width: u32,
+    pub height: u32,
+    pub border: Borders,
+    /// Per plane, in storage order: the mode id (0 coded, 1 constant, 2
+    /// absent) and the numbers (q − bias) · scale decodes it with.
+    pub planes: Vec<(u8, PlaneQuant)>,
+    /// Where the codes start: 20 + 12·P.
+    pub planes_offset: usize,
+}
+
+/// Writes the raw form (version 3, docs/FORMAT.md §8.1) of a decoded
+/// ladder tile: the rung's planes in storage order over the stored
+/// rectangle at the tile's depth, each plane entry its mode and the
+/// numbers it decodes with (constant and absent planes: code 0, scale 1,
+/// bias −value, as the tile reads them).
+pub fn encode_raw_ladder(tile: &LadderTile) -> Vec<u8> {
+    let p = tile.planes.len();
+    let n = tile.stored_texels();
+    let bytes_per = tile.bits.bytes();
+    let mut out = Vec::with_capacity(RAW_LADDER_FIXED_LEN + p * RAW_LADDER_ENTRY_LEN + p * n * bytes_per);
+    out.extend_from_slice(&RAW_MAGIC);
+    // P ≤ 48 (the decoder refuses more), well inside a byte
+    out.extend_from_slice(&[
+        RAW_VERSION_3,
+        tile.bits.count() as u8,
+        p as u8,
+        rung_id(tile.rung),
+    ]);
+    out.extend_from_slice(&(tile.stored_width() as u16).to_le_bytes());
+    out.extend_from_slice(&(tile.stored_height() as u16).to_le_bytes());
+    let b = tile.border;
+    out.extend_from_slice(&[b.left as u8, b.top as u8, b.right as u8, b.bottom as u8]);
+    out.extend_from_slice(&[basis_id(tile.rung.basis()), 0, 0, 0]);
+    for c in &tile.planes {
+        let mode = match c {
+            PlaneCoding::Coded(_) => MODE_CODED,
+            PlaneCoding::Constant(_) => MODE_CONSTANT,
+            PlaneCoding::Absent => MODE_ABSENT,
+        };
+        let q = c.as_quant();
+        out.extend_from_slice(&[mode, 0, 0, 0]);
+        out.extend_from_slice(&q.scale.to_le_bytes());
+        out.extend_from_slice(&q.bias.to_le_bytes());
+    }
+    match tile.bits {
+        Bits::B8 => out.extend(tile.codes.iter().map(|&q| q as u8)),
+        Bits::B16 => {
+            for &q in &tile.codes {
+                out.extend_from_slice(&q.to_le_bytes());
+            }
+        }
+    }
+    out
+}
+
+/// Reads and checks a version-3 raw tile's header: the rung and basis
+/// pair, P equal to the rung's coefficient count, the plane entries, and a
+/// body of exactly the planes announced.
+pub fn parse_raw_ladder(bytes: &[u8]) -> Result<RawLadder, RawTileError> {
+    let short = |expected: usize| RawTileError::WrongLength {
+        expected,
+        found: bytes.len(),
+    };
+    if bytes.len() < RAW_LADDER_FIXED_LEN {
+        return Err(short(RAW_LADDER_FIXED_LEN));
+    }
+    if bytes[0..4] != RAW_MAGIC {
+        return Err(RawTileError::BadMagic);
+    }
+    if bytes[4] != RAW_VERSION_3 {
+        return Err(RawTileError::BadVersion(bytes[4]));
+    }
+    let bits = match bytes[5] {
+        8 => Bits::B8,
+        16 => Bits::B16,
+        other => return Err(RawTileError::BadHeader(format!("bits {other}"))),
+    };
+    let p = bytes[6] as usize;
+    let rung = rung_of_ids(bytes[7], bytes[16]).ok_or_else(|| {
+        RawTileError::BadHeader(format!("rung id {} with basis id {}", bytes[7], bytes[16]))
+    })?;
+    if p != rung.coefficients() || p > MAX_LADDER_PLANES {
+        return Err(RawTileError::BadHeader(format!(
+            "{p} planes for rung {} (expected {})",
+            rung.name(),
+            rung.coefficients()
+        )));
+    }
+    if bytes[17..20] != [0, 0, 0] {
+        return Err(RawTileError::BadHeader("reserved bytes 17..20 are not 0".into()));
+    }
+    let width = u16::from_le_bytes([bytes[8], bytes[9]]) as u32;
+    let height = u16::from_le_bytes([bytes[10], bytes[11]]) as u32;
+    if width == 0 || height == 0 {
+        return Err(RawTileError::BadHeader(format!(
+            "stored rectangle {width} × {height}"
+        )));
+    }
+    let planes_offset = RAW_LADDER_FIXED_LEN + p * RAW_LADDER_ENTRY_LEN;
+    let expected = planes_offset + p * width as usize * height as usize * bits.bytes();
+    if bytes.len() != expected {
+        return Err(short(expected));
+    }
+    let f = |at: usize| f32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]]);
+    let mut planes = Vec::with_capacity(p);
+    for i in 0..p {
+        let at = RAW_LADDER_FIXED_LEN + i * RAW_LADDER_ENTRY_LEN;
+        let (mode, q) = (
+            bytes[at],
+            PlaneQuant {
+                scale: f(at + 4),
+                bias: f(at + 8),
+            },
+        );
+        if mode > MODE_ABSENT
+            || bytes[at + 1..at + 4] != [0, 0, 0]
+            || !(q.scale.is_finite() && q.bias.is_finite())
+        {
+            return Err(RawTileError::BadHeader(format!(
+                "plane {i}: mode {mode}, scale {}, bias {}",
+                q.scale, q.bias
+            )));
+        }
+        planes.push((mode, q));
+    }
+    Ok(RawLadder {
+        rung,
+        bits,
+        width,
+        height,
+        border: Borders {
+            left: bytes[12] as u32,
+            top: bytes[13] as u32,
+            right: bytes[14] as u32,
+            bottom: bytes[15] as u32,
+        },
+        planes,
+        planes_offset,
+    })
 }
 
 #[cfg(test)]
@@ -393,8 +558,12 @@ mod tests {
         bad[0] = b'X';
         assert_eq!(parse_raw_header(&bad), Err(RawTileError::BadMagic));
         let mut bad = raw.clone();
+        bad[4] = 4;
+        assert_eq!(parse_raw_header(&bad), Err(RawTileError::BadVersion(4)));
+        // version 3 has its own reader
+        let mut bad = raw.clone();
         bad[4] = 3;
-        assert_eq!(parse_raw_header(&bad), Err(RawTileError::BadVersion(3)));
+        assert!(matches!(parse_raw_header(&bad), Err(RawTileError::BadHeader(_))));
         // a version-1 body read as version 2 lacks its quantisation table
         let mut bad = raw.clone();
         bad[4] = 2;
@@ -408,5 +577,194 @@ mod tests {
         let mut bad = raw;
         bad[7] = 17;
         assert!(matches!(parse_raw_header(&bad), Err(RawTileError::BadHeader(_))));
+    }
+
+    /// A 3 × 2 stored rectangle (core 2 × 2, border left 1) of `rung`, its
+    /// planes coded but plane 1 constant and the last absent.
+    fn ladder(rung: Rung, bits: Bits) -> LadderTile {
+        let p = rung.coefficients();
+        let n = 6;
+        let top = bits.max_code() as u32;
+        let planes: Vec<PlaneCoding> = (0..p)
+            .map(|i| match i {
+                1 => PlaneCoding::Constant(0.75),
+                _ if i == p - 1 => PlaneCoding::Absent,
+                _ => PlaneCoding::Coded(PlaneQuant {
+                    scale: 0.5 + i as f32,
+                    bias: -(i as f32) / 4.0,
+                }),
+            })
+            .collect();
+        let codes = (0..p * n)
+            .map(|i| {
+                let plane = i / n;
+                if matches!(planes[plane], PlaneCoding::Coded(_)) {
+                    ((i as u32 * 2654435761) % (top + 1)) as u16
+                } else {
+                    0
+                }
+            })
+            .collect();
+        LadderTile {
+            rung,
+            bits,
+            core_width: 2,
+            core_height: 2,
+            border: Borders {
+                left: 1,
+                top: 0,
+                right: 0,
+                bottom: 0,
+            },
+            planes,
+            codes,
+        }
+    }
+
+    #[test]
+    fn ladder_tiles_round_trip_every_rung_and_depth() {
+        use crate::model::ladder::Basis;
+        for rung in [
+            Rung::Ptm,
+            Rung::Lrgb(Basis::Hsh9),
+            Rung::TwoLobe(Basis::Hsh16),
+            Rung::Rgb(Basis::Hsh16),
+            Rung::Rgb(Basis::Poly3),
+            Rung::Lrgb(Basis::Poly4),
+        ] {
+            for bits in [Bits::B8, Bits::B16] {
+                let t = ladder(rung, bits);
+                let p = rung.coefficients();
+                let raw = encode_raw_ladder(&t);
+                assert_eq!(raw.len(), 20 + 12 * p + p * 6 * bits.bytes(), "{}", rung.name());
+                assert_eq!(
+                    &raw[..8],
+                    &[
+                        b'R',
+                        b'L',
+                        b'R',
+                        b'W',
+                        3,
+                        bits.count() as u8,
+                        p as u8,
+                        rung.level()
+                    ]
+                );
+                assert_eq!(
+                    &raw[8..20],
+                    &[3, 0, 2, 0, 1, 0, 0, 0, basis_id(rung.basis()), 0, 0, 0]
+                );
+                let h = parse_raw_ladder(&raw).unwrap();
+                assert_eq!(
+                    (h.rung, h.bits, h.width, h.height, h.border),
+                    (rung, bits, 3, 2, t.border)
+                );
+                assert_eq!(h.planes_offset, 20 + 12 * p);
+                assert_eq!(h.planes_offset % 4, 0);
+                // each plane's mode and the numbers it decodes with
+                let want: Vec<(u8, PlaneQuant)> = t
+                    .planes
+                    .iter()
+                    .map(|c| {
+                        let mode = match c {
+                            PlaneCoding::Coded(_) => MODE_CODED,
+                            PlaneCoding::Constant(_) => MODE_CONSTANT,
+                            PlaneCoding::Absent => MODE_ABSENT,
+                        };
+                        (mode, c.as_quant())
+                    })
+                    .collect();
+                assert_eq!(h.planes, want);
+                assert_eq!(
+                    h.planes[1].1,
+                    PlaneQuant {
+                        scale: 1.0,
+                        bias: -0.75
+                    }
+                );
+                assert_eq!(
+                    h.planes[p - 1],
+                    (
+                        MODE_ABSENT,
+                        PlaneQuant {
+                            scale: 1.0,
+                            bias: 0.0
+                        }
+                    )
+                );
+                // the codes, planar in storage order
+                let codes: Vec<u16> = match bits {
+                    Bits::B8 => raw[h.planes_offset..].iter().map(|&b| b as u16).collect(),
+                    Bits::B16 => raw[h.planes_offset..]
+                        .chunks_exact(2)
+                        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                        .collect(),
+                };
+                assert_eq!(codes, t.codes, "{} {bits:?}", rung.name());
+            }
+        }
+    }
+
+    #[test]
+    fn bad_ladder_headers_are_refused() {
+        use crate::model::ladder::Basis;
+        let raw = encode_raw_ladder(&ladder(Rung::TwoLobe(Basis::Hsh9), Bits::B8));
+        // 3 + 2·9 = 21 planes
+        assert_eq!(raw[6], 21);
+        let header = |bad: &[u8]| matches!(parse_raw_ladder(bad), Err(RawTileError::BadHeader(_)));
+        assert_eq!(
+            parse_raw_ladder(&raw[..19]),
+            Err(RawTileError::WrongLength {
+                expected: 20,
+                found: 19
+            })
+        );
+        assert_eq!(
+            parse_raw_ladder(&raw[..raw.len() - 1]),
+            Err(RawTileError::WrongLength {
+                expected: raw.len(),
+                found: raw.len() - 1
+            })
+        );
+        let mut long = raw.clone();
+        long.push(0);
+        assert!(matches!(
+            parse_raw_ladder(&long),
+            Err(RawTileError::WrongLength { .. })
+        ));
+        let set = |at: usize, v: u8| {
+            let mut b = raw.clone();
+            b[at] = v;
+            b
+        };
+        assert_eq!(parse_raw_ladder(&set(1, b'X')), Err(RawTileError::BadMagic));
+        assert_eq!(parse_raw_ladder(&set(4, 2)), Err(RawTileError::BadVersion(2)));
+        assert!(header(&set(5, 12)), "bits");
+        assert!(header(&set(6, 20)), "a plane count the rung does not have");
+        assert!(header(&set(7, 0)), "rung 0");
+        assert!(header(&set(7, 5)), "rung 5");
+        assert!(header(&set(16, 0)), "rung 3 with the biquadratic");
+        assert!(header(&set(16, 5)), "basis 5");
+        assert!(header(&set(17, 1)), "reserved header byte");
+        assert!(header(&set(20, 3)), "plane 0 mode 3");
+        assert!(header(&set(20 + 12 * 4 + 2, 1)), "plane 4 reserved byte");
+        let mut nan = raw.clone();
+        nan[20 + 12 * 2 + 4..20 + 12 * 2 + 8].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(header(&nan), "a NaN scale");
+        let mut inf = raw.clone();
+        inf[20 + 12 * 2 + 8..20 + 12 * 2 + 12].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        assert!(header(&inf), "an infinite bias");
+        let mut empty = raw.clone();
+        empty[8..10].copy_from_slice(&0u16.to_le_bytes());
+        empty.truncate(20 + 12 * 21);
+        assert!(header(&empty), "a stored width of 0");
+        // rung 1 takes basis 0 only: a ptm tile claiming hsh9
+        let ptm = encode_raw_ladder(&ladder(Rung::Ptm, Bits::B16));
+        let mut bad = ptm.clone();
+        bad[16] = 1;
+        assert!(header(&bad));
+        assert!(parse_raw_ladder(&ptm).is_ok());
+        // the version-1/2 reader points at this one
+        assert!(matches!(parse_raw_header(&raw), Err(RawTileError::BadHeader(_))));
     }
 }

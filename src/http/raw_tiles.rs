@@ -5,7 +5,9 @@
 //! `Content-Encoding` the client accepts (zstd, then gzip), so a browser or an
 //! engine gets planes it can upload as they are, with no codec of its own.
 //! Like every tile it is immutable: a strong ETag per representation,
-//! `Cache-Control: immutable`, 304 on a matching `If-None-Match`.
+//! `Cache-Control: immutable`, 304 on a matching `If-None-Match`. A
+//! model-ladder tile (version 3) answers its own raw form (§8.1): every
+//! plane of its rung, so `planes` may only be absent or `all` there.
 
 use std::io::Write;
 use std::sync::Arc;
@@ -20,7 +22,7 @@ use super::params::{parse_level, parse_planes, parse_tile_coordinate, QueryMap};
 use super::textures::ready_archive;
 use super::{AppState, CachedBody};
 use crate::archive::ArchiveError;
-use crate::codec::raw_tile::encode_raw;
+use crate::codec::raw_tile::{encode_raw, encode_raw_ladder};
 use crate::codec::tile::{decode_tile_groups, GroupSet, TileGeometry};
 
 /// Content codings of the raw form, best first.
@@ -105,7 +107,9 @@ pub async fn raw_tile(
     );
     let open = ready_archive(&state, &id).await?;
     let m = &open.index.manifest;
-    m.require_ptm("the raw tile route (the viewer's planes)")?;
+    if m.is_ladder() {
+        return ladder_raw_tile(&state, open, asked, (level, x, y), &headers).await;
+    }
     let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
     let geom = TileGeometry::for_tile(info.width, info.height, m.tile_size, m.border, x, y)
         .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
@@ -145,31 +149,76 @@ pub async fn raw_tile(
             {
                 return Err(ArchiveError::Corrupt(format!("tile {level}/{x}/{y} holds no planes")).into());
             }
-            let raw = encode_raw(&tile);
-            // One strong ETag per representation: the identity bytes' hash,
-            // marked with the coding.
-            let base = etag_of(&raw);
-            let etag = match coding.name() {
-                Some(c) => format!("{}-{c}\"", base.trim_end_matches('"')),
-                None => base,
-            };
-            let bytes = coding
-                .compress(raw)
-                .map_err(|e| ApiError::internal(format!("compressing tile {level}/{x}/{y}: {e}")))?;
-            Ok(CachedBody {
-                bytes: bytes.into(),
-                etag,
-            })
+            coded_body(encode_raw(&tile), coding, (level, x, y))
         })
         .await
         .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
-    let mut response = cached_response(&headers, &body, "application/vnd.relume.raw-tile", &[]);
+    Ok(raw_response(&headers, &body, coding))
+}
+
+/// The body of one representation: the raw bytes compressed for the wire,
+/// with one strong ETag per representation (the identity bytes' hash,
+/// marked with the coding).
+fn coded_body(raw: Vec<u8>, coding: Coding, (level, x, y): (u32, u32, u32)) -> Result<CachedBody, ApiError> {
+    let base = etag_of(&raw);
+    let etag = match coding.name() {
+        Some(c) => format!("{}-{c}\"", base.trim_end_matches('"')),
+        None => base,
+    };
+    let bytes = coding
+        .compress(raw)
+        .map_err(|e| ApiError::internal(format!("compressing tile {level}/{x}/{y}: {e}")))?;
+    Ok(CachedBody {
+        bytes: bytes.into(),
+        etag,
+    })
+}
+
+fn raw_response(headers: &HeaderMap, body: &CachedBody, coding: Coding) -> Response {
+    let mut response = cached_response(headers, body, "application/vnd.relume.raw-tile", &[]);
     let h = response.headers_mut();
     h.insert(header::VARY, HeaderValue::from_static("accept-encoding"));
     if let Some(c) = coding.name() {
         h.insert(header::CONTENT_ENCODING, HeaderValue::from_static(c));
     }
-    Ok(response)
+    response
+}
+
+/// The raw form of a version-3 tile (docs/FORMAT.md §8.1), decoded by the
+/// ladder reader (which checks its geometry against the manifest's).
+async fn ladder_raw_tile(
+    state: &Arc<AppState>,
+    open: Arc<super::OpenArchive>,
+    asked: Option<&str>,
+    (level, x, y): (u32, u32, u32),
+    headers: &HeaderMap,
+) -> Result<Response, ApiError> {
+    if let Some(a) = asked.filter(|a| a.trim() != "all") {
+        return Err(ApiError::new(
+            axum::http::StatusCode::BAD_REQUEST,
+            "bad_planes",
+            format!(
+                "planes '{}': a model-ladder tile's raw form holds every plane of its rung; \
+                 ask without planes (or planes=all)",
+                a.chars().take(64).collect::<String>()
+            ),
+        ));
+    }
+    let range = open
+        .index
+        .tile_range(level, x, y)?
+        .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
+    let payload = open.source.read_range_async(range).await?;
+    let coding = Coding::negotiate(headers);
+    let body = state
+        .cpu
+        .run(move || -> Result<CachedBody, ApiError> {
+            let tile = crate::archive::decode_ladder_payload(&open.index, &payload, level, x, y)?;
+            coded_body(encode_raw_ladder(&tile), coding, (level, x, y))
+        })
+        .await
+        .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+    Ok(raw_response(headers, &body, coding))
 }
 
 #[cfg(test)]

@@ -47,6 +47,7 @@ static ASSETS: &[Asset] = &[
     asset!("tiles.js", JS),
     asset!("gl.js", JS),
     asset!("light.js", JS),
+    asset!("ladder.js", JS),
     asset!("fallback.js", JS),
 ];
 

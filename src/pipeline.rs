@@ -111,6 +111,11 @@ pub struct FitOptions {
     /// ([`fit_to_archive_streamed`]): no whole-image map is held. Takes
     /// precedence over `storage` (the budget is not streamed yet).
     pub per_tile: bool,
+    /// The model (`relume fit --model`, the upload's `model`): the paper's
+    /// biquadratic (the default, versions 1 and 2), or a model-ladder
+    /// archive (version 3, docs/FORMAT.md §9) written by
+    /// [`ladder::fit_ladder_to_file`] ([`upload_to_file`] dispatches).
+    pub model: ladder::ModelChoice,
 }
 
 /// How a texture's maps are stored.
@@ -149,6 +154,7 @@ impl Default for FitOptions {
             normals: true,
             storage: DEFAULT_STORAGE,
             per_tile: false,
+            model: ladder::ModelChoice::Ptm,
         }
     }
 }
@@ -329,6 +335,35 @@ pub fn upload_to_archive(
     } else {
         Ok(fit_to_archive(upload, opts, progress, out)?.0)
     }
+}
+
+/// [`upload_to_archive`] into a file, or, when `opts.model` is a ladder
+/// model, the ladder fit of a capture ([`ladder::fit_ladder_to_file`]; an
+/// imported `.ptm`, `.rti` or normal-map bundle holds no photos to fit a
+/// ladder from, so it is refused).
+pub fn upload_to_file(
+    upload: &Path,
+    opts: &FitOptions,
+    progress: &dyn Progress,
+    file: &mut std::fs::File,
+) -> Result<Manifest, PipelineError> {
+    if opts.model == ladder::ModelChoice::Ptm {
+        let mut out = std::io::BufWriter::new(&mut *file);
+        let manifest = upload_to_archive(upload, opts, progress, &mut out)?;
+        out.flush().map_err(ArchiveError::Io)?;
+        return Ok(manifest);
+    }
+    let imported = is_ptm_file(upload).map_err(ArchiveError::Io)?
+        || is_rti_file(upload).map_err(ArchiveError::Io)?
+        || is_normal_bundle(upload).map_err(ArchiveError::Io)?;
+    if imported {
+        return Err(PipelineError::Archive(ArchiveError::BadInput(format!(
+            "model '{}' fits a model ladder from a capture's photos: an imported PTM, RTI or \
+             normal-map bundle has none (upload it with model=ptm)",
+            opts.model.name()
+        ))));
+    }
+    Ok(ladder::fit_ladder_to_file(upload, opts, opts.model, progress, file)?.0)
 }
 
 /// Imports an HP PTM (any format [`crate::interchange::ptm`] reads) as a

@@ -200,8 +200,8 @@ const UNAVAILABLE: StatusCode = StatusCode::SERVICE_UNAVAILABLE;
 fn status_of(code: &str) -> (StatusCode, Option<u64>) {
     let status = match code {
         "bad_light" | "bad_region" | "bad_bits" | "bad_color_mode" | "bad_level" | "bad_body"
-        | "duplicate_file" | "bad_parameter" | "bad_tile_size" | "unsupported_ptm" | "bad_ptm"
-        | "unsupported_rti" | "bad_rti" | "bad_map" | "bad_normal" | "map_size_mismatch"
+        | "duplicate_file" | "bad_parameter" | "bad_tile_size" | "bad_model" | "unsupported_ptm"
+        | "bad_ptm" | "unsupported_rti" | "bad_rti" | "bad_map" | "bad_normal" | "map_size_mismatch"
         | "bad_maps_form" => BAD,
         "payload_too_large" | "too_many_entries" | "too_many_images" | "too_many_pixels" | "too_large" => {
             StatusCode::PAYLOAD_TOO_LARGE

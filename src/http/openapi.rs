@@ -256,6 +256,7 @@ fn paths_document() -> Value {
                         query("tile", "Tile size, a power of two in 16..=4096 (default 256).", json!({"type": "integer"})),
                         query("normals", "on (default): store the capture's photometric-stereo normals (the normal plane group) when the lights span three directions; off: store none.", json!({"type": "string", "enum": ["on", "off"]})),
                         query("max_error", "The error budget (docs/FORMAT.md §5.3): a number ≥ 0, the RMSE in 8-bit units (per channel, over the hemisphere of lights above 10°) that storage may add to the relit image, per tile and level, written as a version-2 archive with per-tile quantisation and its storage summary in the manifest (`storage`); or `lossless`: a version-1 archive. Default: the server's default storage. Anything else is 400 bad_parameter.", json!({"oneOf": [{"type": "number", "minimum": 0}, {"type": "string", "enum": ["lossless"]}], "example": 1.0})),
+                        query("model", "The model, as `relume fit --model` (docs/MODEL.md §3, docs/FORMAT.md §9): ptm (default) the paper's biquadratic (a version-1 or -2 archive); lrgb, twolobe or rgb that rung of the model ladder for every level-0 tile, auto a rung per tile by cross-validation (a version-3 archive: fixed depth per tile at `bits`, no normals, no residual). A capture only (an imported .ptm, .rti or maps form fails its job). Any case. Another name, or a ladder model with max_error, is 400 bad_model.", json!({"type": "string", "enum": crate::jobs::params::MODEL_NAMES})),
                         query("visibility", "public or private (default the server's --default-visibility).", json!({"type": "string", "enum": ["public", "private"]}))
                     ],
                     "requestBody": {"required": true, "content": {
@@ -282,7 +283,7 @@ fn paths_document() -> Value {
                         "400": error("Bad option, unsafe file name (unsafe_path), broken body; a .ptm that cannot be read (bad_ptm) or uses a format or feature relume does not read (unsupported_ptm); an HSH .rti that cannot be read (bad_rti) or of a kind relume does not read (unsupported_rti); \
                                              a maps form: a map that is not a PNG/EXR or has one channel (bad_map), maps of different sizes (map_size_mismatch), \
                                              a bad specular, shininess, normal_convention or normal_encoding (bad_parameter), no normal or maps mixed with capture files (bad_maps_form); \
-                                             a max_error that is not a number ≥ 0 or `lossless` (bad_parameter)."),
+                                             a max_error that is not a number ≥ 0 or `lossless` (bad_parameter); a model that is not ptm, lrgb, twolobe, rgb or auto, or a ladder model with max_error (bad_model)."),
                         "401": error("Missing or wrong token (unauthorized)."),
                         "413": error("Larger than the upload limit (payload_too_large); a .ptm with more texels than the per-image pixel limit (too_large); a map with more pixels than that limit (too_many_pixels)."),
                         "422": error("Not a usable capture (bad archive, .lp, image headers, limits)."),
@@ -303,13 +304,14 @@ fn paths_document() -> Value {
                         query("color", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ColorMode::ALL.map(ColorMode::as_str)})),
                         query("tile", "With hash: fit option filter, as in POST.", json!({"type": "integer"})),
                         query("normals", "With hash: fit option filter, as in POST.", json!({"type": "string", "enum": ["on", "off"]})),
-                        query("max_error", "With hash: fit option filter, as in POST (a number ≥ 0 or `lossless`; anything else is 400 bad_parameter).", json!({"oneOf": [{"type": "number", "minimum": 0}, {"type": "string", "enum": ["lossless"]}]}))
+                        query("max_error", "With hash: fit option filter, as in POST (a number ≥ 0 or `lossless`; anything else is 400 bad_parameter).", json!({"oneOf": [{"type": "number", "minimum": 0}, {"type": "string", "enum": ["lossless"]}]})),
+                        query("model", "With hash: fit option filter, as in POST (400 bad_model as there).", json!({"type": "string", "enum": crate::jobs::params::MODEL_NAMES}))
                     ],
                     "responses": {
                         "200": {"description": "A page.", "content": {"application/json": {"schema": {"type": "object", "properties": {
                             "textures": {"type": "array", "items": {"$ref": "#/components/schemas/TextureSummary"}},
                             "next_cursor": {"type": ["string", "null"]}}}}}},
-                        "400": error("Bad limit or cursor (bad_paging), bad hash or max_error (bad_parameter), bad fit option.")
+                        "400": error("Bad limit or cursor (bad_paging), bad hash or max_error (bad_parameter), bad model (bad_model), bad fit option.")
                     }
                 }
             },
@@ -416,14 +418,17 @@ fn paths_document() -> Value {
                 "get": {
                     "summary": "A tile's codes for GPUs: the raw tile form (docs/FORMAT.md §8)",
                     "description": "16-byte header (RLRW, version, bits, planes, groups, stored size, borders), then the \
-                        planes unfiltered, 8-bit or u16 little-endian. Content-Encoding zstd or gzip as Accept-Encoding \
+                        planes unfiltered, 8-bit or u16 little-endian (version 2: a scale and bias per plane after the header). \
+                        A model-ladder texture's tile is raw version 3 (docs/FORMAT.md §8.1): rung, basis, each plane's mode, \
+                        scale and bias, then every plane of the rung (planes absent or `all` only: 400 bad_planes for a list). \
+                        Content-Encoding zstd or gzip as Accept-Encoding \
                         allows; strong ETag per coding, Vary: Accept-Encoding, Cache-Control immutable.",
                     "parameters": raw_params,
                     "responses": {
                         "200": {"description": "The raw tile.", "content": {"application/vnd.relume.raw-tile": {"schema": {"type": "string", "format": "binary"}}}},
                         "304": {"description": "If-None-Match matched."},
-                        "400": error("bad_level, bad_planes"), "404": error("not_found, no_such_tile, no_such_planes"),
-                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)"), "503": error("overloaded")
+                        "400": error("bad_level, bad_planes (also: a planes list on a model-ladder texture)"), "404": error("not_found, no_such_tile, no_such_planes"),
+                        "409": error("not_ready"), "503": error("overloaded")
                     }
                 }
             },

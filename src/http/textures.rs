@@ -30,6 +30,7 @@ pub async fn upload(
     let mut options = jobs::params::parse(q.get("bits"), q.get("color"), q.get("tile"))?;
     jobs::params::parse_normals(&mut options, q.get("normals"))?;
     jobs::params::parse_max_error(&mut options, q.get("max_error"))?;
+    jobs::params::parse_model(&mut options, q.get("model"), q.get("max_error").is_some())?;
     let name = q.get("name").map(str::to_string).filter(|n| !n.is_empty());
     let visibility = match q.get("visibility") {
         None | Some("") => state.config.default_visibility,
@@ -518,13 +519,18 @@ async fn by_hash(
 ) -> Result<Response, ApiError> {
     let sha256 = parse_sha256(hash)?;
     let (bits, color, tile) = (q.get("bits"), q.get("color"), q.get("tile"));
-    let (normals, max_error) = (q.get("normals"), q.get("max_error"));
-    let chosen =
-        bits.is_some() || color.is_some() || tile.is_some() || normals.is_some() || max_error.is_some();
+    let (normals, max_error, model) = (q.get("normals"), q.get("max_error"), q.get("model"));
+    let chosen = bits.is_some()
+        || color.is_some()
+        || tile.is_some()
+        || normals.is_some()
+        || max_error.is_some()
+        || model.is_some();
     let fit_key = if chosen {
         let mut options = jobs::params::parse(bits, color, tile)?;
         jobs::params::parse_normals(&mut options, normals)?;
         jobs::params::parse_max_error(&mut options, max_error)?;
+        jobs::params::parse_model(&mut options, model, max_error.is_some())?;
         Some(jobs::params::key(&options))
     } else {
         None

@@ -26,6 +26,7 @@ impl JobError {
             JobError::Model(m) => model_code(m),
             JobError::BadOption { .. } => "bad_parameter",
             JobError::BadTileSize(_) => "bad_tile_size",
+            JobError::BadModel(_) => "bad_model",
             JobError::Pipeline(p) => pipeline_code(p),
             JobError::QueueFull { .. } => "overloaded",
             JobError::BadStoredOptions { .. } | JobError::EncodeOptions(_) => "database_error",

@@ -58,6 +58,10 @@ pub enum JobError {
     /// An upload option that does not parse (e.g. `bits=x`).
     #[error("option {name}='{value}' is not valid")]
     BadOption { name: &'static str, value: String },
+    /// The upload's `model` is not a model name (`ptm`, `lrgb`, `twolobe`,
+    /// `rgb`, `auto`), or a ladder model with an option it does not take.
+    #[error("{0}")]
+    BadModel(String),
     /// A tile size outside what the archive supports.
     #[error("tile size {0} is not a power of two in 16..=4096")]
     BadTileSize(u32),

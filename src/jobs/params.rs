@@ -1,5 +1,5 @@
 //! The fit options a client chooses at upload (`bits`, `color`, `tile`,
-//! `normals`, `max_error`): their
+//! `normals`, `max_error`, `model`): their
 //! parsing into [`FitOptions`], the canonical text of the chosen part (part of
 //! a texture's identity, so that the same capture with the same options is
 //! fitted once), and the JSON a job row stores of it.
@@ -7,7 +7,8 @@
 //! There is one options type, `pipeline::FitOptions`; a job row stores only
 //! what a client chose (bits, colour mode, value space, tile size, border,
 //! whether the capture's normals are stored, written only when off, and the
-//! error budget, written only when one was chosen).
+//! error budget, written only when one was chosen, and the model, written
+//! only when it is a model ladder).
 //! The rest (rcond, mip filter, zstd level, limits, batch) is the server's and
 //! takes its defaults when a worker reads the row back; title and source hash
 //! come from the texture row.
@@ -16,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::JobError;
 use crate::model::{Bits, ColorMode, ValueSpace};
+use crate::pipeline::ladder::ModelChoice;
 use crate::pipeline::{FitOptions, Storage};
 
 /// The stored part of [`FitOptions`], as the JSON of the job row (field names
@@ -34,6 +36,53 @@ struct StoredOptions {
     /// (`Storage::Lossless`, and rows written before budgets existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     max_error: Option<f32>,
+    /// A model ladder's name as the manifest records it (`auto`,
+    /// `lrgb-hsh16`, …, [`ModelChoice::name`]); absent for `ptm`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    model: Option<String>,
+}
+
+/// The names the upload's `model` takes: `relume fit --model`'s.
+pub const MODEL_NAMES: [&str; 5] = ["ptm", "lrgb", "twolobe", "rgb", "auto"];
+
+/// The upload's `model` value (`relume fit --model`'s names, any case):
+/// `ptm` (the default) keeps the biquadratic archive, `lrgb`, `twolobe`,
+/// `rgb` and `auto` fit a model-ladder archive (docs/FORMAT.md §9). A
+/// ladder archive has fixed depths per tile, so it takes no `max_error`
+/// (`max_error_given`): 400 `bad_model` for that and for an unknown name.
+pub fn parse_model(
+    options: &mut FitOptions,
+    value: Option<&str>,
+    max_error_given: bool,
+) -> Result<(), JobError> {
+    let Some(v) = value else { return Ok(()) };
+    let shown: String = v.chars().take(64).collect();
+    let choice = ModelChoice::parse(&v.trim().to_ascii_lowercase()).ok_or_else(|| {
+        JobError::BadModel(format!(
+            "model '{shown}' is not one of {}",
+            MODEL_NAMES.join(", ")
+        ))
+    })?;
+    if choice != ModelChoice::Ptm {
+        if max_error_given {
+            return Err(JobError::BadModel(format!(
+                "model '{shown}' writes a model-ladder archive (fixed depth per tile at bits): \
+                 max_error applies to model=ptm only"
+            )));
+        }
+        // the ladder writer has no budget: one key for every such upload
+        options.storage = Storage::Lossless;
+    }
+    options.model = choice;
+    Ok(())
+}
+
+/// The model a stored name ([`ModelChoice::name`]) is, if it is one.
+fn model_of_name(name: &str) -> Option<ModelChoice> {
+    MODEL_NAMES
+        .iter()
+        .filter_map(|n| ModelChoice::parse(n))
+        .find(|c| c.name() == name)
 }
 
 fn normals_default() -> bool {
@@ -110,12 +159,12 @@ pub fn parse(bits: Option<&str>, color: Option<&str>, tile: Option<&str>) -> Res
 }
 
 /// Canonical text of the options a client chooses: equal choices give equal
-/// keys. `;normals=off` is appended only when normals are off, and
-/// `;max_error=E` only for a budget, so the keys of textures fitted before
-/// either existed keep their text.
+/// keys. `;normals=off` is appended only when normals are off,
+/// `;max_error=E` only for a budget and `;model=NAME` only for a model
+/// ladder, so the keys of textures fitted before any existed keep their text.
 pub fn key(options: &FitOptions) -> String {
     format!(
-        "bits={};color={};space={};tile={};border={}{}{}",
+        "bits={};color={};space={};tile={};border={}{}{}{}",
         options.bits.count(),
         options.color.as_str(),
         options.space.as_str(),
@@ -125,6 +174,10 @@ pub fn key(options: &FitOptions) -> String {
         match options.storage {
             Storage::Lossless => String::new(),
             Storage::Budget(e) => format!(";max_error={e}"),
+        },
+        match options.model {
+            ModelChoice::Ptm => String::new(),
+            m => format!(";model={}", m.name()),
         }
     )
 }
@@ -142,6 +195,7 @@ pub fn to_json(options: &FitOptions) -> Result<String, JobError> {
             Storage::Lossless => None,
             Storage::Budget(e) => Some(e),
         },
+        model: (options.model != ModelChoice::Ptm).then(|| options.model.name()),
     };
     serde_json::to_string(&stored).map_err(|e| JobError::EncodeOptions(e.to_string()))
 }
@@ -153,7 +207,15 @@ pub fn from_json(job: uuid::Uuid, text: &str) -> Result<FitOptions, JobError> {
         job,
         reason: e.to_string(),
     })?;
+    let model = match s.model.as_deref() {
+        None => ModelChoice::Ptm,
+        Some(name) => model_of_name(name).ok_or_else(|| JobError::BadStoredOptions {
+            job,
+            reason: format!("model '{name}' is not a model"),
+        })?,
+    };
     Ok(FitOptions {
+        model,
         bits: s.bits,
         color: s.color,
         space: s.space,
@@ -272,6 +334,63 @@ mod tests {
                 id,
                 r#"{"bits":"16","color":"auto","space":"encoded","tile_size":256}"#
             ),
+            Err(JobError::BadStoredOptions { .. })
+        ));
+    }
+
+    #[test]
+    fn model_is_parsed_keyed_stored_and_refused() {
+        use crate::model::ladder::{Rung, LADDER_BASIS};
+        let id = uuid::Uuid::nil();
+        let plain = parse(None, None, None).unwrap();
+        // ptm (any case) is the default: key and row unchanged
+        let mut ptm = plain.clone();
+        parse_model(&mut ptm, Some(" PTM"), false).unwrap();
+        assert_eq!(ptm.model, ModelChoice::Ptm);
+        assert_eq!(
+            (key(&ptm), to_json(&ptm).unwrap()),
+            (key(&plain), to_json(&plain).unwrap())
+        );
+        for (name, want) in [
+            ("lrgb", ModelChoice::Rung(Rung::Lrgb(LADDER_BASIS))),
+            ("TwoLobe", ModelChoice::Rung(Rung::TwoLobe(LADDER_BASIS))),
+            ("rgb", ModelChoice::Rung(Rung::Rgb(LADDER_BASIS))),
+            ("auto", ModelChoice::Auto),
+        ] {
+            let mut o = plain.clone();
+            parse_model(&mut o, Some(name), false).unwrap();
+            assert_eq!(o.model, want, "{name}");
+            assert_eq!(key(&o), format!("{};model={}", key(&plain), want.name()));
+            let row = to_json(&o).unwrap();
+            assert!(
+                row.ends_with(&format!(r#","model":"{}"}}"#, want.name())),
+                "{row}"
+            );
+            assert_eq!(from_json(id, &row).unwrap().model, want, "{row}");
+        }
+        let mut auto = plain.clone();
+        parse_model(&mut auto, Some("auto"), false).unwrap();
+        assert_eq!(
+            key(&auto),
+            "bits=8;color=auto;space=encoded;tile=256;border=1;model=auto"
+        );
+        // unknown names, and a budget with a ladder model
+        for bad in ["hsh", "", "ptm2", "lrgb-hsh16"] {
+            let err = parse_model(&mut plain.clone(), Some(bad), false).unwrap_err();
+            assert!(matches!(err, JobError::BadModel(_)), "{bad}: {err}");
+            assert_eq!(err.code(), "bad_model");
+            assert!(err.to_string().contains("ptm, lrgb, twolobe, rgb, auto"), "{err}");
+        }
+        let err = parse_model(&mut plain.clone(), Some("auto"), true).unwrap_err();
+        assert!(
+            err.to_string().contains("max_error applies to model=ptm only"),
+            "{err}"
+        );
+        parse_model(&mut plain.clone(), Some("ptm"), true).unwrap();
+        // a row naming no model is refused, not silently read as ptm
+        let row = r#"{"bits":"8","color":"auto","space":"encoded","tile_size":256,"border":1,"model":"hsh"}"#;
+        assert!(matches!(
+            from_json(id, row),
             Err(JobError::BadStoredOptions { .. })
         ));
     }

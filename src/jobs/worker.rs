@@ -1,5 +1,5 @@
 //! The worker pool: `concurrency` tasks that claim queued jobs and run
-//! `pipeline::upload_to_archive` (a fit, or a `.ptm` import) on a blocking thread.
+//! `pipeline::upload_to_file` (a fit, a model-ladder fit, or a `.ptm` import) on a blocking thread.
 //!
 //! A running job reports progress through [`pipeline::Progress`] into shared
 //! state; a companion task writes it to the job row at most every
@@ -205,12 +205,8 @@ async fn fit(
         .join(format!("archive-{}-{}.partial", job.id, job.attempts));
     let out_path = partial.clone();
     let fitted = tokio::task::spawn_blocking(move || -> Result<String, JobError> {
-        let file = std::fs::File::create(&out_path).map_err(|e| JobError::io(&out_path, e))?;
-        let mut out = std::io::BufWriter::new(file);
-        let manifest = pipeline::upload_to_archive(&capture.path, &options, &*progress, &mut out)?;
-        let file = out
-            .into_inner()
-            .map_err(|e| JobError::io(&out_path, e.into_error()))?;
+        let mut file = std::fs::File::create(&out_path).map_err(|e| JobError::io(&out_path, e))?;
+        let manifest = pipeline::upload_to_file(&capture.path, &options, &*progress, &mut file)?;
         file.sync_all().map_err(|e| JobError::io(&out_path, e))?;
         drop(capture);
         serde_json::to_string(&manifest).map_err(|e| JobError::Crashed(format!("manifest: {e}")))

@@ -340,7 +340,8 @@ pub fn upload_to_archive(
 /// [`upload_to_archive`] into a file, or, when `opts.model` is a ladder
 /// model, the ladder fit of a capture ([`ladder::fit_ladder_to_file`]; an
 /// imported `.ptm`, `.rti` or normal-map bundle holds no photos to fit a
-/// ladder from, so it is refused).
+/// ladder from, so it is refused). `file` must be open for reading as well
+/// as writing (the archive writer behind the ladder's reads the file back).
 pub fn upload_to_file(
     upload: &Path,
     opts: &FitOptions,

@@ -1,7 +1,8 @@
 //! The HTTP routes on a model-ladder texture (version 3, docs/FORMAT.md
 //! §9.6): the relit routes render it exactly as `relume relight`'s path,
-//! the stored tile is served as stored, and the routes that read the
-//! biquadratic only answer 409 `model_not_supported`.
+//! the stored tile is served as stored, its raw form is version 3 (§8.1)
+//! with the stored tile's planes, the routes that read the biquadratic only
+//! answer 409 `model_not_supported`, and an upload with `model=` fits one.
 
 mod common;
 
@@ -39,8 +40,7 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
     .unwrap()
     .capture;
     // a texture fitted by the server, its stored archive then replaced by
-    // the ladder archive of the same capture (the API cannot ask for a
-    // ladder fit yet)
+    // the ladder archive `relume fit --model auto` writes of the same capture
     let up = s.upload("?tile=32", std::fs::read(&capture).unwrap()).await;
     assert_eq!(up.status, StatusCode::ACCEPTED, "{}", up.text());
     let ids = up.json();
@@ -131,7 +131,6 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
     for uri in [
         format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/90/default.png"),
         format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/0/gray.png"),
-        format!("/v1/textures/{tid}/tiles/0/0/0/raw"),
         format!("/v1/textures/{tid}/normals/0/0/0.png"),
         format!("/v1/textures/{tid}/relight/info.json"),
     ] {
@@ -145,6 +144,180 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
         };
         assert_eq!(code, "model_not_supported", "{uri}");
         assert!(r.text().contains("model ladder 'auto'"), "{uri}: {}", r.text());
+    }
+    s.stop().await;
+}
+
+/// The stored archive of a texture of the test server, opened.
+fn stored_archive(s: &TestServer, tid: &str) -> (std::fs::File, relume::archive::ArchiveIndex) {
+    let folder = s.dir.path().join("textures").join(tid);
+    let stored: Vec<_> = std::fs::read_dir(&folder)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "pmtiles"))
+        .collect();
+    assert_eq!(stored.len(), 1, "{stored:?}");
+    let src = std::fs::File::open(&stored[0]).unwrap();
+    let index = relume::archive::open(&src).unwrap();
+    (src, index)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_upload_with_a_model_fits_a_ladder_whose_raw_tiles_are_its_stored_planes() {
+    use relume::codec::raw_tile::{parse_raw_ladder, RAW_VERSION_3};
+    let s = TestServer::start(|_| {}).await;
+    let work = tempfile::tempdir().unwrap();
+    let capture = write_capture(
+        &SynthOptions {
+            scene: Scene::Bumps,
+            size: 64,
+            lights: Some(24),
+            held: 0,
+            ambient: false,
+            seed: 2,
+            format: ImageFormat::Png8,
+        },
+        &work.path().join("bumps.zip"),
+    )
+    .unwrap()
+    .capture;
+    let zip = std::fs::read(&capture).unwrap();
+
+    // model= is validated before anything is stored: 400 bad_model
+    for query in ["?model=hsh", "?model=auto&max_error=1", "?model="] {
+        let r = s.upload(query, zip.clone()).await;
+        assert_eq!(r.status, StatusCode::BAD_REQUEST, "{query}: {}", r.text());
+        assert_eq!(r.code(), "bad_model", "{query}");
+    }
+    let r = s
+        .get(&format!("/v1/textures?hash={}&model=x", "a".repeat(64)))
+        .await;
+    assert_eq!(
+        (r.status, r.code()),
+        (StatusCode::BAD_REQUEST, "bad_model".to_string())
+    );
+
+    // twolobe for every level-0 tile, auto a rung per tile: both version 3
+    let mut ids = Vec::new();
+    for (model, choice) in [("twolobe", "twolobe-hsh16"), ("AUTO", "auto")] {
+        let up = s.upload(&format!("?tile=32&model={model}"), zip.clone()).await;
+        assert_eq!(up.status, StatusCode::ACCEPTED, "{}", up.text());
+        let job = s.wait_job(up.json()["job_id"].as_str().unwrap()).await;
+        assert_eq!(job["state"], "succeeded", "{job}");
+        let tid = up.json()["texture_id"].as_str().unwrap().to_string();
+        let m = s.get(&format!("/v1/textures/{tid}")).await.json();
+        assert_eq!(
+            (m["version"].as_u64(), m["model"]["choice"].as_str()),
+            (Some(3), Some(choice)),
+            "{m}"
+        );
+        ids.push(tid);
+    }
+    // the same capture and model again: the texture already there
+    let again = s.upload("?tile=32&model=auto", zip.clone()).await;
+    assert_eq!(again.status, StatusCode::OK, "{}", again.text());
+    assert_eq!(again.json()["texture_id"].as_str(), Some(ids[1].as_str()));
+    let plain = s.upload("?tile=32", zip.clone()).await;
+    assert_eq!(
+        plain.status,
+        StatusCode::ACCEPTED,
+        "ptm is another texture: {}",
+        plain.text()
+    );
+
+    for tid in &ids {
+        let (src, index) = stored_archive(&s, tid);
+        let m = &index.manifest;
+        let mut rungs = std::collections::BTreeSet::new();
+        for level in [0u32, 1] {
+            let info = m.level(level).unwrap();
+            for y in 0..info.tiles_y {
+                for x in 0..info.tiles_x {
+                    let uri = format!("/v1/textures/{tid}/tiles/{level}/{x}/{y}/raw");
+                    let r = s.get(&uri).await;
+                    assert_eq!(r.status, StatusCode::OK, "{uri}: {}", r.text());
+                    assert_eq!(r.headers["content-type"], "application/vnd.relume.raw-tile");
+                    assert!(r.headers.get("content-encoding").is_none());
+                    assert_eq!(r.body[4], RAW_VERSION_3);
+                    let h = parse_raw_ladder(&r.body).unwrap();
+                    let tile = relume::archive::read_ladder_tile(&index, &src, level, x, y).unwrap();
+                    assert_eq!(
+                        (h.rung, h.bits, h.border),
+                        (tile.rung, tile.bits, tile.border),
+                        "{uri}"
+                    );
+                    assert_eq!(
+                        (h.width, h.height),
+                        (tile.stored_width(), tile.stored_height()),
+                        "{uri}"
+                    );
+                    rungs.insert(tile.rung.name());
+                    // every plane decodes to the stored tile's values, exactly
+                    let n = tile.stored_texels();
+                    let bytes = tile.bits.bytes();
+                    let quants = tile.quants();
+                    for (p, &(_, q)) in h.planes.iter().enumerate() {
+                        assert_eq!(q, quants[p], "{uri} plane {p}");
+                        for t in 0..n {
+                            let at = h.planes_offset + (p * n + t) * bytes;
+                            let code = if bytes == 1 {
+                                u16::from(r.body[at])
+                            } else {
+                                u16::from_le_bytes([r.body[at], r.body[at + 1]])
+                            };
+                            let stored = tile.plane(p)[t];
+                            let value =
+                                |c: u16, q: relume::model::PlaneQuant| (f32::from(c) - q.bias) * q.scale;
+                            assert_eq!(
+                                value(code, q),
+                                value(stored, quants[p]),
+                                "{uri} plane {p} texel {t}"
+                            );
+                            assert_eq!(code, stored);
+                        }
+                    }
+                }
+            }
+        }
+        // level 0 of twolobe is that rung; levels ≥ 1 the ptm rung (§9.3)
+        assert!(rungs.contains("ptm"), "{rungs:?}");
+        if m.model.as_ref().unwrap().choice == "twolobe-hsh16" {
+            assert!(rungs.contains("twolobe-hsh16"), "{rungs:?}");
+        }
+
+        // planes=all is the same body; a list is 400 bad_planes (a rung's planes go together)
+        let uri = format!("/v1/textures/{tid}/tiles/0/0/0/raw");
+        let whole = s.get(&uri).await;
+        let all = s.get(&format!("{uri}?planes=all")).await;
+        assert_eq!((all.status, &all.body), (StatusCode::OK, &whole.body));
+        let r = s.get(&format!("{uri}?planes=color,coef")).await;
+        assert_eq!(
+            (r.status, r.code()),
+            (StatusCode::BAD_REQUEST, "bad_planes".to_string()),
+            "{}",
+            r.text()
+        );
+        // compressed on the wire when asked, its own strong ETag; 304 on a match
+        let z = s
+            .call(
+                axum::http::Request::get(&uri)
+                    .header("accept-encoding", "zstd")
+                    .body(axum::body::Body::empty())
+                    .unwrap(),
+            )
+            .await;
+        assert_eq!(z.headers["content-encoding"], "zstd");
+        assert_eq!(zstd::decode_all(&z.body[..]).unwrap(), whole.body.to_vec());
+        assert_ne!(z.headers["etag"], whole.headers["etag"]);
+        let cached = s
+            .call(
+                axum::http::Request::get(&uri)
+                    .header("if-none-match", whole.headers["etag"].clone())
+                    .body(axum::body::Body::empty())
+                    .unwrap(),
+            )
+            .await;
+        assert_eq!(cached.status, StatusCode::NOT_MODIFIED);
     }
     s.stop().await;
 }

@@ -205,7 +205,14 @@ async fn fit(
         .join(format!("archive-{}-{}.partial", job.id, job.attempts));
     let out_path = partial.clone();
     let fitted = tokio::task::spawn_blocking(move || -> Result<String, JobError> {
-        let mut file = std::fs::File::create(&out_path).map_err(|e| JobError::io(&out_path, e))?;
+        // read and write: the ladder writer reads its tiles back (pipeline::upload_to_file)
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&out_path)
+            .map_err(|e| JobError::io(&out_path, e))?;
         let manifest = pipeline::upload_to_file(&capture.path, &options, &*progress, &mut file)?;
         file.sync_all().map_err(|e| JobError::io(&out_path, e))?;
         drop(capture);

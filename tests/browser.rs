@@ -6,6 +6,9 @@
 //!   `GET /relight` of the same region, level and light within max |diff| ≤ 2
 //!   and RMSE ≤ 0.5 (8-bit), for a coarse whole-texture view, a zoomed level-0
 //!   region crossing tile borders, and an oblique light with k ≠ 1.
+//! - The same for model-ladder textures (uploaded with `model=lrgb`,
+//!   `twolobe`, `rgb` and `auto`): the shader evaluates each tile's rung from
+//!   its raw version-3 form (docs/FORMAT.md §8.1) as `/relight` does (§9.4).
 //! - The tiles a view requests are exactly those of its level under the
 //!   screen, at a level with at most 2 texels per screen pixel.
 //! - OpenSeadragon (npm) opens a relume IIIF info.json with a light in the
@@ -390,6 +393,127 @@ fn viewer_pixels_equal_the_server_relight_and_tile_requests_are_bounded() {
             requested.len()
         );
         assert!(max <= 2 && rmse <= 0.5, "{}: max {max}, RMSE {rmse}", case.name);
+    }
+}
+
+#[test]
+fn viewer_pixels_equal_the_server_relight_on_every_rung_of_the_model_ladder() {
+    if !can_run() {
+        return;
+    }
+    use relume::synth::{ImageFormat, SynthOptions};
+    let dir = tempfile::tempdir().unwrap();
+    // a glossy scene with 40 lights (enough for rung 4's 48 coefficients)
+    let zip = dir.path().join("slippery.zip");
+    let side = 128u32;
+    relume::synth::write_capture(
+        &SynthOptions {
+            scene: relume::synth::Scene::Slippery,
+            size: side,
+            lights: Some(40),
+            held: 0,
+            ambient: false,
+            seed: 1,
+            format: ImageFormat::Png8,
+        },
+        &zip,
+    )
+    .unwrap();
+    let server = ChildServer::start(&dir.path().join("data"), |_| {});
+    let base = server.base.clone();
+    let mid = f64::from(side) / 2.0;
+    let cases = [
+        // level 0 whole (2 × 2 tiles of 64, the tiles' own rungs)
+        ViewCase {
+            name: "level0",
+            width: side,
+            height: side,
+            light: "0.3,0.2,0.9",
+            k: 1.0,
+            zoom: 1.0,
+            x: mid,
+            y: mid,
+            compare: true,
+        },
+        // a grazing light brightened by k = 1.35: the highlights and the clamp
+        ViewCase {
+            name: "oblique",
+            width: side,
+            height: side,
+            light: "150:25",
+            k: 1.35,
+            zoom: 1.0,
+            x: mid,
+            y: mid,
+            compare: true,
+        },
+        // level 1, the ptm rung (docs/FORMAT.md §9.3)
+        ViewCase {
+            name: "level1",
+            width: side / 2,
+            height: side / 2,
+            light: "-0.4,0.3,0.87",
+            k: 1.0,
+            zoom: 0.5,
+            x: mid,
+            y: mid,
+            compare: true,
+        },
+    ];
+    let views = Value::Array(cases.iter().map(ViewCase::json).collect());
+    let views_file = dir.path().join("views.json");
+    std::fs::write(&views_file, views.to_string()).unwrap();
+    for (model, choice) in [
+        ("lrgb", "lrgb-hsh16"),
+        ("twolobe", "twolobe-hsh16"),
+        ("rgb", "rgb-hsh16"),
+        ("auto", "auto"),
+    ] {
+        let id = upload_and_fit(&base, &zip, &format!("name={model}&tile={TILE}&model={model}"));
+        let manifest: Value =
+            serde_json::from_slice(&http1::get(&format!("{base}/v1/textures/{id}")).unwrap().body).unwrap();
+        assert_eq!(manifest["version"], 3, "{manifest}");
+        assert_eq!(manifest["model"]["choice"], choice, "{manifest}");
+        let levels = manifest["levels"].as_array().unwrap().len() as u32;
+        let out = dir.path().join(format!("out-{model}"));
+        std::fs::create_dir_all(&out).unwrap();
+        let seen = node(
+            "views.mjs",
+            &[&base, &id, views_file.to_str().unwrap(), out.to_str().unwrap()],
+        );
+        for (case, got) in cases.iter().zip(seen.as_array().unwrap()) {
+            assert_eq!(got["name"], case.name);
+            assert_eq!(got["renderer"], "webgl2", "{model}: {got}");
+            assert_eq!(got["errors"], json!([]), "{model}: {got}");
+            let level = case.level(levels);
+            assert_eq!(got["level"].as_u64(), Some(level.into()), "{model} {}", case.name);
+            // the raw form of a ladder tile holds every plane: no planes= list
+            for u in got["tiles"].as_array().unwrap() {
+                let u = u.as_str().unwrap();
+                assert!(u.ends_with("/raw"), "{model} {}: {u}", case.name);
+            }
+            let (x0, y0, w, h) = case.region0();
+            let url = format!(
+                "{base}/v1/textures/{id}/relight?light={}&k={}&level={level}&region={},{},{},{}&format=png",
+                case.light, case.k, x0, y0, w, h
+            );
+            let r = http1::get(&url).unwrap();
+            assert_eq!(r.status, 200, "{url}: {}", String::from_utf8_lossy(&r.body));
+            let expected = image::load_from_memory(&r.body).unwrap().to_rgb8();
+            assert_eq!((expected.width(), expected.height()), (case.width, case.height));
+            let canvas = std::fs::read(out.join(format!("{}.rgba", case.name))).unwrap();
+            let (max, rmse) = compare(&canvas, expected.as_raw());
+            println!(
+                "{model} {}: level {level}, {} tiles, max |diff| {max}, RMSE {rmse:.4}",
+                case.name,
+                got["tiles"].as_array().unwrap().len()
+            );
+            assert!(
+                max <= 2 && rmse <= 0.5,
+                "{model} {}: max {max}, RMSE {rmse}",
+                case.name
+            );
+        }
     }
 }
 

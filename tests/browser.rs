@@ -501,6 +501,14 @@ fn viewer_pixels_equal_the_server_relight_on_every_rung_of_the_model_ladder() {
             assert_eq!(r.status, 200, "{url}: {}", String::from_utf8_lossy(&r.body));
             let expected = image::load_from_memory(&r.body).unwrap().to_rgb8();
             assert_eq!((expected.width(), expected.height()), (case.width, case.height));
+            // a picture, not a blank: equal pixels then mean equal relighting
+            let colours: BTreeSet<&[u8]> = expected.as_raw().chunks_exact(3).collect();
+            assert!(
+                colours.len() > 50,
+                "{model} {}: {} colours",
+                case.name,
+                colours.len()
+            );
             let canvas = std::fs::read(out.join(format!("{}.rgba", case.name))).unwrap();
             let (max, rmse) = compare(&canvas, expected.as_raw());
             println!(

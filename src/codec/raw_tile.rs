@@ -584,7 +584,7 @@ mod tests {
     fn ladder(rung: Rung, bits: Bits) -> LadderTile {
         let p = rung.coefficients();
         let n = 6;
-        let top = bits.max_code() as u32;
+        let top = bits.max_code();
         let planes: Vec<PlaneCoding> = (0..p)
             .map(|i| match i {
                 1 => PlaneCoding::Constant(0.75),

@@ -184,7 +184,7 @@ async fn an_upload_with_a_model_fits_a_ladder_whose_raw_tiles_are_its_stored_pla
     let zip = std::fs::read(&capture).unwrap();
 
     // model= is validated before anything is stored: 400 bad_model
-    for query in ["?model=hsh", "?model=auto&max_error=1", "?model="] {
+    for query in ["?model=hsh", "?model=", "?model=auto2&max_error=1"] {
         let r = s.upload(query, zip.clone()).await;
         assert_eq!(r.status, StatusCode::BAD_REQUEST, "{query}: {}", r.text());
         assert_eq!(r.code(), "bad_model", "{query}");
@@ -199,7 +199,13 @@ async fn an_upload_with_a_model_fits_a_ladder_whose_raw_tiles_are_its_stored_pla
 
     // twolobe for every level-0 tile, auto a rung per tile: both version 3
     let mut ids = Vec::new();
-    for (model, choice) in [("twolobe", "twolobe-hsh16"), ("AUTO", "auto")] {
+    // and auto within an error budget (docs/FORMAT.md §9.5): its tiles' raw
+    // forms are checked below like the others'
+    for (model, choice) in [
+        ("twolobe", "twolobe-hsh16"),
+        ("AUTO", "auto"),
+        ("auto&max_error=1", "auto"),
+    ] {
         let up = s.upload(&format!("?tile=32&model={model}"), zip.clone()).await;
         assert_eq!(up.status, StatusCode::ACCEPTED, "{}", up.text());
         let job = s.wait_job(up.json()["job_id"].as_str().unwrap()).await;
@@ -211,6 +217,8 @@ async fn an_upload_with_a_model_fits_a_ladder_whose_raw_tiles_are_its_stored_pla
             (Some(3), Some(choice)),
             "{m}"
         );
+        let budget = model.contains("max_error").then_some(1.0);
+        assert_eq!(m["model"]["max_error"].as_f64(), budget, "{m}");
         ids.push(tid);
     }
     // the same capture and model again: the texture already there

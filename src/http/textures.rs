@@ -30,7 +30,7 @@ pub async fn upload(
     let mut options = jobs::params::parse(q.get("bits"), q.get("color"), q.get("tile"))?;
     jobs::params::parse_normals(&mut options, q.get("normals"))?;
     jobs::params::parse_max_error(&mut options, q.get("max_error"))?;
-    jobs::params::parse_model(&mut options, q.get("model"), q.get("max_error").is_some())?;
+    jobs::params::parse_model(&mut options, q.get("model"))?;
     let name = q.get("name").map(str::to_string).filter(|n| !n.is_empty());
     let visibility = match q.get("visibility") {
         None | Some("") => state.config.default_visibility,
@@ -530,7 +530,7 @@ async fn by_hash(
         let mut options = jobs::params::parse(bits, color, tile)?;
         jobs::params::parse_normals(&mut options, normals)?;
         jobs::params::parse_max_error(&mut options, max_error)?;
-        jobs::params::parse_model(&mut options, model, max_error.is_some())?;
+        jobs::params::parse_model(&mut options, model)?;
         Some(jobs::params::key(&options))
     } else {
         None

@@ -47,14 +47,10 @@ pub const MODEL_NAMES: [&str; 5] = ["ptm", "lrgb", "twolobe", "rgb", "auto"];
 
 /// The upload's `model` value (`relume fit --model`'s names, any case):
 /// `ptm` (the default) keeps the biquadratic archive, `lrgb`, `twolobe`,
-/// `rgb` and `auto` fit a model-ladder archive (docs/FORMAT.md §9). A
-/// ladder archive has fixed depths per tile, so it takes no `max_error`
-/// (`max_error_given`): 400 `bad_model` for that and for an unknown name.
-pub fn parse_model(
-    options: &mut FitOptions,
-    value: Option<&str>,
-    max_error_given: bool,
-) -> Result<(), JobError> {
+/// `rgb` and `auto` fit a model-ladder archive (docs/FORMAT.md §9), within
+/// the upload's `max_error` when it has one (§9.5, as `relume fit --model X
+/// --max-error E`). 400 `bad_model` for an unknown name.
+pub fn parse_model(options: &mut FitOptions, value: Option<&str>) -> Result<(), JobError> {
     let Some(v) = value else { return Ok(()) };
     let shown: String = v.chars().take(64).collect();
     let choice = ModelChoice::parse(&v.trim().to_ascii_lowercase()).ok_or_else(|| {
@@ -63,16 +59,6 @@ pub fn parse_model(
             MODEL_NAMES.join(", ")
         ))
     })?;
-    if choice != ModelChoice::Ptm {
-        if max_error_given {
-            return Err(JobError::BadModel(format!(
-                "model '{shown}' writes a model-ladder archive (fixed depth per tile at bits): \
-                 max_error applies to model=ptm only"
-            )));
-        }
-        // the ladder writer has no budget: one key for every such upload
-        options.storage = Storage::Lossless;
-    }
     options.model = choice;
     Ok(())
 }
@@ -345,7 +331,7 @@ mod tests {
         let plain = parse(None, None, None).unwrap();
         // ptm (any case) is the default: key and row unchanged
         let mut ptm = plain.clone();
-        parse_model(&mut ptm, Some(" PTM"), false).unwrap();
+        parse_model(&mut ptm, Some(" PTM")).unwrap();
         assert_eq!(ptm.model, ModelChoice::Ptm);
         assert_eq!(
             (key(&ptm), to_json(&ptm).unwrap()),
@@ -358,7 +344,7 @@ mod tests {
             ("auto", ModelChoice::Auto),
         ] {
             let mut o = plain.clone();
-            parse_model(&mut o, Some(name), false).unwrap();
+            parse_model(&mut o, Some(name)).unwrap();
             assert_eq!(o.model, want, "{name}");
             assert_eq!(key(&o), format!("{};model={}", key(&plain), want.name()));
             let row = to_json(&o).unwrap();
@@ -369,24 +355,29 @@ mod tests {
             assert_eq!(from_json(id, &row).unwrap().model, want, "{row}");
         }
         let mut auto = plain.clone();
-        parse_model(&mut auto, Some("auto"), false).unwrap();
+        parse_model(&mut auto, Some("auto")).unwrap();
         assert_eq!(
             key(&auto),
             "bits=8;color=auto;space=encoded;tile=256;border=1;model=auto"
         );
         // unknown names, and a budget with a ladder model
         for bad in ["hsh", "", "ptm2", "lrgb-hsh16"] {
-            let err = parse_model(&mut plain.clone(), Some(bad), false).unwrap_err();
+            let err = parse_model(&mut plain.clone(), Some(bad)).unwrap_err();
             assert!(matches!(err, JobError::BadModel(_)), "{bad}: {err}");
             assert_eq!(err.code(), "bad_model");
             assert!(err.to_string().contains("ptm, lrgb, twolobe, rgb, auto"), "{err}");
         }
-        let err = parse_model(&mut plain.clone(), Some("auto"), true).unwrap_err();
-        assert!(
-            err.to_string().contains("max_error applies to model=ptm only"),
-            "{err}"
+        // a ladder model within a budget (docs/FORMAT.md §9.5): both in the key
+        let mut budget = plain.clone();
+        parse_max_error(&mut budget, Some("1")).unwrap();
+        parse_model(&mut budget, Some("auto")).unwrap();
+        assert_eq!(
+            (budget.model, budget.storage),
+            (ModelChoice::Auto, Storage::Budget(1.0))
         );
-        parse_model(&mut plain.clone(), Some("ptm"), true).unwrap();
+        assert_eq!(key(&budget), format!("{};max_error=1;model=auto", key(&plain)));
+        let back = from_json(id, &to_json(&budget).unwrap()).unwrap();
+        assert_eq!((back.model, back.storage), (budget.model, budget.storage));
         // a row naming no model is refused, not silently read as ptm
         let row = r#"{"bits":"8","color":"auto","space":"encoded","tile_size":256,"border":1,"model":"hsh"}"#;
         assert!(matches!(

@@ -12,6 +12,7 @@
 //! channel (÷ 3) and × 255² in 8-bit units, as the version-2 budget.
 
 use super::basis::{Basis, LightBasis, MAX_TERMS};
+use super::project::channel_lobe;
 use super::Rung;
 use crate::model::budget::MIN_ELEVATION_DEG;
 
@@ -26,41 +27,56 @@ const RINGS: usize = 2048;
 const AZIMUTHS: usize = 24;
 
 /// G = mean of b(l) b(l)ᵀ over lights uniform in solid angle with
-/// elevation ≥ 10°, row-major M × M, by quadrature. The height z is uniform
-/// in [a, 1] (a = sin 10°); the HSH terms carry √(1 − z) (sin θ), whose
-/// derivative is singular at the zenith, so z = 1 − (1 − a)·u² (dz ∝ u du,
-/// √(1 − z) ∝ u, smooth in u) and the midpoint rule in u converges as h²;
-/// azimuths are exact (see [`AZIMUTHS`]). For the biquadratic it agrees with
-/// the closed form of `model::budget::gram` to ~1e-7 (tested).
+/// elevation ≥ 10°, row-major M × M, by quadrature ([`cross_gram`] of the
+/// basis with itself, made exactly symmetric). For the biquadratic it agrees
+/// with the closed form of `model::budget::gram` to ~1e-7 (tested).
 pub fn gram(basis: Basis) -> Vec<f64> {
     let m = basis.terms();
-    let a = MIN_ELEVATION_DEG.to_radians().sin();
-    let mut g = vec![0.0; m * m];
-    let mut row = [0.0; MAX_TERMS];
+    let mut g = cross_gram(basis, basis);
+    for p in 0..m {
+        for q in p + 1..m {
+            g[q * m + p] = g[p * m + q];
+        }
+    }
+    g
+}
+
+/// The mean of a(l) b(l)ᵀ over the budget's hemisphere of lights (row-major
+/// A × B, A and B the two bases' terms), by quadrature. The height z is
+/// uniform in [a, 1] (a = sin 10°); the HSH terms carry √(1 − z) (sin θ),
+/// whose derivative is singular at the zenith, so z = 1 − (1 − a)·u² (dz ∝
+/// u du, √(1 − z) ∝ u, smooth in u) and the midpoint rule in u converges as
+/// h²; azimuths are exact (see [`AZIMUTHS`]).
+pub fn cross_gram(a: Basis, b: Basis) -> Vec<f64> {
+    let (ma, mb) = (a.terms(), b.terms());
+    let lowest = MIN_ELEVATION_DEG.to_radians().sin();
+    let mut g = vec![0.0; ma * mb];
+    let (mut ra, mut rb) = ([0.0; MAX_TERMS], [0.0; MAX_TERMS]);
     let mut total = 0.0;
     for i in 0..RINGS {
         let u = (i as f64 + 0.5) / RINGS as f64;
-        let z = 1.0 - (1.0 - a) * u * u;
+        let z = 1.0 - (1.0 - lowest) * u * u;
         let r = (1.0 - z * z).max(0.0).sqrt();
         // dz = 2(1 − a) u du: the ring's weight ∝ u
         let weight = u;
         for j in 0..AZIMUTHS {
             let phi = std::f64::consts::TAU * (j as f64 + 0.5) / AZIMUTHS as f64;
-            basis.row_into(r * phi.cos(), r * phi.sin(), &mut row[..m]);
-            for p in 0..m {
-                let wp = weight * row[p];
-                for q in p..m {
-                    g[p * m + q] += wp * row[q];
+            let (lu, lv) = (r * phi.cos(), r * phi.sin());
+            a.row_into(lu, lv, &mut ra[..ma]);
+            b.row_into(lu, lv, &mut rb[..mb]);
+            for p in 0..ma {
+                let wp = weight * ra[p];
+                // with a = b only the upper triangle: [`gram`] mirrors it
+                let first = if a == b { p } else { 0 };
+                for q in first..mb {
+                    g[p * mb + q] += wp * rb[q];
                 }
             }
             total += weight;
         }
     }
-    for p in 0..m {
-        for q in p..m {
-            g[p * m + q] /= total;
-            g[q * m + p] = g[p * m + q];
-        }
+    for v in &mut g {
+        *v /= total;
     }
     g
 }
@@ -115,15 +131,13 @@ impl LadderMetric {
     /// the rung's P coefficients in storage order, MODEL.md §3).
     pub fn texel_mse(&self, rung: Rung, a: &[f64], b: &[f64]) -> f64 {
         let m = self.m;
-        let mut e = [0.0; MAX_TERMS];
+        let (mut ea, mut e) = ([0.0; MAX_TERMS], [0.0; MAX_TERMS]);
         let mut s = 0.0;
         for c in 0..3 {
-            for j in 0..m {
-                e[j] = match rung {
-                    Rung::Ptm | Rung::Lrgb(_) => b[c] * b[3 + j] - a[c] * a[3 + j],
-                    Rung::TwoLobe(_) => b[c] * b[3 + j] + b[3 + m + j] - a[c] * a[3 + j] - a[3 + m + j],
-                    Rung::Rgb(_) => b[c * m + j] - a[c * m + j],
-                };
+            channel_lobe(rung, a, c, &mut ea[..m]);
+            channel_lobe(rung, b, c, &mut e[..m]);
+            for (x, y) in e[..m].iter_mut().zip(&ea[..m]) {
+                *x -= y;
             }
             s += self.quad(&e[..m]);
         }

@@ -20,6 +20,7 @@ pub mod basis;
 pub mod budget;
 pub mod cv;
 pub mod fit;
+pub mod project;
 pub mod rate;
 pub mod solver;
 
@@ -32,6 +33,7 @@ pub use cv::{
 pub use fit::{
     fit, fit_rungs, BaseColour, FitOptions, LadderFit, LadderMaps, LadderReport, Observations, TexelSet,
 };
+pub use project::{channel_lobe, Projection};
 pub use rate::code_planes;
 pub use solver::{BasisConditioning, BasisSolver, DroppedTerms, LADDER_RCOND};
 
@@ -74,6 +76,9 @@ pub enum LadderError {
     /// The byte coder (zstd) failed while pricing a rung's planes.
     #[error("coding the coefficient planes: {0}")]
     Compress(String),
+    /// A projection onto a basis whose Gram matrix cannot be inverted.
+    #[error("projection: {0}")]
+    BadProjection(String),
 }
 
 /// One rung of the ladder and its luminance basis.

@@ -2,8 +2,10 @@
 //! round-trips its codes exactly; hostile ladder tiles are refused without
 //! a panic; the f32 evaluator equals the f64 reference within one 8-bit
 //! code; an archive written by `fit --model` relights as the ladder's own
-//! fit within the quantisation bound; the paths that read the biquadratic
-//! only refuse it by name.
+//! fit within the quantisation bound; the exports of the biquadratic read
+//! its rung-1 fall-back and say what it costs; the relight web-format export (type "hsh")
+//! relights, as OpenLIME evaluates it, as the archive does within the
+//! projection's reported error.
 
 mod common;
 
@@ -461,7 +463,7 @@ fn relume(args: &[&str]) -> std::process::Output {
 }
 
 #[test]
-fn cli_fit_model_writes_a_ladder_that_relights_and_exports_refuse_it_by_name() {
+fn cli_fit_model_writes_a_ladder_that_relights_and_exports_through_the_rung_1_fallback() {
     let dir = tempfile::tempdir().unwrap();
     let capture = slippery_capture(dir.path());
     let cap = capture.to_str().unwrap();
@@ -487,8 +489,17 @@ fn cli_fit_model_writes_a_ladder_that_relights_and_exports_refuse_it_by_name() {
         "ptm {}, lrgb {}, twolobe {}, rgb {}",
         l0["ptm"], l0["lrgb"], l0["twolobe"], l0["rgb"]
     );
-    for format in ["ptm", "exr", "png", "relight", "ktx2", "normals"] {
-        let target = dir.path().join(format!("export-{format}"));
+    // the exports of the paper's model read the rung-1 fall-back, say so and
+    // what it costs (docs/INTERCHANGE.md)
+    let mut fallback_rmse = f64::NAN;
+    for (format, name) in [
+        ("ptm", "t.ptm"),
+        ("exr", "t.exr"),
+        ("png", "maps"),
+        ("ktx2", "t.ktx2"),
+        ("normals", "n.png"),
+    ] {
+        let target = dir.path().join(name);
         let o = relume(&[
             "export",
             out_s,
@@ -498,15 +509,41 @@ fn cli_fit_model_writes_a_ladder_that_relights_and_exports_refuse_it_by_name() {
             target.to_str().unwrap(),
         ]);
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "{format}");
+        assert!(o.status.success(), "{format} ({counts}): {err}");
         assert!(
-            err.contains(&format!("relume export --format {format} reads the biquadratic"))
-                && err.contains("model ladder 'auto'")
-                && err.contains(&counts),
+            err.contains(&format!(
+                "--format {format} stores the paper's model (rung 1) only"
+            )),
             "{format}: {err}"
         );
-        assert!(!target.exists(), "{format}: nothing is written");
+        assert!(target.exists(), "{format}");
+        fallback_rmse = printed_rmse_after(&err, "adding RMSE ");
     }
+    // the EXR's float maps relit with the paper's formula against the archive
+    let exr = relume::interchange::read_exr_maps(&dir.path().join("t.exr")).unwrap();
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (x, y) in [(0.0, 0.0), (0.4, 0.3), (-0.5, 0.2), (0.1, -0.8)] {
+        let l = LightDir::new(x, y, (1.0f64 - x * x - y * y).sqrt()).unwrap();
+        let arg = format!("{x},{y},{}", l.z);
+        let o = relume(&["relight", out_s, "--light", &arg, "-o", png.to_str().unwrap()]);
+        assert!(o.status.success());
+        let relit = image::open(&png).unwrap().into_rgb8().into_raw();
+        let shown = relume::model::evaluate::relight_float(&exr, Region::full(64, 64), &l, 1.0).unwrap();
+        sum += relit
+            .iter()
+            .zip(&shown.rgb)
+            .map(|(&a, &b)| (f64::from(a) - 255.0 * f64::from(b)).powi(2))
+            .sum::<f64>();
+        n += relit.len();
+    }
+    let rmse = (sum / n as f64).sqrt();
+    eprintln!(
+        "rung-1 fall-back: RMSE {rmse:.2} against the archive relit; the fall-back alone {fallback_rmse:.2}"
+    );
+    assert!(
+        fallback_rmse > 0.0 && rmse <= fallback_rmse + 1.0,
+        "{rmse} against {fallback_rmse}"
+    );
     let o = relume(&["fit", cap, "-o", out_s, "--model", "hsh"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("--model hsh is not ptm, lrgb, twolobe, rgb or auto"));
     let o = relume(&["fit", cap, "-o", out_s, "--model", "rgb", "--per-tile"]);
@@ -938,4 +975,289 @@ fn fit_model_auto_within_a_budget() {
         sizes[1], sizes[0]
     );
     assert!(rmse <= 2.0, "{rmse}");
+}
+
+/// OpenLIME's `HSH.lightWeights` (src/ShaderRTI.js), written out from its
+/// source, not from relume's basis: π as 3.1415 and θ clamped at π/2 − 0.15.
+fn openlime_hsh(l: &LightDir) -> [f64; 9] {
+    // OpenLIME's own constant, not π: the test reproduces its weights
+    #[allow(clippy::approx_constant)]
+    let pi = 3.1415f64;
+    let mut phi = l.y.atan2(l.x);
+    if phi < 0.0 {
+        phi += 2.0 * pi;
+    }
+    let theta = l.z.acos().min(pi / 2.0 - 0.15);
+    let (cos_p, cos_t) = (phi.cos(), theta.cos());
+    let cos_t2 = cos_t * cos_t;
+    let st = (cos_t - cos_t2).sqrt();
+    [
+        1.0 / (2.0 * pi).sqrt(),
+        (6.0 / pi).sqrt() * (cos_p * st),
+        (3.0 / (2.0 * pi)).sqrt() * (-1.0 + 2.0 * cos_t),
+        (6.0 / pi).sqrt() * (st * phi.sin()),
+        (30.0 / pi).sqrt() * ((2.0 * phi).cos() * (-cos_t + cos_t2)),
+        (30.0 / pi).sqrt() * (cos_p * (-1.0 + 2.0 * cos_t) * st),
+        (5.0 / (2.0 * pi)).sqrt() * (1.0 - 6.0 * cos_t + 6.0 * cos_t2),
+        (30.0 / pi).sqrt() * ((-1.0 + 2.0 * cos_t) * st * phi.sin()),
+        (30.0 / pi).sqrt() * ((-cos_t + cos_t2) * (2.0 * phi).sin()),
+    ]
+}
+
+/// A web-format folder's `image` layout read as OpenLIME's RGB colorspace
+/// does: per plane image j, C_c += w_j·(q/255 − bias)·scale, shown clamped
+/// to [0, 1]; returned in 8-bit units, RGB interleaved.
+struct WebHsh {
+    width: u32,
+    height: u32,
+    scale: Vec<f64>,
+    bias: Vec<f64>,
+    planes: Vec<Vec<u8>>,
+}
+
+impl WebHsh {
+    fn read(dir: &std::path::Path) -> WebHsh {
+        let info: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("info.json")).unwrap()).unwrap();
+        assert_eq!(
+            (
+                info["type"].as_str(),
+                info["colorspace"].as_str(),
+                info["nplanes"].as_u64()
+            ),
+            (Some("hsh"), Some("rgb"), Some(27)),
+            "{info}"
+        );
+        let nums = |k: &str| -> Vec<f64> {
+            info["materials"][0][k]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect()
+        };
+        let (scale, bias) = (nums("scale"), nums("bias"));
+        assert_eq!((scale.len(), bias.len()), (27, 27));
+        let (width, height) = (
+            info["width"].as_u64().unwrap() as u32,
+            info["height"].as_u64().unwrap() as u32,
+        );
+        let planes = (0..9)
+            .map(|j| {
+                let img = image::open(dir.join(format!("plane_{j}.jpg")))
+                    .unwrap()
+                    .into_rgb8();
+                assert_eq!(img.dimensions(), (width, height), "plane_{j}");
+                img.into_raw()
+            })
+            .collect();
+        assert!(!dir.join("plane_9.jpg").exists());
+        WebHsh {
+            width,
+            height,
+            scale,
+            bias,
+            planes,
+        }
+    }
+
+    fn relight(&self, l: &LightDir) -> Vec<f64> {
+        let w = openlime_hsh(l);
+        let n = (self.width * self.height) as usize;
+        let mut out = vec![0.0; n * 3];
+        for (j, plane) in self.planes.iter().enumerate() {
+            for t in 0..n {
+                for c in 0..3 {
+                    let p = 3 * j + c;
+                    let v = (f64::from(plane[t * 3 + c]) / 255.0 - self.bias[p]) * self.scale[p];
+                    out[t * 3 + c] += w[j] * v;
+                }
+            }
+        }
+        out.iter().map(|v| 255.0 * v.clamp(0.0, 1.0)).collect()
+    }
+}
+
+/// The projection's RMSE the export prints ("adds RMSE X").
+fn printed_rmse(stderr: &str) -> f64 {
+    printed_rmse_after(stderr, "adds RMSE ")
+}
+
+/// The number printed after `what`.
+fn printed_rmse_after(stderr: &str, what: &str) -> f64 {
+    let at = stderr.find(what).expect(stderr) + what.len();
+    stderr[at..].split_whitespace().next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn ladder_textures_export_as_relight_hsh_that_relights_as_the_archive() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = slippery_capture(dir.path());
+    let out = dir.path().join("auto tex.pmtiles");
+    let out_s = out.to_str().unwrap();
+    let o = relume(&[
+        "fit",
+        capture.to_str().unwrap(),
+        "-o",
+        out_s,
+        "--model",
+        "auto",
+        "--tile",
+        "32",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let web = dir.path().join("web folder");
+    let o = relume(&[
+        "export",
+        out_s,
+        "--format",
+        "relight",
+        "-o",
+        web.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("type \"hsh\""), "{err}");
+    let projection = printed_rmse(&err);
+    let folder = WebHsh::read(&web);
+    assert_eq!((folder.width, folder.height), (64, 64));
+    // lights over the hemisphere above 20° (OpenLIME clamps below 8.6°)
+    let lights = [
+        (0.0, 0.0),
+        (0.3, 0.2),
+        (-0.3, 0.2),
+        (0.5, -0.5),
+        (-0.6, -0.4),
+        (0.0, 0.85),
+        (0.9, 0.1),
+    ];
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (x, y) in lights {
+        let l = LightDir::new(x, y, (1.0f64 - x * x - y * y).sqrt()).unwrap();
+        let png = dir.path().join("relit.png");
+        let arg = format!("{x},{y},{}", l.z);
+        let o = relume(&["relight", out_s, "--light", &arg, "-o", png.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let relit = image::open(&png).unwrap().into_rgb8().into_raw();
+        let shown = folder.relight(&l);
+        let e: f64 = relit
+            .iter()
+            .zip(&shown)
+            .map(|(&a, b)| (f64::from(a) - b).powi(2))
+            .sum();
+        eprintln!(
+            "light {arg}: RMSE {:.2} (8-bit units)",
+            (e / shown.len() as f64).sqrt()
+        );
+        sum += e;
+        n += shown.len();
+    }
+    let rmse = (sum / n as f64).sqrt();
+    eprintln!("web hsh vs the archive: RMSE {rmse:.2}; the projection alone {projection:.2}");
+    // HSH of order 3 cannot hold slippery's sharp coloured highlights (its
+    // best fit is what the projection measures: 5.99 here; relight-cli's own
+    // HSH-27 fit of the scene at 1024² has held-out RMSE 6.10); what a
+    // viewer shows adds the 8-bit planes and JPEG q95 to it, and the clamp
+    // to [0, 1] removes some (measured 5.42 over these lights)
+    assert!(projection > 0.0 && projection < 8.0, "{err}");
+    assert!(
+        rmse <= projection + 1.5,
+        "RMSE {rmse} against the projection's {projection}"
+    );
+
+    // the Deep Zoom layout: 9 descriptors, each stored tile as its Deep Zoom
+    // tile; its top level's cores are the image layout's planes (up to the
+    // one material shared with the coarser levels and JPEG)
+    let dz = dir.path().join("deepzoom");
+    let o = relume(&[
+        "export",
+        out_s,
+        "--format",
+        "relight",
+        "--layout",
+        "deepzoom",
+        "-o",
+        dz.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dz.join("info.json")).unwrap()).unwrap();
+    assert_eq!(info["type"], "hsh");
+    for j in 0..9 {
+        let dzi = std::fs::read_to_string(dz.join(format!("plane_{j}.dzi"))).unwrap();
+        // ladder tiles have no border (docs/FORMAT.md §9.1): overlap 0
+        assert!(
+            dzi.contains("TileSize=\"32\"") && dzi.contains("Overlap=\"0\""),
+            "{dzi}"
+        );
+        // levels 0 (1×1) … 6 (64×64): a 64² image in tiles of 32
+        for level in 0..=6 {
+            assert!(
+                dz.join(format!("plane_{j}_files/{level}/0_0.jpg")).exists(),
+                "plane {j} level {level}"
+            );
+        }
+        let tile = image::open(dz.join(format!("plane_{j}_files/6/1_1.jpg"))).unwrap();
+        assert_eq!((tile.width(), tile.height()), (32, 32));
+    }
+    let scale: Vec<f64> = info["materials"][0]["scale"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let bias: Vec<f64> = info["materials"][0]["bias"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let tile = image::open(dz.join("plane_2_files/6/1_0.jpg"))
+        .unwrap()
+        .into_rgb8();
+    let (mut worst, mut sq, mut count) = (0f64, 0f64, 0usize);
+    for y in 0..32u32 {
+        for x in 0..32u32 {
+            let q = tile.get_pixel(x, y).0;
+            let t = (y * 64 + 32 + x) as usize;
+            for (c, &code) in q.iter().enumerate() {
+                let p = 6 + c;
+                let a = (f64::from(code) / 255.0 - bias[p]) * scale[p];
+                let b = (f64::from(folder.planes[2][t * 3 + c]) / 255.0 - folder.bias[p]) * folder.scale[p];
+                // in codes of the coarser of the two quantisations
+                let d = 255.0 * (a - b).abs() / folder.scale[p].max(scale[p]);
+                worst = worst.max(d);
+                sq += d * d;
+                count += 1;
+            }
+        }
+    }
+    let rms = (sq / count as f64).sqrt();
+    eprintln!("Deep Zoom top level against the image layout: RMS {rms:.2}, max {worst:.1} codes");
+    // two JPEG q95 encodings of one plane under two materials (measured RMS 1.20, max 6.7)
+    assert!(rms <= 2.0 && worst <= 12.0, "RMS {rms}, max {worst} codes");
+
+    // a ladder fitted in linear light is refused by name, nothing written
+    let o = relume(&[
+        "fit",
+        capture.to_str().unwrap(),
+        "-o",
+        out_s,
+        "--model",
+        "rgb",
+        "--linear",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let refused = dir.path().join("linear");
+    let o = relume(&[
+        "export",
+        out_s,
+        "--format",
+        "relight",
+        "-o",
+        refused.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("linear light"));
+    assert!(!refused.exists());
 }

@@ -1,5 +1,6 @@
 //! Model-ladder archives (version 3, docs/FORMAT.md §9): the manifest's
-//! `model`, the writer of version-3 tiles and the reader of one tile.
+//! `model`, the writer of version-3 tiles, the reader of one tile and the
+//! rung-1 fall-back of a level for readers of the paper's model only.
 //!
 //! The writer takes each tile's rung and its planes from a callback, so the
 //! caller decides where they come from (a whole-image fit, per-tile fits);
@@ -11,6 +12,7 @@ use super::write::write_tiles;
 use super::BUDGET_ZSTD_LEVEL;
 use super::{read_tile, ArchiveError, ArchiveIndex, Manifest, RangeRead, WriteStats};
 use crate::codec::tile::{self, dct, LadderCodes, LadderTile, PlaneCoding, TileGeometry, DEFAULT_FILTERS};
+use crate::model::ladder::project::{ProjectionReport, PtmFallback};
 use crate::model::ladder::{Basis, LadderMetric, Rung};
 use crate::model::{Bits, PlaneQuant};
 
@@ -468,4 +470,81 @@ pub fn decode_ladder_payload(
         )));
     }
     Ok(t)
+}
+
+/// Level `level` of a model-ladder texture as the paper's model (rung 1):
+/// every tile's texels through [`PtmFallback`] (docs/INTERCHANGE.md, "The
+/// rung-1 fall-back"), for the readers that know only that model, with what
+/// it costs on the level's texels. Tiles are read and converted in parallel.
+pub fn read_level_as_ptm(
+    index: &ArchiveIndex,
+    src: &(dyn RangeRead + Sync),
+    level: u32,
+) -> Result<(crate::model::FloatMaps, ProjectionReport), ArchiveError> {
+    use rayon::prelude::*;
+    let m = &index.manifest;
+    if !m.is_ladder() {
+        return Err(ArchiveError::Corrupt(format!(
+            "the rung-1 fall-back reads model-ladder textures; this is version {}",
+            m.version
+        )));
+    }
+    let info = m.level(level).ok_or(ArchiveError::NoSuchLevel(level))?;
+    let fallback = PtmFallback::shared().map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+    let tiles: Vec<(u32, u32)> = (0..info.tiles_y)
+        .flat_map(|y| (0..info.tiles_x).map(move |x| (x, y)))
+        .collect();
+    let parts = tiles
+        .into_par_iter()
+        .map(|(x, y)| {
+            let t = read_ladder_tile(index, src, level, x, y)?;
+            let geom = super::tile_geometry(index, level, x, y)?;
+            let quants = t.quants();
+            let sw = t.stored_width() as usize;
+            let (cw, ch) = (geom.core_width as usize, geom.core_height as usize);
+            let mut color = vec![0f32; cw * ch * 3];
+            let mut coef = vec![0f32; cw * ch * crate::model::TERMS];
+            let mut coefs = vec![0f64; t.rung.coefficients()];
+            let mut report = ProjectionReport::default();
+            let (mut c3, mut k6) = ([0.0; 3], [0.0; 6]);
+            for cy in 0..ch {
+                for cx in 0..cw {
+                    let s = (cy + t.border.top as usize) * sw + cx + t.border.left as usize;
+                    for (p, v) in coefs.iter_mut().enumerate() {
+                        let q = quants[p];
+                        *v = (f64::from(t.plane(p)[s]) - f64::from(q.bias)) * f64::from(q.scale);
+                    }
+                    report.add(fallback.texel(t.rung, &coefs, &mut c3, &mut k6));
+                    let o = cy * cw + cx;
+                    for c in 0..3 {
+                        color[o * 3 + c] = c3[c] as f32;
+                    }
+                    for j in 0..crate::model::TERMS {
+                        coef[o * crate::model::TERMS + j] = k6[j] as f32;
+                    }
+                }
+            }
+            if color.iter().chain(&coef).any(|v| !v.is_finite()) {
+                return Err(ArchiveError::Corrupt(format!(
+                    "tile {level}/{x}/{y}: its values are not finite"
+                )));
+            }
+            Ok((geom, color, coef, report))
+        })
+        .collect::<Result<Vec<_>, ArchiveError>>()?;
+    let mut maps = crate::model::FloatMaps::zeros(info.width, info.height);
+    let mut report = ProjectionReport::default();
+    let w = info.width as usize;
+    let terms = crate::model::TERMS;
+    for (geom, color, coef, r) in parts {
+        let cw = geom.core_width as usize;
+        for cy in 0..geom.core_height as usize {
+            let d = (geom.y as usize + cy) * w + geom.x as usize;
+            maps.color[d * 3..(d + cw) * 3].copy_from_slice(&color[cy * cw * 3..(cy + 1) * cw * 3]);
+            maps.coef[d * terms..(d + cw) * terms]
+                .copy_from_slice(&coef[cy * cw * terms..(cy + 1) * cw * terms]);
+        }
+        report = report.merge(r);
+    }
+    Ok((maps, report))
 }

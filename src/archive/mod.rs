@@ -40,8 +40,8 @@ use crate::codec::tile::{self, GroupSet, TileGeometry};
 use crate::model::{CaptureNormals, QuantMaps, QuantParams, Region, TERMS};
 use directory::{Internal, TileRun};
 pub use ladder::{
-    decode_ladder_payload, ladder_manifest, read_ladder_tile, write_ladder, write_ladder_within,
-    LadderBudget, LadderLevelStorage, WithinLadderBudget,
+    decode_ladder_payload, ladder_manifest, read_ladder_tile, read_level_as_ptm, write_ladder,
+    write_ladder_within, LadderBudget, LadderLevelStorage, WithinLadderBudget,
 };
 pub use read::{
     check_tile, decode_checked, normal_from_xy, open, read_level, read_normal_codes, read_normals,

@@ -100,6 +100,11 @@ pub struct LadderRow {
     /// ptm and auto only: held-out RMSE of that archive's level-0 tiles as
     /// stored (decoded codes; within the budget when one is set).
     pub archive_held_rmse: Option<f64>,
+    /// auto only: bytes per texel of that archive's relight web-format
+    /// export (`type: "hsh"`, quality 95, level 0 only as relight-cli writes).
+    pub web_hsh_bytes_per_texel: Option<f64>,
+    /// auto only: held-out RMSE of that export as a viewer relights it.
+    pub web_hsh_held_rmse: Option<f64>,
 }
 
 /// The ladder archive of `choice` for these observations, lossless or
@@ -111,7 +116,7 @@ fn archive_bytes(
     max_error: Option<f32>,
     data: &SceneData,
     held: &[LightDir],
-) -> Result<(f64, f64)> {
+) -> Result<ArchivePoint> {
     let mut file = tempfile::tempfile()?;
     let opts = crate::pipeline::FitOptions {
         storage: max_error.map_or(
@@ -155,7 +160,50 @@ fn archive_bytes(
         }
     }
     let stored = held_error(&tiles.iter().collect::<Vec<_>>(), data, held);
-    Ok((report.bytes_per_texel, stored.rmse()))
+    Ok(ArchivePoint {
+        bytes_per_texel: report.bytes_per_texel,
+        held_rmse: stored.rmse(),
+        web_hsh: web_hsh_point(&index, &file, data, held)?,
+    })
+}
+
+/// An archive's bytes and error, and those of its web-format export.
+struct ArchivePoint {
+    bytes_per_texel: f64,
+    held_rmse: f64,
+    /// The relight web format's `type: "hsh"` export of level 0 at quality
+    /// 95 (`relume export --format relight`): (bytes per texel of info.json
+    /// and the 9 JPEGs, held-out RMSE of what a viewer shows); None for a
+    /// biquadratic archive (its export is type "ptm").
+    web_hsh: Option<(f64, f64)>,
+}
+
+/// The web-format (`type: "hsh"`) point of a ladder archive: the folder in
+/// memory, its planes decoded and relit as a viewer does at the held-out
+/// lights.
+fn web_hsh_point(
+    index: &crate::archive::ArchiveIndex,
+    file: &std::fs::File,
+    data: &SceneData,
+    held: &[LightDir],
+) -> Result<Option<(f64, f64)>> {
+    use crate::interchange::relight_hsh;
+    if !index.manifest.is_ladder() {
+        return Ok(None);
+    }
+    let (folder, _) = relight_hsh::encode(index, file, 0, 95)?;
+    let bytes = serde_json::to_vec_pretty(&folder.info)?.len()
+        + folder.files.iter().map(|(_, b)| b.len()).sum::<usize>();
+    let planes = relight_hsh::decode_planes(&folder)?;
+    let mut e = ErrorSum::default();
+    for l in held {
+        e.add(
+            &relight_hsh::relight_planes(&folder.info, &planes, l),
+            &data.render(l),
+        );
+    }
+    let texels = f64::from(data.width) * f64::from(data.height);
+    Ok(Some((bytes as f64 / texels, e.rmse())))
 }
 
 /// The hat-matrix CV against the refit CV on one scene.
@@ -341,8 +389,10 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
                 held_rmse_8bit: e8.rmse(),
                 tiles_per_rung: None,
                 cv_noise: None,
-                archive_bytes_per_texel: archive.map(|a| a.0),
-                archive_held_rmse: archive.map(|a| a.1),
+                archive_bytes_per_texel: archive.as_ref().map(|a| a.bytes_per_texel),
+                archive_held_rmse: archive.as_ref().map(|a| a.held_rmse),
+                web_hsh_bytes_per_texel: None,
+                web_hsh_held_rmse: None,
             });
             log(&format!(
                 "{scene} {}: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s",
@@ -408,9 +458,14 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             b.max_error
                 .map(|e| format!(" within E = {e}"))
                 .unwrap_or_default(),
-            archive.0,
-            archive.1
+            archive.bytes_per_texel,
+            archive.held_rmse
         ));
+        if let Some((wb, we)) = archive.web_hsh {
+            log(&format!(
+                "{scene} auto as the web format (type hsh, q95, level 0): {wb:.3} B/texel, held-out RMSE {we:.3}"
+            ));
+        }
         rows.push(LadderRow {
             scene: scene.name().into(),
             model: "auto".into(),
@@ -424,8 +479,10 @@ pub fn run(b: &LadderBench, log: &dyn Fn(&str)) -> Result<LadderReport> {
             held_rmse_8bit: e8.rmse(),
             tiles_per_rung: Some(per),
             cv_noise,
-            archive_bytes_per_texel: Some(archive.0),
-            archive_held_rmse: Some(archive.1),
+            archive_bytes_per_texel: Some(archive.bytes_per_texel),
+            archive_held_rmse: Some(archive.held_rmse),
+            web_hsh_bytes_per_texel: archive.web_hsh.map(|w| w.0),
+            web_hsh_held_rmse: archive.web_hsh.map(|w| w.1),
         });
         log(&format!(
             "{scene} auto: {:.3} ({:.3} at {bytes:.3} B/texel) in {:.3} s, tiles {per:?}",
@@ -571,6 +628,15 @@ pub fn markdown(r: &LadderReport, b: &LadderBench) -> String {
                 .map(|e| format!("{e:.2}"))
                 .unwrap_or_default()
         );
+    }
+    for row in &r.rows {
+        if let (Some(bytes), Some(rmse)) = (row.web_hsh_bytes_per_texel, row.web_hsh_held_rmse) {
+            let _ = writeln!(
+                s,
+                "| {} | {} exported as the web format (type hsh, HSH-27 JPEG q95, level 0) | | {bytes:.3} | {rmse:.2} | | | | 27.0 | | | | |",
+                row.scene, row.model
+            );
+        }
     }
     for (scene, label, bytes, rmse) in REFERENCE_POINTS {
         let _ = writeln!(

@@ -9,7 +9,7 @@ pub(super) enum ExportFormat {
     Ptm,
     Exr,
     Png,
-    /// relight's web format: info.json + plane_0..2.jpg, or with --layout deepzoom plane_N.dzi + plane_N_files/ (OpenLIME's `rti` layer); normals.png when the texture stores normals.
+    /// relight's web format: info.json + plane_0..2.jpg, or with --layout deepzoom plane_N.dzi + plane_N_files/ (OpenLIME's `rti` layer); normals.png when the texture stores normals. A model-ladder texture: type "hsh", 27 planes in plane_0..8.
     Relight,
     Ktx2,
     /// Tangent-space normals as an 8-bit RGB PNG (OpenGL, +Y up, n = 2·rgb − 1): the capture's stored normals, else from the coefficients.
@@ -45,7 +45,9 @@ pub(super) enum WebLayout {
 pub(super) fn export(a: ExportArgs) -> Result<()> {
     let (index, file) = open_texture(&a.texture)?;
     let m = &index.manifest;
-    m.require_ptm(&format!("relume export --format {}", format_name(a.format)))?;
+    if m.is_ladder() && matches!(a.format, ExportFormat::Relight) {
+        return export_ladder_web(&index, &file, &a);
+    }
     let info = m
         .levels
         .get(a.level as usize)
@@ -53,8 +55,13 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
     let region = Region::full(info.width, info.height);
     // version 2: the values as its tiles decode them, each with its own
     // quantisation; the float formats take them as they are, the others
-    // quantise them again (`read_region` at the manifest's depth)
-    let (maps, mut values) = if m.per_tile_quantisation() {
+    // quantise them again (`read_region` at the manifest's depth); a
+    // model-ladder texture: its rung-1 fall-back (docs/INTERCHANGE.md)
+    let (maps, mut values) = if m.is_ladder() {
+        let (values, report) = archive::read_level_as_ptm(&index, &file, a.level)?;
+        eprintln!("{}", fallback_note(&report, a.level, a.format));
+        (values.quantise(m.bit_depth()?), Some(values))
+    } else if m.per_tile_quantisation() {
         let values = archive::read_values(&index, &file, a.level, region)?;
         (values.quantise(m.bit_depth()?), Some(values))
     } else {
@@ -163,7 +170,7 @@ fn export_ktx2(
     use relume::interchange::ktx2;
     // version 2 (tiles up to 16 bits each): the values at 8 bits over the
     // texture's one range per plane, KTX2's depth
-    let first = if index.manifest.per_tile_quantisation() {
+    let first = if index.manifest.per_tile_quantisation() || index.manifest.is_ladder() {
         relume::model::QuantMaps {
             params: relume::model::QuantParams {
                 bits: relume::model::Bits::B8,
@@ -229,6 +236,59 @@ fn export_ktx2(
     Ok(())
 }
 
+/// What `--format` says of a model-ladder texture read through the rung-1
+/// fall-back, with the error the fall-back adds.
+fn fallback_note(
+    report: &relume::model::ladder::project::ProjectionReport,
+    level: u32,
+    f: ExportFormat,
+) -> String {
+    format!(
+        "--format {} stores the paper's model (rung 1) only: every tile of this model-ladder texture \
+         is projected onto it (docs/INTERCHANGE.md, the rung-1 fall-back), adding RMSE {:.2} (worst \
+         texel {:.2}) in 8-bit units over lights of elevation >= 10 deg on the {} texels of level {level}",
+        format_name(f),
+        report.rmse(),
+        report.worst_rmse,
+        report.texels
+    )
+}
+
+/// A model-ladder texture in the web format: `type: "hsh"`, per-channel HSH
+/// of order 3, every tile projected onto it (docs/INTERCHANGE.md), with the
+/// error the projection leaves printed.
+fn export_ladder_web(index: &archive::ArchiveIndex, file: &std::fs::File, a: &ExportArgs) -> Result<()> {
+    let m = &index.manifest;
+    if m.value_space == ValueSpace::Linear {
+        bail!(
+            "{} was fitted in linear light; the web format's viewers relight \
+             the stored values as they are, without encoding",
+            a.texture.display()
+        );
+    }
+    m.level(a.level)
+        .with_context(|| format!("level {} is outside 0..{}", a.level, m.levels.len()))?;
+    let report = relume::interchange::relight_hsh::write_folder(
+        index,
+        file,
+        a.level,
+        a.quality,
+        a.layout == WebLayout::Deepzoom,
+        &a.output,
+    )?;
+    eprintln!(
+        "type \"hsh\" (HSH order 3 per channel, 27 planes): every tile projected onto it; \
+         the projection adds RMSE {:.2} (worst texel {:.2}) in 8-bit units over lights of \
+         elevation >= 10 deg, on the {} texels of level {}, before JPEG q{}",
+        report.rmse(),
+        report.worst_rmse,
+        report.texels,
+        a.level,
+        a.quality
+    );
+    Ok(())
+}
+
 /// `first` (the maps of `level`) and every coarser stored level, as read (not re-filtered).
 fn levels_from(
     index: &archive::ArchiveIndex,
@@ -236,6 +296,17 @@ fn levels_from(
     level: u32,
     first: relume::model::QuantMaps,
 ) -> Result<Vec<relume::model::QuantMaps>> {
+    if index.manifest.is_ladder() {
+        // the rung-1 fall-back of every level, quantised with one range per
+        // plane over all of them, as version 2's below
+        let mut values = Vec::new();
+        for info in &index.manifest.levels[level as usize..] {
+            values.push(archive::read_level_as_ptm(index, file, info.level)?.0);
+        }
+        let params =
+            relume::model::QuantParams::fit(values.iter().map(|v| v.coef.as_slice()), first.params.bits);
+        return Ok(values.iter().map(|v| v.quantise_with(params)).collect());
+    }
     if index.manifest.per_tile_quantisation() {
         // version 2: every tile has its own ranges; these formats want one
         // per plane over all levels, so dequantise and quantise again with

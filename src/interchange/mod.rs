@@ -1,7 +1,8 @@
 //! Interchange with other tools: HP PTM (`.ptm`) import and export ([`ptm`]),
 //! one multi-channel float EXR of all maps ([`exr_maps`]) and the paper's
 //! "six coefficients in two maps" PNG export ([`png_maps`]), the relight
-//! web format read by OpenLIME ([`relight_web`]), KTX 2.0 for engines
+//! web format read by OpenLIME ([`relight_web`], and [`relight_hsh`] for
+//! model-ladder textures), KTX 2.0 for engines
 //! ([`ktx2`]), RTIBuilder's HSH `.rti` import ([`rti`]) and normal, albedo
 //! and specular maps turned into coefficients ([`normal_maps`]).
 //!
@@ -18,6 +19,7 @@ pub mod normal_maps;
 pub mod png_maps;
 pub mod ptm;
 pub mod ptm_jpeg;
+pub mod relight_hsh;
 pub mod relight_web;
 pub mod rti;
 

@@ -97,6 +97,10 @@ pub enum RelightWebError {
     /// message names the file and the problem).
     #[error("{0}")]
     BadNormals(String),
+    /// The texture being exported could not be read (its message names the
+    /// tile and the problem).
+    #[error("reading the texture: {0}")]
+    Source(String),
 }
 
 /// `info.json` of the web format (the fields relume writes and reads;
@@ -161,7 +165,7 @@ fn web_planes(maps: &FloatMaps) -> Result<Vec<[f32; NPLANES]>, RelightWebError> 
 }
 
 /// scale and bias so that [lo, hi] maps onto 0..=255: q = 255·(v/scale + bias).
-fn plane_material(lo: f32, hi: f32) -> (f32, f32) {
+pub(super) fn plane_material(lo: f32, hi: f32) -> (f32, f32) {
     let span = hi - lo;
     let scale = if span > 0.0 { span } else { 1.0 };
     (scale, -lo / scale)
@@ -180,7 +184,7 @@ fn luma_table(quality: u8) -> [u16; 64] {
 }
 
 /// One plane image: three components stored as they are (see the module doc).
-fn encode_rgb_plane(
+pub(super) fn encode_rgb_plane(
     samples: &[u8],
     width: u16,
     height: u16,
@@ -203,6 +207,28 @@ fn encode_rgb_plane(
     enc.encode(samples, width, height, ColorType::Ycbcr)
         .map_err(err)?;
     strip_jfif(&mut out);
+    Ok(out)
+}
+
+/// One plane image of three correlated values (a term's R, G and B, the
+/// `type: "hsh"` export): a standard YCbCr JPEG at full resolution in every
+/// component, as relight-cli writes its planes (`setJpegColorSpace(JCS_YCbCr)`
+/// without chroma subsampling); decoders convert it back to RGB.
+pub(super) fn encode_ycc_plane(
+    samples: &[u8],
+    width: u16,
+    height: u16,
+    quality: u8,
+) -> Result<Vec<u8>, RelightWebError> {
+    use jpeg_encoder::{ColorType, Encoder, SamplingFactor};
+    let err = |e: jpeg_encoder::EncodingError| RelightWebError::Encode(e.to_string());
+    let mut out = Vec::new();
+    let mut enc = Encoder::new(&mut out, quality);
+    enc.set_sampling_factor(SamplingFactor::F_1_1);
+    // Huffman tables fitted to the plane: smaller, and every baseline
+    // decoder reads them
+    enc.set_optimized_huffman_tables(true);
+    enc.encode(samples, width, height, ColorType::Rgb).map_err(err)?;
     Ok(out)
 }
 
@@ -962,7 +988,7 @@ pub fn write_deepzoom_folder(
 
 /// Writes an encoded folder (file names may hold `/`) through a temporary
 /// folder and a rename; `dir` must not exist or be empty.
-fn write_encoded(folder: &RelightFolder, dir: &Path) -> Result<(), InterchangeError> {
+pub(super) fn write_encoded(folder: &RelightFolder, dir: &Path) -> Result<(), InterchangeError> {
     if dir.exists() {
         let empty = std::fs::read_dir(dir).map_err(io(dir))?.next().is_none();
         if !empty {

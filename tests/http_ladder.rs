@@ -2,7 +2,8 @@
 //! §9.6): the relit routes render it exactly as `relume relight`'s path,
 //! the stored tile is served as stored, its raw form is version 3 (§8.1)
 //! with the stored tile's planes, the routes that read the biquadratic only
-//! answer 409 `model_not_supported`, and an upload with `model=` fits one.
+//! answer 409 `model_not_supported` (IIIF rotation, mirroring and gray render
+//! it, the normals route answers its rung-1 fall-back's), and an upload with `model=` fits one.
 
 mod common;
 
@@ -127,13 +128,59 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
     let want = relume::relit::render(&index, &src, &plan, &snapped, 1.0).unwrap();
     assert_eq!(png_rgb(&r.body).2, image_out::to_u8(&want, manifest.value_space));
 
+    // rotated, mirrored and gray: the same samples moved and made gray
+    let want = image_out::to_u8(&want, manifest.value_space);
+    let r = s
+        .get(&format!(
+            "/iiif/3/{tid};light=0.3,0.2,0.9/full/max/!90/default.png"
+        ))
+        .await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text());
+    let (w, h, got) = png_rgb(&r.body);
+    assert_eq!((w, h), (64, 64));
+    for y in 0..64usize {
+        for x in 0..64usize {
+            // mirrored (x → 63 − x), then a quarter turn clockwise (texel
+            // (a, b) lands at (63 − b, a)): output (x, y) is source (63 − y, 63 − x)
+            let (o, i) = ((y * 64 + x) * 3, ((63 - x) * 64 + (63 - y)) * 3);
+            assert_eq!(got[o..o + 3], want[i..i + 3], "({x}, {y})");
+        }
+    }
+    let r = s
+        .get(&format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/0/gray.png"))
+        .await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text());
+    let got = png_rgb(&r.body).2;
+    for (g, c) in got.chunks_exact(3).zip(want.chunks_exact(3)) {
+        // the BT.601 luma of the relit sample (src/http/iiif/pixels.rs)
+        let y = (299 * u32::from(c[0]) + 587 * u32::from(c[1]) + 114 * u32::from(c[2]) + 500) / 1000;
+        assert_eq!(g, [y as u8; 3], "of {c:?}");
+    }
+
+    // the normals route: the normals of the rung-1 fall-back's coefficients
+    // (docs/INTERCHANGE.md §5), tile (1, 0) of level 0
+    let r = s.get(&format!("/v1/textures/{tid}/normals/0/1/0.png")).await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text());
+    let (fallback, _) = relume::archive::read_level_as_ptm(&index, &src, 0).unwrap();
+    let core = relume::relit::tile_core(&manifest, 0, 1, 0).unwrap();
+    let (w, h, got) = png_rgb(&r.body);
+    assert_eq!((w, h), (core.w, core.h));
+    for y in 0..core.h {
+        for x in 0..core.w {
+            let t = ((core.y + y) * 64 + core.x + x) as usize;
+            let k: [f32; 6] = std::array::from_fn(|j| fallback.coef[t * 6 + j]);
+            let n = relume::model::normals::normal_from_coefs(&k).0;
+            let o = ((y * w + x) * 3) as usize;
+            assert_eq!(
+                got[o..o + 3],
+                relume::model::normals::encode_normal_rgb8(n),
+                "({x}, {y})"
+            );
+        }
+    }
+
     // the biquadratic's readers: 409 model_not_supported, naming the ladder
-    for uri in [
-        format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/90/default.png"),
-        format!("/iiif/3/{tid};light=0.3,0.2,0.9/full/max/0/gray.png"),
-        format!("/v1/textures/{tid}/normals/0/0/0.png"),
-        format!("/v1/textures/{tid}/relight/info.json"),
-    ] {
+    for uri in [format!("/v1/textures/{tid}/relight/info.json")] {
         let r = s.get(&uri).await;
         assert_eq!(r.status, StatusCode::CONFLICT, "{uri}: {}", r.text());
         // the IIIF routes answer in plain text, `code: message`

@@ -4,8 +4,9 @@
 //! convention (n = 2·rgb − 1, +Y up; docs/CONVENTIONS.md, "Normals"): the
 //! capture's photometric-stereo normals when the texture stores them (the
 //! `normal` plane group, docs/FORMAT.md §5), else normals derived from its
-//! coefficients ([`crate::model::normals`]). `X-Relume-Normals: capture` or
-//! `coefficients` says which. Like every tile it is immutable: a strong ETag
+//! coefficients ([`crate::model::normals`]); for a model-ladder texture,
+//! from the coefficients of its rung-1 fall-back (docs/INTERCHANGE.md §5).
+//! `X-Relume-Normals: capture` or `coefficients` says which. Like every tile it is immutable: a strong ETag
 //! of the PNG, `Cache-Control: immutable`, 304 on a matching `If-None-Match`.
 //!
 //! The router cannot match a parameter with a static suffix, so the last
@@ -25,6 +26,7 @@ use super::{AppState, CachedBody};
 use crate::archive::{decode_checked, normal_from_xy, ArchiveError};
 use crate::codec::image_out::{encode_rgb8, OutputFormat};
 use crate::codec::tile::GroupSet;
+use crate::model::ladder::project::PtmFallback;
 use crate::model::normals::{encode_normal_rgb8, normal_from_coefs};
 use crate::model::TERMS;
 
@@ -46,7 +48,6 @@ pub async fn normal_tile(
         parse_tile_coordinate(y)?,
     );
     let open = ready_archive(&state, &id).await?;
-    open.index.manifest.require_ptm("the normals route")?;
     // the stored payload through the tile cache, decoded and checked by the
     // archive's one bit-depth and geometry check
     let stored = super::source::stored(&state, &open, level, x, y).await?;
@@ -59,6 +60,38 @@ pub async fn normal_tile(
     let body = state
         .cpu
         .run(move || -> Result<CachedBody, ApiError> {
+            if open.index.manifest.is_ladder() {
+                // a model-ladder tile: the normals of its rung-1 fall-back
+                // (docs/INTERCHANGE.md §5), as `relume export --format normals`
+                let tile = crate::archive::decode_ladder_payload(&open.index, &stored.bytes, level, x, y)?;
+                let fallback = PtmFallback::shared().map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+                let quants = tile.quants();
+                let w = tile.stored_width() as usize;
+                let (cw, ch) = (tile.core_width as usize, tile.core_height as usize);
+                let (left, top) = (tile.border.left as usize, tile.border.top as usize);
+                let mut coefs = vec![0f64; tile.rung.coefficients()];
+                let (mut color, mut k6, mut k) = ([0f64; 3], [0f64; TERMS], [0f32; TERMS]);
+                let mut rgb = Vec::with_capacity(cw * ch * 3);
+                for row in top..top + ch {
+                    for col in left..left + cw {
+                        let t = row * w + col;
+                        for (p, v) in coefs.iter_mut().enumerate() {
+                            *v = (f64::from(tile.plane(p)[t]) - f64::from(quants[p].bias))
+                                * f64::from(quants[p].scale);
+                        }
+                        fallback.texel(tile.rung, &coefs, &mut color, &mut k6);
+                        for j in 0..TERMS {
+                            k[j] = k6[j] as f32;
+                        }
+                        rgb.extend_from_slice(&encode_normal_rgb8(normal_from_coefs(&k).0));
+                    }
+                }
+                let png = encode_rgb8(&rgb, cw as u32, ch as u32, OutputFormat::Png8)?;
+                return Ok(CachedBody {
+                    etag: etag_of(&png),
+                    bytes: png.into(),
+                });
+            }
             if let Some(q) = from_capture {
                 let (_, tile) = decode_checked(&open.index, &stored.bytes, level, x, y, GroupSet::NORMAL)?;
                 let codes = tile.normal.as_ref().ok_or_else(|| {

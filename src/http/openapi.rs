@@ -437,7 +437,8 @@ fn paths_document() -> Value {
                     "summary": "A tile's tangent-space normals, as an RGB PNG",
                     "description": "The normal of each texel of the tile core (no border): the capture's stored \
                         photometric-stereo normal when the texture has the normal plane group, else the light \
-                        direction maximising its biquadratic (docs/CONVENTIONS.md, Normals); the response header \
+                        direction maximising its biquadratic (docs/CONVENTIONS.md, Normals; a model-ladder \
+                        texture's from its rung-1 fall-back, docs/INTERCHANGE.md §5); the response header \
                         X-Relume-Normals says which (capture or coefficients). Encoded OpenGL-style: \
                         n = 2·rgb − 1, +Y up the image, 8-bit RGB. Strong ETag, Cache-Control immutable.",
                     "parameters": normal_params,
@@ -445,7 +446,7 @@ fn paths_document() -> Value {
                         "200": image(&["image/png"]),
                         "304": {"description": "If-None-Match matched."},
                         "400": error("bad_level"), "404": error("not_found, no_such_tile"),
-                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)"), "503": error("overloaded")
+                        "409": error("not_ready"), "503": error("overloaded")
                     }
                 }
             },

@@ -180,7 +180,7 @@ async fn ladder_relit(
 }
 
 /// Decodes stored ladder payloads (in the order of `coords`) in parallel.
-fn tiles_of(
+pub(crate) fn tiles_of(
     index: &crate::archive::ArchiveIndex,
     level: u32,
     payloads: &[Arc<super::source::StoredTile>],

@@ -190,6 +190,14 @@ pub async fn image(
     )
 }
 
+/// Where a transformed answer's samples come from.
+enum Source {
+    /// A biquadratic texture's decoded cores (the shared cache, single flight).
+    Cores(crate::http::source::Claimed),
+    /// A model-ladder texture's stored payloads and their tile coordinates.
+    Ladder(Vec<Arc<crate::http::source::StoredTile>>, Vec<(u32, u32)>),
+}
+
 /// A gray, mirrored or rotated answer: the plan's 8-bit samples through the
 /// same tile source and CPU pool as every relit response, then `pixels`.
 /// Not kept in the relit cache (its key has no place for the transform);
@@ -203,20 +211,38 @@ async fn transformed(
     format: OutputFormat,
     headers: &HeaderMap,
 ) -> Result<Response, ApiError> {
-    open.index
-        .manifest
-        .require_ptm("IIIF rotation, mirroring and gray quality")?;
     let light = snap_light(&id.light)?;
     let (k, rotation, gray) = (id.k, request.rotation, request.quality == Quality::Gray);
     let tiles = relit::tiles_under(&open.index.manifest, plan.source);
-    let claimed = crate::http::source::claim(state, &open, plan.level, &tiles).await?;
+    // the plan's 8-bit samples: a ladder texture's from its stored payloads
+    // (as its /relight response), a biquadratic one's from the decoded cores
+    let source = if open.index.manifest.is_ladder() {
+        let payloads = futures::future::try_join_all(
+            tiles
+                .iter()
+                .map(|&(x, y)| crate::http::source::stored(state, &open, plan.level, x, y)),
+        )
+        .await?;
+        Source::Ladder(payloads, tiles)
+    } else {
+        Source::Cores(crate::http::source::claim(state, &open, plan.level, &tiles).await?)
+    };
     let encoded = state
         .cpu
         .run(move || -> Result<Vec<u8>, RelitError> {
-            let cores = claimed.decode(&open.index)?;
-            let cores: Vec<&relit::TileCore> = cores.iter().map(|c| &**c).collect();
             let space = open.index.manifest.value_space;
-            let mut rgb = relit::rgb8_plan(&cores, &plan, &open.index.quant_params(), &light, k, space);
+            let mut rgb = match source {
+                Source::Cores(claimed) => {
+                    let cores = claimed.decode(&open.index)?;
+                    let cores: Vec<&relit::TileCore> = cores.iter().map(|c| &**c).collect();
+                    relit::rgb8_plan(&cores, &plan, &open.index.quant_params(), &light, k, space)
+                }
+                Source::Ladder(payloads, coords) => {
+                    let placed = crate::http::render::tiles_of(&open.index, plan.level, &payloads, coords)?;
+                    let image = relit::ladder::ladder_plan_image(&placed, &plan, &light, k);
+                    crate::codec::image_out::to_u8(&image, space)
+                }
+            };
             if gray {
                 pixels::to_gray(&mut rgb);
             }

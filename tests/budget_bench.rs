@@ -8,7 +8,8 @@
 //! rows are complete.
 
 use relume::bench::sweep::{
-    budget_markdown, budget_rows, write_budget_pareto, BudgetScene, BUDGETS, PARETO_SCENES,
+    budget_markdown, budget_rows, ladder_rows, write_budget_pareto, BudgetScene, BUDGETS, LADDER_BUDGETS,
+    PARETO_SCENES,
 };
 use relume::codec::tile::dct;
 use relume::synth::Scene;
@@ -29,10 +30,12 @@ fn error_budget_table() {
     let mut all = Vec::new();
     let mut plotted = Vec::new();
     for scene in scenes {
-        let rows = budget_rows(scene, size, 8, &BUDGETS, 3).unwrap();
+        let mut rows = budget_rows(scene, size, 8, &BUDGETS, 3).unwrap();
         assert_eq!(rows.len(), 1 + BUDGETS.len());
         if let BudgetScene::Synth(s) = scene {
             if PARETO_SCENES.contains(&s) {
+                // the model ladder's auto archives within budgets, as points beside them
+                rows.extend(ladder_rows(s, size, 8, &LADDER_BUDGETS).unwrap());
                 plotted.push((s, rows.clone()));
             }
         }

@@ -110,7 +110,7 @@ pub struct LadderRow {
 /// The ladder archive of `choice` for these observations, lossless or
 /// within `max_error` (`fit --model X --max-error E`): its bytes per texel
 /// (every level) and the held-out RMSE of its level-0 tiles as stored.
-fn archive_bytes(
+pub(crate) fn archive_bytes(
     obs: &Observations,
     choice: crate::pipeline::ladder::ModelChoice,
     max_error: Option<f32>,
@@ -168,14 +168,14 @@ fn archive_bytes(
 }
 
 /// An archive's bytes and error, and those of its web-format export.
-struct ArchivePoint {
-    bytes_per_texel: f64,
-    held_rmse: f64,
+pub(crate) struct ArchivePoint {
+    pub(crate) bytes_per_texel: f64,
+    pub(crate) held_rmse: f64,
     /// The relight web format's `type: "hsh"` export of level 0 at quality
     /// 95 (`relume export --format relight`): (bytes per texel of info.json
     /// and the 9 JPEGs, held-out RMSE of what a viewer shows); None for a
     /// biquadratic archive (its export is type "ptm").
-    web_hsh: Option<(f64, f64)>,
+    pub(crate) web_hsh: Option<(f64, f64)>,
 }
 
 /// The web-format (`type: "hsh"`) point of a ladder archive: the folder in
@@ -258,14 +258,15 @@ pub struct LadderReport {
 }
 
 /// A scene's capture in memory: 8-bit codes as floats, one image per light.
-struct SceneCapture {
-    data: SceneData,
-    lights: Vec<LightDir>,
-    images: Vec<Vec<f32>>,
-    held: Vec<LightDir>,
+/// A scene rendered as its 8-bit capture, with the truth and the held-out lights.
+pub(crate) struct SceneCapture {
+    pub(crate) data: SceneData,
+    pub(crate) lights: Vec<LightDir>,
+    pub(crate) images: Vec<Vec<f32>>,
+    pub(crate) held: Vec<LightDir>,
 }
 
-fn capture(scene: Scene, size: u32, lights: usize, held: usize) -> SceneCapture {
+pub(crate) fn capture(scene: Scene, size: u32, lights: usize, held: usize) -> SceneCapture {
     let data = SceneData::new(scene, size, size, SEED);
     let lights = spread_lights(lights);
     let images = lights

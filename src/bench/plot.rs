@@ -360,8 +360,10 @@ pub fn pareto_svg_text(title: &str, x_desc: &str, y_desc: &str, panels: &[Panel]
         }
         for q in p.references.iter().filter(finite) {
             let (x, y) = (px(q.x), py(q.y));
-            // below the point (clear of the ring of a front point beside it)
-            let (lx, anchor) = side(x, 240.0);
+            // below the point (clear of the ring of a front point beside it),
+            // to its right when the label's width (~5.6 px a character at
+            // 11 px) fits before the panel's edge
+            let (lx, anchor) = side(x, 5.6 * q.label.chars().count() as f64 + 12.0);
             let ly = (y + 26.0).min(H - B - 4.0);
             let _ = writeln!(
                 s,

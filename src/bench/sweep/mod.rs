@@ -73,8 +73,9 @@ use stability::stability_section;
 pub use stability::stability_sets;
 use storage::storage_section;
 pub use storage::{
-    budget_markdown, budget_rows, budget_scene_fit, write_budget_pareto, BudgetRow, BudgetScene, BUDGETS,
-    BUDGET_TARGETS, PARETO_SCENES, PARETO_SVG, RELIGHT_CLI_POINTS,
+    budget_markdown, budget_rows, budget_scene_fit, ladder_rows, write_budget_pareto, BudgetRow, BudgetScene,
+    BUDGETS, BUDGET_TARGETS, LADDER_BUDGETS, PARETO_SCENES, PARETO_SVG, RELIGHT_CLI_HSH_POINTS,
+    RELIGHT_CLI_POINTS,
 };
 
 /// Seed of every synthetic scene and held-out light set of the sweep.

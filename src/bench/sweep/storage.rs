@@ -350,11 +350,64 @@ fn empty_half_share(
     Ok(right as f64 / (left + right).max(1) as f64)
 }
 
+/// Budgets of the model ladder's `auto` points on the Pareto plot.
+pub const LADDER_BUDGETS: [f32; 3] = [1.0, 2.0, 4.0];
+
+/// The model ladder's `auto` archives within each of `budgets` (`relume fit
+/// --model auto --max-error E`, docs/FORMAT.md §9.5) on a synth scene, as
+/// rows beside the biquadratic's settings: the whole archive's bytes (every
+/// level) and level 0's held-out RMSE as stored, under the same lights,
+/// held-out lights and truth as [`budget_rows`] (`bench ladder`'s capture).
+/// Timings and the added errors are not measured here (NaN).
+pub fn ladder_rows(scene: Scene, size: u32, held: usize, budgets: &[f32]) -> Result<Vec<BudgetRow>> {
+    let cap = crate::bench::ladder::capture(scene, size, BUDGET_LIGHTS, held);
+    let obs = crate::model::ladder::Observations::new(
+        size,
+        size,
+        &cap.lights,
+        cap.images.iter().map(|i| i.as_slice()).collect(),
+        None,
+    )?;
+    budgets
+        .iter()
+        .map(|&e| {
+            let point = crate::bench::ladder::archive_bytes(
+                &obs,
+                pipeline::ladder::ModelChoice::Auto,
+                Some(e),
+                &cap.data,
+                &cap.held,
+            )?;
+            Ok(BudgetRow {
+                scene: scene.name().to_string(),
+                size,
+                setting: format!("model=auto max_error={e}"),
+                bytes_per_texel: point.bytes_per_texel,
+                heldout_rmse: point.held_rmse,
+                added_rmse: f64::NAN,
+                g_rmse: f64::NAN,
+                encode_s: f64::NAN,
+                decode_s: f64::NAN,
+                encode_floor_s: f64::NAN,
+                decode_floor_s: f64::NAN,
+                decode_mb_s: f64::NAN,
+                empty_share: None,
+                reps: 1,
+            })
+        })
+        .collect()
+}
+
 /// relight-cli's LRGB PTM as JPEG q95 planes (level 0 only, no residual),
 /// measured elsewhere (issue 17), at 1024², seed 1, 40 lights, 8 held out:
 /// (scene, bytes per texel, held-out RMSE). Fixed reference points of the plot.
 pub const RELIGHT_CLI_POINTS: [(Scene, f64, f64); 2] =
     [(Scene::Bumps, 0.550, 4.79), (Scene::Slippery, 0.418, 8.87)];
+
+/// relight-cli's HSH-27 as JPEG q95 planes (level 0 only), measured
+/// elsewhere (issue 19), same protocol: the model ladder's comparator.
+pub const RELIGHT_CLI_HSH_POINTS: [(Scene, f64, f64); 2] =
+    [(Scene::Bumps, 1.12, 1.82), (Scene::Slippery, 0.63, 6.10)];
 
 /// Issue 17's targets, all mip levels and stored planes included: (scene,
 /// at most bytes per texel, at most held-out RMSE).
@@ -369,6 +422,9 @@ pub const PARETO_SVG: &str = "storage_pareto.svg";
 
 /// A setting's short label on the plot: `lossless (v1)` or `E=…`.
 fn budget_label(setting: &str) -> String {
+    if let Some(e) = setting.strip_prefix("model=auto max_error=") {
+        return format!("ladder auto E={e}");
+    }
     match setting.strip_prefix("max_error=") {
         Some(e) => format!("E={e}"),
         None => "lossless (v1)".into(),
@@ -377,8 +433,9 @@ fn budget_label(setting: &str) -> String {
 
 /// The Pareto plot of the budget rows (docs/bench): per scene, bytes per
 /// texel of the whole archive (every level) against held-out RMSE for each
-/// setting, the front marked, relight-cli's point labelled as measured
-/// elsewhere, the issue's target corner.
+/// setting (the biquadratic's and the ladder's, [`ladder_rows`]), the front
+/// marked, relight-cli's LRGB and HSH-27 points labelled as measured
+/// elsewhere, issue 17's target corner.
 pub fn write_budget_pareto(path: &Path, size: u32, scenes: &[(Scene, Vec<BudgetRow>)]) -> Result<()> {
     let panels: Vec<plot::Panel> = scenes
         .iter()
@@ -394,9 +451,15 @@ pub fn write_budget_pareto(path: &Path, size: u32, scenes: &[(Scene, Vec<BudgetR
                 .collect(),
             references: RELIGHT_CLI_POINTS
                 .iter()
-                .filter(|(s, ..)| s == scene)
-                .map(|&(_, x, y)| plot::Labelled {
-                    label: "relight-cli JPEG q95 (measured elsewhere)".into(),
+                .map(|p| (p, "relight-cli LRGB q95 (measured elsewhere)"))
+                .chain(
+                    RELIGHT_CLI_HSH_POINTS
+                        .iter()
+                        .map(|p| (p, "relight-cli HSH-27 (elsewhere)")),
+                )
+                .filter(|((s, ..), _)| s == scene)
+                .map(|(&(_, x, y), label)| plot::Labelled {
+                    label: label.into(),
                     x,
                     y,
                 })
@@ -409,7 +472,7 @@ pub fn write_budget_pareto(path: &Path, size: u32, scenes: &[(Scene, Vec<BudgetR
         .collect();
     plot::pareto_svg(
         path,
-        "relume storage: bytes per texel (every level) vs held-out RMSE, error budget E from lossless to coarse",
+        "relume storage: bytes per texel (every level) vs held-out RMSE; the biquadratic from lossless to coarse budgets E, the model ladder's auto within E",
         "bytes per level-0 texel (whole archive, every level)",
         "held-out RMSE (8-bit units)",
         &panels,
@@ -433,22 +496,30 @@ pub fn budget_markdown(rows: &[BudgetRow]) -> String {
                 .map(|r| (r.bytes_per_texel, r.heldout_rmse))
                 .collect::<Vec<_>>(),
         );
+        // a figure not measured for the row (the ladder's points) as "–"
+        let num = |v: f64, digits: usize| {
+            if v.is_nan() {
+                "–".to_string()
+            } else {
+                format!("{v:.digits$}")
+            }
+        };
         for (r, on) in of.iter().zip(front) {
             let _ = writeln!(
                 s,
-                "| {} | {}{} | {:.3} | {:.2} | {:.2} | {:.2} | {:.3} ({:.1}) | {:.3} ({:.1}) | {:.0} | {} |",
+                "| {} | {}{} | {:.3} | {:.2} | {} | {} | {} ({}) | {} ({}) | {} | {} |",
                 r.scene,
                 r.setting,
                 if on { " ★" } else { "" },
                 r.bytes_per_texel,
                 r.heldout_rmse,
-                r.added_rmse,
-                r.g_rmse,
-                r.encode_s,
-                r.encode_s / r.encode_floor_s,
-                r.decode_s,
-                r.decode_s / r.decode_floor_s,
-                r.decode_mb_s,
+                num(r.added_rmse, 2),
+                num(r.g_rmse, 2),
+                num(r.encode_s, 3),
+                num(r.encode_s / r.encode_floor_s, 1),
+                num(r.decode_s, 3),
+                num(r.decode_s / r.decode_floor_s, 1),
+                num(r.decode_mb_s, 0),
                 r.empty_share
                     .map_or(String::new(), |e| format!("{:.2}%", 100.0 * e)),
             );
@@ -467,8 +538,10 @@ pub(super) fn budget_section(o: &SweepOptions, r: &Reference, rows: &mut Vec<Row
     let size = r.maps.width;
     let mut plotted = Vec::new();
     for scene in PARETO_SCENES {
-        let budget = budget_rows(BudgetScene::Synth(scene), size, o.held, &BUDGETS, o.reps)?;
+        let mut budget = budget_rows(BudgetScene::Synth(scene), size, o.held, &BUDGETS, o.reps)?;
         budget_section_rows(&budget, rows);
+        // the ladder's points on the plot only (no timings of their own here)
+        budget.extend(ladder_rows(scene, size, o.held, &LADDER_BUDGETS)?);
         plotted.push((scene, budget));
     }
     write_budget_pareto(&o.out.join(PARETO_SVG), size, &plotted)

@@ -510,10 +510,7 @@ pub fn read_level_as_ptm(
             for cy in 0..ch {
                 for cx in 0..cw {
                     let s = (cy + t.border.top as usize) * sw + cx + t.border.left as usize;
-                    for (p, v) in coefs.iter_mut().enumerate() {
-                        let q = quants[p];
-                        *v = (f64::from(t.plane(p)[s]) - f64::from(q.bias)) * f64::from(q.scale);
-                    }
+                    t.texel_values(&quants, s, &mut coefs);
                     report.add(fallback.texel(t.rung, &coefs, &mut c3, &mut k6));
                     let o = cy * cw + cx;
                     for c in 0..3 {

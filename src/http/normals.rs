@@ -60,88 +60,39 @@ pub async fn normal_tile(
     let body = state
         .cpu
         .run(move || -> Result<CachedBody, ApiError> {
-            if open.index.manifest.is_ladder() {
-                // a model-ladder tile: the normals of its rung-1 fall-back
-                // (docs/INTERCHANGE.md §5), as `relume export --format normals`
-                let tile = crate::archive::decode_ladder_payload(&open.index, &stored.bytes, level, x, y)?;
-                let fallback = PtmFallback::shared().map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
-                let quants = tile.quants();
-                let w = tile.stored_width() as usize;
-                let (cw, ch) = (tile.core_width as usize, tile.core_height as usize);
-                let (left, top) = (tile.border.left as usize, tile.border.top as usize);
-                let mut coefs = vec![0f64; tile.rung.coefficients()];
-                let (mut color, mut k6, mut k) = ([0f64; 3], [0f64; TERMS], [0f32; TERMS]);
-                let mut rgb = Vec::with_capacity(cw * ch * 3);
-                for row in top..top + ch {
-                    for col in left..left + cw {
-                        let t = row * w + col;
-                        for (p, v) in coefs.iter_mut().enumerate() {
-                            *v = (f64::from(tile.plane(p)[t]) - f64::from(quants[p].bias))
-                                * f64::from(quants[p].scale);
-                        }
-                        fallback.texel(tile.rung, &coefs, &mut color, &mut k6);
-                        for j in 0..TERMS {
-                            k[j] = k6[j] as f32;
-                        }
-                        rgb.extend_from_slice(&encode_normal_rgb8(normal_from_coefs(&k).0));
-                    }
-                }
-                let png = encode_rgb8(&rgb, cw as u32, ch as u32, OutputFormat::Png8)?;
-                return Ok(CachedBody {
-                    etag: etag_of(&png),
-                    bytes: png.into(),
-                });
-            }
-            if let Some(q) = from_capture {
+            // the core's normals as 8-bit RGB, then one PNG
+            let (rgb, cw, ch) = if open.index.manifest.is_ladder() {
+                ladder_normals(&open.index, &stored.bytes, level, x, y)?
+            } else if let Some(q) = from_capture {
                 let (_, tile) = decode_checked(&open.index, &stored.bytes, level, x, y, GroupSet::NORMAL)?;
                 let codes = tile.normal.as_ref().ok_or_else(|| {
                     ArchiveError::Corrupt(format!("tile {level}/{x}/{y} has no normal planes"))
                 })?;
-                let (w, plane) = (tile.width as usize, tile.texels());
-                let (cw, ch) = (tile.core_width as usize, tile.core_height as usize);
-                let (left, top) = (tile.border.left as usize, tile.border.top as usize);
-                let mut rgb = Vec::with_capacity(cw * ch * 3);
-                for row in top..top + ch {
-                    for col in left..left + cw {
-                        let t = row * w + col;
-                        let n = normal_from_xy(q[0].decode(codes[t]), q[1].decode(codes[plane + t]));
-                        rgb.extend_from_slice(&encode_normal_rgb8(n));
-                    }
-                }
-                let png = encode_rgb8(&rgb, cw as u32, ch as u32, OutputFormat::Png8)?;
-                return Ok(CachedBody {
-                    etag: etag_of(&png),
-                    bytes: png.into(),
+                let plane = tile.texels();
+                core_rgb(tile.width, tile.core_width, tile.core_height, tile.border, |t| {
+                    encode_normal_rgb8(normal_from_xy(
+                        q[0].decode(codes[t]),
+                        q[1].decode(codes[plane + t]),
+                    ))
+                })
+            } else {
+                let (_, tile) = decode_checked(&open.index, &stored.bytes, level, x, y, GroupSet::COEF)?;
+                let params = open.index.quant_params();
+                // version 2: the tile's own quantisation (docs/FORMAT.md §5.2)
+                let coef_q: [crate::model::PlaneQuant; TERMS] = std::array::from_fn(|j| {
+                    tile.plane_quant(crate::codec::tile::Group::Coef, j)
+                        .unwrap_or(params.coef[j])
                 });
-            }
-            let (_, tile) = decode_checked(&open.index, &stored.bytes, level, x, y, GroupSet::COEF)?;
-            let params = open.index.quant_params();
-            // version 2: the tile's own quantisation (docs/FORMAT.md §5.2)
-            let coef_q: [crate::model::PlaneQuant; TERMS] = std::array::from_fn(|j| {
-                tile.plane_quant(crate::codec::tile::Group::Coef, j)
-                    .unwrap_or(params.coef[j])
-            });
-            let coef = tile.coef.as_ref().ok_or_else(|| {
-                ArchiveError::Corrupt(format!("tile {level}/{x}/{y} has no coefficient planes"))
-            })?;
-            let (w, plane) = (tile.width as usize, tile.texels());
-            let (cw, ch) = (tile.core_width as usize, tile.core_height as usize);
-            let (left, top) = (tile.border.left as usize, tile.border.top as usize);
-            let mut rgb = Vec::with_capacity(cw * ch * 3);
-            let (mut codes, mut k) = ([0u16; TERMS], [0f32; TERMS]);
-            for row in top..top + ch {
-                for col in left..left + cw {
-                    let t = row * w + col;
-                    for (j, c) in codes.iter_mut().enumerate() {
-                        *c = coef[j * plane + t];
-                    }
-                    for j in 0..TERMS {
-                        k[j] = coef_q[j].decode(codes[j]);
-                    }
-                    rgb.extend_from_slice(&encode_normal_rgb8(normal_from_coefs(&k).0));
-                }
-            }
-            let png = encode_rgb8(&rgb, cw as u32, ch as u32, OutputFormat::Png8)?;
+                let coef = tile.coef.as_ref().ok_or_else(|| {
+                    ArchiveError::Corrupt(format!("tile {level}/{x}/{y} has no coefficient planes"))
+                })?;
+                let plane = tile.texels();
+                core_rgb(tile.width, tile.core_width, tile.core_height, tile.border, |t| {
+                    let k: [f32; TERMS] = std::array::from_fn(|j| coef_q[j].decode(coef[j * plane + t]));
+                    encode_normal_rgb8(normal_from_coefs(&k).0)
+                })
+            };
+            let png = encode_rgb8(&rgb, cw, ch, OutputFormat::Png8)?;
             Ok(CachedBody {
                 etag: etag_of(&png),
                 bytes: png.into(),
@@ -154,5 +105,53 @@ pub async fn normal_tile(
         &body,
         "image/png",
         &[(HeaderName::from_static("x-relume-normals"), source.into())],
+    ))
+}
+
+/// The RGB of a tile's core (texels `texel(t)` of its stored rectangle, `t`
+/// the stored index), with the core's width and height.
+fn core_rgb(
+    stored_width: u32,
+    core_width: u32,
+    core_height: u32,
+    border: crate::codec::tile::Borders,
+    mut texel: impl FnMut(usize) -> [u8; 3],
+) -> (Vec<u8>, u32, u32) {
+    let (w, cw, ch) = (stored_width as usize, core_width as usize, core_height as usize);
+    let (left, top) = (border.left as usize, border.top as usize);
+    let mut rgb = Vec::with_capacity(cw * ch * 3);
+    for row in top..top + ch {
+        for col in left..left + cw {
+            rgb.extend_from_slice(&texel(row * w + col));
+        }
+    }
+    (rgb, core_width, core_height)
+}
+
+/// A model-ladder tile's normals: those of its rung-1 fall-back's
+/// coefficients (docs/INTERCHANGE.md §5), as `relume export --format normals`.
+fn ladder_normals(
+    index: &crate::archive::ArchiveIndex,
+    payload: &[u8],
+    level: u32,
+    x: u32,
+    y: u32,
+) -> Result<(Vec<u8>, u32, u32), ApiError> {
+    let tile = crate::archive::decode_ladder_payload(index, payload, level, x, y)?;
+    let fallback = PtmFallback::shared().map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+    let quants = tile.quants();
+    let mut coefs = vec![0f64; tile.rung.coefficients()];
+    let (mut color, mut k6) = ([0f64; 3], [0f64; TERMS]);
+    Ok(core_rgb(
+        tile.stored_width(),
+        tile.core_width,
+        tile.core_height,
+        tile.border,
+        |t| {
+            tile.texel_values(&quants, t, &mut coefs);
+            fallback.texel(tile.rung, &coefs, &mut color, &mut k6);
+            let k: [f32; TERMS] = std::array::from_fn(|j| k6[j] as f32);
+            encode_normal_rgb8(normal_from_coefs(&k).0)
+        },
     ))
 }

@@ -151,12 +151,7 @@ async fn ladder_relit(
     key: RelitKey,
     tiles: &[(u32, u32)],
 ) -> Result<Response, ApiError> {
-    let payloads = futures::future::try_join_all(
-        tiles
-            .iter()
-            .map(|&(x, y)| super::source::stored(state, &open, plan.level, x, y)),
-    )
-    .await?;
+    let payloads = stored_tiles(state, &open, plan.level, tiles).await?;
     let light = *light;
     let coords = tiles.to_vec();
     let body = state
@@ -177,6 +172,22 @@ async fn ladder_relit(
         .await
         .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
     Ok(keep_and_answer(state, headers, key, body))
+}
+
+/// The stored payloads of `tiles` of one level, through the tile source's
+/// cache (what a ladder texture's relit answers decode).
+pub(crate) async fn stored_tiles(
+    state: &AppState,
+    open: &OpenArchive,
+    level: u32,
+    tiles: &[(u32, u32)],
+) -> Result<Vec<Arc<super::source::StoredTile>>, ApiError> {
+    futures::future::try_join_all(
+        tiles
+            .iter()
+            .map(|&(x, y)| super::source::stored(state, open, level, x, y)),
+    )
+    .await
 }
 
 /// Decodes stored ladder payloads (in the order of `coords`) in parallel.

@@ -23,7 +23,6 @@
 //! each stored tile as its Deep Zoom tiles (relume's tile side and border
 //! are Deep Zoom's TileSize and Overlap).
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use rayon::prelude::*;
@@ -36,7 +35,8 @@ use super::InterchangeError;
 use crate::archive::{self, ArchiveIndex, RangeRead};
 use crate::codec::tile::LadderTile;
 pub use crate::model::ladder::project::ProjectionReport;
-use crate::model::ladder::{Basis, Projection, MAX_TERMS};
+use crate::model::ladder::project::ProjectionSet;
+use crate::model::ladder::{Basis, MAX_TERMS};
 use crate::model::LightDir;
 
 /// The HSH terms the web format's viewers evaluate (order 3).
@@ -45,28 +45,19 @@ pub const HSH_TERMS: usize = 9;
 /// Planes of the export: 9 terms × 3 channels.
 pub const HSH_PLANES: usize = 3 * HSH_TERMS;
 
-/// One projection per basis the archive's tiles use.
-struct Projections(HashMap<Basis, Projection>);
-
-impl Projections {
-    fn new() -> Result<Projections, RelightWebError> {
-        let mut map = HashMap::new();
-        for b in Basis::ALL {
-            let p = Projection::new(b, Basis::Hsh9).map_err(|e| RelightWebError::Encode(e.to_string()))?;
-            map.insert(b, p);
-        }
-        Ok(Projections(map))
-    }
+/// Every basis onto HSH order 3.
+fn projections() -> Result<ProjectionSet, RelightWebError> {
+    ProjectionSet::new(Basis::Hsh9).map_err(|e| RelightWebError::Encode(e.to_string()))
 }
 
 /// A tile's stored rectangle (core and borders) projected: 27 values per
 /// texel (plane 3·j + c), and the report of its core texels.
 fn project_tile(
     tile: &LadderTile,
-    projections: &Projections,
+    projections: &ProjectionSet,
 ) -> Result<(Vec<f32>, ProjectionReport), RelightWebError> {
     let rung = tile.rung;
-    let proj = &projections.0[&rung.basis()];
+    let proj = projections.from(rung.basis());
     let quants = tile.quants();
     let n = tile.stored_texels();
     let sw = tile.stored_width() as usize;
@@ -78,10 +69,7 @@ fn project_tile(
     let mut h = [0f64; 3 * MAX_TERMS];
     let mut report = ProjectionReport::default();
     for t in 0..n {
-        for (p, c) in coefs.iter_mut().enumerate() {
-            let q = quants[p];
-            *c = (f64::from(tile.plane(p)[t]) - f64::from(q.bias)) * f64::from(q.scale);
-        }
+        tile.texel_values(&quants, t, &mut coefs);
         let mse = proj.texel(rung, &coefs, &mut h);
         let o = &mut out[t * HSH_PLANES..(t + 1) * HSH_PLANES];
         for (dst, &v) in o.iter_mut().zip(&h[..HSH_PLANES]) {
@@ -124,7 +112,7 @@ fn ranges(
     index: &ArchiveIndex,
     src: &(dyn RangeRead + Sync),
     levels: std::ops::Range<u32>,
-    projections: &Projections,
+    projections: &ProjectionSet,
 ) -> Result<(Material, ProjectionReport), RelightWebError> {
     type Range = ([f32; HSH_PLANES], [f32; HSH_PLANES]);
     let empty: Range = ([f32::INFINITY; HSH_PLANES], [f32::NEG_INFINITY; HSH_PLANES]);
@@ -198,9 +186,7 @@ fn info_for(width: u32, height: u32, quality: u8, material: Material, lights: &[
 
 fn check(index: &ArchiveIndex, level: u32, quality: u8) -> Result<(u32, u32), RelightWebError> {
     if !index.manifest.is_ladder() {
-        return Err(RelightWebError::Unsupported(
-            "type \"hsh\" is written for model-ladder textures; a biquadratic texture exports as type \"ptm\"".into(),
-        ));
+        return Err(RelightWebError::NotLadder);
     }
     if !(1..=100).contains(&quality) {
         return Err(RelightWebError::Encode(format!(
@@ -230,7 +216,7 @@ pub fn encode(
     quality: u8,
 ) -> Result<(RelightFolder, ProjectionReport), RelightWebError> {
     let (w, h) = check(index, level, quality)?;
-    let projections = Projections::new()?;
+    let projections = projections()?;
     let (material, report) = ranges(index, src, level..level + 1, &projections)?;
     // pass two: each tile's core into the 9 plane images
     let (w_us, texels) = (w as usize, w as usize * h as usize);
@@ -298,7 +284,7 @@ pub fn encode_deepzoom(
             top + 1
         )));
     }
-    let projections = Projections::new()?;
+    let projections = projections()?;
     let (material, report) = ranges(index, src, level..stored, &projections)?;
     let mut files: Vec<(String, Vec<u8>)> = (0..HSH_TERMS)
         .map(|i| (dzi_name(i), dz.dzi("jpg").into_bytes()))

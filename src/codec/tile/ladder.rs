@@ -94,6 +94,15 @@ impl LadderTile {
     pub fn quants(&self) -> Vec<PlaneQuant> {
         self.planes.iter().map(PlaneCoding::as_quant).collect()
     }
+    /// Stored texel `t`'s plane values in f64, (q − bias)·scale, in storage
+    /// order, into `out` (one per plane); `quants` is [`Self::quants`].
+    #[inline]
+    pub fn texel_values(&self, quants: &[PlaneQuant], t: usize, out: &mut [f64]) {
+        let n = self.stored_texels();
+        for (p, (v, q)) in out.iter_mut().zip(quants).enumerate() {
+            *v = (f64::from(self.codes[p * n + t]) - f64::from(q.bias)) * f64::from(q.scale);
+        }
+    }
 }
 
 /// A ladder tile as a quantiser chose it, ready to encode: the rung, the

@@ -217,12 +217,7 @@ async fn transformed(
     // the plan's 8-bit samples: a ladder texture's from its stored payloads
     // (as its /relight response), a biquadratic one's from the decoded cores
     let source = if open.index.manifest.is_ladder() {
-        let payloads = futures::future::try_join_all(
-            tiles
-                .iter()
-                .map(|&(x, y)| crate::http::source::stored(state, &open, plan.level, x, y)),
-        )
-        .await?;
+        let payloads = crate::http::render::stored_tiles(state, &open, plan.level, &tiles).await?;
         Source::Ladder(payloads, tiles)
     } else {
         Source::Cores(crate::http::source::claim(state, &open, plan.level, &tiles).await?)

@@ -135,6 +135,34 @@ impl Projection {
     }
 }
 
+/// The projections of every basis of the ladder onto one target basis: what
+/// a reader of one fixed model needs for tiles of any rung.
+#[derive(Clone, Debug)]
+pub struct ProjectionSet {
+    pub to: Basis,
+    /// Indexed by the position of the source basis in [`Basis::ALL`].
+    from: Vec<Projection>,
+}
+
+impl ProjectionSet {
+    pub fn new(to: Basis) -> Result<ProjectionSet, LadderError> {
+        let from = Basis::ALL
+            .iter()
+            .map(|&b| Projection::new(b, to))
+            .collect::<Result<Vec<_>, LadderError>>()?;
+        Ok(ProjectionSet { to, from })
+    }
+
+    /// The projection of `basis` onto the target.
+    pub fn from(&self, basis: Basis) -> &Projection {
+        let i = Basis::ALL
+            .iter()
+            .position(|&b| b == basis)
+            .expect("every basis is in Basis::ALL");
+        &self.from[i]
+    }
+}
+
 /// What a projection costs on a set of texels: the per-channel mean squared
 /// error over the hemisphere (8-bit units²), summed, and the worst texel.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -189,7 +217,7 @@ impl ProjectionReport {
 /// up to rounding.
 #[derive(Clone, Debug)]
 pub struct PtmFallback {
-    to_biquadratic: Vec<(Basis, Projection)>,
+    to_biquadratic: ProjectionSet,
     /// Lᵀ, row-major 6 × 6 (G = L Lᵀ, the biquadratic's Gram matrix).
     lt: [[f64; 6]; 6],
 }
@@ -206,10 +234,7 @@ impl PtmFallback {
     }
 
     pub fn new() -> Result<PtmFallback, LadderError> {
-        let to_biquadratic = Basis::ALL
-            .iter()
-            .map(|&b| Ok((b, Projection::new(b, Basis::Biquadratic)?)))
-            .collect::<Result<Vec<_>, LadderError>>()?;
+        let to_biquadratic = ProjectionSet::new(Basis::Biquadratic)?;
         let g = DMatrix::from_row_slice(6, 6, &super::budget::gram(Basis::Biquadratic));
         let chol = g.cholesky().ok_or_else(|| {
             LadderError::BadProjection("the biquadratic's Gram matrix is not positive definite".into())
@@ -237,12 +262,7 @@ impl PtmFallback {
     /// `coefs` in storage order) into `color` and `k`, and the per-channel
     /// mean squared error over the hemisphere it adds, 8-bit units².
     pub fn texel(&self, rung: Rung, coefs: &[f64], color: &mut [f64; 3], k: &mut [f64; 6]) -> f64 {
-        let proj = &self
-            .to_biquadratic
-            .iter()
-            .find(|(b, _)| *b == rung.basis())
-            .expect("every basis has a projection")
-            .1;
+        let proj = self.to_biquadratic.from(rung.basis());
         let m = rung.basis().terms();
         let mut e = [0.0; MAX_TERMS];
         let mut q = [[0.0; 6]; 3];

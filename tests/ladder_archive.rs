@@ -1157,8 +1157,8 @@ fn ladder_textures_export_as_relight_hsh_that_relights_as_the_archive() {
     // HSH of order 3 cannot hold slippery's sharp coloured highlights (its
     // best fit is what the projection measures: 5.99 here; relight-cli's own
     // HSH-27 fit of the scene at 1024² has held-out RMSE 6.10); what a
-    // viewer shows adds the 8-bit planes and JPEG q95 to it, and the clamp
-    // to [0, 1] removes some (measured 5.42 over these lights)
+    // viewer shows adds the 8-bit planes and JPEG q95 of YCbCr planes to it,
+    // and the clamp to [0, 1] removes some (measured 6.27 over these lights)
     assert!(projection > 0.0 && projection < 8.0, "{err}");
     assert!(
         rmse <= projection + 1.5,
@@ -1234,8 +1234,22 @@ fn ladder_textures_export_as_relight_hsh_that_relights_as_the_archive() {
     }
     let rms = (sq / count as f64).sqrt();
     eprintln!("Deep Zoom top level against the image layout: RMS {rms:.2}, max {worst:.1} codes");
-    // two JPEG q95 encodings of one plane under two materials (measured RMS 1.20, max 6.7)
+    // two JPEG q95 encodings of one plane under two materials (measured RMS 1.84, max 10.5)
     assert!(rms <= 2.0 && worst <= 12.0, "RMS {rms}, max {worst} codes");
+
+    // type "hsh" is for ladder textures: a biquadratic one is refused by name
+    let ptm = dir.path().join("ptm.pmtiles");
+    let o = relume(&["fit", capture.to_str().unwrap(), "-o", ptm.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let src = std::fs::File::open(&ptm).unwrap();
+    let index = archive::open(&src).unwrap();
+    let err = relume::interchange::relight_hsh::encode(&index, &src, 0, 95)
+        .err()
+        .unwrap();
+    assert!(
+        matches!(err, relume::interchange::relight_web::RelightWebError::NotLadder),
+        "{err}"
+    );
 
     // a ladder fitted in linear light is refused by name, nothing written
     let o = relume(&[

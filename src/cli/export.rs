@@ -109,7 +109,7 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
                     &a.output,
                 )?,
                 WebLayout::Deepzoom => {
-                    let levels = levels_from(&index, &file, a.level, maps)?;
+                    let levels = levels_from(&index, &file, a.level, maps, None)?;
                     relume::interchange::relight_web::write_deepzoom_folder(
                         &levels,
                         normals.as_deref(),
@@ -122,7 +122,7 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
                 }
             }
         }
-        ExportFormat::Ktx2 => export_ktx2(&index, &file, a.level, maps, &a.output)?,
+        ExportFormat::Ktx2 => export_ktx2(&index, &file, a.level, maps, values.take(), &a.output)?,
         ExportFormat::Normals => {
             use relume::model::normals;
             let (rgb, report) = if m.has_normals() {
@@ -159,12 +159,14 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
     Ok(())
 }
 
-/// Every stored level from `level` down to 1×1, as read (not re-filtered), to one KTX2 file.
+/// Every stored level from `level` down to 1×1, as read (not re-filtered), to
+/// one KTX2 file; `first_values`: level `level`'s values when already read.
 fn export_ktx2(
     index: &archive::ArchiveIndex,
     file: &std::fs::File,
     level: u32,
     first: relume::model::QuantMaps,
+    first_values: Option<relume::model::FloatMaps>,
     output: &Path,
 ) -> Result<()> {
     use relume::interchange::ktx2;
@@ -182,7 +184,7 @@ fn export_ktx2(
         first
     };
     ktx2::require_8_bit(first.params.bits, output)?;
-    let levels = levels_from(index, file, level, first)?;
+    let levels = levels_from(index, file, level, first, first_values)?;
     // the capture's stored normals ride along in layer 2 (docs/ENGINE.md §3)
     let normals = match index.manifest.normal_quant() {
         // version 2: each tile quantises its normals on its own; the stored
@@ -289,18 +291,21 @@ fn export_ladder_web(index: &archive::ArchiveIndex, file: &std::fs::File, a: &Ex
     Ok(())
 }
 
-/// `first` (the maps of `level`) and every coarser stored level, as read (not re-filtered).
+/// `first` (the maps of `level`) and every coarser stored level, as read
+/// (not re-filtered); `first_values`: a ladder texture's level `level`
+/// through the fall-back, when already read.
 fn levels_from(
     index: &archive::ArchiveIndex,
     file: &std::fs::File,
     level: u32,
     first: relume::model::QuantMaps,
+    first_values: Option<relume::model::FloatMaps>,
 ) -> Result<Vec<relume::model::QuantMaps>> {
     if index.manifest.is_ladder() {
         // the rung-1 fall-back of every level, quantised with one range per
         // plane over all of them, as version 2's below
-        let mut values = Vec::new();
-        for info in &index.manifest.levels[level as usize..] {
+        let mut values: Vec<_> = first_values.into_iter().collect();
+        for info in &index.manifest.levels[level as usize + values.len()..] {
             values.push(archive::read_level_as_ptm(index, file, info.level)?.0);
         }
         let params =

@@ -97,6 +97,11 @@ pub enum RelightWebError {
     /// message names the file and the problem).
     #[error("{0}")]
     BadNormals(String),
+    /// A `type: "hsh"` export asked of a texture of the paper's model.
+    #[error(
+        "type \"hsh\" is written for model-ladder textures; a biquadratic texture exports as type \"ptm\""
+    )]
+    NotLadder,
     /// The texture being exported could not be read (its message names the
     /// tile and the problem).
     #[error("reading the texture: {0}")]

@@ -109,7 +109,8 @@ pub struct FitOptions {
     /// Write a version-2 archive, every tile quantised on its own at `bits`
     /// ([`archive::TileRanges`]), through the streamed fit
     /// ([`fit_to_archive_streamed`]): no whole-image map is held. Takes
-    /// precedence over `storage` (the budget is not streamed yet).
+    /// precedence over `storage` (a budget is streamed the same way, by
+    /// [`fit_to_archive_report`]).
     pub per_tile: bool,
     /// The model (`relume fit --model`, the upload's `model`): the paper's
     /// biquadratic (the default, versions 1 and 2), or a model-ladder
@@ -133,7 +134,8 @@ pub enum Storage {
 }
 
 /// The storage of `relume fit` and of uploads that do not choose one. One
-/// constant, so the default can change in one place.
+/// constant, so the default can change in one place (the README's "Error
+/// budget" says why it is still version 1).
 pub const DEFAULT_STORAGE: Storage = Storage::Lossless;
 
 impl Default for FitOptions {
@@ -215,13 +217,22 @@ pub fn fit_to_archive(
 }
 
 /// As [`fit_to_archive`], with what the storage costs and adds per level
-/// when it is budgeted (None for [`Storage::Lossless`]).
+/// when it is budgeted (None for [`Storage::Lossless`]). A budget is
+/// written by the streamed fit ([`fit_to_archive_streamed_report`] with a
+/// [`archive::BudgetQuantiser`]): its tiles are quantised on their own, so
+/// nothing needs the whole image's maps, and the archive is the same to the
+/// byte as the whole pyramid's ([`write_texture_report`]).
 pub fn fit_to_archive_report(
     capture: &Path,
     opts: &FitOptions,
     progress: &dyn Progress,
     out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport, Option<archive::StorageReport>), PipelineError> {
+    if let Storage::Budget(max_error) = opts.storage {
+        let quantiser = archive::BudgetQuantiser::new(max_error, opts.bits)
+            .map_err(|e| ArchiveError::BadInput(e.to_string()))?;
+        return fit_to_archive_streamed_report(capture, opts, &quantiser, progress, out);
+    }
     let mut cap = open_capture(capture, opts, progress)?;
     let (fitted, report) = fit_leaving_out(&mut cap, |cap| fit_capture(cap, opts, progress))?;
     if !progress.report("write", 0.95) {
@@ -814,10 +825,22 @@ pub fn fit_to_archive_streamed(
     progress: &dyn Progress,
     out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport), PipelineError> {
+    fit_to_archive_streamed_report(capture, opts, quantiser, progress, out).map(|(m, r, _)| (m, r))
+}
+
+/// As [`fit_to_archive_streamed`], with the storage report when the
+/// quantiser keeps an error budget.
+pub fn fit_to_archive_streamed_report(
+    capture: &Path,
+    opts: &FitOptions,
+    quantiser: &dyn TileQuantiser,
+    progress: &dyn Progress,
+    out: &mut dyn Write,
+) -> Result<(Manifest, FitReport, Option<archive::StorageReport>), PipelineError> {
     let mut cap = open_capture(capture, opts, progress)?;
     // the PMTiles writer needs to seek: into a temporary file, then copied
     let mut tmp = tempfile::tempfile().map_err(ArchiveError::Io)?;
-    let (manifest, report, _) = fit_leaving_out(&mut cap, |cap| {
+    let (manifest, report, _, storage) = fit_leaving_out(&mut cap, |cap| {
         // a pass that found clipped photos may have written; start afresh
         tmp.set_len(0).map_err(ArchiveError::Io)?;
         std::io::Seek::rewind(&mut tmp).map_err(ArchiveError::Io)?;
@@ -833,7 +856,7 @@ pub fn fit_to_archive_streamed(
     .map_err(ArchiveError::Io)?;
     clock.lap("write");
     progress.report("done", 1.0);
-    Ok((manifest, report))
+    Ok((manifest, report, quantiser.max_error().map(|_| storage)))
 }
 
 /// Fits an opened capture a band at a time and writes its version-2 archive
@@ -849,9 +872,10 @@ pub fn fit_capture_streamed(
     quantiser: &dyn TileQuantiser,
     progress: &dyn Progress,
     file: &mut std::fs::File,
-) -> Result<(Manifest, FitReport, archive::WriteStats), PipelineError> {
+) -> Result<(Manifest, FitReport, archive::WriteStats, archive::StorageReport), PipelineError> {
     let solver = LightSolver::new(cap.lights(), opts.rcond)?;
     let mut fit = banded_fit(cap, opts, &solver, false)?;
+    let deepest = deepest_bits(opts, quantiser);
     let wopts = write_options(opts);
     let mut writer: Option<archive::StreamWriter> = None;
     let counts = run_bands(cap, opts, progress, &mut fit, &mut |fit, refs, ambient, clock| {
@@ -866,7 +890,7 @@ pub fn fit_capture_streamed(
                 opts.mip_filter,
                 true,
                 rows.normals.is_some(),
-                opts.bits,
+                deepest,
                 quantiser,
             )?);
         }
@@ -883,12 +907,12 @@ pub fn fit_capture_streamed(
         return Err(PipelineError::Cancelled);
     }
     let writer = writer.expect("a capture has at least one row");
-    let manifest = per_tile_manifest(cap, opts, &report, None, writer.stores_normals())?;
+    let manifest = per_tile_manifest(cap, opts, deepest, &report, None, writer.stores_normals())?;
     let mut clock = stage_cpu::Clock::new();
     // the manifest as written: with the tiles' storage summary
-    let (manifest, stats, _) = writer.finish_report(file, &manifest)?;
+    let (manifest, stats, storage) = writer.finish_report(file, &manifest)?;
     clock.lap("write");
-    Ok((manifest, report, stats))
+    Ok((manifest, report, stats, storage))
 }
 
 /// The reference of [`fit_capture_streamed`]: the fit's whole maps
@@ -907,7 +931,8 @@ pub fn fit_capture_per_tile_whole(
     add_light_detection(cap, &mut report);
     let pyr = pyramid::build_from(result.maps, result.residual, opts.mip_filter);
     let quant = (pyr.quant_params(opts.bits), pyr.residual_quant(opts.bits));
-    let manifest = per_tile_manifest(cap, opts, &report, Some(quant), result.normals.is_some())?;
+    let deepest = deepest_bits(opts, quantiser);
+    let manifest = per_tile_manifest(cap, opts, deepest, &report, Some(quant), result.normals.is_some())?;
     let normals = match result.normals {
         Some(level0) => {
             let mips = normal_mips(&level0);
@@ -927,6 +952,16 @@ pub fn fit_capture_per_tile_whole(
     let mut manifest = manifest;
     manifest.storage = Some(storage.summary());
     Ok((manifest, report, stats))
+}
+
+/// The deepest codes a version-2 fit's tiles may hold: a budget may code a
+/// group at 16 bits whatever `bits` is (docs/FORMAT.md §5.3); fixed depths
+/// are `bits`.
+fn deepest_bits(opts: &FitOptions, quantiser: &dyn TileQuantiser) -> Bits {
+    match quantiser.max_error() {
+        Some(_) => Bits::B16,
+        None => opts.bits,
+    }
 }
 
 /// The archive writer's options of a fit.
@@ -958,6 +993,7 @@ fn add_light_detection(cap: &Capture, report: &mut FitReport) {
 fn per_tile_manifest(
     cap: &Capture,
     opts: &FitOptions,
+    deepest: Bits,
     report: &FitReport,
     quant: Option<(crate::model::QuantParams, Option<crate::model::PlaneQuant>)>,
     normals: bool,
@@ -985,7 +1021,7 @@ fn per_tile_manifest(
     if normals {
         manifest.add_normal_planes()?;
     }
-    Ok(manifest.into_per_tile(opts.bits))
+    Ok(manifest.into_per_tile(deepest))
 }
 
 /// One decoding thread: opens the band readers of its photos (here, as a

@@ -501,6 +501,34 @@ fn lossless_storage_is_the_version_1_archive_byte_for_byte() {
     }
 }
 
+/// A budgeted fit (`fit_to_archive_report`) goes through the streamed fit,
+/// and writes the same archive, report included, as the whole-image fit's
+/// pyramid through `write_texture_report` (what it wrote before), with the
+/// normals.
+#[test]
+fn the_budgeted_fit_streams_the_whole_image_archive() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = synth_capture(dir.path());
+    let opts = FitOptions {
+        storage: Storage::Budget(0.7),
+        tile_size: 32,
+        ..FitOptions::default()
+    };
+    let mut streamed = Vec::new();
+    let (manifest, _, report) =
+        pipeline::fit_to_archive_report(&capture, &opts, &NoProgress, &mut streamed).unwrap();
+    let cap = Capture::open(&capture, &CaptureLimits::default()).unwrap();
+    let (fitted, _) = pipeline::fit_capture(&cap, &opts, &NoProgress).unwrap();
+    let mut whole = Vec::new();
+    let (bytes, whole_manifest, whole_report) =
+        pipeline::write_texture_report(&fitted, &opts, &mut whole).unwrap();
+    assert_eq!(bytes as usize, whole.len());
+    assert!(streamed == whole, "the streamed budget archive differs");
+    assert_eq!(report, whole_report);
+    assert_eq!(via_json(&manifest), via_json(&whole_manifest));
+    assert!(manifest.has_normals());
+}
+
 #[test]
 fn a_budgeted_fit_writes_version_2_and_reports_each_level() {
     let dir = tempfile::tempdir().unwrap();
@@ -729,7 +757,7 @@ fn the_streamed_budget_writer_carries_the_same_summary() {
     };
     let quantiser = BudgetQuantiser::new(1.5, opts.bits).unwrap();
     let mut streamed = tempfile::tempfile().unwrap();
-    let (ms, _, stats) =
+    let (ms, _, stats, report) =
         pipeline::fit_capture_streamed(&cap, &opts, &quantiser, &NoProgress, &mut streamed).unwrap();
     let mut whole = tempfile::tempfile().unwrap();
     let (mw, _, _) =
@@ -739,6 +767,11 @@ fn the_streamed_budget_writer_carries_the_same_summary() {
     assert_eq!(summary.max_error, Some(1.5));
     assert_eq!(summary.levels.len(), ms.levels.len());
     assert!(summary.levels.iter().all(|l| l.added_rmse_max <= 1.5 + 1e-9));
+    assert_eq!(
+        report.summary(),
+        summary,
+        "the report returned is the summary written"
+    );
     let read = |f: &std::fs::File| {
         let mut v = Vec::new();
         use std::io::{Read, Seek};

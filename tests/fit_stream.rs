@@ -402,7 +402,7 @@ fn streamed_fit_writes_the_whole_fits_per_tile_archive_to_the_byte() {
             };
             let ranges = TileRanges::uniform(opts.bits);
             let mut a = tempfile::tempfile().unwrap();
-            let (ma, ra, sa) =
+            let (ma, ra, sa, _) =
                 pipeline::fit_capture_streamed(&cap, &opts, &ranges, &NoProgress, &mut a).unwrap();
             let mut b = tempfile::tempfile().unwrap();
             let (mb, rb, sb) =

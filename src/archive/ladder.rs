@@ -400,13 +400,11 @@ impl LadderBudget {
             let Some(found) = dct::encode_within(&grid, &weights, sw, sh, bits, share * budget, 3)? else {
                 break;
             };
-            let mut codes = vec![0u16; coded.len() * n];
-            dct::decode_planes(&found.block, coded.len(), sw, sh, bits, "ladder", &mut codes)?;
             let candidate = LadderCodes {
                 rung,
                 bits,
                 planes,
-                codes,
+                codes: found.codes,
                 transform: Some(found.block),
             };
             let mse = self.added_mse(&candidate, &values, geom);

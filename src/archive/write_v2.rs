@@ -405,21 +405,11 @@ impl BudgetQuantiser {
                 let Some(found) = dct::encode_within(&grid, &weights, sw, sh, bits, group_budget, 3)? else {
                     continue;
                 };
-                let mut codes = vec![0u16; planes.len() * n];
-                dct::decode_planes(
-                    &found.block,
-                    planes.len(),
-                    sw,
-                    sh,
-                    bits,
-                    u.group.name(),
-                    &mut codes,
-                )?;
                 let candidate = GroupCodes {
                     group: u.group,
                     bits,
                     planes: codings,
-                    codes,
+                    codes: found.codes,
                     transform: Some(found.block),
                 };
                 let before = match uniform_size[slot] {
@@ -500,12 +490,15 @@ impl TileQuantiser for BudgetQuantiser {
     }
 }
 
-/// The zstd level of a budgeted tile's final blocks. The step searches
-/// compress every trial at level 3; only the payload kept is compressed at
-/// this level (the transform blocks recompressed, the same content), which
-/// measured 14 % smaller archives for bumps at E = 1 than level 3 for no
-/// measurable decode cost (docs/FORMAT.md §5.3, README "Error budget").
-pub const BUDGET_ZSTD_LEVEL: i32 = 15;
+/// The zstd level of a budgeted tile's final blocks. The size comparisons
+/// compress at level 3; only the payload kept is compressed at this level
+/// (the transform blocks recompressed, the same content), for no measurable
+/// decode cost (docs/FORMAT.md §5.3, README "Error budget"). Level 13, not
+/// 15: on a tile's few hundred kB zstd's level 14 and up switch to its
+/// optimal parser, which took a third of a 2048² bumps fit's write time
+/// at E = 1 for 2 % fewer bytes (3 296 095 at 15, 3 360 589 at 13,
+/// 3 449 088 at 12).
+pub const BUDGET_ZSTD_LEVEL: i32 = 13;
 
 /// The residual plane's own bound in a budgeted archive: its RMSE (8-bit
 /// units, against the unquantised residual, over each tile's core texels)
@@ -557,13 +550,11 @@ impl BudgetQuantiser {
         let size = |c: &GroupCodes| -> Result<usize, TileError> {
             Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &tile::DEFAULT_FILTERS)?.len())
         };
-        let mut codes = vec![0u16; texels];
-        dct::decode_planes(&found.block, 1, sw, sh, Bits::B8, "residual", &mut codes)?;
         let candidate = GroupCodes {
             group: Group::Residual,
             bits: Bits::B8,
             planes: uniform.planes.clone(),
-            codes,
+            codes: found.codes,
             transform: Some(found.block),
         };
         Ok(if size(&candidate)? < size(&uniform)? {

@@ -131,18 +131,22 @@ fn coefficients(values: &[f32], w: usize, h: usize, m: &[[f32; 8]; 8]) -> Vec<f6
 }
 
 /// The quantised levels of one plane's [`coefficients`] at `step`, in the
-/// same order, the DC predicted from the block to the left (the block above
-/// for the first of a row; 0 for the very first).
-fn levels(coefficients: &[f64], w: usize, h: usize, step: f32) -> Vec<i32> {
-    let (bx, by) = blocks_of(w, h);
-    let mut levels: Vec<i32> = coefficients
+/// same order, as they are decoded (no DC prediction).
+fn quantised(coefficients: &[f64], step: f32) -> Vec<i32> {
+    coefficients
         .iter()
         .map(|&c| {
             (c / step as f64)
                 .round()
                 .clamp(-(MAX_LEVEL as f64), MAX_LEVEL as f64) as i32
         })
-        .collect();
+        .collect()
+}
+
+/// [`quantised`] levels as stored: the DC predicted from the block to the
+/// left (the block above for the first of a row; 0 for the very first).
+fn predict_dc(levels: &mut [i32], w: usize, h: usize) {
+    let (bx, by) = blocks_of(w, h);
     let mut above = 0i32;
     for j in 0..by {
         let mut left = 0i32;
@@ -157,7 +161,6 @@ fn levels(coefficients: &[f64], w: usize, h: usize, step: f32) -> Vec<i32> {
             levels[b] = dc - pred;
         }
     }
-    levels
 }
 
 /// The zigzag map of a level: 0, −1, 1, −2, … → 0, 1, 2, 3, …
@@ -221,7 +224,11 @@ fn encode_coefficients(
     let planes: Vec<Vec<u32>> = planes
         .iter()
         .zip(steps)
-        .map(|(c, &step)| levels(c, w, h, step).into_iter().map(zigzag).collect())
+        .map(|(c, &step)| {
+            let mut levels = quantised(c, step);
+            predict_dc(&mut levels, w, h);
+            levels.into_iter().map(zigzag).collect()
+        })
         .collect();
     let widths: Vec<u8> = planes
         .iter()
@@ -377,20 +384,10 @@ fn decode_stream(
             expected - PLANE_HEADER * planes
         )));
     }
-    let m = basis();
-    let top = bits.max_code() as f32;
     let count = nb * 64;
-    // k_of[u][v]: the storage index of frequency (u, v)
-    let mut k_of = [[0usize; 8]; 8];
-    for (k, &(u, v)) in frequency_order().iter().enumerate() {
-        k_of[u][v] = k;
-    }
-    // frequency-major levels of one plane: level k of block b at k·nb + b;
-    // per block, bit u of rows[b] / bit v of cols[b] set when some level of
-    // row u / column v is non-zero
+    // frequency-major levels of one plane: level k of block b at k·nb + b
     let mut levels = vec![0i32; count];
-    let mut rows = vec![0u8; nb];
-    let mut cols = vec![0u8; nb];
+    let mut scratch = Scratch::default();
     let mut at = PLANE_HEADER * planes;
     for (p, &(step, width)) in entries.iter().enumerate() {
         let bytes = &stream[at..at + width * count];
@@ -432,82 +429,126 @@ fn decode_stream(
                 left = dc;
             }
         }
-        // which rows and columns of each block hold a non-zero level: one
-        // pass per frequency over contiguous levels (vectorised)
-        rows.fill(0);
-        cols.fill(0);
-        for (k, &(u, v)) in frequency_order().iter().enumerate() {
-            let src = &levels[k * nb..(k + 1) * nb];
-            for ((r, c), &q) in rows.iter_mut().zip(cols.iter_mut()).zip(src) {
-                let nz = (q != 0) as u8;
-                *r |= nz << u;
-                *c |= nz << v;
-            }
+        reconstruct(
+            &levels,
+            step,
+            w,
+            h,
+            bits,
+            &mut out[p * n..(p + 1) * n],
+            &mut scratch,
+        );
+    }
+    Ok(())
+}
+
+/// Reusable buffers of [`reconstruct`]: per block, bit u of `rows[b]` / bit
+/// v of `cols[b]` set when some level of row u / column v is non-zero.
+#[derive(Default)]
+struct Scratch {
+    rows: Vec<u8>,
+    cols: Vec<u8>,
+}
+
+/// One plane's codes (`plane`, w × h) from its decoded levels (frequency
+/// major, level k of block b at k · nb + b, the DC absolute) at `step`: the
+/// inverse transform of docs/FORMAT.md §5.4, each value rounded to a code.
+/// The decoder and the encoder's step search share it, so a search measures
+/// exactly the codes a reader decodes.
+fn reconstruct(
+    levels: &[i32],
+    step: f32,
+    w: usize,
+    h: usize,
+    bits: Bits,
+    plane: &mut [u16],
+    scratch: &mut Scratch,
+) {
+    let (bx, by) = blocks_of(w, h);
+    let nb = bx * by;
+    let m = basis();
+    let top = bits.max_code() as f32;
+    // k_of[u][v]: the storage index of frequency (u, v)
+    let mut k_of = [[0usize; 8]; 8];
+    for (k, &(u, v)) in frequency_order().iter().enumerate() {
+        k_of[u][v] = k;
+    }
+    let Scratch { rows, cols } = scratch;
+    rows.clear();
+    rows.resize(nb, 0);
+    cols.clear();
+    cols.resize(nb, 0);
+    // which rows and columns of each block hold a non-zero level: one
+    // pass per frequency over contiguous levels (vectorised)
+    for (k, &(u, v)) in frequency_order().iter().enumerate() {
+        let src = &levels[k * nb..(k + 1) * nb];
+        for ((r, c), &q) in rows.iter_mut().zip(cols.iter_mut()).zip(src) {
+            let nz = (q != 0) as u8;
+            *r |= nz << u;
+            *c |= nz << v;
         }
-        let plane = &mut out[p * n..(p + 1) * n];
-        let mut b8 = [[0f32; 8]; 8];
-        for j in 0..by {
-            for i in 0..bx {
-                let b = j * bx + i;
-                let (r, c) = (rows[b], cols[b]);
-                if r == 0 {
-                    // every level 0: every sum is an exact 0
-                    b8 = [[0f32; 8]; 8];
-                } else {
-                    // docs/FORMAT.md §5.4's sums without the terms whose
-                    // level is 0 (rows u of r's zero bits, columns v past
-                    // the last non-zero one): those terms are exact zeros,
-                    // so every value is the same
-                    let vn = 8 - c.leading_zeros() as usize;
-                    let mut t = [[0f32; 8]; 8];
+    }
+    let mut b8 = [[0f32; 8]; 8];
+    for j in 0..by {
+        for i in 0..bx {
+            let b = j * bx + i;
+            let (r, c) = (rows[b], cols[b]);
+            if r == 0 {
+                // every level 0: every sum is an exact 0
+                b8 = [[0f32; 8]; 8];
+            } else {
+                // docs/FORMAT.md §5.4's sums without the terms whose
+                // level is 0 (rows u of r's zero bits, columns v past
+                // the last non-zero one): those terms are exact zeros,
+                // so every value is the same
+                let vn = 8 - c.leading_zeros() as usize;
+                let mut t = [[0f32; 8]; 8];
+                let mut rest = r;
+                while rest != 0 {
+                    let u = rest.trailing_zeros() as usize;
+                    rest &= rest - 1;
+                    let mut acc = [0f32; 8];
+                    for v in 0..vn {
+                        let f = levels[k_of[u][v] * nb + b] as f32 * step;
+                        for x in 0..8 {
+                            acc[x] += f * m[v][x];
+                        }
+                    }
+                    t[u] = acc;
+                }
+                for (y, row) in b8.iter_mut().enumerate() {
+                    let mut acc = [0f32; 8];
                     let mut rest = r;
                     while rest != 0 {
                         let u = rest.trailing_zeros() as usize;
                         rest &= rest - 1;
-                        let mut acc = [0f32; 8];
-                        for v in 0..vn {
-                            let f = levels[k_of[u][v] * nb + b] as f32 * step;
-                            for x in 0..8 {
-                                acc[x] += f * m[v][x];
-                            }
+                        let c = m[u][y];
+                        for x in 0..8 {
+                            acc[x] += c * t[u][x];
                         }
-                        t[u] = acc;
                     }
-                    for (y, row) in b8.iter_mut().enumerate() {
-                        let mut acc = [0f32; 8];
-                        let mut rest = r;
-                        while rest != 0 {
-                            let u = rest.trailing_zeros() as usize;
-                            rest &= rest - 1;
-                            let c = m[u][y];
-                            for x in 0..8 {
-                                acc[x] += c * t[u][x];
-                            }
-                        }
-                        *row = acc;
-                    }
+                    *row = acc;
                 }
-                // round(v) clamped to the codes: floor(min(max(v, 0), top) + ½)
-                // (a NaN, which max drops, reads as 0), the same as clamping
-                // floor(v + ½) since the bounds are integers
-                let rows_here = 8.min(h - j * 8);
-                let cols_here = 8.min(w - i * 8);
-                for (y, row) in b8.iter().enumerate().take(rows_here) {
-                    let mut codes = [0u16; 8];
-                    for (q, &v) in codes.iter_mut().zip(row) {
-                        // an integer in [0, 65535] plus 2²³ is exact, and its
-                        // low mantissa bits are the integer: a conversion the
-                        // compiler vectorises (an `as` cast is a scalar
-                        // saturating one)
-                        let code = (v.max(0.0).min(top) + 0.5).floor();
-                        *q = ((code + 8_388_608.0).to_bits() & 0xffff) as u16;
-                    }
-                    plane[(j * 8 + y) * w + i * 8..][..cols_here].copy_from_slice(&codes[..cols_here]);
+            }
+            // round(v) clamped to the codes: floor(min(max(v, 0), top) + ½)
+            // (a NaN, which max drops, reads as 0), the same as clamping
+            // floor(v + ½) since the bounds are integers
+            let rows_here = 8.min(h - j * 8);
+            let cols_here = 8.min(w - i * 8);
+            for (y, row) in b8.iter().enumerate().take(rows_here) {
+                let mut codes = [0u16; 8];
+                for (q, &v) in codes.iter_mut().zip(row) {
+                    // an integer in [0, 65535] plus 2²³ is exact, and its
+                    // low mantissa bits are the integer: a conversion the
+                    // compiler vectorises (an `as` cast is a scalar
+                    // saturating one)
+                    let code = (v.max(0.0).min(top) + 0.5).floor();
+                    *q = ((code + 8_388_608.0).to_bits() & 0xffff) as u16;
                 }
+                plane[(j * 8 + y) * w + i * 8..][..cols_here].copy_from_slice(&codes[..cols_here]);
             }
         }
     }
-    Ok(())
 }
 
 /// A group's block within an error budget: the block and the weighted error
@@ -519,6 +560,9 @@ pub struct WithinBudget {
     pub error: f64,
     /// The step of each plane.
     pub steps: Vec<f32>,
+    /// The codes the block decodes to (planar, as [`decode_planes`] writes
+    /// them).
+    pub codes: Vec<u16>,
 }
 
 /// The weighted squared error of decoded codes against the values.
@@ -559,7 +603,6 @@ pub fn encode_within(
             weights.len()
         )));
     }
-    let planes = values.len() / n;
     let mean_w: Vec<f64> = weights
         .chunks_exact(n)
         .map(|c| (c.iter().map(|&x| x as f64).sum::<f64>() / n as f64).max(1e-30))
@@ -581,65 +624,191 @@ pub fn encode_within(
         .chunks_exact(n)
         .map(|v| coefficients(v, w, h, &m))
         .collect();
-    let mut codes = vec![0u16; values.len()];
-    let mut trial = |s: f64| -> Result<WithinBudget, TileError> {
+    // a trial quantises and reconstructs (the decoder's own arithmetic, so
+    // the error is that of the codes a reader decodes); only the steps kept
+    // are entropy coded
+    let mut scratch = Scratch::default();
+    let mut trial = |s: f64| -> Result<Trial, TileError> {
         let steps = steps_for(s);
         if let Some(s) = steps.iter().find(|s| !(s.is_finite() && **s >= MIN_STEP)) {
             return Err(TileError::BadInput(format!(
                 "transform step {s} is not a finite number ≥ {MIN_STEP}"
             )));
         }
-        let block = encode_coefficients(&transformed, w, h, &steps, zstd_level)?;
-        decode_planes(&block, planes, w, h, bits, "group", &mut codes)?;
-        Ok(WithinBudget {
+        let mut codes = vec![0u16; values.len()];
+        for ((c, &step), plane) in transformed.iter().zip(&steps).zip(codes.chunks_exact_mut(n)) {
+            reconstruct(&quantised(c, step), step, w, h, bits, plane, &mut scratch);
+        }
+        Ok(Trial {
             error: weighted_error(values, weights, &codes),
-            block,
+            codes,
             steps,
         })
     };
-    // the high-rate estimate (error step²/12 per texel) as the first guess
-    let guess = (12.0 * budget / (planes * n) as f64).sqrt();
-    let (mut pass, mut fail): (Option<(f64, WithinBudget)>, Option<f64>) = (None, None);
-    let mut s = guess;
-    for _ in 0..40 {
+    // the search: a model of the error (`Predicted`, from the coefficients'
+    // magnitudes) gives each trial's factor, scaled by what the last trial
+    // measured against it, kept inside the bracket of the coarsest pass and
+    // the finest failure, until a pass spends SEARCH_SPENT of the budget or
+    // the trials run out
+    let predicted = Predicted::new(&transformed, &mean_w);
+    let aim = SEARCH_AIM * budget;
+    let mut correction = 1.0;
+    let mut pass: Option<(f64, Trial)> = None;
+    let mut fail: Option<f64> = None;
+    for _ in 0..SEARCH_TRIALS {
+        let mut s = predicted.factor_for(aim / correction, &steps_for);
+        let lower = pass.as_ref().map(|(p, _)| *p);
+        match (lower, fail) {
+            (Some(lo), Some(hi)) => {
+                if hi / lo < 1.01 {
+                    break;
+                }
+                if !(s > lo && s < hi) {
+                    s = (lo * hi).sqrt();
+                }
+            }
+            (Some(lo), None) if s <= lo => s = lo * 2.0,
+            (None, Some(hi)) if s >= hi => s = hi / 2.0,
+            _ => {}
+        }
         let t = trial(s)?;
-        if t.error <= budget {
+        let e = t.error;
+        let model = predicted.error(&steps_for(s));
+        if e > 0.0 && model > 0.0 {
+            correction = e / model;
+        }
+        if e <= budget {
             let coarsest = t.steps.iter().all(|&x| x >= 1e6);
-            pass = Some((s, t));
-            if fail.is_some() || coarsest {
+            if pass.as_ref().is_none_or(|(p, _)| s > *p) {
+                pass = Some((s, t));
+            }
+            if coarsest || e >= SEARCH_SPENT * budget {
                 break;
             }
-            s *= 2.0;
         } else {
-            fail = Some(s);
-            if pass.is_some() {
+            fail = Some(fail.map_or(s, |f: f64| f.min(s)));
+            if steps_for(s).iter().all(|&x| x <= MIN_STEP) {
                 break;
             }
-            if steps_for(s).iter().all(|&x| x <= MIN_STEP) {
-                return Ok(None);
-            }
-            s /= 2.0;
         }
     }
-    let Some((mut lower, mut best)) = pass else {
+    let Some((_, best)) = pass else {
         return Ok(None);
     };
-    // a few bisections between the last passing and the first failing factor
-    if let Some(mut upper) = fail {
-        for _ in 0..4 {
-            let mid = 0.5 * (lower + upper);
-            let t = trial(mid)?;
-            if t.error <= budget {
-                lower = mid;
-                if t.block.len() <= best.block.len() {
-                    best = t;
-                }
+    Ok(Some(WithinBudget {
+        block: encode_coefficients(&transformed, w, h, &best.steps, zstd_level)?,
+        error: best.error,
+        steps: best.steps,
+        codes: best.codes,
+    }))
+}
+
+/// Trials of [`encode_within`]'s search at most.
+const SEARCH_TRIALS: usize = 8;
+/// The share of the budget [`encode_within`]'s secant aims at (a little
+/// under it, so that the next trial usually passes).
+const SEARCH_AIM: f64 = 0.97;
+/// The share of the budget a passing trial must spend to end the search.
+const SEARCH_SPENT: f64 = 0.9;
+
+/// A model of [`encode_within`]'s error at given steps, from a histogram of
+/// each plane's coefficient magnitudes (log-spaced bins): a coefficient
+/// under half a step is zeroed (it costs its square), any other costs
+/// step²/12; the rounding to codes adds 1/12 per texel; each plane weighed
+/// by its mean weight. Only a guide: every factor it proposes is measured.
+struct Predicted {
+    /// Per plane: the mean weight, and per bin the count and Σ c².
+    planes: Vec<(f64, Vec<(f64, f64)>)>,
+    /// Texels per plane.
+    texels: f64,
+}
+
+/// Bins per octave of [`Predicted`]'s histograms, and the magnitude of the
+/// first bin's lower edge (smaller ones share it).
+const BINS_PER_OCTAVE: f64 = 4.0;
+const FIRST_EDGE: f64 = 1.0 / 1024.0;
+const BINS: usize = 4 * 32;
+
+impl Predicted {
+    fn new(transformed: &[Vec<f64>], mean_w: &[f64]) -> Predicted {
+        let bin_of = |c: f64| -> usize {
+            let a = c.abs();
+            if a <= FIRST_EDGE {
+                0
             } else {
-                upper = mid;
+                (((a / FIRST_EDGE).log2() * BINS_PER_OCTAVE) as usize + 1).min(BINS - 1)
             }
+        };
+        let planes = transformed
+            .iter()
+            .zip(mean_w)
+            .map(|(coefs, &w)| {
+                let mut bins = vec![(0.0, 0.0); BINS];
+                for &c in coefs {
+                    let b = &mut bins[bin_of(c)];
+                    b.0 += 1.0;
+                    b.1 += c * c;
+                }
+                (w, bins)
+            })
+            .collect();
+        Predicted {
+            planes,
+            texels: transformed.first().map_or(0, |c| c.len()) as f64,
         }
     }
-    Ok(Some(best))
+
+    /// The modelled error at `steps` (one per plane).
+    fn error(&self, steps: &[f32]) -> f64 {
+        self.planes
+            .iter()
+            .zip(steps)
+            .map(|((w, bins), &step)| {
+                let step = step as f64;
+                let half = step / 2.0;
+                let kept = step * step / 12.0;
+                let sum: f64 = bins
+                    .iter()
+                    .map(|&(count, squares)| {
+                        if count == 0.0 {
+                            return 0.0;
+                        }
+                        // the bin's typical magnitude: its root mean square
+                        let rms = (squares / count).sqrt();
+                        if rms < half {
+                            squares
+                        } else {
+                            count * kept
+                        }
+                    })
+                    .sum();
+                w * (sum + self.texels / 12.0)
+            })
+            .sum()
+    }
+
+    /// The factor whose modelled error is `target` (bisection on its log
+    /// between factors whose steps are all at the finest and all at the
+    /// coarsest).
+    fn factor_for(&self, target: f64, steps_for: &dyn Fn(f64) -> Vec<f32>) -> f64 {
+        let (mut lo, mut hi) = (1e-9f64.ln(), 1e9f64.ln());
+        for _ in 0..48 {
+            let mid = 0.5 * (lo + hi);
+            if self.error(&steps_for(mid.exp())) <= target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo.exp()
+    }
+}
+
+/// One step factor's codes in [`encode_within`]'s search.
+struct Trial {
+    error: f64,
+    codes: Vec<u16>,
+    steps: Vec<f32>,
 }
 
 #[cfg(test)]
@@ -954,6 +1123,7 @@ mod tests {
                 .expect("reachable");
             let mut codes = vec![0u16; 3 * n];
             decode_planes(&got.block, 3, w, h, Bits::B8, "color", &mut codes).unwrap();
+            assert_eq!(codes, got.codes, "the search's codes are the decoder's");
             let error = weighted_error(&values, &weights, &codes);
             assert_eq!(error, got.error);
             assert!(error <= budget, "{error} > {budget}");

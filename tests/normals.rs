@@ -270,6 +270,11 @@ fn from_normals_refuses_bad_maps_and_writes_nothing() {
 /// Uploads the 64² Lambert scene (40 default lights) in 32-texel tiles and
 /// waits for its fit; the server and the texture id.
 fn fitted_lambert(dir: &Path) -> (child_server::ChildServer, String) {
+    fitted_lambert_with(dir, "")
+}
+
+/// [`fitted_lambert`] with more of the upload's query (`&max_error=1`).
+fn fitted_lambert_with(dir: &Path, query: &str) -> (child_server::ChildServer, String) {
     use relume::synth::{ImageFormat, SynthOptions};
     let zip = dir.join("capture.zip");
     let opts = SynthOptions {
@@ -284,7 +289,7 @@ fn fitted_lambert(dir: &Path) -> (child_server::ChildServer, String) {
     relume::synth::write_capture(&opts, &zip).unwrap();
     let server = child_server::ChildServer::start(&dir.join("data"), |_| {});
     let r = http1::request(
-        &format!("{}/v1/textures?name=normals&tile=32", server.base),
+        &format!("{}/v1/textures?name=normals&tile=32{query}", server.base),
         "POST",
         "application/zip",
         &std::fs::read(&zip).unwrap(),
@@ -307,6 +312,41 @@ fn fitted_lambert(dir: &Path) -> (child_server::ChildServer, String) {
         }
     }
     panic!("the fit did not finish");
+}
+
+/// A version-2 texture (per-tile quantisation, here within an error
+/// budget) serves its stored normals decoded with each tile's own ranges,
+/// as accurate as version 1's (they were decoded with the manifest's, which
+/// in version 2 are 1 and 0: about 90° off).
+#[test]
+fn normal_tiles_of_a_version_2_texture_use_the_tile_ranges() {
+    let dir = tempfile::tempdir().unwrap();
+    let (server, id) = fitted_lambert_with(dir.path(), "&max_error=1");
+    let info: serde_json::Value = serde_json::from_slice(
+        &http1::get(&format!("{}/v1/textures/{id}", server.base))
+            .unwrap()
+            .body,
+    )
+    .unwrap();
+    assert_eq!(info["version"], 2, "{info}");
+    let scene = SceneData::new(Scene::Lambert, SIZE, SIZE, 1);
+    for (x, y) in [(0u32, 0u32), (1, 0), (0, 1), (1, 1)] {
+        let r = http1::get(&format!("{}/v1/textures/{id}/normals/0/{x}/{y}.png", server.base)).unwrap();
+        assert_eq!(r.status, 200);
+        let img = image::load_from_memory(&r.body).unwrap().to_rgb8();
+        let mean = img
+            .enumerate_pixels()
+            .map(|(px, py, p)| {
+                angle_deg(
+                    p.0.map(|q| 2.0 * q as f32 / 255.0 - 1.0),
+                    scene.normal(32 * x + px, 32 * y + py),
+                )
+            })
+            .sum::<f64>()
+            / 1024.0;
+        eprintln!("version 2, normal tile 0/{x}/{y}: mean angular error {mean:.3}°");
+        assert!(mean <= 3.0, "tile {x}/{y}: mean angular error {mean}°");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -69,10 +69,16 @@ pub async fn normal_tile(
                     ArchiveError::Corrupt(format!("tile {level}/{x}/{y} has no normal planes"))
                 })?;
                 let plane = tile.texels();
+                // a version-2 tile carries its own quantisation (§5.2); the
+                // manifest's is version 1's
+                let nq: [crate::model::PlaneQuant; 2] = std::array::from_fn(|i| {
+                    tile.plane_quant(crate::codec::tile::Group::Normal, i)
+                        .unwrap_or(q[i])
+                });
                 core_rgb(tile.width, tile.core_width, tile.core_height, tile.border, |t| {
                     encode_normal_rgb8(normal_from_xy(
-                        q[0].decode(codes[t]),
-                        q[1].decode(codes[plane + t]),
+                        nq[0].decode(codes[t]),
+                        nq[1].decode(codes[plane + t]),
                     ))
                 })
             } else {

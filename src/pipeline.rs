@@ -229,8 +229,7 @@ pub fn fit_to_archive_report(
     out: &mut dyn Write,
 ) -> Result<(Manifest, FitReport, Option<archive::StorageReport>), PipelineError> {
     if let Storage::Budget(max_error) = opts.storage {
-        let quantiser = archive::BudgetQuantiser::new(max_error, opts.bits)
-            .map_err(|e| ArchiveError::BadInput(e.to_string()))?;
+        let quantiser = budget_quantiser(max_error, opts)?;
         return fit_to_archive_streamed_report(capture, opts, &quantiser, progress, out);
     }
     let mut cap = open_capture(capture, opts, progress)?;
@@ -575,8 +574,7 @@ pub fn write_texture_report(
                 )
                 .into());
             }
-            let quantiser = archive::BudgetQuantiser::new(max_error, opts.bits)
-                .map_err(|e| ArchiveError::BadInput(e.to_string()))?;
+            let quantiser = budget_quantiser(max_error, opts)?;
             let mut manifest = fitted.manifest.clone().into_per_tile(Bits::B16);
             let mut tmp = tempfile::tempfile().map_err(ArchiveError::from)?;
             let (stats, report) = archive::write_per_tile_report(
@@ -952,6 +950,11 @@ pub fn fit_capture_per_tile_whole(
     let mut manifest = manifest;
     manifest.storage = Some(storage.summary());
     Ok((manifest, report, stats))
+}
+
+/// The quantiser of a budget of `max_error` (the normals at `opts.bits`).
+fn budget_quantiser(max_error: f32, opts: &FitOptions) -> Result<archive::BudgetQuantiser, ArchiveError> {
+    archive::BudgetQuantiser::new(max_error, opts.bits).map_err(|e| ArchiveError::BadInput(e.to_string()))
 }
 
 /// The deepest codes a version-2 fit's tiles may hold: a budget may code a

@@ -495,9 +495,9 @@ impl TileQuantiser for BudgetQuantiser {
 /// (the transform blocks recompressed, the same content), for no measurable
 /// decode cost (docs/FORMAT.md §5.3, README "Error budget"). Level 13, not
 /// 15: on a tile's few hundred kB zstd's level 14 and up switch to its
-/// optimal parser, which took a third of a 2048² bumps fit's write time
-/// at E = 1 for 2 % fewer bytes (3 296 095 at 15, 3 360 589 at 13,
-/// 3 449 088 at 12).
+/// optimal parser: a 2048² bumps fit's write at E = 1 took 6.0–6.8 CPU-s
+/// at 15 against 4.5–4.8 at 13, for 2 % fewer bytes (3 296 095 at 15,
+/// 3 360 589 at 13, 3 449 088 at 12).
 pub const BUDGET_ZSTD_LEVEL: i32 = 13;
 
 /// The residual plane's own bound in a budgeted archive: its RMSE (8-bit

@@ -673,7 +673,7 @@ pub fn encode_within(
         }
         let t = trial(s)?;
         let e = t.error;
-        let model = predicted.error(&steps_for(s));
+        let model = predicted.error(&t.steps);
         if e > 0.0 && model > 0.0 {
             correction = e / model;
         }

@@ -133,10 +133,12 @@ pub enum Storage {
     Budget(f32),
 }
 
-/// The storage of `relume fit` and of uploads that do not choose one. One
-/// constant, so the default can change in one place (the README's "Error
-/// budget" says why it is still version 1).
-pub const DEFAULT_STORAGE: Storage = Storage::Lossless;
+/// The storage of `relume fit`, `relume import` and of uploads that do not
+/// choose one: the error budget of 1 (8-bit units), a version-2 archive
+/// (version 3 for a model ladder); `--lossless` / `max_error=lossless`
+/// asks for version 1. One constant, so the default changes in one place
+/// (the README's "Error budget" says why it is E = 1).
+pub const DEFAULT_STORAGE: Storage = Storage::Budget(1.0);
 
 impl Default for FitOptions {
     fn default() -> Self {

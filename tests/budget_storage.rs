@@ -494,11 +494,18 @@ fn lossless_storage_is_the_version_1_archive_byte_for_byte() {
     )
     .unwrap();
     assert_eq!(lossless, v1);
-    if pipeline::DEFAULT_STORAGE == Storage::Lossless {
-        let mut default = Vec::new();
-        pipeline::fit_to_archive(&capture, &FitOptions::default(), &NoProgress, &mut default).unwrap();
-        assert_eq!(default, v1);
-    }
+    // the default is the error budget of 1: its archive, not version 1
+    assert_eq!(pipeline::DEFAULT_STORAGE, Storage::Budget(1.0));
+    let mut default = Vec::new();
+    pipeline::fit_to_archive(&capture, &FitOptions::default(), &NoProgress, &mut default).unwrap();
+    let mut one = Vec::new();
+    let budget_one = FitOptions {
+        storage: Storage::Budget(1.0),
+        ..FitOptions::default()
+    };
+    pipeline::fit_to_archive(&capture, &budget_one, &NoProgress, &mut one).unwrap();
+    assert!(default == one, "the default archive differs from --max-error 1's");
+    assert!(default != v1);
 }
 
 /// A budgeted fit (`fit_to_archive_report`) goes through the streamed fit,
@@ -590,10 +597,12 @@ fn the_cli_chooses_the_storage() {
         std::fs::read(dir.path().join("lossless.relume")).unwrap(),
         library
     );
-    if pipeline::DEFAULT_STORAGE == Storage::Lossless {
-        assert!(fit("default.relume", &[]).status.success());
-        assert_eq!(std::fs::read(dir.path().join("default.relume")).unwrap(), library);
-    }
+    // neither flag: the default budget of 1, as `--max-error 1`
+    assert!(fit("default.relume", &[]).status.success());
+    assert!(fit("one.relume", &["--max-error", "1"]).status.success());
+    let default = std::fs::read(dir.path().join("default.relume")).unwrap();
+    assert!(default == std::fs::read(dir.path().join("one.relume")).unwrap());
+    assert!(default != library);
     let run = fit("budget.relume", &["--max-error", "2", "--json"]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let json: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();

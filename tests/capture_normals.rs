@@ -97,7 +97,8 @@ fn tile_groups(index: &ArchiveIndex, file: &std::fs::File) -> Vec<GroupSet> {
 fn lambert_capture_normals_are_stored_and_exported_within_one_degree() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
-    let (index, file, printed) = synth_and_fit(dir, "lambert", 64, &[]);
+    // version 1: one quantisation of the normals for the whole texture
+    let (index, file, printed) = synth_and_fit(dir, "lambert", 64, &["--lossless"]);
     assert!(printed.contains("normals from the capture: stored"), "{printed}");
     let m = &index.manifest;
     assert!(m.has_normals());
@@ -216,7 +217,8 @@ fn normal_mips_are_the_renormalised_block_average_of_level_0() {
 #[test]
 fn a_normal_group_of_the_wrong_size_is_refused_with_the_archive_error() {
     let tmp = tempfile::tempdir().unwrap();
-    let (index, file, _) = synth_and_fit(tmp.path(), "lambert", 40, &[]);
+    // a version-1 tile: its header has no per-plane entries to skip
+    let (index, file, _) = synth_and_fit(tmp.path(), "lambert", 40, &["--lossless"]);
     let payload = archive::read_tile(&index, &file, 0, 1, 0).unwrap();
     let header = tile::parse_header(&payload).unwrap();
     let normal = *header.groups.iter().find(|e| e.group == Group::Normal).unwrap();

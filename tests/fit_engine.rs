@@ -273,12 +273,17 @@ fn slippery_and_bumps_heldout_no_worse_than_direct_float_lrgb() {
     for scene in [Scene::Slippery, Scene::Bumps] {
         let tmp = tempfile::tempdir().unwrap();
         let (cap, held) = synth_capture(tmp.path(), scene, 96);
-        let sixteen = FitOptions {
-            bits: relume::model::Bits::B16,
+        // the fit's own accuracy: version 1 (no error budget on top)
+        let lossless = FitOptions {
+            storage: relume::pipeline::Storage::Lossless,
             ..FitOptions::default()
         };
+        let sixteen = FitOptions {
+            bits: relume::model::Bits::B16,
+            ..lossless.clone()
+        };
         let ours16 = heldout_rmse(&cap, &held, &sixteen);
-        let ours = heldout_rmse(&cap, &held, &FitOptions::default());
+        let ours = heldout_rmse(&cap, &held, &lossless);
         let data = SceneData::new(scene, 96, 96, 7);
         let train = Capture::open(&cap, &CaptureLimits::default())
             .unwrap()

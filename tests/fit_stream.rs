@@ -491,10 +491,11 @@ fn relume_fit_per_tile_writes_the_streamed_archive() {
     )
     .unwrap();
     assert!(std::fs::read(&out).unwrap() == want);
-    // without the flag: version 1, as before
+    // with --lossless instead: version 1, as before
     let v1 = tmp.path().join("v1.relume");
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
         .arg("fit")
+        .arg("--lossless")
         .arg(&dir)
         .arg("-o")
         .arg(&v1)

@@ -556,7 +556,9 @@ fn check_case(case: &Case, name: &str) {
     let mut synth = vec!["synth", "--held", "0", "-o", "c.zip"];
     synth.extend_from_slice(case.synth);
     relume(&synth, dir);
-    let mut fit = vec!["fit", "c.zip", "-o", "t.relume"];
+    // this reader implements version 1 (one quantisation per plane, §5.1);
+    // the default error budget writes version 2
+    let mut fit = vec!["fit", "c.zip", "-o", "t.relume", "--lossless"];
     fit.extend_from_slice(case.fit);
     relume(&fit, dir);
 

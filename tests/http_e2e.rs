@@ -171,8 +171,13 @@ async fn upload_fit_manifest_tiles_and_relight_through_the_router() {
     let s = TestServer::start(|_| {}).await;
     let zip = zip_of(&capture_files(W, H, LIGHTS));
 
-    // Upload → 202 with the ids and the texture's location.
-    let up = s.upload("?name=e2e&tile=32", zip.clone()).await;
+    // Upload → 202 with the ids and the texture's location. Version 1
+    // (`max_error=lossless`): the manifest's one quantisation per plane is
+    // checked below against the tiles; the default budget's version 2 goes
+    // through the same routes in tests/budget_upload.rs.
+    let up = s
+        .upload("?name=e2e&tile=32&max_error=lossless", zip.clone())
+        .await;
     assert_eq!(up.status, StatusCode::ACCEPTED, "{}", up.text());
     let ids = up.json();
     let (tid, job) = (
@@ -197,8 +202,27 @@ async fn upload_fit_manifest_tiles_and_relight_through_the_router() {
     let again = job_events(&s.get(&format!("/v1/jobs/{job}/events")).await.text());
     assert_eq!(again, vec![state.json()]);
     // The same archive again: 200, the same ids, nothing fitted.
-    let dup = s.upload("?name=e2e&tile=32", zip).await;
+    let dup = s
+        .upload("?name=e2e&tile=32&max_error=LOSSLESS", zip.clone())
+        .await;
     assert_eq!((dup.status, dup.json()), (StatusCode::OK, ids.clone()));
+    // Without max_error: the default error budget of 1 is another texture,
+    // version 2 (docs/FORMAT.md §5.3), the same as asking for max_error=1.
+    let budget = s.upload("?name=e2e&tile=32", zip.clone()).await;
+    assert_eq!(budget.status, StatusCode::ACCEPTED, "{}", budget.text());
+    let budget_id = budget.json()["texture_id"].as_str().unwrap().to_string();
+    assert_ne!(budget_id, tid);
+    let job = s.wait_job(budget.json()["job_id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let bm = s.get(&format!("/v1/textures/{budget_id}")).await.json();
+    assert_eq!(
+        (&bm["version"], &bm["bits"], &bm["storage"]["max_error"]),
+        (&json!(2), &json!(16), &json!(1.0)),
+        "{bm}"
+    );
+    let same = s.upload("?name=e2e&tile=32&max_error=1", zip).await;
+    assert_eq!(same.status, StatusCode::OK, "{}", same.text());
+    assert_eq!(same.json()["texture_id"].as_str(), Some(budget_id.as_str()));
 
     // The manifest: exactly the archive's, plus the row's fields.
     let path = archive_file(s.dir.path(), &tid);

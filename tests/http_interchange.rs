@@ -15,6 +15,7 @@ use axum::http::{header, Request, StatusCode};
 use common::TestServer;
 use relume::interchange::ptm_jpeg::write_jpeg_lrgb;
 use relume::model::FloatMaps;
+use serde_json::json;
 
 fn maps(w: u32, h: u32) -> FloatMaps {
     let mut m = FloatMaps::zeros(w, h);
@@ -72,11 +73,17 @@ fn export_stored_deepzoom(s: &TestServer, tmp: &Path) -> (PathBuf, PathBuf) {
     (archive, out)
 }
 
-/// A texture imported from a PTM of `maps(40, 24)` with 16-texel tiles; its id.
+/// A texture imported from a PTM of `maps(40, 24)` with 16-texel tiles
+/// (the default storage, version 2 within the error budget); its id.
 async fn texture(s: &TestServer) -> String {
+    texture_with(s, "").await
+}
+
+/// As [`texture`], with `query` (`&k=v…`) added to the upload.
+async fn texture_with(s: &TestServer, query: &str) -> String {
     let r = s
         .call(
-            Request::post("/v1/textures?name=web&tile=16")
+            Request::post(format!("/v1/textures?name=web&tile=16{query}"))
                 .header(header::CONTENT_TYPE, "application/x-ptm")
                 .body(Body::from(write_jpeg_lrgb(&maps(40, 24), 95).unwrap()))
                 .unwrap(),
@@ -89,15 +96,11 @@ async fn texture(s: &TestServer) -> String {
     v["texture_id"].as_str().unwrap().to_string()
 }
 
-#[tokio::test]
-async fn the_live_folder_equals_the_deepzoom_export() {
-    let s = TestServer::start(|_| {}).await;
-    let id = texture(&s).await;
-
-    // the stored archive, exported by the CLI
+/// Every file of the CLI's Deep Zoom export of texture `id` (the server's
+/// one stored archive) is served live with the same bytes.
+async fn live_equals_export(s: &TestServer, id: &str) {
     let tmp = tempfile::tempdir().unwrap();
-    let (_, out) = export_stored_deepzoom(&s, tmp.path());
-
+    let (_, out) = export_stored_deepzoom(s, tmp.path());
     let files = files_under(&out);
     // info.json, 3 descriptors, and tiles of 7 levels (40×24: ⌈log2 40⌉ = 6)
     assert!(files.len() > 4 + 3 * 7, "{}", files.len());
@@ -124,6 +127,29 @@ async fn the_live_folder_equals_the_deepzoom_export() {
         };
         assert_eq!(ctype, want, "{rel}");
     }
+}
+
+#[tokio::test]
+async fn the_live_folder_equals_the_deepzoom_export() {
+    // version 1: each tile's overlap is its neighbours' codes in the one
+    // quantisation
+    let v1 = TestServer::start(|_| {}).await;
+    let id = texture_with(&v1, "&max_error=lossless").await;
+    let m = v1.get(&format!("/v1/textures/{id}")).await.json();
+    assert_eq!(m["version"], 1, "{m}");
+    live_equals_export(&v1, &id).await;
+
+    // the default, version 2: the export reads each stored tile, border as
+    // the overlap, as the live route does
+    let s = TestServer::start(|_| {}).await;
+    let id = texture(&s).await;
+    let m = s.get(&format!("/v1/textures/{id}")).await.json();
+    assert_eq!(
+        (&m["version"], &m["storage"]["max_error"]),
+        (&json!(2), &json!(1.0)),
+        "{m}"
+    );
+    live_equals_export(&s, &id).await;
 
     // ETag and 304
     let uri = format!("/v1/textures/{id}/relight/plane_1_files/6/1_0.jpg");

@@ -244,14 +244,15 @@ async fn an_upload_with_a_model_fits_a_ladder_whose_raw_tiles_are_its_stored_pla
         (StatusCode::BAD_REQUEST, "bad_model".to_string())
     );
 
-    // twolobe for every level-0 tile, auto a rung per tile: both version 3
+    // twolobe for every level-0 tile, auto a rung per tile: both version 3,
+    // stored without a budget
     let mut ids = Vec::new();
-    // and auto within an error budget (docs/FORMAT.md §9.5): its tiles' raw
-    // forms are checked below like the others'
+    // and auto within the default error budget of 1 (docs/FORMAT.md §9.5):
+    // its tiles' raw forms are checked below like the others'
     for (model, choice) in [
-        ("twolobe", "twolobe-hsh16"),
-        ("AUTO", "auto"),
-        ("auto&max_error=1", "auto"),
+        ("twolobe&max_error=lossless", "twolobe-hsh16"),
+        ("AUTO&max_error=LOSSLESS", "auto"),
+        ("auto", "auto"),
     ] {
         let up = s.upload(&format!("?tile=32&model={model}"), zip.clone()).await;
         assert_eq!(up.status, StatusCode::ACCEPTED, "{}", up.text());
@@ -264,14 +265,14 @@ async fn an_upload_with_a_model_fits_a_ladder_whose_raw_tiles_are_its_stored_pla
             (Some(3), Some(choice)),
             "{m}"
         );
-        let budget = model.contains("max_error").then_some(1.0);
+        let budget = (!model.contains("max_error")).then_some(1.0);
         assert_eq!(m["model"]["max_error"].as_f64(), budget, "{m}");
         ids.push(tid);
     }
     // the same capture and model again: the texture already there
-    let again = s.upload("?tile=32&model=auto", zip.clone()).await;
+    let again = s.upload("?tile=32&model=auto&max_error=1", zip.clone()).await;
     assert_eq!(again.status, StatusCode::OK, "{}", again.text());
-    assert_eq!(again.json()["texture_id"].as_str(), Some(ids[1].as_str()));
+    assert_eq!(again.json()["texture_id"].as_str(), Some(ids[2].as_str()));
     let plain = s.upload("?tile=32", zip.clone()).await;
     assert_eq!(
         plain.status,

@@ -22,8 +22,13 @@ fn maps(w: u32, h: u32) -> FloatMaps {
 }
 
 async fn post(s: &TestServer, ctype: &str, body: Vec<u8>) -> common::Reply {
+    post_with(s, "", ctype, body).await
+}
+
+/// As [`post`], with `query` (`&k=v…`) after `?name=old`.
+async fn post_with(s: &TestServer, query: &str, ctype: &str, body: Vec<u8>) -> common::Reply {
     s.call(
-        Request::post("/v1/textures?name=old")
+        Request::post(format!("/v1/textures?name=old{query}"))
             .header(header::CONTENT_TYPE, ctype)
             .body(Body::from(body))
             .unwrap(),
@@ -199,14 +204,18 @@ fn constant_rti(w: u32, h: u32) -> (Vec<u8>, Vec<[f32; 3]>) {
 async fn an_rti_body_becomes_a_texture_without_a_fit() {
     let s = TestServer::start(|_| {}).await;
     let (rti, want) = constant_rti(12, 7);
-    for ctype in ["application/x-rti", "application/octet-stream"] {
+    // the default storage (an error budget of 1) and version 1
+    for (ctype, query) in [
+        ("application/x-rti", ""),
+        ("application/octet-stream", "&max_error=lossless"),
+    ] {
         let body = if ctype == "application/x-rti" {
             rti.clone()
         } else {
             // another file (a comment more), so the upload is not a duplicate
             [&b"#HSH1.2 again\n"[..], &rti].concat()
         };
-        let r = post(&s, ctype, body).await;
+        let r = post_with(&s, query, ctype, body).await;
         assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text());
         let v = r.json();
         let job = s.wait_job(v["job_id"].as_str().unwrap()).await;
@@ -235,13 +244,25 @@ async fn an_rti_body_becomes_a_texture_without_a_fit() {
         assert_eq!(r.status, StatusCode::OK, "{}", r.text());
         let img = image::load_from_memory(&r.body).unwrap().into_rgb8();
         assert_eq!(img.dimensions(), (12, 7));
-        let worst = img
+        let errors: Vec<f32> = img
             .as_raw()
             .chunks(3)
             .zip(&want)
             .flat_map(|(px, v)| (0..3).map(move |c| (f32::from(px[c]) - v[c] * 255.0).abs()))
-            .fold(0f32, f32::max);
-        assert!(worst <= 2.0, "worst {worst} (8-bit)");
+            .collect();
+        let worst = errors.iter().copied().fold(0f32, f32::max);
+        let rmse = (errors.iter().map(|e| e * e).sum::<f32>() / errors.len() as f32).sqrt();
+        eprintln!("{ctype}{query}: relit RMSE {rmse:.3}, worst {worst:.3} (8-bit)");
+        if query.is_empty() {
+            // within the budget: the HSH is constant in the light, so only the
+            // colour planes carry error, the same at every light: its RMSE ≤ 1,
+            // plus at most 0.5 of the PNG's rounding
+            assert_eq!(manifest["storage"]["max_error"].as_f64(), Some(1.0), "{manifest}");
+            assert!(rmse <= 1.5, "RMSE {rmse} (8-bit) over the budget");
+        } else {
+            assert_eq!(manifest["version"].as_u64(), Some(1), "{manifest}");
+            assert!(worst <= 2.0, "worst {worst} (8-bit)");
+        }
     }
     // refused at upload, nothing kept: declared .rti that is not one, a lying size
     let before = texture_count(&s).await;

@@ -471,7 +471,11 @@ fn the_capture_normals_in_the_ktx2_are_the_stored_codes_exactly() {
         ],
         d,
     );
-    relume(&["fit", "c.zip", "-o", "t.relume", "--tile", "16"], d);
+    // version 1: the stored normal codes are the texture's one quantisation
+    relume(
+        &["fit", "c.zip", "-o", "t.relume", "--tile", "16", "--lossless"],
+        d,
+    );
     relume(&["export", "t.relume", "--format", "ktx2", "-o", "t.ktx2"], d);
     let (index, file) = open(&d.join("t.relume"));
     let m = &index.manifest;
@@ -542,7 +546,16 @@ fn the_capture_normals_in_the_ktx2_are_the_stored_codes_exactly() {
 
     // --no-normals: the same coefficients, layer 2's B and A zero, no entry
     relume(
-        &["fit", "c.zip", "-o", "n.relume", "--tile", "16", "--no-normals"],
+        &[
+            "fit",
+            "c.zip",
+            "-o",
+            "n.relume",
+            "--tile",
+            "16",
+            "--no-normals",
+            "--lossless",
+        ],
         d,
     );
     relume(&["export", "n.relume", "--format", "ktx2", "-o", "n.ktx2"], d);

@@ -19,6 +19,11 @@ const SIZE: u32 = 64;
 
 /// A fitted archive of a synthetic capture, written under `dir`.
 fn fitted(dir: &Path) -> std::path::PathBuf {
+    fitted_with(dir, pipeline::DEFAULT_STORAGE)
+}
+
+/// As [`fitted`], stored as `storage` says.
+fn fitted_with(dir: &Path, storage: pipeline::Storage) -> std::path::PathBuf {
     let capture = dir.join("capture.zip");
     let opts = SynthOptions {
         scene: Scene::Bumps,
@@ -32,7 +37,11 @@ fn fitted(dir: &Path) -> std::path::PathBuf {
     synth::write_capture(&opts, &capture).unwrap();
     let tex = dir.join("t.relume");
     let mut file = std::fs::File::create(&tex).unwrap();
-    pipeline::fit_to_archive(&capture, &FitOptions::default(), &NoProgress, &mut file).unwrap();
+    let opts = FitOptions {
+        storage,
+        ..FitOptions::default()
+    };
+    pipeline::fit_to_archive(&capture, &opts, &NoProgress, &mut file).unwrap();
     tex
 }
 
@@ -308,7 +317,9 @@ fn stored_normals(tex: &Path, level: u32) -> archive::StoredNormals {
 fn the_stored_normals_go_out_as_normals_png_and_come_back_in() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
-    let tex = fitted(d);
+    // version 1 both ways: the codes compared below are the texture's one
+    // quantisation of the normals
+    let tex = fitted_with(d, pipeline::Storage::Lossless);
     let stored = stored_normals(&tex, 0);
     let (ok, printed) = relume(&["export", "t.relume", "--format", "relight", "-o", "web"], d);
     assert!(ok, "{printed}");
@@ -343,7 +354,7 @@ fn the_stored_normals_go_out_as_normals_png_and_come_back_in() {
     assert_eq!(png.to_rgb8().into_raw(), level1);
 
     // imported again: the normal group holds them, and the export says so
-    let (ok, printed) = relume(&["import", "web", "-o", "back.relume"], d);
+    let (ok, printed) = relume(&["import", "web", "-o", "back.relume", "--lossless"], d);
     assert!(ok, "{printed}");
     assert!(
         printed.contains("normals.png: stored as the texture's normals"),

@@ -334,9 +334,11 @@ fn ladder_archives_relight_as_their_fit_within_the_quantisation_bound() {
     let capture = slippery_capture(dir.path());
     let (w, h, lights, images) = photos(&capture);
     let obs = Observations::new(w, h, &lights, images.iter().map(Vec::as_slice).collect(), None).unwrap();
+    // every plane at 8 bits over its tile's range (no budget): the bound below
     let opts = FitOptions {
         tile_size: 32,
         normals: false,
+        storage: relume::pipeline::Storage::Lossless,
         ..FitOptions::default()
     };
     let probes = ["0,0,1", "40:35", "200:60"].map(|l| LightDir::parse(l).unwrap());

@@ -33,7 +33,8 @@ fn fitted(dir: &std::path::Path) -> (ChildServer, String) {
     let server = ChildServer::start(&dir.join("data"), |_| {});
     let body = std::fs::read(&zip).unwrap();
     let r = http1::request(
-        &format!("{}/v1/textures?name=raw&tile=32", server.base),
+        // version 1 (8-bit codes throughout); version 2's raw tiles: tests/archive_v2.rs
+        &format!("{}/v1/textures?name=raw&tile=32&max_error=lossless", server.base),
         "POST",
         "application/zip",
         &body,

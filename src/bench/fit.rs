@@ -1,7 +1,7 @@
 //! Fit benchmark (issues 2 and 16): a synthetic capture of N JPEG photos; fit
 //! wall time, peak RSS and CPU seconds by stage of `relume fit` (run as a
-//! child process so its memory is its own; `--per-tile`: the streamed
-//! version-2 fit), against the floor of only decoding the same photos with
+//! child process so its memory is its own; its default storage, the error
+//! budget of 1, or `--lossless` or `--per-tile`, [`FitStorage`]), against the floor of only decoding the same photos with
 //! the same band readers, on all cores and on one, in the same run.
 //! Square captures are `synth::write_capture`'s; others (e.g. a 45 MP
 //! 8192 × 5464) are rendered at most 2048 texels on their longer side and
@@ -22,8 +22,8 @@ use crate::synth::{self, ImageFormat, Scene, SynthOptions};
 pub struct FitBench {
     pub width: u32,
     pub height: u32,
-    /// Fit with `--per-tile`: a version-2 archive through the streamed fit.
-    pub per_tile: bool,
+    /// How the fit stores its maps.
+    pub storage: FitStorage,
     pub lights: Vec<usize>,
     pub quality: u8,
     pub runs: usize,
@@ -33,12 +33,42 @@ pub struct FitBench {
     pub exe: PathBuf,
 }
 
+/// The storage flag `relume fit` runs with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum FitStorage {
+    /// No flag: the default error budget (`pipeline::DEFAULT_STORAGE`).
+    Default,
+    /// `--lossless`: version 1.
+    Lossless,
+    /// `--per-tile`: version 2 at fixed depths, streamed.
+    PerTile,
+}
+
+impl FitStorage {
+    /// The flag, if any.
+    fn flag(self) -> Option<&'static str> {
+        match self {
+            FitStorage::Default => None,
+            FitStorage::Lossless => Some("--lossless"),
+            FitStorage::PerTile => Some("--per-tile"),
+        }
+    }
+    /// The table's label.
+    fn label(self) -> &'static str {
+        match self {
+            FitStorage::Default => "E = 1 (default)",
+            FitStorage::Lossless => "v1 (--lossless)",
+            FitStorage::PerTile => "v2 streamed (--per-tile)",
+        }
+    }
+}
+
 /// One row of results.
 #[derive(Clone, Debug, Serialize)]
 pub struct FitBenchRow {
     pub width: u32,
     pub height: u32,
-    pub per_tile: bool,
+    pub storage: FitStorage,
     pub lights: usize,
     pub capture_mb: f64,
     /// Decoding every photo with the fit's band readers, on all cores.
@@ -213,20 +243,18 @@ pub fn decode_only(capture: &Path, threads: usize) -> Result<Duration> {
 /// CPU seconds by stage, in the order of `pipeline::stage_cpu::STAGES`.
 pub type StageSeconds = Vec<(String, f64)>;
 
-/// Runs `relume fit --stats` (with `--per-tile` when asked) once; returns
-/// its wall time, peak RSS and CPU seconds by stage.
+/// Runs `relume fit --stats` (with `storage`'s flag) once; returns its
+/// wall time, peak RSS and CPU seconds by stage.
 pub fn fit_once(
     exe: &Path,
     capture: &Path,
     out: &Path,
-    per_tile: bool,
+    storage: FitStorage,
 ) -> Result<(Duration, u64, StageSeconds)> {
     let start = Instant::now();
     let mut cmd = std::process::Command::new(exe);
     cmd.arg("fit").arg(capture).arg("-o").arg(out).arg("--stats");
-    if per_tile {
-        cmd.arg("--per-tile");
-    }
+    cmd.args(storage.flag());
     let output = cmd
         .output()
         .with_context(|| format!("running {}", exe.display()))?;
@@ -273,7 +301,7 @@ pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
         for _ in 0..b.runs.max(1) {
             decode.push(decode_only(&capture, rayon::current_num_threads())?);
             one_core.push(decode_only(&capture, 1)?);
-            let (wall, peak, stages) = fit_once(&b.exe, &capture, &out, b.per_tile)?;
+            let (wall, peak, stages) = fit_once(&b.exe, &capture, &out, b.storage)?;
             fit.push(wall);
             cpu.push(stages);
             rss = rss.max(peak);
@@ -291,7 +319,7 @@ pub fn run(b: &FitBench) -> Result<Vec<FitBenchRow>> {
         rows.push(FitBenchRow {
             width: b.width,
             height: b.height,
-            per_tile: b.per_tile,
+            storage: b.storage,
             lights: n,
             capture_mb: bytes_of(&capture)? as f64 / 1e6,
             decode_only_s: d,
@@ -343,7 +371,7 @@ pub fn markdown(rows: &[FitBenchRow], machine: &str) -> String {
             r.peak_rss_mb,
             cpu.join(" / "),
             r.height,
-            if r.per_tile { "v2 streamed" } else { "v1" }
+            r.storage.label()
         );
     }
     s

@@ -630,7 +630,14 @@ fn floor_times(archive: &Path, tile: u32, quality: u8, phase: Duration) -> Resul
         .iter()
         .filter(|e| matches!(e.group, Group::Color | Group::Coef) && e.length > 0)
         .map(|e| {
-            let len = e.coded_planes() * header.stored_texels() as usize * e.bits.bytes();
+            // a transform-coded block (version 2, codec 1) holds a DCT
+            // stream, not the planes' codes: its frame's bound
+            let (w, h) = (header.stored_width() as usize, header.stored_height() as usize);
+            let len = if e.codec == crate::codec::tile::dct::CODEC_ID {
+                crate::codec::tile::dct::max_stream_len(e.coded_planes(), w, h)
+            } else {
+                e.coded_planes() * w * h * e.bits.bytes()
+            };
             (&payload[e.offset as usize..(e.offset + e.length) as usize], len)
         })
         .collect();

@@ -21,9 +21,13 @@ pub(super) enum BenchCommand {
         /// Height of the capture (default: --size).
         #[arg(long)]
         height: Option<u32>,
-        /// Fit with `relume fit --per-tile` (the streamed version-2 fit).
-        #[arg(long)]
+        /// Fit with `relume fit --per-tile` (the streamed version-2 fit at
+        /// fixed depths; default: the default error budget).
+        #[arg(long, conflicts_with = "lossless")]
         per_tile: bool,
+        /// Fit with `relume fit --lossless` (version 1).
+        #[arg(long)]
+        lossless: bool,
         /// Light counts to measure, comma separated.
         #[arg(long, value_delimiter = ',', default_value = "40,160")]
         lights: Vec<usize>,
@@ -148,16 +152,23 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             width,
             height,
             per_tile,
+            lossless,
             lights,
             quality,
             runs,
             work,
         } => {
+            use relume::bench::fit::FitStorage;
+            let storage = match (per_tile, lossless) {
+                (true, _) => FitStorage::PerTile,
+                (false, true) => FitStorage::Lossless,
+                (false, false) => FitStorage::Default,
+            };
             let machine = relume::bench::machine();
             let rows = relume::bench::fit::run(&relume::bench::fit::FitBench {
                 width: width.unwrap_or(size),
                 height: height.unwrap_or(size),
-                per_tile,
+                storage,
                 lights,
                 quality,
                 runs,

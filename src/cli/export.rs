@@ -108,6 +108,47 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
                     &m.lights,
                     &a.output,
                 )?,
+                WebLayout::Deepzoom if m.per_tile_quantisation() && m.single_quant()?.is_some() => {
+                    // version 2: each Deep Zoom tile from its stored tile,
+                    // border as the overlap, in the storage summary's one
+                    // range per plane: what the server's live folder serves
+                    let params = m.single_quant()?.expect("checked above");
+                    let dz = relume::interchange::relight_web::DeepZoom::new(
+                        info.width,
+                        info.height,
+                        m.tile_size,
+                        m.border,
+                    )?;
+                    let top = dz.top_level();
+                    relume::interchange::relight_web::write_deepzoom_folder_tiles(
+                        &dz,
+                        &params,
+                        normals.as_deref(),
+                        a.quality,
+                        &m.lights,
+                        &a.output,
+                        |dz_level, x, y| {
+                            let stored = a.level + (top - dz_level);
+                            let source = |e: archive::ArchiveError| {
+                                relume::interchange::relight_web::RelightWebError::Source(e.to_string())
+                            };
+                            let payload = archive::read_tile(&index, &file, stored, x, y).map_err(source)?;
+                            let (_, tile) = archive::decode_checked(
+                                &index,
+                                &payload,
+                                stored,
+                                x,
+                                y,
+                                relume::codec::tile::GroupSet::RELIGHT,
+                            )
+                            .map_err(source)?;
+                            Ok(archive::tile_values(&tile, &params)
+                                .map_err(source)?
+                                .quantise_with(params)
+                                .dequantise())
+                        },
+                    )?
+                }
                 WebLayout::Deepzoom => {
                     let levels = levels_from(&index, &file, a.level, maps, None)?;
                     relume::interchange::relight_web::write_deepzoom_folder(

@@ -9,7 +9,8 @@ pub(super) struct FitArgs {
     /// Texture archive to write.
     #[arg(short, long)]
     output: PathBuf,
-    /// Bits per stored value: 8 or 16.
+    /// Bits per stored value: 8 or 16, for --lossless and --per-tile (and
+    /// the stored normals); an error budget picks 8 or 16 per tile and group.
     #[arg(long, default_value_t = 8)]
     bits: u32,
     /// Colour map: auto (ambient if the capture has a photo), ambient, fit.
@@ -55,7 +56,8 @@ pub(super) struct FitArgs {
     per_tile: bool,
     /// Store within an error budget: the RMSE (8-bit units, per channel, over
     /// the hemisphere of lights above 10°) that storage may add to the relit
-    /// image, per tile and level. Writes a version-2 archive (per-tile planes
+    /// image, per tile and level; default 1 (`pipeline::DEFAULT_STORAGE`,
+    /// without --lossless or --per-tile). Writes a version-2 archive (per-tile planes
     /// dropped, constant or quantised; docs/FORMAT.md §5.3); with --model
     /// other than ptm, the version-3 ladder archive's tiles within E
     /// (uniform or transform-coded planes, docs/FORMAT.md §9.5).
@@ -67,8 +69,9 @@ pub(super) struct FitArgs {
     )]
     max_error: Option<f32>,
     /// Store as a version-1 archive with one quantisation at --bits (what
-    /// relume always wrote); with --model other than ptm, each ladder tile's
-    /// planes at --bits over the tile's range (the default there too).
+    /// relume wrote before the error budget became the default); with
+    /// --model other than ptm, each ladder tile's planes at --bits over the
+    /// tile's range.
     #[arg(long)]
     lossless: bool,
     /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
@@ -256,8 +259,9 @@ fn fit_ladder(a: &FitArgs, opts: &pipeline::FitOptions, model: pipeline::ladder:
     Ok(())
 }
 
-/// The storage `--max-error` and `--lossless` ask for (neither: the default).
-fn storage_choice(max_error: Option<f32>, lossless: bool) -> Result<pipeline::Storage> {
+/// The storage `--max-error` and `--lossless` ask for (neither: the default);
+/// shared by `fit`, `import` and `from-normals`.
+pub(super) fn storage_choice(max_error: Option<f32>, lossless: bool) -> Result<pipeline::Storage> {
     match (max_error, lossless) {
         (Some(_), true) => bail!("--max-error and --lossless exclude each other"),
         (Some(e), false) if !(e.is_finite() && e >= 0.0) => {

@@ -15,10 +15,10 @@
 //! A version-2 texture (each tile quantised on its own) is served from the
 //! one range per plane its manifest's storage summary records
 //! (docs/FORMAT.md §5.5): each tile's values are decoded with the tile's own
-//! quantisation and quantised again with that range, as the export does; the
-//! overlap texels are the stored tile's border, which in version 2 holds the
-//! neighbours' values in this tile's quantisation, so they may differ from
-//! the export's (read from the neighbours' cores) within the error budget.
+//! quantisation and quantised again with that range; the overlap texels are
+//! the stored tile's border (in version 2 the neighbours' values in this
+//! tile's quantisation), and the export reads each Deep Zoom tile the same
+//! way from its stored tile, so the two are the same bytes in both versions.
 
 use std::sync::Arc;
 

@@ -566,12 +566,6 @@ pub fn encode_deepzoom(
         .first()
         .ok_or_else(|| RelightWebError::BadLevels("no levels to export".into()))?;
     let dz = DeepZoom::new(first.width, first.height, tile_size, overlap)?;
-    let material = &material_for_params(&first.params);
-    if !(1..=100).contains(&quality) {
-        return Err(RelightWebError::Encode(format!(
-            "quality {quality} is outside 1..=100"
-        )));
-    }
     let top = dz.top_level();
     if levels.len() != top as usize + 1 {
         return Err(RelightWebError::BadLevels(format!(
@@ -582,10 +576,6 @@ pub fn encode_deepzoom(
             top + 1
         )));
     }
-    let mut files = Vec::new();
-    for image in 0..NPLANES / 3 {
-        files.push((dzi_name(image), dz.dzi("jpg").into_bytes()));
-    }
     for (i, maps) in levels.iter().enumerate() {
         let level = top - i as u32;
         let expected = dz.level_size(level).expect("level ≤ top");
@@ -595,25 +585,61 @@ pub fn encode_deepzoom(
                 maps.width, maps.height, expected.0, expected.1
             )));
         }
+    }
+    encode_deepzoom_tiles(&dz, &first.params, quality, lights, |level, x, y| {
+        let region = dz.tile_region(level, x, y).expect("inside the level");
+        Ok(levels[(top - level) as usize]
+            .crop(region)
+            .map_err(|e| RelightWebError::BadLevels(e.to_string()))?
+            .dequantise())
+    })
+}
+
+/// The Deep Zoom folder of `dz`, each tile's values (overlap included, the
+/// size of `dz.tile_region`) given by `tile(level, x, y)` for Deep Zoom
+/// level `level`, of the one quantisation `params` the material is made of.
+/// A version-2 texture's export gives its stored tiles here, border as the
+/// overlap, as the server's live folder does, so the two are the same bytes.
+pub fn encode_deepzoom_tiles(
+    dz: &DeepZoom,
+    params: &crate::model::QuantParams,
+    quality: u8,
+    lights: &[crate::model::LightDir],
+    mut tile: impl FnMut(u32, u32, u32) -> Result<FloatMaps, RelightWebError>,
+) -> Result<RelightFolder, RelightWebError> {
+    if !(1..=100).contains(&quality) {
+        return Err(RelightWebError::Encode(format!(
+            "quality {quality} is outside 1..=100"
+        )));
+    }
+    let material = &material_for_params(params);
+    let mut files = Vec::new();
+    for image in 0..NPLANES / 3 {
+        files.push((dzi_name(image), dz.dzi("jpg").into_bytes()));
+    }
+    for level in (0..=dz.top_level()).rev() {
         let (cols, rows) = dz.tile_counts(level).expect("level ≤ top");
         for y in 0..rows {
             for x in 0..cols {
+                let values = tile(level, x, y)?;
                 let region = dz.tile_region(level, x, y).expect("inside the level");
-                let tile = maps
-                    .crop(region)
-                    .map_err(|e| RelightWebError::BadLevels(e.to_string()))?
-                    .dequantise();
+                if (values.width, values.height) != (region.w, region.h) {
+                    return Err(RelightWebError::BadLevels(format!(
+                        "Deep Zoom tile {level}/{x}_{y} is {}×{}, expected {}×{}",
+                        values.width, values.height, region.w, region.h
+                    )));
+                }
                 for image in 0..NPLANES / 3 {
                     files.push((
                         tile_path(image, level, x, y, "jpg"),
-                        encode_tile(&tile, material, image, quality)?,
+                        encode_tile(&values, material, image, quality)?,
                     ));
                 }
             }
         }
     }
     Ok(RelightFolder {
-        info: deepzoom_info(&dz, &first.params, quality, lights),
+        info: deepzoom_info(dz, params, quality, lights),
         files,
     })
 }
@@ -985,6 +1011,25 @@ pub fn write_deepzoom_folder(
     dir: &Path,
 ) -> Result<(), InterchangeError> {
     let mut folder = encode_deepzoom(levels, tile_size, overlap, quality, lights).map_err(web(dir))?;
+    if let Some(n) = normals {
+        add_normals(&mut folder, n).map_err(web(dir))?;
+    }
+    write_encoded(&folder, dir)
+}
+
+/// Writes the Deep Zoom folder [`encode_deepzoom_tiles`] makes of `tile`,
+/// with `normals.png` when `normals` are given (the finest level's size).
+#[allow(clippy::too_many_arguments)]
+pub fn write_deepzoom_folder_tiles(
+    dz: &DeepZoom,
+    params: &crate::model::QuantParams,
+    normals: Option<&[[f32; 3]]>,
+    quality: u8,
+    lights: &[crate::model::LightDir],
+    dir: &Path,
+    tile: impl FnMut(u32, u32, u32) -> Result<FloatMaps, RelightWebError>,
+) -> Result<(), InterchangeError> {
+    let mut folder = encode_deepzoom_tiles(dz, params, quality, lights, tile).map_err(web(dir))?;
     if let Some(n) = normals {
         add_normals(&mut folder, n).map_err(web(dir))?;
     }

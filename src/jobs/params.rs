@@ -255,9 +255,20 @@ mod tests {
         let a = parse(Some("8"), Some("auto"), Some("256")).unwrap();
         let b = parse(Some(" 8"), Some("Auto"), None).unwrap();
         assert_eq!(key(&a), key(&b));
-        assert_eq!(key(&a), "bits=8;color=auto;space=encoded;tile=256;border=1");
-        let c = parse(Some("16"), None, None).unwrap();
+        // the default storage is the error budget of 1 (docs/FORMAT.md §5.3)
+        assert_eq!(
+            key(&a),
+            "bits=8;color=auto;space=encoded;tile=256;border=1;max_error=1"
+        );
+        assert_eq!(
+            to_json(&a).unwrap(),
+            r#"{"bits":"8","color":"auto","space":"encoded","tile_size":256,"border":1,"max_error":1.0}"#
+        );
+        let mut c = parse(Some("16"), None, None).unwrap();
         assert_ne!(key(&a), key(&c));
+        // version 1: no max_error in the key or the row
+        parse_max_error(&mut c, Some("lossless")).unwrap();
+        assert_eq!(key(&c), "bits=16;color=auto;space=encoded;tile=256;border=1");
         let id = uuid::Uuid::nil();
         let stored = to_json(&c).unwrap();
         // The text of rows already in databases: a change here breaks them.
@@ -358,7 +369,7 @@ mod tests {
         parse_model(&mut auto, Some("auto")).unwrap();
         assert_eq!(
             key(&auto),
-            "bits=8;color=auto;space=encoded;tile=256;border=1;model=auto"
+            "bits=8;color=auto;space=encoded;tile=256;border=1;max_error=1;model=auto"
         );
         // unknown names, and a budget with a ladder model
         for bad in ["hsh", "", "ptm2", "lrgb-hsh16"] {
@@ -375,7 +386,7 @@ mod tests {
             (budget.model, budget.storage),
             (ModelChoice::Auto, Storage::Budget(1.0))
         );
-        assert_eq!(key(&budget), format!("{};max_error=1;model=auto", key(&plain)));
+        assert_eq!(key(&budget), format!("{};model=auto", key(&plain)));
         let back = from_json(id, &to_json(&budget).unwrap()).unwrap();
         assert_eq!((back.model, back.storage), (budget.model, budget.storage));
         // a row naming no model is refused, not silently read as ptm

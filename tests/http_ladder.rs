@@ -1,9 +1,10 @@
 //! The HTTP routes on a model-ladder texture (version 3, docs/FORMAT.md
 //! §9.6): the relit routes render it exactly as `relume relight`'s path,
 //! the stored tile is served as stored, its raw form is version 3 (§8.1)
-//! with the stored tile's planes, the routes that read the biquadratic only
-//! answer 409 `model_not_supported` (IIIF rotation, mirroring and gray render
-//! it, the normals route answers its rung-1 fall-back's), and an upload with `model=` fits one.
+//! with the stored tile's planes, the live relight web format serves the
+//! `type: "hsh"` folder the export writes (IIIF rotation, mirroring and gray
+//! render it, the normals route answers its rung-1 fall-back's), and an
+//! upload with `model=` fits one.
 
 mod common;
 
@@ -179,18 +180,63 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
         }
     }
 
-    // the biquadratic's readers: 409 model_not_supported, naming the ladder
-    for uri in [format!("/v1/textures/{tid}/relight/info.json")] {
-        let r = s.get(&uri).await;
-        assert_eq!(r.status, StatusCode::CONFLICT, "{uri}: {}", r.text());
-        // the IIIF routes answer in plain text, `code: message`
-        let code = if uri.starts_with("/iiif") {
-            r.text().split(':').next().unwrap_or("").to_string()
-        } else {
-            r.code()
-        };
-        assert_eq!(code, "model_not_supported", "{uri}");
-        assert!(r.text().contains("model ladder 'auto'"), "{uri}: {}", r.text());
+    // the live relight web format: `type: "hsh"`, every file the bytes of
+    // `relume export --format relight --layout deepzoom` of the same archive
+    let dz = work.path().join("dz");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("export")
+        .arg(&ladder_path)
+        .args(["--format", "relight", "--layout", "deepzoom", "-o"])
+        .arg(&dz)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let mut files = Vec::new();
+    let mut dirs = vec![dz.clone()];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else {
+                files.push(p);
+            }
+        }
+    }
+    // info.json, 9 descriptors, 9 images of 4 + 1 + … tiles over 7 levels
+    assert_eq!(files.len(), 1 + 9 + 9 * (4 + 6), "{files:?}");
+    for path in &files {
+        let rel = path
+            .strip_prefix(&dz)
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
+        let r = s.get(&format!("/v1/textures/{tid}/relight/{rel}")).await;
+        assert_eq!(r.status, StatusCode::OK, "{rel}: {}", r.text());
+        assert!(
+            r.body[..] == std::fs::read(path).unwrap()[..],
+            "{rel}: the live answer differs from the export"
+        );
+    }
+    let info = s
+        .get(&format!("/v1/textures/{tid}/relight/info.json"))
+        .await
+        .json();
+    assert_eq!(
+        (&info["type"], &info["nplanes"]),
+        (&serde_json::json!("hsh"), &serde_json::json!(27))
+    );
+    for (uri, code) in [
+        ("plane_9.dzi", "not_found"),
+        ("plane_9_files/6/0_0.jpg", "not_found"),
+        ("plane_8_files/6/2_0.jpg", "no_such_tile"),
+    ] {
+        let r = s.get(&format!("/v1/textures/{tid}/relight/{uri}")).await;
+        assert_eq!(
+            (r.status, r.code().as_str()),
+            (StatusCode::NOT_FOUND, code),
+            "{uri}"
+        );
     }
     s.stop().await;
 }

@@ -77,6 +77,10 @@ pub struct OpenArchive {
     /// When the texture row was last found unchanged (`now_ms`): the entry is
     /// validated against the database again after `textures::ARCHIVE_RECHECK`.
     pub checked_at: std::sync::atomic::AtomicI64,
+    /// A model-ladder texture's live relight web format (`type: "hsh"`): its
+    /// planes' ranges over every tile, found on the first request
+    /// (`relight_web::hsh_material`), kept as long as the archive is open.
+    pub hsh_material: std::sync::OnceLock<Arc<crate::interchange::relight_web::Material>>,
 }
 
 /// Key of a compressed tile payload (with the plane groups kept).

@@ -19,6 +19,12 @@
 //! the stored tile's border (in version 2 the neighbours' values in this
 //! tile's quantisation), and the export reads each Deep Zoom tile the same
 //! way from its stored tile, so the two are the same bytes in both versions.
+//!
+//! A model-ladder texture (version 3) is served as the export writes it,
+//! `type: "hsh"` with 9 plane images (`interchange::relight_hsh`): each tile
+//! projected onto HSH order 3 with one material over every level, found by
+//! a pass over every tile on the first request and kept with the open
+//! archive ([`hsh_material`]).
 
 use std::sync::Arc;
 
@@ -33,7 +39,8 @@ use super::textures::ready_archive;
 use super::{AppState, CachedBody, OpenArchive};
 use crate::archive::{decode_checked, ArchiveError};
 use crate::codec::tile::GroupSet;
-use crate::interchange::relight_web::{self as web, DeepZoom};
+use crate::interchange::relight_hsh;
+use crate::interchange::relight_web::{self as web, DeepZoom, Material};
 use crate::model::{QuantMaps, QuantParams, TERMS};
 
 /// The JPEG quality of served planes: `relume export`'s default.
@@ -44,8 +51,9 @@ pub const SERVED_QUALITY: u8 = 95;
 fn geometry(open: &OpenArchive) -> Result<DeepZoom, ApiError> {
     let m = &open.index.manifest;
     // the web format has one range per plane; a version-2 texture records
-    // its tiles' in the storage summary (written before it: none)
-    if single_quant(open)?.is_none() {
+    // its tiles' in the storage summary (written before it: none); a
+    // ladder texture's are found from its tiles ([`hsh_material`])
+    if !m.is_ladder() && single_quant(open)?.is_none() {
         return Err(ApiError::not_found(
             "no web-format view of this texture: its tiles are quantised each on its own (format version 2) \
              and its manifest records no range per plane (an archive written before the storage summary); \
@@ -69,17 +77,49 @@ fn single_quant(open: &OpenArchive) -> Result<Option<QuantParams>, ApiError> {
     Ok(open.index.manifest.single_quant()?)
 }
 
-/// Plane image index of `plane_N` + `suffix`, N in 0..3.
-fn plane_of(name: &str, suffix: &str) -> Option<usize> {
-    let n = name.strip_prefix("plane_")?.strip_suffix(suffix)?;
-    matches!(n, "0" | "1" | "2").then(|| n.parse().ok()).flatten()
+/// Plane images of the texture's web format: 3 (`type: "ptm"`), or 9 for
+/// a model ladder (`type: "hsh"`).
+fn images_of(open: &OpenArchive) -> usize {
+    if open.index.manifest.is_ladder() {
+        relight_hsh::HSH_TERMS
+    } else {
+        3
+    }
 }
 
-fn unknown(name: &str) -> ApiError {
+/// Plane image index of `plane_N` + `suffix`, N in 0..images (one digit).
+fn plane_of(name: &str, suffix: &str, images: usize) -> Option<usize> {
+    let n = name.strip_prefix("plane_")?.strip_suffix(suffix)?;
+    let n: usize = (n.len() == 1).then(|| n.parse().ok()).flatten()?;
+    (n < images).then_some(n)
+}
+
+fn unknown(name: &str, images: usize) -> ApiError {
     ApiError::not_found(format!(
-        "no web-format file '{}' (info.json, plane_N.dzi or plane_N_files/{{level}}/{{x}}_{{y}}.jpg, N in 0..3)",
+        "no web-format file '{}' (info.json, plane_N.dzi or plane_N_files/{{level}}/{{x}}_{{y}}.jpg, N in 0..{images})",
         name.chars().take(64).collect::<String>()
     ))
+}
+
+/// A model-ladder texture's material of its live `type: "hsh"` folder:
+/// every plane's range over every tile (the export's pass one,
+/// [`relight_hsh::deepzoom_material`]), found once per open archive on the
+/// CPU pool.
+async fn hsh_material(state: &Arc<AppState>, open: &Arc<OpenArchive>) -> Result<Arc<Material>, ApiError> {
+    if let Some(m) = open.hsh_material.get() {
+        return Ok(m.clone());
+    }
+    let source = open.clone();
+    let material = state
+        .cpu
+        .run(move || {
+            relight_hsh::deepzoom_material(&source.index, &source.source, 0)
+                .map(|(m, _)| m)
+                .map_err(|e| ArchiveError::Corrupt(format!("the HSH view of the texture: {e}")))
+        })
+        .await
+        .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+    Ok(open.hsh_material.get_or_init(|| Arc::new(material)).clone())
 }
 
 /// `GET /v1/textures/{id}/relight/{file}`: `info.json` or `plane_N.dzi`.
@@ -89,11 +129,11 @@ pub async fn descriptor(
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
     let is_info = file == "info.json";
-    if !is_info && plane_of(&file, ".dzi").is_none() {
-        return Err(unknown(&file));
-    }
     let open = ready_archive(&state, &id).await?;
-    open.index.manifest.require_ptm("the relight web format")?;
+    let images = images_of(&open);
+    if !is_info && plane_of(&file, ".dzi", images).is_none() {
+        return Err(unknown(&file, images));
+    }
     let dz = geometry(&open)?;
     let m = &open.index.manifest;
     let (bytes, content_type) = if is_info {
@@ -102,8 +142,14 @@ pub async fn descriptor(
                 "no web-format view of this texture: it was fitted in linear light, which the format's viewers show unencoded",
             ));
         }
-        let params = single_quant(&open)?.expect("geometry checked it");
-        let info = web::deepzoom_info(&dz, &params, SERVED_QUALITY, &m.lights);
+        let info = if m.is_ladder() {
+            let material = hsh_material(&state, &open).await?;
+            relight_hsh::deepzoom_info(&open.index, 0, SERVED_QUALITY, (*material).clone())
+                .map_err(|e| ArchiveError::Corrupt(format!("the HSH view of the texture: {e}")))?
+        } else {
+            let params = single_quant(&open)?.expect("geometry checked it");
+            web::deepzoom_info(&dz, &params, SERVED_QUALITY, &m.lights)
+        };
         let bytes = serde_json::to_vec_pretty(&info).map_err(|e| {
             ApiError::new(
                 axum::http::StatusCode::INTERNAL_SERVER_ERROR,
@@ -129,18 +175,18 @@ pub async fn tile(
     Path((id, dir, level, file)): Path<(String, String, String, String)>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let image = plane_of(&dir, "_files").ok_or_else(|| unknown(&dir))?;
+    let open = ready_archive(&state, &id).await?;
+    let images = images_of(&open);
+    let image = plane_of(&dir, "_files", images).ok_or_else(|| unknown(&dir, images))?;
     let (x, y) = file
         .strip_suffix(".jpg")
         .and_then(|s| s.split_once('_'))
-        .ok_or_else(|| unknown(&file))?;
+        .ok_or_else(|| unknown(&file, images))?;
     let (level, x, y) = (
         parse_level(&level)?,
         parse_tile_coordinate(x)?,
         parse_tile_coordinate(y)?,
     );
-    let open = ready_archive(&state, &id).await?;
-    open.index.manifest.require_ptm("the relight web format")?;
     let dz = geometry(&open)?;
     let top = dz.top_level();
     if level > top {
@@ -148,6 +194,34 @@ pub async fn tile(
     }
     let stored_level = top - level;
     let stored = super::source::stored(&state, &open, stored_level, x, y).await?;
+    if open.index.manifest.is_ladder() {
+        let material = hsh_material(&state, &open).await?;
+        let body = state
+            .cpu
+            .run(move || -> Result<CachedBody, ApiError> {
+                let tile =
+                    crate::archive::decode_ladder_payload(&open.index, &stored.bytes, stored_level, x, y)?;
+                let jpeg = relight_hsh::deepzoom_tile_images(
+                    &open.index,
+                    &tile,
+                    (stored_level, x, y),
+                    0,
+                    &material,
+                    image..image + 1,
+                    SERVED_QUALITY,
+                )
+                .map_err(|e| ArchiveError::Corrupt(format!("tile {stored_level}/{x}/{y}: {e}")))?
+                .pop()
+                .expect("one image asked for");
+                Ok(CachedBody {
+                    etag: etag_of(&jpeg),
+                    bytes: jpeg.into(),
+                })
+            })
+            .await
+            .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+        return Ok(cached_response(&headers, &body, "image/jpeg", &[]));
+    }
     let body = state
         .cpu
         .run(move || -> Result<CachedBody, ApiError> {

@@ -736,6 +736,7 @@ pub(crate) async fn ready_archive(state: &AppState, id: &str) -> Result<Arc<Open
         index,
         source,
         checked_at: std::sync::atomic::AtomicI64::new(now_ms()),
+        hsh_material: std::sync::OnceLock::new(),
     });
     state.caches.index.insert(uuid, open.clone(), estimate);
     Ok(open)

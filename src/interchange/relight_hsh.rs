@@ -21,7 +21,9 @@
 //! ranges, once to write): nothing level-sized is held but the plane images
 //! of the `image` layout (27 bytes per texel); the `deepzoom` layout writes
 //! each stored tile as its Deep Zoom tiles (relume's tile side and border
-//! are Deep Zoom's TileSize and Overlap).
+//! are Deep Zoom's TileSize and Overlap). The server's live folder
+//! (`http::relight_web`) serves the same files from the same functions
+//! ([`deepzoom_material`], [`deepzoom_info`], [`deepzoom_tile_images`]).
 
 use std::path::Path;
 
@@ -45,9 +47,15 @@ pub const HSH_TERMS: usize = 9;
 /// Planes of the export: 9 terms × 3 channels.
 pub const HSH_PLANES: usize = 3 * HSH_TERMS;
 
-/// Every basis onto HSH order 3.
-fn projections() -> Result<ProjectionSet, RelightWebError> {
-    ProjectionSet::new(Basis::Hsh9).map_err(|e| RelightWebError::Encode(e.to_string()))
+/// Every basis onto HSH order 3: made once per process (each request of
+/// the live folder needs it).
+fn projections() -> Result<&'static ProjectionSet, RelightWebError> {
+    static SET: std::sync::OnceLock<ProjectionSet> = std::sync::OnceLock::new();
+    if let Some(set) = SET.get() {
+        return Ok(set);
+    }
+    let set = ProjectionSet::new(Basis::Hsh9).map_err(|e| RelightWebError::Encode(e.to_string()))?;
+    Ok(SET.get_or_init(|| set))
 }
 
 /// A tile's stored rectangle (core and borders) projected: 27 values per
@@ -217,7 +225,7 @@ pub fn encode(
 ) -> Result<(RelightFolder, ProjectionReport), RelightWebError> {
     let (w, h) = check(index, level, quality)?;
     let projections = projections()?;
-    let (material, report) = ranges(index, src, level..level + 1, &projections)?;
+    let (material, report) = ranges(index, src, level..level + 1, projections)?;
     // pass two: each tile's core into the 9 plane images
     let (w_us, texels) = (w as usize, w as usize * h as usize);
     let mut images: Vec<Vec<u8>> = (0..HSH_TERMS).map(|_| vec![0u8; texels * 3]).collect();
@@ -227,7 +235,7 @@ pub fn encode(
             let tile = read(index, src, level, x, y)?;
             let geom = archive::tile_geometry(index, level, x, y)
                 .map_err(|e| RelightWebError::Source(e.to_string()))?;
-            let (values, _) = project_tile(&tile, &projections)?;
+            let (values, _) = project_tile(&tile, projections)?;
             Ok((geom, tile.stored_width(), values))
         })
         .collect::<Result<Vec<_>, RelightWebError>>()?;
@@ -263,15 +271,9 @@ pub fn encode(
     ))
 }
 
-/// The `deepzoom` layout from level `level` down to the texture's 1×1
-/// level: per plane image a `plane_N.dzi` and each stored tile as its Deep
-/// Zoom tiles, one material over every level.
-pub fn encode_deepzoom(
-    index: &ArchiveIndex,
-    src: &(dyn RangeRead + Sync),
-    level: u32,
-    quality: u8,
-) -> Result<(RelightFolder, ProjectionReport), RelightWebError> {
+/// The Deep Zoom geometry of the `deepzoom` layout from level `level`: the
+/// level's size, and every coarser stored level one Deep Zoom level.
+fn deepzoom_geometry(index: &ArchiveIndex, level: u32, quality: u8) -> Result<DeepZoom, RelightWebError> {
     let (w, h) = check(index, level, quality)?;
     let m = &index.manifest;
     let dz = DeepZoom::new(w, h, m.tile_size, m.border)?;
@@ -284,8 +286,101 @@ pub fn encode_deepzoom(
             top + 1
         )));
     }
-    let projections = projections()?;
-    let (material, report) = ranges(index, src, level..stored, &projections)?;
+    Ok(dz)
+}
+
+/// The material of the `deepzoom` layout from level `level` (every plane's
+/// range over every tile of that level and the coarser ones: pass one of
+/// [`encode_deepzoom`]) and the projection report of level `level`.
+pub fn deepzoom_material(
+    index: &ArchiveIndex,
+    src: &(dyn RangeRead + Sync),
+    level: u32,
+) -> Result<(Material, ProjectionReport), RelightWebError> {
+    check(index, level, 1)?;
+    ranges(
+        index,
+        src,
+        level..index.manifest.levels.len() as u32,
+        projections()?,
+    )
+}
+
+/// The `info.json` of the `deepzoom` layout from level `level` with
+/// `material` ([`deepzoom_material`]) at `quality`.
+pub fn deepzoom_info(
+    index: &ArchiveIndex,
+    level: u32,
+    quality: u8,
+    material: Material,
+) -> Result<RelightInfo, RelightWebError> {
+    let dz = deepzoom_geometry(index, level, quality)?;
+    Ok(info_for(
+        dz.width,
+        dz.height,
+        quality,
+        material,
+        &index.manifest.lights,
+    ))
+}
+
+/// The Deep Zoom tile images `images` (plane images, in 0..9) of stored tile
+/// (`level`, x, y), read as `tile`, in the `deepzoom` layout from level
+/// `from`: the stored rectangle (border as the overlap) projected onto HSH
+/// order 3, each image a YCbCr JPEG at `quality` of `material`'s samples.
+#[allow(clippy::too_many_arguments)]
+pub fn deepzoom_tile_images(
+    index: &ArchiveIndex,
+    tile: &LadderTile,
+    (level, x, y): (u32, u32, u32),
+    from: u32,
+    material: &Material,
+    images: std::ops::Range<usize>,
+    quality: u8,
+) -> Result<Vec<Vec<u8>>, RelightWebError> {
+    if images.end > HSH_TERMS || level < from {
+        return Err(RelightWebError::Encode(format!(
+            "no plane images {images:?} of level {level} from level {from}"
+        )));
+    }
+    let dz = deepzoom_geometry(index, from, quality)?;
+    let dz_level = dz.top_level() - (level - from);
+    let geom =
+        archive::tile_geometry(index, level, x, y).map_err(|e| RelightWebError::Source(e.to_string()))?;
+    let region = dz
+        .tile_region(dz_level, x, y)
+        .ok_or_else(|| RelightWebError::BadLevels(format!("no Deep Zoom tile {dz_level}/{x}_{y}")))?;
+    // the Deep Zoom tile is the stored rectangle (relume's border is its overlap)
+    let (sx, sy) = (geom.x - geom.border.left, geom.y - geom.border.top);
+    if (region.x, region.y, region.w, region.h) != (sx, sy, tile.stored_width(), tile.stored_height()) {
+        return Err(RelightWebError::BadLevels(format!(
+            "tile {level}/{x}/{y} is not Deep Zoom tile {dz_level}/{x}_{y}"
+        )));
+    }
+    let (values, _) = project_tile(tile, projections()?)?;
+    let mut s = Vec::with_capacity(values.len() / HSH_TERMS);
+    images
+        .map(|image| {
+            s.clear();
+            samples(&values, material, image, &mut s);
+            encode_ycc_plane(&s, region.w as u16, region.h as u16, quality)
+        })
+        .collect()
+}
+
+/// The `deepzoom` layout from level `level` down to the texture's 1×1
+/// level: per plane image a `plane_N.dzi` and each stored tile as its Deep
+/// Zoom tiles, one material over every level.
+pub fn encode_deepzoom(
+    index: &ArchiveIndex,
+    src: &(dyn RangeRead + Sync),
+    level: u32,
+    quality: u8,
+) -> Result<(RelightFolder, ProjectionReport), RelightWebError> {
+    let dz = deepzoom_geometry(index, level, quality)?;
+    let top = dz.top_level();
+    let stored = index.manifest.levels.len() as u32;
+    let (material, report) = deepzoom_material(index, src, level)?;
     let mut files: Vec<(String, Vec<u8>)> = (0..HSH_TERMS)
         .map(|i| (dzi_name(i), dz.dzi("jpg").into_bytes()))
         .collect();
@@ -296,39 +391,27 @@ pub fn encode_deepzoom(
             .into_par_iter()
             .map(|(x, y)| {
                 let tile = read(index, src, relume_level, x, y)?;
-                let geom = archive::tile_geometry(index, relume_level, x, y)
-                    .map_err(|e| RelightWebError::Source(e.to_string()))?;
-                let region = dz.tile_region(dz_level, x, y).ok_or_else(|| {
-                    RelightWebError::BadLevels(format!("no Deep Zoom tile {dz_level}/{x}_{y}"))
-                })?;
-                // the Deep Zoom tile is the stored rectangle (relume's border is its overlap)
-                let (sx, sy) = (geom.x - geom.border.left, geom.y - geom.border.top);
-                if (region.x, region.y, region.w, region.h)
-                    != (sx, sy, tile.stored_width(), tile.stored_height())
-                {
-                    return Err(RelightWebError::BadLevels(format!(
-                        "tile {relume_level}/{x}/{y} is not Deep Zoom tile {dz_level}/{x}_{y}"
-                    )));
-                }
-                let (values, _) = project_tile(&tile, &projections)?;
-                let mut out = Vec::with_capacity(HSH_TERMS);
-                let mut s = Vec::with_capacity(values.len() / HSH_TERMS);
-                for image in 0..HSH_TERMS {
-                    s.clear();
-                    samples(&values, &material, image, &mut s);
-                    out.push((
-                        tile_path(image, dz_level, x, y, "jpg"),
-                        encode_ycc_plane(&s, region.w as u16, region.h as u16, quality)?,
-                    ));
-                }
-                Ok(out)
+                let images = deepzoom_tile_images(
+                    index,
+                    &tile,
+                    (relume_level, x, y),
+                    level,
+                    &material,
+                    0..HSH_TERMS,
+                    quality,
+                )?;
+                Ok(images
+                    .into_iter()
+                    .enumerate()
+                    .map(|(image, jpeg)| (tile_path(image, dz_level, x, y, "jpg"), jpeg))
+                    .collect::<Vec<_>>())
             })
             .collect::<Result<Vec<_>, RelightWebError>>()?;
         files.extend(encoded.into_iter().flatten());
     }
     Ok((
         RelightFolder {
-            info: info_for(w, h, quality, material, &m.lights),
+            info: deepzoom_info(index, level, quality, material)?,
             files,
         },
         report,

@@ -54,26 +54,8 @@ pub(super) struct FitArgs {
     /// compressed as their rows are solved, no whole-image map is held.
     #[arg(long, conflicts_with_all = ["max_error", "lossless"])]
     per_tile: bool,
-    /// Store within an error budget: the RMSE (8-bit units, per channel, over
-    /// the hemisphere of lights above 10°) that storage may add to the relit
-    /// image, per tile and level; default 1 (`pipeline::DEFAULT_STORAGE`,
-    /// without --lossless or --per-tile). Writes a version-2 archive (per-tile planes
-    /// dropped, constant or quantised; docs/FORMAT.md §5.3); with --model
-    /// other than ptm, the version-3 ladder archive's tiles within E
-    /// (uniform or transform-coded planes, docs/FORMAT.md §9.5).
-    #[arg(
-        long,
-        value_name = "E",
-        conflicts_with = "lossless",
-        allow_negative_numbers = true
-    )]
-    max_error: Option<f32>,
-    /// Store as a version-1 archive with one quantisation at --bits (what
-    /// relume wrote before the error budget became the default); with
-    /// --model other than ptm, each ladder tile's planes at --bits over the
-    /// tile's range.
-    #[arg(long)]
-    lossless: bool,
+    #[command(flatten)]
+    storage: StorageArgs,
     /// Print wall time and peak RSS as JSON on stdout (for benchmarks).
     #[arg(long, hide = true)]
     stats: bool,
@@ -105,7 +87,7 @@ pub(super) fn fit(a: FitArgs) -> Result<()> {
             keep_pixels: a.keep_sphere,
         },
         normals: !a.no_normals,
-        storage: storage_choice(a.max_error, a.lossless)?,
+        storage: a.storage.choice()?,
         per_tile: a.per_tile,
         ..FitOptions::default()
     };
@@ -259,9 +241,40 @@ fn fit_ladder(a: &FitArgs, opts: &pipeline::FitOptions, model: pipeline::ladder:
     Ok(())
 }
 
-/// The storage `--max-error` and `--lossless` ask for (neither: the default);
-/// shared by `fit`, `import` and `from-normals`.
-pub(super) fn storage_choice(max_error: Option<f32>, lossless: bool) -> Result<pipeline::Storage> {
+/// How the maps are stored: `--max-error E` or `--lossless` (neither: the
+/// default); the same flags for `fit`, `import` and `from-normals`.
+#[derive(clap::Args)]
+pub(super) struct StorageArgs {
+    /// Store within an error budget: the RMSE (8-bit units, per channel, over
+    /// the hemisphere of lights above 10°) that storage may add to the relit
+    /// image, per tile and level; default 1 (`pipeline::DEFAULT_STORAGE`).
+    /// Writes a version-2 archive (per-tile planes dropped, constant or
+    /// quantised; docs/FORMAT.md §5.3); `fit --model` other than ptm: the
+    /// version-3 ladder archive's tiles within E (docs/FORMAT.md §9.5).
+    #[arg(
+        long,
+        value_name = "E",
+        conflicts_with = "lossless",
+        allow_negative_numbers = true
+    )]
+    max_error: Option<f32>,
+    /// Store as a version-1 archive with one quantisation at --bits (what
+    /// relume wrote before the error budget became the default); `fit
+    /// --model` other than ptm: each ladder tile's planes at --bits over the
+    /// tile's range.
+    #[arg(long)]
+    lossless: bool,
+}
+
+impl StorageArgs {
+    /// The storage the flags ask for.
+    pub(super) fn choice(&self) -> Result<pipeline::Storage> {
+        storage_choice(self.max_error, self.lossless)
+    }
+}
+
+/// The storage `--max-error` and `--lossless` ask for (neither: the default).
+fn storage_choice(max_error: Option<f32>, lossless: bool) -> Result<pipeline::Storage> {
     match (max_error, lossless) {
         (Some(_), true) => bail!("--max-error and --lossless exclude each other"),
         (Some(e), false) if !(e.is_finite() && e >= 0.0) => {

@@ -49,18 +49,8 @@ pub(super) struct FromNormalsArgs {
     bits: u32,
     #[arg(long, default_value_t = 256)]
     tile: u32,
-    /// Store within an error budget E (RMSE in 8-bit units the storage may
-    /// add to the relit image, as `relume fit --max-error`); default 1.
-    #[arg(
-        long,
-        value_name = "E",
-        conflicts_with = "lossless",
-        allow_negative_numbers = true
-    )]
-    max_error: Option<f32>,
-    /// Store as a version-1 archive at --bits (one quantisation per plane).
-    #[arg(long)]
-    lossless: bool,
+    #[command(flatten)]
+    storage: super::fit::StorageArgs,
 }
 
 pub(super) fn from_normals(a: FromNormalsArgs) -> Result<()> {
@@ -107,7 +97,7 @@ pub(super) fn from_normals(a: FromNormalsArgs) -> Result<()> {
     let opts = FitOptions {
         bits,
         tile_size: a.tile,
-        storage: super::fit::storage_choice(a.max_error, a.lossless)?,
+        storage: a.storage.choice()?,
         ..FitOptions::default()
     };
     let title = a.normal.file_stem().map(|s| s.to_string_lossy().into_owned());

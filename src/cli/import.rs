@@ -17,18 +17,8 @@ pub(super) struct ImportArgs {
     bits: u32,
     #[arg(long, default_value_t = 256)]
     tile: u32,
-    /// Store within an error budget E (RMSE in 8-bit units the storage may
-    /// add to the relit image, as `relume fit --max-error`); default 1.
-    #[arg(
-        long,
-        value_name = "E",
-        conflicts_with = "lossless",
-        allow_negative_numbers = true
-    )]
-    max_error: Option<f32>,
-    /// Store as a version-1 archive at --bits (one quantisation per plane).
-    #[arg(long)]
-    lossless: bool,
+    #[command(flatten)]
+    storage: super::fit::StorageArgs,
 }
 
 pub(super) fn import(a: ImportArgs) -> Result<()> {
@@ -84,7 +74,7 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
     let opts = FitOptions {
         bits: Bits::from_u32(a.bits)?,
         tile_size: a.tile,
-        storage: super::fit::storage_choice(a.max_error, a.lossless)?,
+        storage: a.storage.choice()?,
         ..FitOptions::default()
     };
     let normals = normals.map(|n| imported_normals(maps.width, maps.height, n));

@@ -582,8 +582,15 @@ fn cold_tile_relight_time_ladder_against_ptm() {
         format: ImageFormat::Png8,
     };
     let capture = write_capture(&opts, &dir.path().join("s.zip")).unwrap().capture;
+    // both archives as the default stores them (the error budget of 1), or
+    // with RELUME_COLD_STORAGE=lossless at fixed depths
+    let storage = match std::env::var("RELUME_COLD_STORAGE").as_deref() {
+        Ok("lossless") => relume::pipeline::Storage::Lossless,
+        _ => relume::pipeline::DEFAULT_STORAGE,
+    };
     let fit = FitOptions {
         normals: false,
+        storage,
         ..FitOptions::default()
     };
     let ptm = dir.path().join("ptm.pmtiles");
@@ -635,7 +642,7 @@ fn cold_tile_relight_time_ladder_against_ptm() {
         }
     }
     eprintln!(
-        "cold tile (read + decode + relight, 256², 1024² slippery): ptm {:.3} ms, auto {:.3} ms ({:?}) = {:.2} × ptm",
+        "cold tile (read + decode + relight, 256², 1024² slippery, {storage:?}): ptm {:.3} ms, auto {:.3} ms ({:?}) = {:.2} × ptm",
         medians[0],
         medians[1],
         m.model.unwrap().levels[0],

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use axum::body::Body;
 use axum::http::{header, Request, StatusCode};
-use common::TestServer;
+use common::{files_under, TestServer};
 use relume::interchange::ptm_jpeg::write_jpeg_lrgb;
 use relume::model::FloatMaps;
 use serde_json::json;
@@ -28,25 +28,6 @@ fn maps(w: u32, h: u32) -> FloatMaps {
         m.coef[t * 6..t * 6 + 6].copy_from_slice(&[-0.1, -0.12 * y, 0.02, 0.2 * x, 0.1 * y, 0.6]);
     }
     m
-}
-
-/// Every file under `dir`, by its path relative to `dir` with `/`.
-fn files_under(dir: &Path) -> Vec<(String, PathBuf)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(dir).unwrap().to_str().unwrap().replace('\\', "/");
-                out.push((rel, p));
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 /// The service's one stored archive (the only blob under `textures/`),

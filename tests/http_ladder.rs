@@ -191,26 +191,10 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
         .output()
         .unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
-    let mut files = Vec::new();
-    let mut dirs = vec![dz.clone()];
-    while let Some(d) = dirs.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                dirs.push(p);
-            } else {
-                files.push(p);
-            }
-        }
-    }
+    let files = common::files_under(&dz);
     // info.json, 9 descriptors, 9 images of 4 + 1 + … tiles over 7 levels
     assert_eq!(files.len(), 1 + 9 + 9 * (4 + 6), "{files:?}");
-    for path in &files {
-        let rel = path
-            .strip_prefix(&dz)
-            .unwrap()
-            .to_string_lossy()
-            .replace('\\', "/");
+    for (rel, path) in &files {
         let r = s.get(&format!("/v1/textures/{tid}/relight/{rel}")).await;
         assert_eq!(r.status, StatusCode::OK, "{rel}: {}", r.text());
         assert!(

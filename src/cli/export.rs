@@ -52,6 +52,15 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
         .levels
         .get(a.level as usize)
         .with_context(|| format!("level {} is outside 0..{}", a.level, m.levels.len()))?;
+    // version 2 in the Deep Zoom layout: tile by tile from the stored tiles,
+    // no level read first
+    if matches!((a.format, a.layout), (ExportFormat::Relight, WebLayout::Deepzoom))
+        && m.per_tile_quantisation()
+    {
+        if let Some(params) = m.single_quant()? {
+            return export_deepzoom_from_tiles(&index, &file, &a, info, params);
+        }
+    }
     let region = Region::full(info.width, info.height);
     // version 2: the values as its tiles decode them, each with its own
     // quantisation; the float formats take them as they are, the others
@@ -81,25 +90,7 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
         ExportFormat::Exr => relume::interchange::exr_maps::write_exr(&floats(&maps), &a.output)?,
         ExportFormat::Png => relume::interchange::png_maps::write_png_maps(&maps, &a.output)?,
         ExportFormat::Relight => {
-            if m.value_space == ValueSpace::Linear {
-                bail!(
-                    "{} was fitted in linear light; the web format's viewers relight \
-                     the stored values as they are, without encoding: export it as --format exr",
-                    a.texture.display()
-                );
-            }
-            // the capture's stored normals as relight-cli's normals.png
-            let normals = if m.has_normals() {
-                let stored =
-                    archive::read_normals(&index, &file, a.level, Region::full(info.width, info.height))?;
-                eprintln!(
-                    "{}: the stored normals",
-                    relume::interchange::relight_web::NORMALS_FILE
-                );
-                Some(stored.normals)
-            } else {
-                None
-            };
+            let normals = web_normals(&index, &file, &a, info)?;
             match a.layout {
                 WebLayout::Image => relume::interchange::relight_web::write_folder(
                     &floats(&maps),
@@ -108,47 +99,6 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
                     &m.lights,
                     &a.output,
                 )?,
-                WebLayout::Deepzoom if m.per_tile_quantisation() && m.single_quant()?.is_some() => {
-                    // version 2: each Deep Zoom tile from its stored tile,
-                    // border as the overlap, in the storage summary's one
-                    // range per plane: what the server's live folder serves
-                    let params = m.single_quant()?.expect("checked above");
-                    let dz = relume::interchange::relight_web::DeepZoom::new(
-                        info.width,
-                        info.height,
-                        m.tile_size,
-                        m.border,
-                    )?;
-                    let top = dz.top_level();
-                    relume::interchange::relight_web::write_deepzoom_folder_tiles(
-                        &dz,
-                        &params,
-                        normals.as_deref(),
-                        a.quality,
-                        &m.lights,
-                        &a.output,
-                        |dz_level, x, y| {
-                            let stored = a.level + (top - dz_level);
-                            let source = |e: archive::ArchiveError| {
-                                relume::interchange::relight_web::RelightWebError::Source(e.to_string())
-                            };
-                            let payload = archive::read_tile(&index, &file, stored, x, y).map_err(source)?;
-                            let (_, tile) = archive::decode_checked(
-                                &index,
-                                &payload,
-                                stored,
-                                x,
-                                y,
-                                relume::codec::tile::GroupSet::RELIGHT,
-                            )
-                            .map_err(source)?;
-                            Ok(archive::tile_values(&tile, &params)
-                                .map_err(source)?
-                                .quantise_with(params)
-                                .dequantise())
-                        },
-                    )?
-                }
                 WebLayout::Deepzoom => {
                     let levels = levels_from(&index, &file, a.level, maps, None)?;
                     relume::interchange::relight_web::write_deepzoom_folder(
@@ -197,6 +147,78 @@ pub(super) fn export(a: ExportArgs) -> Result<()> {
         }
     }
     eprintln!("wrote {}", a.output.display());
+    Ok(())
+}
+
+/// The relight web format's refusal of a linear-light texture, and the
+/// capture's stored normals of level `a.level` as relight-cli's normals.png.
+fn web_normals(
+    index: &archive::ArchiveIndex,
+    file: &std::fs::File,
+    a: &ExportArgs,
+    info: &relume::archive::LevelInfo,
+) -> Result<Option<Vec<[f32; 3]>>> {
+    let m = &index.manifest;
+    if m.value_space == ValueSpace::Linear {
+        bail!(
+            "{} was fitted in linear light; the web format's viewers relight \
+             the stored values as they are, without encoding: export it as --format exr",
+            a.texture.display()
+        );
+    }
+    if !m.has_normals() {
+        return Ok(None);
+    }
+    let stored = archive::read_normals(index, file, a.level, Region::full(info.width, info.height))?;
+    eprintln!(
+        "{}: the stored normals",
+        relume::interchange::relight_web::NORMALS_FILE
+    );
+    Ok(Some(stored.normals))
+}
+
+/// The Deep Zoom layout of a version-2 texture with the storage summary's
+/// one range per plane `params`: each Deep Zoom tile from its stored tile,
+/// border as the overlap, what the server's live folder serves.
+fn export_deepzoom_from_tiles(
+    index: &archive::ArchiveIndex,
+    file: &std::fs::File,
+    a: &ExportArgs,
+    info: &relume::archive::LevelInfo,
+    params: relume::model::QuantParams,
+) -> Result<()> {
+    let m = &index.manifest;
+    let normals = web_normals(index, file, a, info)?;
+    let dz = relume::interchange::relight_web::DeepZoom::new(info.width, info.height, m.tile_size, m.border)?;
+    let top = dz.top_level();
+    relume::interchange::relight_web::write_deepzoom_folder_tiles(
+        &dz,
+        &params,
+        normals.as_deref(),
+        a.quality,
+        &m.lights,
+        &a.output,
+        |dz_level, x, y| {
+            let stored = a.level + (top - dz_level);
+            let source = |e: archive::ArchiveError| {
+                relume::interchange::relight_web::RelightWebError::Source(e.to_string())
+            };
+            let payload = archive::read_tile(index, file, stored, x, y).map_err(source)?;
+            let (_, tile) = archive::decode_checked(
+                index,
+                &payload,
+                stored,
+                x,
+                y,
+                relume::codec::tile::GroupSet::RELIGHT,
+            )
+            .map_err(source)?;
+            Ok(archive::tile_values(&tile, &params)
+                .map_err(source)?
+                .quantise_with(params)
+                .dequantise())
+        },
+    )?;
     Ok(())
 }
 

@@ -205,7 +205,7 @@ pub async fn tile(
                     &open.index,
                     &tile,
                     (stored_level, x, y),
-                    0,
+                    (&dz, level),
                     &material,
                     image..image + 1,
                     SERVED_QUALITY,

@@ -273,7 +273,7 @@ pub fn encode(
 
 /// The Deep Zoom geometry of the `deepzoom` layout from level `level`: the
 /// level's size, and every coarser stored level one Deep Zoom level.
-fn deepzoom_geometry(index: &ArchiveIndex, level: u32, quality: u8) -> Result<DeepZoom, RelightWebError> {
+pub fn deepzoom_geometry(index: &ArchiveIndex, level: u32, quality: u8) -> Result<DeepZoom, RelightWebError> {
     let (w, h) = check(index, level, quality)?;
     let m = &index.manifest;
     let dz = DeepZoom::new(w, h, m.tile_size, m.border)?;
@@ -325,26 +325,23 @@ pub fn deepzoom_info(
 }
 
 /// The Deep Zoom tile images `images` (plane images, in 0..9) of stored tile
-/// (`level`, x, y), read as `tile`, in the `deepzoom` layout from level
-/// `from`: the stored rectangle (border as the overlap) projected onto HSH
-/// order 3, each image a YCbCr JPEG at `quality` of `material`'s samples.
+/// (`level`, x, y), read as `tile`, which is tile (x, y) of Deep Zoom level
+/// `dz_level` of `dz` ([`deepzoom_geometry`]): the stored rectangle (border
+/// as the overlap) projected onto HSH order 3, each image a YCbCr JPEG at
+/// `quality` of `material`'s samples.
 #[allow(clippy::too_many_arguments)]
 pub fn deepzoom_tile_images(
     index: &ArchiveIndex,
     tile: &LadderTile,
     (level, x, y): (u32, u32, u32),
-    from: u32,
+    (dz, dz_level): (&DeepZoom, u32),
     material: &Material,
     images: std::ops::Range<usize>,
     quality: u8,
 ) -> Result<Vec<Vec<u8>>, RelightWebError> {
-    if images.end > HSH_TERMS || level < from {
-        return Err(RelightWebError::Encode(format!(
-            "no plane images {images:?} of level {level} from level {from}"
-        )));
+    if images.end > HSH_TERMS {
+        return Err(RelightWebError::Encode(format!("no plane images {images:?}")));
     }
-    let dz = deepzoom_geometry(index, from, quality)?;
-    let dz_level = dz.top_level() - (level - from);
     let geom =
         archive::tile_geometry(index, level, x, y).map_err(|e| RelightWebError::Source(e.to_string()))?;
     let region = dz
@@ -395,7 +392,7 @@ pub fn encode_deepzoom(
                     index,
                     &tile,
                     (relume_level, x, y),
-                    level,
+                    (&dz, dz_level),
                     &material,
                     0..HSH_TERMS,
                     quality,

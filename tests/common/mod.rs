@@ -250,3 +250,22 @@ pub fn rw_file(path: &std::path::Path) -> std::fs::File {
         .open(path)
         .unwrap()
 }
+
+/// Every file under `dir`, by its path relative to `dir` with `/`.
+pub fn files_under(dir: &std::path::Path) -> Vec<(String, std::path::PathBuf)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().to_str().unwrap().replace('\\', "/");
+                out.push((rel, p));
+            }
+        }
+    }
+    out.sort();
+    out
+}

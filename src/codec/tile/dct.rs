@@ -302,7 +302,36 @@ pub fn decode_planes(
             out.len()
         )));
     }
+    let mut slices: Vec<&mut [u16]> = out.chunks_exact_mut(n).collect();
+    decode_planes_to(block, w, h, bits, group, &mut slices)
+}
+
+/// As [`decode_planes`], each plane of the block into its own slice of
+/// w × h codes (`out.len()` planes): a reader whose planes are not
+/// contiguous (a ladder tile's constant planes between coded ones) decodes
+/// in place instead of through a copy.
+pub fn decode_planes_to(
+    block: &[u8],
+    w: usize,
+    h: usize,
+    bits: Bits,
+    group: &'static str,
+    out: &mut [&mut [u16]],
+) -> Result<(), TileError> {
+    let (planes, n) = (out.len(), w * h);
+    if n == 0 || out.iter().any(|p| p.len() != n) {
+        return Err(TileError::BadInput(format!(
+            "{planes} planes of codes, not each {w}×{h}"
+        )));
+    }
     let limit = max_stream_len(planes, w, h);
+    // the frame's declared size when it has one: the buffer grows (and is
+    // zeroed) only as far as the content needs; a frame larger than the
+    // bound is refused by the destination's length either way
+    let wanted = match zstd::zstd_safe::get_frame_content_size(block) {
+        Ok(Some(size)) if size <= limit as u64 => size as usize,
+        _ => limit,
+    };
     STREAM.with(|cell| {
         let mut slot = cell.borrow_mut();
         let (zstd, buffer) = match &mut *slot {
@@ -315,12 +344,13 @@ pub fn decode_planes(
                 slot.insert((d, Vec::new()))
             }
         };
-        if buffer.len() < limit {
-            buffer.resize(limit, 0);
+        if buffer.len() < wanted {
+            buffer.resize(wanted, 0);
         }
-        // a destination of exactly `limit` bytes: a larger frame fails
+        // a destination of at most `limit` bytes: a larger frame fails
+        let end = limit.min(buffer.len());
         let found = zstd
-            .decompress_to_buffer(block, &mut buffer[..limit])
+            .decompress_to_buffer(block, &mut buffer[..end])
             .map_err(|e| TileError::Decompress {
                 group,
                 message: e.to_string(),
@@ -333,9 +363,11 @@ pub fn decode_planes(
     })
 }
 
-/// Bytes of decompression buffer a thread keeps between blocks (a 256²
-/// tile's six 8-bit planes with border 1 need 1.25 MB at most).
-const RETAINED_BYTES: usize = 4 << 20;
+/// Bytes of decompression buffer a thread keeps between blocks: a 256² tile
+/// of the model ladder's largest rung (48 planes, border 1) at two bytes per
+/// coefficient needs 6.7 MB, so that a thread decoding ladder tiles neither
+/// allocates nor zeroes its buffer again.
+const RETAINED_BYTES: usize = 8 << 20;
 
 thread_local! {
     /// Per thread: one zstd context and the buffer a block inflates into,
@@ -352,9 +384,8 @@ fn decode_stream(
     h: usize,
     bits: Bits,
     group: &'static str,
-    out: &mut [u16],
+    out: &mut [&mut [u16]],
 ) -> Result<(), TileError> {
-    let n = w * h;
     let bad = |m: String| TileError::BadLayout(format!("{group} block (transform codec): {m}"));
     if stream.len() < PLANE_HEADER * planes {
         return Err(bad(format!(
@@ -429,15 +460,7 @@ fn decode_stream(
                 left = dc;
             }
         }
-        reconstruct(
-            &levels,
-            step,
-            w,
-            h,
-            bits,
-            &mut out[p * n..(p + 1) * n],
-            &mut scratch,
-        );
+        reconstruct(&levels, step, w, h, bits, out[p], &mut scratch);
     }
     Ok(())
 }
@@ -493,6 +516,21 @@ fn reconstruct(
         for i in 0..bx {
             let b = j * bx + i;
             let (r, c) = (rows[b], cols[b]);
+            let rows_here = 8.min(h - j * 8);
+            let cols_here = 8.min(w - i * 8);
+            if r == 1 && c == 1 {
+                // only the DC: the sums below reduce to m[0][y]·(f·m[0][x])
+                // with every m[0][·] the same constant, so one value, one
+                // code (the same f32 operations, so the same code)
+                let f = levels[b] as f32 * step;
+                let v = m[0][0] * (f * m[0][0]);
+                let code = (v.max(0.0).min(top) + 0.5).floor();
+                let code = ((code + 8_388_608.0).to_bits() & 0xffff) as u16;
+                for y in 0..rows_here {
+                    plane[(j * 8 + y) * w + i * 8..][..cols_here].fill(code);
+                }
+                continue;
+            }
             if r == 0 {
                 // every level 0: every sum is an exact 0
                 b8 = [[0f32; 8]; 8];
@@ -533,8 +571,6 @@ fn reconstruct(
             // round(v) clamped to the codes: floor(min(max(v, 0), top) + ½)
             // (a NaN, which max drops, reads as 0), the same as clamping
             // floor(v + ½) since the bounds are integers
-            let rows_here = 8.min(h - j * 8);
-            let cols_here = 8.min(w - i * 8);
             for (y, row) in b8.iter().enumerate().take(rows_here) {
                 let mut codes = [0u16; 8];
                 for (q, &v) in codes.iter_mut().zip(row) {

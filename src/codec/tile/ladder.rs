@@ -398,20 +398,21 @@ pub fn decode_ladder_tile(payload: &[u8], max_texels: usize) -> Result<LadderTil
     if coded > 0 && codec == super::dct::CODEC_ID {
         // the transform codec decodes straight to codes (docs/FORMAT.md §5.4;
         // its frame is refused above its bound before it is inflated)
-        let mut block = vec![0u16; coded * n];
-        super::dct::decode_planes(
+        // straight into the coded planes' places
+        let mut coded_planes: Vec<&mut [u16]> = codes
+            .chunks_exact_mut(n)
+            .zip(&planes)
+            .filter(|(_, p)| p.is_coded())
+            .map(|(c, _)| c)
+            .collect();
+        super::dct::decode_planes_to(
             &payload[header_len..],
-            coded,
             sw as usize,
             sh as usize,
             bits,
             "ladder",
-            &mut block,
+            &mut coded_planes,
         )?;
-        let coded_at = (0..count).filter(|&i| planes[i].is_coded());
-        for (src, i) in block.chunks_exact(n).zip(coded_at) {
-            codes[i * n..(i + 1) * n].copy_from_slice(src);
-        }
     } else if coded > 0 {
         let expected = coded * n * bits.bytes();
         let mut raw = vec![0u8; expected];

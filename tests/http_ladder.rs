@@ -73,6 +73,35 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
     let m = s.get(&format!("/v1/textures/{tid}")).await;
     assert_eq!(m.status, StatusCode::OK, "{}", m.text());
 
+    // a cold ladder tile wanted by 12 requests at once, each at its own
+    // light: decoded once (single flight), then kept decoded, so a 13th
+    // light decodes nothing; every answer is the CPU reference's
+    let decodes = || s.server.as_ref().unwrap().state.caches.loading.decodes();
+    let before = decodes();
+    let lights: Vec<String> = (0..13).map(|i| format!("{}:40", i * 27)).collect();
+    let uri = |l: &str| format!("/v1/textures/{tid}/tiles/0/0/1/relit.png?light={l}");
+    let uris: Vec<String> = lights[..12].iter().map(|l| uri(l)).collect();
+    let replies = futures::future::join_all(uris.iter().map(|u| s.get(u))).await;
+    assert_eq!(decodes() - before, 1, "one cold tile, decoded once");
+    let r = s.get(&uri(&lights[12])).await;
+    assert_eq!(decodes() - before, 1, "a decoded ladder tile is kept");
+    let core = relume::relit::tile_core(&manifest, 0, 0, 1).unwrap();
+    let plan = RelightPlan {
+        level: 0,
+        source: core,
+        width: core.w,
+        height: core.h,
+    };
+    for (l, r) in lights.iter().zip(replies.iter().chain([&r])) {
+        assert_eq!(r.status, StatusCode::OK, "{}", r.text());
+        let light = relume::http::render::snap_light(&LightDir::parse(l).unwrap()).unwrap();
+        let want = relume::relit::render(&index, &src, &plan, &light, 1.0).unwrap();
+        assert_eq!(
+            png_rgb(&r.body).2,
+            image_out::to_u8(&want, manifest.value_space),
+            "light {l}"
+        );
+    }
     // /relight: the whole texture at level 0, as `relume relight` renders it
     let light = LightDir::parse("0.3,0.2,0.9").unwrap();
     let snapped = relume::http::render::snap_light(&light).unwrap();

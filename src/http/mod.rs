@@ -59,6 +59,7 @@ use crate::archive::ArchiveIndex;
 use crate::codec::image_out::OutputFormat;
 use crate::codec::tile::GroupSet;
 use crate::jobs::{self, JobContext, Workers};
+use crate::relit::ladder::PlacedTile;
 use crate::relit::{RelightPlan, SparePlanes, TileCore};
 use crate::store::{BlobSource, BlobStore, MetaStore};
 use cache::ByteLru;
@@ -102,6 +103,17 @@ pub struct DecodedKey {
     pub y: u32,
 }
 
+/// A decoded tile as the decoded cache holds it. A texture's tiles are all
+/// of one kind (a biquadratic texture's cores, or a model-ladder texture's
+/// tiles), so a key finds the kind its texture reads ([`source::TileKind`]).
+#[derive(Clone)]
+pub enum Decoded {
+    /// A biquadratic tile's core (versions 1 and 2).
+    Core(Arc<TileCore>),
+    /// A model-ladder tile (version 3) with its border.
+    Ladder(Arc<PlacedTile>),
+}
+
 /// Key of a relit response: everything that determines its bytes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct RelitKey {
@@ -124,8 +136,9 @@ pub struct Caches {
     pub index: ByteLru<Uuid, Arc<OpenArchive>>,
     /// Tile payloads: as stored (every group) and as served with some dropped.
     pub tiles: ByteLru<TileKey, Arc<StoredTile>>,
-    /// Decoded tile cores, as the evaluator reads them.
-    pub decoded: ByteLru<DecodedKey, Arc<TileCore>>,
+    /// Decoded tiles, as the evaluators read them: biquadratic cores and
+    /// model-ladder tiles, under one byte budget.
+    pub decoded: ByteLru<DecodedKey, Decoded>,
     pub relit: ByteLru<RelitKey, Arc<CachedBody>>,
     /// Tile decodes in flight (single flight).
     pub loading: Loading,

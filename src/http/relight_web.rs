@@ -193,17 +193,18 @@ pub async fn tile(
         return Err(ArchiveError::NoSuchTile { level, x, y }.into());
     }
     let stored_level = top - level;
-    let stored = super::source::stored(&state, &open, stored_level, x, y).await?;
     if open.index.manifest.is_ladder() {
         let material = hsh_material(&state, &open).await?;
+        let claimed =
+            super::source::claim::<crate::relit::ladder::PlacedTile>(&state, &open, stored_level, &[(x, y)])
+                .await?;
         let body = state
             .cpu
             .run(move || -> Result<CachedBody, ApiError> {
-                let tile =
-                    crate::archive::decode_ladder_payload(&open.index, &stored.bytes, stored_level, x, y)?;
+                let placed = claimed.decode(&open.index)?.pop().expect("one tile claimed");
                 let jpeg = relight_hsh::deepzoom_tile_images(
                     &open.index,
-                    &tile,
+                    &placed.tile,
                     (stored_level, x, y),
                     (&dz, level),
                     &material,
@@ -222,6 +223,7 @@ pub async fn tile(
             .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
         return Ok(cached_response(&headers, &body, "image/jpeg", &[]));
     }
+    let stored = super::source::stored(&state, &open, stored_level, x, y).await?;
     let body = state
         .cpu
         .run(move || -> Result<CachedBody, ApiError> {

@@ -24,6 +24,7 @@ use super::metrics::{RelitPath, RelitStage};
 use super::{AppState, CachedBody, OpenArchive, RelitKey, X_RELUME_LEVEL, X_RELUME_LIGHT};
 use crate::codec::image_out::OutputFormat;
 use crate::model::{LightDir, ModelError};
+use crate::relit::ladder::PlacedTile;
 use crate::relit::{self, RelightPlan, RelitError};
 
 /// The relit response of `plan` (200 or 304), from the relit cache or computed.
@@ -134,11 +135,10 @@ fn keep_and_answer(state: &AppState, headers: &HeaderMap, key: RelitKey, body: C
     relit_response(headers, &body, &key)
 }
 
-/// A ladder texture's relit response (docs/FORMAT.md §9): the stored
-/// payloads from the tile source's cache (one ranged read each otherwise),
-/// decoded and relit on one CPU task. The decoded-core cache and its single
-/// flight hold biquadratic cores only, so ladder tiles are decoded per
-/// response (the relit-response cache still answers repeats).
+/// A ladder texture's relit response (docs/FORMAT.md §9): its tiles claimed
+/// from the tile source as cores are (decoded cache, single flight), the led
+/// ones read and decoded on the response's one CPU task, then relit and
+/// encoded there, each stage timed as the biquadratic path's.
 #[allow(clippy::too_many_arguments)]
 async fn ladder_relit(
     state: &Arc<AppState>,
@@ -151,61 +151,50 @@ async fn ladder_relit(
     key: RelitKey,
     tiles: &[(u32, u32)],
 ) -> Result<Response, ApiError> {
-    let payloads = stored_tiles(state, &open, plan.level, tiles).await?;
+    let started = Instant::now();
+    let claimed = super::source::claim::<PlacedTile>(state, &open, plan.level, tiles).await?;
+    let claim = started.elapsed();
+    let path = if claimed.decodes() {
+        RelitPath::Cold
+    } else {
+        RelitPath::Decoded
+    };
     let light = *light;
-    let coords = tiles.to_vec();
-    let body = state
-        .cpu
-        .run(move || -> Result<CachedBody, RelitError> {
-            let index = &open.index;
-            let placed = tiles_of(index, plan.level, &payloads, coords)?;
-            let encoded = relit::ladder::encode_ladder_plan(
-                &placed,
-                &plan,
-                &light,
-                k,
-                index.manifest.value_space,
-                format,
-            )?;
-            Ok(cached_body(encoded))
-        })
-        .await
-        .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+    let stages_of = state.clone();
+    let queued = Instant::now();
+    let task = move || -> Result<CachedBody, RelitError> {
+        let start = Instant::now();
+        let queue = start - queued;
+        let placed = claimed.decode(&open.index)?;
+        let decode = start.elapsed();
+        let relight_start = Instant::now();
+        let image = relit::ladder::ladder_plan_image(&placed, &plan, &light, k);
+        let relight = relight_start.elapsed();
+        let encode_start = Instant::now();
+        let encoded = crate::codec::image_out::encode(&image, open.index.manifest.value_space, format)?;
+        let encode = encode_start.elapsed();
+        let hash_start = Instant::now();
+        let body = cached_body(encoded);
+        stages_of.metrics.relit.record(
+            path,
+            &[
+                (RelitStage::Claim, claim),
+                (RelitStage::Queue, queue),
+                (RelitStage::Decode, decode),
+                (RelitStage::Relight, relight),
+                (RelitStage::Encode, encode),
+                (RelitStage::Hash, hash_start.elapsed()),
+            ],
+        );
+        Ok(body)
+    };
+    let body = if tiles.len() == 1 {
+        state.cpu.run_short(task).await
+    } else {
+        state.cpu.run(task).await
+    }
+    .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
     Ok(keep_and_answer(state, headers, key, body))
-}
-
-/// The stored payloads of `tiles` of one level, through the tile source's
-/// cache (what a ladder texture's relit answers decode).
-pub(crate) async fn stored_tiles(
-    state: &AppState,
-    open: &OpenArchive,
-    level: u32,
-    tiles: &[(u32, u32)],
-) -> Result<Vec<Arc<super::source::StoredTile>>, ApiError> {
-    futures::future::try_join_all(
-        tiles
-            .iter()
-            .map(|&(x, y)| super::source::stored(state, open, level, x, y)),
-    )
-    .await
-}
-
-/// Decodes stored ladder payloads (in the order of `coords`) in parallel.
-pub(crate) fn tiles_of(
-    index: &crate::archive::ArchiveIndex,
-    level: u32,
-    payloads: &[Arc<super::source::StoredTile>],
-    coords: Vec<(u32, u32)>,
-) -> Result<Vec<relit::ladder::PlacedTile>, RelitError> {
-    use rayon::prelude::*;
-    coords
-        .into_par_iter()
-        .zip(payloads.par_iter())
-        .map(|((x, y), p)| {
-            let tile = crate::archive::decode_ladder_payload(index, &p.bytes, level, x, y)?;
-            Ok(relit::ladder::place(index, level, x, y, tile)?)
-        })
-        .collect()
 }
 
 /// The relit image response (200 or 304), naming the light and level used.

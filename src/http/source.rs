@@ -1,6 +1,7 @@
-//! The server's tile source: the stored payloads and the decoded cores of
-//! tiles, each in its byte-bounded cache, and single-flight loading: however
-//! many requests want an uncached tile at once, it is read and decoded once.
+//! The server's tile source: the stored payloads and the decoded tiles
+//! (biquadratic cores and model-ladder tiles, [`TileKind`]), each in its
+//! byte-bounded cache, and single-flight loading: however many requests want
+//! an uncached tile at once, it is read and decoded once.
 //! Every relit response (`/relight`, relit tiles) reads its tiles here, and
 //! the raw-tile route shares the cache of stored payloads.
 //!
@@ -33,10 +34,11 @@ use tokio::sync::watch;
 
 use super::caching::etag_of;
 use super::error::ApiError;
-use super::{AppState, DecodedKey, OpenArchive, TileKey};
+use super::{AppState, Decoded, DecodedKey, OpenArchive, TileKey};
 use crate::archive::{ArchiveError, ArchiveIndex, RangeRead};
 use crate::codec::tile::GroupSet;
-use crate::relit::{decode_core_into, TileCore};
+use crate::relit::ladder::PlacedTile;
+use crate::relit::{decode_core_into, RelitError, TileCore};
 
 /// A tile payload as stored (or with some groups dropped), its ETag computed
 /// when a response first needs it (relighting never does).
@@ -58,7 +60,77 @@ impl StoredTile {
     }
 }
 
-type Flight = watch::Receiver<Option<Arc<TileCore>>>;
+type Flight = watch::Receiver<Option<Decoded>>;
+
+/// A kind of decoded tile the source loads and the decoded cache keeps: a
+/// biquadratic texture's cores ([`TileCore`]) or a model-ladder texture's
+/// tiles ([`PlacedTile`]). [`claim`] and [`Claimed::decode`] are the same for
+/// both: cache, single flight, the read in the CPU task.
+pub trait TileKind: Send + Sync + Sized + 'static {
+    /// This kind's tile in a cache or flight entry (None: the other kind).
+    fn of(entry: &Decoded) -> Option<Arc<Self>>;
+    /// The entry holding a tile of this kind.
+    fn entry(tile: Arc<Self>) -> Decoded;
+    /// Decodes the stored payload of tile (level, x, y).
+    fn decode(
+        state: &AppState,
+        index: &ArchiveIndex,
+        payload: &[u8],
+        at: (u32, u32, u32),
+    ) -> Result<Self, RelitError>;
+    /// Bytes held (for the cache's budget).
+    fn bytes(&self) -> usize;
+}
+
+impl TileKind for TileCore {
+    fn of(entry: &Decoded) -> Option<Arc<Self>> {
+        match entry {
+            Decoded::Core(core) => Some(core.clone()),
+            Decoded::Ladder(_) => None,
+        }
+    }
+    fn entry(tile: Arc<Self>) -> Decoded {
+        Decoded::Core(tile)
+    }
+    /// Into a spare core buffer when one is ready (pages already mapped).
+    fn decode(
+        state: &AppState,
+        index: &ArchiveIndex,
+        payload: &[u8],
+        at: (u32, u32, u32),
+    ) -> Result<Self, RelitError> {
+        Ok(decode_core_into(index, payload, at, |shape| {
+            state.caches.spares.take(shape)
+        })?)
+    }
+    fn bytes(&self) -> usize {
+        TileCore::bytes(self)
+    }
+}
+
+impl TileKind for PlacedTile {
+    fn of(entry: &Decoded) -> Option<Arc<Self>> {
+        match entry {
+            Decoded::Ladder(tile) => Some(tile.clone()),
+            Decoded::Core(_) => None,
+        }
+    }
+    fn entry(tile: Arc<Self>) -> Decoded {
+        Decoded::Ladder(tile)
+    }
+    fn decode(
+        _: &AppState,
+        index: &ArchiveIndex,
+        payload: &[u8],
+        (level, x, y): (u32, u32, u32),
+    ) -> Result<Self, RelitError> {
+        let tile = crate::archive::decode_ladder_payload(index, payload, level, x, y)?;
+        Ok(crate::relit::ladder::place(index, level, x, y, tile)?)
+    }
+    fn bytes(&self) -> usize {
+        self.tile.codes.len() * 2
+    }
+}
 
 /// Tiles being decoded now, and how many decodes there have been.
 #[derive(Default)]
@@ -155,7 +227,7 @@ pub struct Lead {
     state: Arc<AppState>,
     key: DecodedKey,
     /// Set when the tile is registered as in flight by this request.
-    publish: Option<watch::Sender<Option<Arc<TileCore>>>>,
+    publish: Option<watch::Sender<Option<Decoded>>>,
     payload: Option<Arc<StoredTile>>,
 }
 
@@ -167,9 +239,9 @@ impl Drop for Lead {
     }
 }
 
-/// The tiles of one request: the cores at hand and the ones it decodes.
-pub struct Claimed {
-    pub ready: Vec<Arc<TileCore>>,
+/// The tiles of one request: the decoded ones at hand and the ones it decodes.
+pub struct Claimed<T: TileKind = TileCore> {
+    pub ready: Vec<Arc<T>>,
     leads: Vec<Lead>,
     /// The archive the leads' payloads not fetched yet are read from.
     open: Arc<OpenArchive>,
@@ -178,12 +250,12 @@ pub struct Claimed {
 /// Claims tiles `tiles` of `level` (see the module documentation); the
 /// payloads of the tiles this request leads are fetched before it returns
 /// when they come from an object store, else read by [`Claimed::decode`].
-pub async fn claim(
+pub async fn claim<T: TileKind>(
     state: &Arc<AppState>,
     open: &Arc<OpenArchive>,
     level: u32,
     tiles: &[(u32, u32)],
-) -> Result<Claimed, ApiError> {
+) -> Result<Claimed<T>, ApiError> {
     let key = |(x, y): (u32, u32)| DecodedKey {
         texture: open.texture,
         level,
@@ -201,8 +273,8 @@ pub async fn claim(
             let mut flights = loading.lock();
             for &tile in &pending {
                 let key = key(tile);
-                if let Some(core) = state.caches.decoded.get(&key) {
-                    ready.push(core);
+                if let Some(tile) = state.caches.decoded.get(&key).as_ref().and_then(T::of) {
+                    ready.push(tile);
                     continue;
                 }
                 let publish = match flights.get(&key) {
@@ -237,8 +309,11 @@ pub async fn claim(
         }
         pending.clear();
         for (tile, mut flight) in follows {
-            match flight.wait_for(|core| core.is_some()).await {
-                Ok(core) => ready.push(core.clone().expect("waited for a core")),
+            match flight.wait_for(|entry| entry.is_some()).await {
+                Ok(entry) => match entry.as_ref().and_then(T::of) {
+                    Some(tile) => ready.push(tile),
+                    None => pending.push(tile),
+                },
                 Err(_) => pending.push(tile),
             }
         }
@@ -264,7 +339,7 @@ pub async fn claim(
     })
 }
 
-impl Claimed {
+impl<T: TileKind> Claimed<T> {
     /// Whether this request decodes any tile (and so may have used a spare
     /// core buffer, [`crate::relit::SparePlanes`]).
     pub fn decodes(&self) -> bool {
@@ -273,37 +348,35 @@ impl Claimed {
 
     /// Decodes the led tiles (in parallel when there are several), puts them
     /// in the cache, publishes them to the requests waiting for them, and
-    /// returns every core of the request. Runs on a CPU thread.
-    pub fn decode(self, index: &ArchiveIndex) -> Result<Vec<Arc<TileCore>>, ArchiveError> {
+    /// returns every tile of the request (in no particular order: each
+    /// knows where it lies). Runs on a CPU thread.
+    pub fn decode(self, index: &ArchiveIndex) -> Result<Vec<Arc<T>>, RelitError> {
         use rayon::prelude::*;
         let Claimed {
             mut ready,
             leads,
             open,
         } = self;
-        let decode_one = |lead: Lead| -> Result<Arc<TileCore>, ArchiveError> {
+        let decode_one = |lead: Lead| -> Result<Arc<T>, RelitError> {
             let (level, x, y) = (lead.key.level, lead.key.x, lead.key.y);
             let payload = match &lead.payload {
                 Some(payload) => payload.clone(),
                 None => stored_here(&lead.state, &open, level, x, y)?,
             };
+            let tile = Arc::new(T::decode(&lead.state, index, &payload.bytes, (level, x, y))?);
             let caches = &lead.state.caches;
-            let core = decode_core_into(index, &payload.bytes, (level, x, y), |shape| {
-                caches.spares.take(shape)
-            })?;
-            let core = Arc::new(core);
             caches.loading.decodes.fetch_add(1, Ordering::Relaxed);
             // Cache first, then publish: a request arriving in between finds
             // the flight already answered, one arriving after finds the cache.
             caches
                 .decoded
-                .insert(lead.key, core.clone(), core.bytes() as u64 + 256);
+                .insert(lead.key, T::entry(tile.clone()), tile.bytes() as u64 + 256);
             if let Some(publish) = &lead.publish {
-                publish.send_replace(Some(core.clone()));
+                publish.send_replace(Some(T::entry(tile.clone())));
             }
-            Ok(core)
+            Ok(tile)
         };
-        let decoded: Vec<Arc<TileCore>> = if leads.len() > 1 {
+        let decoded: Vec<Arc<T>> = if leads.len() > 1 {
             leads.into_par_iter().map(decode_one).collect::<Result<_, _>>()?
         } else {
             leads.into_iter().map(decode_one).collect::<Result<_, _>>()?

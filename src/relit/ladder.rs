@@ -9,12 +9,13 @@
 //! B, no colour planes). Each lobe is evaluated as §7.5 evaluates f:
 //! W0 + Σ q_j w_j with w_j = f32(s_j · b_j) and W0 = f32(−Σ β_j s_j b_j).
 
+use std::borrow::Borrow;
+
 use crate::archive::{ArchiveIndex, RangeRead};
-use crate::codec::image_out::{self, OutputFormat};
 use crate::codec::tile::LadderTile;
 use crate::model::evaluate::clamp_value;
 use crate::model::ladder::{LightBasis, Rung, MAX_TERMS};
-use crate::model::{LightDir, PlaneQuant, Region, RelitImage, ValueSpace};
+use crate::model::{LightDir, PlaneQuant, Region, RelitImage};
 
 use super::{overlap, resample, tiles_under, RelightPlan, RelitError};
 
@@ -162,9 +163,14 @@ pub struct PlacedTile {
 /// plane over a row (W0, then + q_j·w_j for j = 0, 1, …: per texel the same
 /// f32 operations in the same order as [`LadderWeights::texel`], so the same
 /// values, in loops the compiler vectorises).
-pub fn relight_ladder(tiles: &[PlacedTile], region: Region, light: &LightDir, k: f32) -> RelitImage {
+pub fn relight_ladder<T: Borrow<PlacedTile>>(
+    tiles: &[T],
+    region: Region,
+    light: &LightDir,
+    k: f32,
+) -> RelitImage {
     let mut rgb = vec![0f32; region.texels() * 3];
-    for placed in tiles {
+    for placed in tiles.iter().map(Borrow::borrow) {
         let Some(part) = overlap(placed.region, region) else {
             continue;
         };
@@ -266,26 +272,17 @@ pub fn place(
 
 /// The relit image of a plan from its ladder tiles, resampled to the
 /// plan's size when that differs.
-pub fn ladder_plan_image(tiles: &[PlacedTile], plan: &RelightPlan, light: &LightDir, k: f32) -> RelitImage {
+pub fn ladder_plan_image<T: Borrow<PlacedTile>>(
+    tiles: &[T],
+    plan: &RelightPlan,
+    light: &LightDir,
+    k: f32,
+) -> RelitImage {
     resample(
         &relight_ladder(tiles, plan.source, light, k),
         plan.width,
         plan.height,
     )
-}
-
-/// The encoded bytes of a plan from its ladder tiles (8-bit formats through
-/// `image_out::to_u8`, as the biquadratic's resampled path).
-pub fn encode_ladder_plan(
-    tiles: &[PlacedTile],
-    plan: &RelightPlan,
-    light: &LightDir,
-    k: f32,
-    space: ValueSpace,
-    format: OutputFormat,
-) -> Result<Vec<u8>, RelitError> {
-    let image = ladder_plan_image(tiles, plan, light, k);
-    Ok(image_out::encode(&image, space, format)?)
 }
 
 /// Reads the tiles of a plan and relights them (`relume relight`'s path

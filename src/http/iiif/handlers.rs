@@ -194,8 +194,8 @@ pub async fn image(
 enum Source {
     /// A biquadratic texture's decoded cores (the shared cache, single flight).
     Cores(crate::http::source::Claimed),
-    /// A model-ladder texture's stored payloads and their tile coordinates.
-    Ladder(Vec<Arc<crate::http::source::StoredTile>>, Vec<(u32, u32)>),
+    /// A model-ladder texture's tiles (the shared decoded cache).
+    Ladder(crate::http::source::Claimed<crate::relit::ladder::PlacedTile>),
 }
 
 /// A gray, mirrored or rotated answer: the plan's 8-bit samples through the
@@ -214,11 +214,9 @@ async fn transformed(
     let light = snap_light(&id.light)?;
     let (k, rotation, gray) = (id.k, request.rotation, request.quality == Quality::Gray);
     let tiles = relit::tiles_under(&open.index.manifest, plan.source);
-    // the plan's 8-bit samples: a ladder texture's from its stored payloads
-    // (as its /relight response), a biquadratic one's from the decoded cores
+    // the plan's 8-bit samples from the decoded tiles, as its /relight response
     let source = if open.index.manifest.is_ladder() {
-        let payloads = crate::http::render::stored_tiles(state, &open, plan.level, &tiles).await?;
-        Source::Ladder(payloads, tiles)
+        Source::Ladder(crate::http::source::claim(state, &open, plan.level, &tiles).await?)
     } else {
         Source::Cores(crate::http::source::claim(state, &open, plan.level, &tiles).await?)
     };
@@ -232,8 +230,8 @@ async fn transformed(
                     let cores: Vec<&relit::TileCore> = cores.iter().map(|c| &**c).collect();
                     relit::rgb8_plan(&cores, &plan, &open.index.quant_params(), &light, k, space)
                 }
-                Source::Ladder(payloads, coords) => {
-                    let placed = crate::http::render::tiles_of(&open.index, plan.level, &payloads, coords)?;
+                Source::Ladder(claimed) => {
+                    let placed = claimed.decode(&open.index)?;
                     let image = relit::ladder::ladder_plan_image(&placed, &plan, &light, k);
                     crate::codec::image_out::to_u8(&image, space)
                 }

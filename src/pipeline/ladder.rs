@@ -116,13 +116,30 @@ pub fn fit_ladder_to_file(
         values.rgb_into(img, 0, &mut out);
         out
     };
-    let mut images = Vec::with_capacity(cap.lights().len());
-    for i in 0..cap.lights().len() {
-        images.push(to_rgb(&cap.decode(i)?));
-        if !progress.report("decode", 0.5 * (i + 1) as f64 / cap.lights().len() as f64) {
-            return Err(PipelineError::Cancelled);
-        }
-    }
+    // every photo decoded on all cores (in .lp order in `images`), as the
+    // biquadratic fit's decode pass does
+    let count = cap.lights().len();
+    let decoded = std::sync::atomic::AtomicUsize::new(0);
+    let cancelled = std::sync::atomic::AtomicBool::new(false);
+    let images: Vec<Vec<f32>> = {
+        use rayon::prelude::*;
+        use std::sync::atomic::Ordering::Relaxed;
+        (0..count)
+            .into_par_iter()
+            .map(|i| {
+                if cancelled.load(Relaxed) {
+                    return Err(PipelineError::Cancelled);
+                }
+                let rgb = to_rgb(&cap.decode(i)?);
+                let done = decoded.fetch_add(1, Relaxed) + 1;
+                if !progress.report("decode", 0.5 * done as f64 / count as f64) {
+                    cancelled.store(true, Relaxed);
+                    return Err(PipelineError::Cancelled);
+                }
+                Ok(rgb)
+            })
+            .collect::<Result<_, _>>()?
+    };
     let ambient = match opts.color {
         ColorMode::Fit => None,
         ColorMode::Auto | ColorMode::Ambient => cap.decode_ambient()?.map(|a| to_rgb(&a)),

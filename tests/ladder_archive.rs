@@ -565,8 +565,9 @@ fn cli_fit_model_writes_a_ladder_that_relights_and_exports_through_the_rung_1_fa
 /// (issue 19's target: ≤ 1.5 ×): per 256² tile of a 1024² slippery fit,
 /// read + decode + relight at one light (`relit::render` of the tile's
 /// core, the CPU work of a cold relit tile), median over the 16 tiles × 3
-/// rounds, for the default ptm archive (version 1) and `--model auto`. A
-/// measurement, not a check: `cargo test --release --test ladder_archive
+/// rounds, for the default ptm archive and `--model auto`; and the relight
+/// of a decoded tile alone (what a tile in the server's decoded cache costs
+/// at a new light). A measurement, not a check: `cargo test --release --test ladder_archive
 /// cold_tile -- --ignored --nocapture`.
 #[test]
 #[ignore]
@@ -647,6 +648,60 @@ fn cold_tile_relight_time_ladder_against_ptm() {
         medians[1],
         m.model.unwrap().levels[0],
         medians[1] / medians[0]
+    );
+    // A decoded tile (what the server's decoded cache holds once a tile is
+    // cold no more): relight at a new light to 8-bit samples, no decode.
+    let mut decoded = Vec::new();
+    for path in [&ptm, &auto] {
+        let src = std::fs::File::open(path).unwrap();
+        let index = archive::open(&src).unwrap();
+        let space = index.manifest.value_space;
+        let mut times = Vec::new();
+        for ty in 0..4 {
+            for tx in 0..4 {
+                let core = relume::relit::tile_core(&index.manifest, 0, tx, ty).unwrap();
+                let plan = relume::relit::RelightPlan {
+                    level: 0,
+                    source: core,
+                    width: core.w,
+                    height: core.h,
+                };
+                let rgb = if index.manifest.is_ladder() {
+                    let t = archive::read_ladder_tile(&index, &src, 0, tx, ty).unwrap();
+                    let placed = [relume::relit::ladder::place(&index, 0, tx, ty, t).unwrap()];
+                    let t = std::time::Instant::now();
+                    for _ in 0..3 {
+                        let img = relume::relit::ladder::ladder_plan_image(&placed, &plan, &light, 1.0);
+                        std::hint::black_box(relume::codec::image_out::to_u8(&img, space));
+                    }
+                    t.elapsed()
+                } else {
+                    let c = relume::relit::read_core(&index, &src, 0, tx, ty).unwrap();
+                    let params = index.quant_params();
+                    let t = std::time::Instant::now();
+                    for _ in 0..3 {
+                        std::hint::black_box(relume::relit::rgb8_plan(
+                            &[&c],
+                            &plan,
+                            &params,
+                            &light,
+                            1.0,
+                            space,
+                        ));
+                    }
+                    t.elapsed()
+                };
+                times.push(rgb.as_secs_f64() * 1e3 / 3.0);
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        decoded.push(times[times.len() / 2]);
+    }
+    eprintln!(
+        "decoded tile (relight to 8 bits, no decode): ptm {:.3} ms, auto {:.3} ms = {:.2} × ptm",
+        decoded[0],
+        decoded[1],
+        decoded[1] / decoded[0]
     );
 }
 

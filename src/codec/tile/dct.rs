@@ -271,10 +271,8 @@ pub fn recompress(
 
 /// One zstd frame with a content checksum.
 fn compress_stream(stream: &[u8], zstd_level: i32) -> Result<Vec<u8>, TileError> {
-    let mut c = zstd::bulk::Compressor::new(zstd_level).map_err(|e| TileError::Compress(e.to_string()))?;
-    c.include_checksum(true)
-        .map_err(|e| TileError::Compress(e.to_string()))?;
-    c.compress(stream).map_err(|e| TileError::Compress(e.to_string()))
+    crate::codec::zstd_pool::compress(stream, zstd_level, true)
+        .map_err(|e| TileError::Compress(e.to_string()))
 }
 
 /// The inverse of [`zigzag`].

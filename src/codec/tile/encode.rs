@@ -54,14 +54,11 @@ pub(super) fn gather(
     Ok(out)
 }
 
-/// A zstd compressor whose frames carry a checksum of their content (4 bytes),
-/// so a corrupted block fails to decode instead of yielding other values.
-pub(super) fn zstd_compressor(level: i32) -> Result<zstd::bulk::Compressor<'static>, TileError> {
-    let err = |e: std::io::Error| TileError::Compress(e.to_string());
-    let mut c = zstd::bulk::Compressor::new(level).map_err(err)?;
-    c.set_parameter(zstd::stream::raw::CParameter::ChecksumFlag(true))
-        .map_err(err)?;
-    Ok(c)
+/// `data` as a zstd frame carrying a checksum of its content (4 bytes), so
+/// a corrupted block fails to decode instead of yielding other values (the
+/// thread's pooled context for `level`).
+fn compress_checked(data: &[u8], level: i32) -> Result<Vec<u8>, TileError> {
+    crate::codec::zstd_pool::compress(data, level, true).map_err(|e| TileError::Compress(e.to_string()))
 }
 
 /// Encodes one tile of a level: colour and coefficient groups, plus the
@@ -261,8 +258,9 @@ fn assemble(version: u8, bits: Bits, geom: &TileGeometry, blocks: Vec<Block>) ->
 /// Chooses a group's prediction filter by measured size (and decode cost,
 /// within `slack`) and compresses it.
 pub(super) struct GroupCompressor {
-    probe: zstd::bulk::Compressor<'static>,
-    last: zstd::bulk::Compressor<'static>,
+    /// zstd levels of the filter probes and of the block kept.
+    probe_level: i32,
+    level: i32,
     slack: f64,
     values: Vec<u16>,
     sample: Vec<u16>,
@@ -273,8 +271,8 @@ pub(super) struct GroupCompressor {
 impl GroupCompressor {
     pub(super) fn new(zstd_level: i32, slack: f64) -> Result<GroupCompressor, TileError> {
         Ok(GroupCompressor {
-            probe: zstd_compressor(PROBE_LEVEL)?,
-            last: zstd_compressor(zstd_level)?,
+            probe_level: PROBE_LEVEL,
+            level: zstd_level,
             slack: slack.max(0.0),
             values: Vec::new(),
             sample: Vec::new(),
@@ -314,20 +312,14 @@ impl GroupCompressor {
                 }
             }
             to_bytes(&self.sample, bits, &mut self.bytes);
-            let probe = self
-                .probe
-                .compress(&self.bytes)
-                .map_err(|e| TileError::Compress(e.to_string()))?;
+            let probe = compress_checked(&self.bytes, self.probe_level)?;
             self.probes.push((probe.len(), filter));
         }
         let filter = choose(&self.probes, self.slack)
             .ok_or(TileError::BadInput("no prediction filter to choose from".into()))?;
         filter_group(original, values, sw * sh, sw, filter, mask);
         to_bytes(values, bits, &mut self.bytes);
-        let block = self
-            .last
-            .compress(&self.bytes)
-            .map_err(|e| TileError::Compress(e.to_string()))?;
+        let block = compress_checked(&self.bytes, self.level)?;
         Ok((filter, block))
     }
 }

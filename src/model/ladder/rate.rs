@@ -50,7 +50,7 @@ pub fn code_planes(maps: &LadderMaps, block: u32) -> Result<(usize, LadderMaps),
                         prev = q;
                     }
                 }
-                let packed = zstd::bulk::compress(&codes, ZSTD_LEVEL)
+                let packed = crate::codec::zstd_pool::compress(&codes, ZSTD_LEVEL, false)
                     .map_err(|e| LadderError::Compress(e.to_string()))?;
                 bytes += 8 + packed.len();
             }

@@ -136,9 +136,12 @@ pub(super) enum BenchCommand {
         budget: f64,
         /// Store the ptm and auto archives within this error budget (as
         /// `fit --model X --max-error E`, docs/FORMAT.md §9.5); default:
-        /// lossless (8-bit planes per tile range).
-        #[arg(long, value_name = "E")]
+        /// the fit's default budget.
+        #[arg(long, value_name = "E", conflicts_with = "lossless")]
         max_error: Option<f32>,
+        /// Store them as `fit --lossless` does (8-bit planes per tile range).
+        #[arg(long)]
+        lossless: bool,
         /// Also write the figures as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -272,6 +275,7 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             stride,
             budget,
             max_error,
+            lossless,
             json,
         } => {
             use relume::bench::ladder::{self, LadderBench};
@@ -280,7 +284,13 @@ pub(super) fn bench(b: BenchArgs) -> Result<()> {
             b.cv.folds = folds;
             b.cv.stride = stride;
             b.rule.budget = budget;
-            b.max_error = max_error;
+            // the archives as `relume fit` stores them unless told otherwise
+            b.max_error = match (lossless, max_error, relume::pipeline::DEFAULT_STORAGE) {
+                (true, _, _) => None,
+                (false, Some(e), _) => Some(e),
+                (false, None, relume::pipeline::Storage::Budget(e)) => Some(e),
+                (false, None, _) => None,
+            };
             let report = ladder::run(&b, &|line| eprintln!("{line}"))?;
             if let Some(path) = json {
                 relume::atomic_file::write_bytes(&path, &serde_json::to_vec_pretty(&report)?)

@@ -223,6 +223,16 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
     let files = common::files_under(&dz);
     // info.json, 9 descriptors, 9 images of 4 + 1 + … tiles over 7 levels
     assert_eq!(files.len(), 1 + 9 + 9 * (4 + 6), "{files:?}");
+    // a viewer's 9 requests for one tile's plane images at once: one
+    // projection makes all 9; every further plane image of the folder then
+    // costs one projection per Deep Zoom tile, not per image
+    let projections = || s.server.as_ref().unwrap().state.caches.web_tiles.projections();
+    let uris: Vec<String> = (0..9)
+        .map(|i| format!("/v1/textures/{tid}/relight/plane_{i}_files/6/1_1.jpg"))
+        .collect();
+    let replies = futures::future::join_all(uris.iter().map(|u| s.get(u))).await;
+    assert!(replies.iter().all(|r| r.status == StatusCode::OK));
+    assert_eq!(projections(), 1, "one tile's 9 plane images, one projection");
     for (rel, path) in &files {
         let r = s.get(&format!("/v1/textures/{tid}/relight/{rel}")).await;
         assert_eq!(r.status, StatusCode::OK, "{rel}: {}", r.text());
@@ -231,6 +241,7 @@ async fn relit_routes_render_a_ladder_texture_and_the_others_refuse_it() {
             "{rel}: the live answer differs from the export"
         );
     }
+    assert_eq!(projections(), 10, "each of the 10 Deep Zoom tiles projected once");
     let info = s
         .get(&format!("/v1/textures/{tid}/relight/info.json"))
         .await

@@ -125,6 +125,32 @@ pub struct RelitKey {
     pub format: OutputFormat,
 }
 
+/// Key of a cached computed response.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ResponseKey {
+    /// A relit image or tile.
+    Relit(RelitKey),
+    /// Plane image `image` of Deep Zoom tile `level`/`x`_`y` of a
+    /// model-ladder texture's live relight web format (`relight_web`).
+    WebPlane {
+        texture: Uuid,
+        level: u32,
+        x: u32,
+        y: u32,
+        image: u8,
+    },
+}
+
+impl ResponseKey {
+    /// The texture the response is of.
+    pub fn texture(&self) -> Uuid {
+        match self {
+            ResponseKey::Relit(k) => k.texture,
+            ResponseKey::WebPlane { texture, .. } => *texture,
+        }
+    }
+}
+
 /// A response body with its strong ETag.
 pub struct CachedBody {
     pub bytes: bytes::Bytes,
@@ -139,9 +165,14 @@ pub struct Caches {
     /// Decoded tiles, as the evaluators read them: biquadratic cores and
     /// model-ladder tiles, under one byte budget.
     pub decoded: ByteLru<DecodedKey, Decoded>,
-    pub relit: ByteLru<RelitKey, Arc<CachedBody>>,
+    /// Computed responses: relit images and tiles, and the live relight web
+    /// format's plane images of a model-ladder texture.
+    pub relit: ByteLru<ResponseKey, Arc<CachedBody>>,
     /// Tile decodes in flight (single flight).
     pub loading: Loading,
+    /// Deep Zoom tiles of the live relight web format being projected now
+    /// (single flight: the plane images of one tile are made together).
+    pub web_tiles: relight_web::WebTiles,
     /// Touched buffers for the cores of tiles decoded for the first time.
     pub spares: Arc<SparePlanes>,
 }
@@ -154,6 +185,7 @@ impl Caches {
             decoded: ByteLru::new("decoded", sizes.decoded_bytes),
             relit: ByteLru::new("relit", sizes.relit_bytes),
             loading: Loading::default(),
+            web_tiles: relight_web::WebTiles::default(),
             spares: Arc::new(SparePlanes::new(sizes.spare_bytes as usize)),
         }
     }
@@ -163,7 +195,7 @@ impl Caches {
         self.index.remove_where(|k| *k == texture);
         self.tiles.remove_where(|k| k.texture == texture);
         self.decoded.remove_where(|k| k.texture == texture);
-        self.relit.remove_where(|k| k.texture == texture);
+        self.relit.remove_where(|k| k.texture() == texture);
     }
 }
 

@@ -26,7 +26,9 @@
 //! a pass over every tile on the first request and kept with the open
 //! archive ([`hsh_material`]).
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 
 use axum::extract::{Path, State};
 use axum::http::HeaderMap;
@@ -36,12 +38,13 @@ use super::caching::{cached_response, etag_of};
 use super::error::{cpu_error, ApiError};
 use super::params::{parse_level, parse_tile_coordinate};
 use super::textures::ready_archive;
-use super::{AppState, CachedBody, OpenArchive};
+use super::{AppState, CachedBody, OpenArchive, ResponseKey};
 use crate::archive::{decode_checked, ArchiveError};
 use crate::codec::tile::GroupSet;
 use crate::interchange::relight_hsh;
 use crate::interchange::relight_web::{self as web, DeepZoom, Material};
 use crate::model::{QuantMaps, QuantParams, TERMS};
+use tokio::sync::OnceCell;
 
 /// The JPEG quality of served planes: `relume export`'s default.
 pub const SERVED_QUALITY: u8 = 95;
@@ -122,6 +125,120 @@ async fn hsh_material(state: &Arc<AppState>, open: &Arc<OpenArchive>) -> Result<
     Ok(open.hsh_material.get_or_init(|| Arc::new(material)).clone())
 }
 
+/// Deep Zoom tiles of the live `type: "hsh"` folder being made now, each a
+/// once-cell its requests share: a viewer asks for a tile's 9 plane images
+/// at once, and one projection of the stored tile makes all 9.
+#[derive(Default)]
+pub struct WebTiles {
+    flights: Mutex<HashMap<WebTileKey, Arc<WebFlight>>>,
+    projections: AtomicU64,
+}
+
+/// A Deep Zoom tile of a texture: (texture, level, x, y).
+type WebTileKey = (uuid::Uuid, u32, u32, u32);
+
+/// One Deep Zoom tile being made: its plane images, once made.
+type WebFlight = OnceCell<Arc<Vec<Arc<CachedBody>>>>;
+
+impl WebTiles {
+    /// Deep Zoom tiles projected since start (a metric; the single-flight
+    /// test counts them).
+    pub fn projections(&self) -> u64 {
+        self.projections.load(Ordering::Relaxed)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<WebTileKey, Arc<WebFlight>>> {
+        self.flights.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// Plane image `image` of Deep Zoom tile `dz_level`/`x`_`y` of a ladder
+/// texture's HSH view: from the response cache, else every plane image of
+/// the tile made by one projection of stored tile (`stored_level`, x, y)
+/// (single flight) and kept in the response cache.
+async fn web_plane(
+    state: &Arc<AppState>,
+    open: &Arc<OpenArchive>,
+    (dz_level, x, y): (u32, u32, u32),
+    stored_level: u32,
+    image: usize,
+    dz: &DeepZoom,
+) -> Result<Arc<CachedBody>, ApiError> {
+    let key = |image: usize| ResponseKey::WebPlane {
+        texture: open.texture,
+        level: dz_level,
+        x,
+        y,
+        image: image as u8,
+    };
+    if let Some(body) = state.caches.relit.get(&key(image)) {
+        return Ok(body);
+    }
+    let tile_key = (open.texture, dz_level, x, y);
+    let cell = state.caches.web_tiles.lock().entry(tile_key).or_default().clone();
+    let made = cell
+        .get_or_try_init(|| async {
+            let material = hsh_material(state, open).await?;
+            let claimed = super::source::claim::<crate::relit::ladder::PlacedTile>(
+                state,
+                open,
+                stored_level,
+                &[(x, y)],
+            )
+            .await?;
+            let (source, dz) = (open.clone(), *dz);
+            let images = images_of(open);
+            let bodies = state
+                .cpu
+                .run(move || -> Result<Vec<Arc<CachedBody>>, ApiError> {
+                    let placed = claimed.decode(&source.index)?.pop().expect("one tile claimed");
+                    let jpegs = relight_hsh::deepzoom_tile_images(
+                        &source.index,
+                        &placed.tile,
+                        (stored_level, x, y),
+                        (&dz, dz_level),
+                        &material,
+                        0..images,
+                        SERVED_QUALITY,
+                    )
+                    .map_err(|e| ArchiveError::Corrupt(format!("tile {stored_level}/{x}/{y}: {e}")))?;
+                    Ok(jpegs
+                        .into_iter()
+                        .map(|jpeg| {
+                            Arc::new(CachedBody {
+                                etag: etag_of(&jpeg),
+                                bytes: jpeg.into(),
+                            })
+                        })
+                        .collect())
+                })
+                .await
+                .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+            state.caches.web_tiles.projections.fetch_add(1, Ordering::Relaxed);
+            for (i, body) in bodies.iter().enumerate() {
+                state
+                    .caches
+                    .relit
+                    .insert(key(i), body.clone(), body.bytes.len() as u64 + 256);
+            }
+            Ok::<_, ApiError>(Arc::new(bodies))
+        })
+        .await
+        .cloned();
+    // the flight ends with its first answer (or error): later requests
+    // read the response cache, or make the tile again once it has left it
+    {
+        let mut flights = state.caches.web_tiles.lock();
+        if flights.get(&tile_key).is_some_and(|c| Arc::ptr_eq(c, &cell)) {
+            flights.remove(&tile_key);
+        }
+    }
+    let made = made?;
+    made.get(image)
+        .cloned()
+        .ok_or_else(|| unknown(&format!("plane_{image}"), made.len()))
+}
+
 /// `GET /v1/textures/{id}/relight/{file}`: `info.json` or `plane_N.dzi`.
 pub async fn descriptor(
     State(state): State<Arc<AppState>>,
@@ -194,33 +311,7 @@ pub async fn tile(
     }
     let stored_level = top - level;
     if open.index.manifest.is_ladder() {
-        let material = hsh_material(&state, &open).await?;
-        let claimed =
-            super::source::claim::<crate::relit::ladder::PlacedTile>(&state, &open, stored_level, &[(x, y)])
-                .await?;
-        let body = state
-            .cpu
-            .run(move || -> Result<CachedBody, ApiError> {
-                let placed = claimed.decode(&open.index)?.pop().expect("one tile claimed");
-                let jpeg = relight_hsh::deepzoom_tile_images(
-                    &open.index,
-                    &placed.tile,
-                    (stored_level, x, y),
-                    (&dz, level),
-                    &material,
-                    image..image + 1,
-                    SERVED_QUALITY,
-                )
-                .map_err(|e| ArchiveError::Corrupt(format!("tile {stored_level}/{x}/{y}: {e}")))?
-                .pop()
-                .expect("one image asked for");
-                Ok(CachedBody {
-                    etag: etag_of(&jpeg),
-                    bytes: jpeg.into(),
-                })
-            })
-            .await
-            .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
+        let body = web_plane(&state, &open, (level, x, y), stored_level, image, &dz).await?;
         return Ok(cached_response(&headers, &body, "image/jpeg", &[]));
     }
     let stored = super::source::stored(&state, &open, stored_level, x, y).await?;

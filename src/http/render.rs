@@ -21,7 +21,7 @@ use axum::response::Response;
 use super::caching::{cached_response, etag_of};
 use super::error::{cpu_error, ApiError};
 use super::metrics::{RelitPath, RelitStage};
-use super::{AppState, CachedBody, OpenArchive, RelitKey, X_RELUME_LEVEL, X_RELUME_LIGHT};
+use super::{AppState, CachedBody, OpenArchive, RelitKey, ResponseKey, X_RELUME_LEVEL, X_RELUME_LIGHT};
 use crate::codec::image_out::OutputFormat;
 use crate::model::{LightDir, ModelError};
 use crate::relit::ladder::PlacedTile;
@@ -44,7 +44,7 @@ pub async fn relit(
         k: k.to_bits(),
         format,
     };
-    if let Some(body) = state.caches.relit.get(&key) {
+    if let Some(body) = state.caches.relit.get(&ResponseKey::Relit(key)) {
         return Ok(relit_response(headers, &body, &key));
     }
     let light = key.light.light()?;
@@ -128,10 +128,11 @@ fn cached_body(encoded: Vec<u8>) -> CachedBody {
 /// Keeps a computed relit body in the relit cache and answers with it.
 fn keep_and_answer(state: &AppState, headers: &HeaderMap, key: RelitKey, body: CachedBody) -> Response {
     let body = Arc::new(body);
-    state
-        .caches
-        .relit
-        .insert(key, body.clone(), body.bytes.len() as u64 + 256);
+    state.caches.relit.insert(
+        ResponseKey::Relit(key),
+        body.clone(),
+        body.bytes.len() as u64 + 256,
+    );
     relit_response(headers, &body, &key)
 }
 

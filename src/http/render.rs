@@ -82,31 +82,11 @@ pub async fn relit(
         let encode = encode_start.elapsed().saturating_sub(relight);
         let hash_start = Instant::now();
         let body = cached_body(encoded);
-        let path = if decodes {
-            RelitPath::Cold
-        } else {
-            RelitPath::Decoded
-        };
-        stages_of.metrics.relit.record(
-            path,
-            &[
-                (RelitStage::Claim, claim),
-                (RelitStage::Queue, queue),
-                (RelitStage::Decode, decode),
-                (RelitStage::Relight, relight),
-                (RelitStage::Encode, encode),
-                (RelitStage::Hash, hash_start.elapsed()),
-            ],
-        );
+        let times = [claim, queue, decode, relight, encode, hash_start.elapsed()];
+        record_stages(&stages_of, decodes, times);
         Ok(body)
     };
-    // a relit tile's task is short: in place on this worker (`CpuPool::run_short`)
-    let body = if one_tile {
-        state.cpu.run_short(task).await
-    } else {
-        state.cpu.run(task).await
-    }
-    .map_err(|e| cpu_error(&e, state.config.retry_after_secs));
+    let body = run_task(state, one_tile, task).await;
     // The next spare core buffer is made now that this response is computed,
     // on a blocking thread: off this request's path (`relit::SparePlanes`).
     if decodes && state.caches.spares.wants_refill() {
@@ -155,11 +135,7 @@ async fn ladder_relit(
     let started = Instant::now();
     let claimed = super::source::claim::<PlacedTile>(state, &open, plan.level, tiles).await?;
     let claim = started.elapsed();
-    let path = if claimed.decodes() {
-        RelitPath::Cold
-    } else {
-        RelitPath::Decoded
-    };
+    let decodes = claimed.decodes();
     let light = *light;
     let stages_of = state.clone();
     let queued = Instant::now();
@@ -176,26 +152,50 @@ async fn ladder_relit(
         let encode = encode_start.elapsed();
         let hash_start = Instant::now();
         let body = cached_body(encoded);
-        stages_of.metrics.relit.record(
-            path,
-            &[
-                (RelitStage::Claim, claim),
-                (RelitStage::Queue, queue),
-                (RelitStage::Decode, decode),
-                (RelitStage::Relight, relight),
-                (RelitStage::Encode, encode),
-                (RelitStage::Hash, hash_start.elapsed()),
-            ],
-        );
+        let times = [claim, queue, decode, relight, encode, hash_start.elapsed()];
+        record_stages(&stages_of, decodes, times);
         Ok(body)
     };
-    let body = if tiles.len() == 1 {
+    let body = run_task(state, tiles.len() == 1, task).await??;
+    Ok(keep_and_answer(state, headers, key, body))
+}
+
+/// Runs a relit response's one CPU task: a relit tile's is short, so in
+/// place on this worker (`CpuPool::run_short`); a larger one on the pool.
+async fn run_task(
+    state: &AppState,
+    one_tile: bool,
+    task: impl FnOnce() -> Result<CachedBody, RelitError> + Send + 'static,
+) -> Result<Result<CachedBody, RelitError>, ApiError> {
+    if one_tile {
         state.cpu.run_short(task).await
     } else {
         state.cpu.run(task).await
     }
-    .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;
-    Ok(keep_and_answer(state, headers, key, body))
+    .map_err(|e| cpu_error(&e, state.config.retry_after_secs))
+}
+
+/// Adds a computed relit response's stage times (claim, queue, decode,
+/// relight, encode, hash) to `/metrics`, on the cold path when it decoded a
+/// tile.
+fn record_stages(state: &AppState, decoded_a_tile: bool, times: [std::time::Duration; 6]) {
+    let path = if decoded_a_tile {
+        RelitPath::Cold
+    } else {
+        RelitPath::Decoded
+    };
+    let stages = [
+        RelitStage::Claim,
+        RelitStage::Queue,
+        RelitStage::Decode,
+        RelitStage::Relight,
+        RelitStage::Encode,
+        RelitStage::Hash,
+    ];
+    state
+        .metrics
+        .relit
+        .record(path, &stages.into_iter().zip(times).collect::<Vec<_>>());
 }
 
 /// The relit image response (200 or 304), naming the light and level used.

@@ -456,14 +456,16 @@ fn paths_document() -> Value {
                     "description": "The texture as a relight web-format folder in the Deep Zoom layout \
                         (docs/INTERCHANGE.md §2), for OpenLIME's rti layer (layout deepzoom1px): info.json \
                         (type ptm, colorspace lrgb, 9 planes, one material from the texture's quantisation, \
-                        quality 95) or plane_N.dzi (TileSize = tile side, Overlap = border). Equal byte for \
-                        byte to relume export --format relight --layout deepzoom. Strong ETag, immutable.",
+                        quality 95; a model-ladder texture: type hsh, colorspace rgb, 27 planes in 9 images, its \
+                        material from a pass over every tile) or plane_N.dzi (TileSize = tile side, Overlap = \
+                        border). Equal byte for byte to relume export --format relight --layout deepzoom. Strong \
+                        ETag, immutable.",
                     "parameters": web_file_params,
                     "responses": {
                         "200": {"description": "The file.", "content": {"application/json": {"schema": {"type": "object"}}, "application/xml": {"schema": {"type": "string"}}}},
                         "304": {"description": "If-None-Match matched."},
                         "404": error("not_found (another file, or info.json of a linear-light texture)"),
-                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)")
+                        "409": error("not_ready")
                     }
                 }
             },
@@ -478,7 +480,7 @@ fn paths_document() -> Value {
                         "200": image(&["image/jpeg"]),
                         "304": {"description": "If-None-Match matched."},
                         "400": error("bad_level"), "404": error("not_found, no_such_tile"),
-                        "409": error("not_ready, or model_not_supported for a model-ladder texture (docs/FORMAT.md §9.6)"), "503": error("overloaded")
+                        "409": error("not_ready"), "503": error("overloaded")
                     }
                 }
             },

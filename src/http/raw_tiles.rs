@@ -185,7 +185,8 @@ fn raw_response(headers: &HeaderMap, body: &CachedBody, coding: Coding) -> Respo
 }
 
 /// The raw form of a version-3 tile (docs/FORMAT.md §8.1), decoded by the
-/// ladder reader (which checks its geometry against the manifest's).
+/// ladder reader (which checks its geometry against the manifest's) through
+/// the tile source's decoded cache.
 async fn ladder_raw_tile(
     state: &Arc<AppState>,
     open: Arc<super::OpenArchive>,
@@ -204,17 +205,19 @@ async fn ladder_raw_tile(
             ),
         ));
     }
-    let range = open
-        .index
+    open.index
         .tile_range(level, x, y)?
         .ok_or(ArchiveError::NoSuchTile { level, x, y })?;
-    let payload = open.source.read_range_async(range).await?;
+    // the decoded tile through the tile source: shared with the relit
+    // routes' decoded cache and single flight
+    let claimed =
+        super::source::claim::<crate::relit::ladder::PlacedTile>(state, &open, level, &[(x, y)]).await?;
     let coding = Coding::negotiate(headers);
     let body = state
         .cpu
         .run(move || -> Result<CachedBody, ApiError> {
-            let tile = crate::archive::decode_ladder_payload(&open.index, &payload, level, x, y)?;
-            coded_body(encode_raw_ladder(&tile), coding, (level, x, y))
+            let placed = claimed.decode(&open.index)?.pop().expect("one tile claimed");
+            coded_body(encode_raw_ladder(&placed.tile), coding, (level, x, y))
         })
         .await
         .map_err(|e| cpu_error(&e, state.config.retry_after_secs))??;

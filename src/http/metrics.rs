@@ -76,7 +76,8 @@ pub enum RelitStage {
 }
 
 impl RelitStage {
-    const ALL: [RelitStage; 6] = [
+    /// Every stage, in the order of their indexes.
+    pub const ALL: [RelitStage; 6] = [
         RelitStage::Claim,
         RelitStage::Queue,
         RelitStage::Decode,

@@ -184,18 +184,9 @@ fn record_stages(state: &AppState, decoded_a_tile: bool, times: [std::time::Dura
     } else {
         RelitPath::Decoded
     };
-    let stages = [
-        RelitStage::Claim,
-        RelitStage::Queue,
-        RelitStage::Decode,
-        RelitStage::Relight,
-        RelitStage::Encode,
-        RelitStage::Hash,
-    ];
-    state
-        .metrics
-        .relit
-        .record(path, &stages.into_iter().zip(times).collect::<Vec<_>>());
+    let stages: [(RelitStage, std::time::Duration); 6] =
+        std::array::from_fn(|i| (RelitStage::ALL[i], times[i]));
+    state.metrics.relit.record(path, &stages);
 }
 
 /// The relit image response (200 or 304), naming the light and level used.

@@ -683,27 +683,40 @@ fn banded_fit<'s>(
     )?)
 }
 
+/// Who sets the bands of [`run_bands`]: the banded biquadratic fit, or the
+/// ladder fit (bands of one row of tiles, `pipeline::ladder`).
+pub(crate) trait BandRows {
+    /// Rows of the next band: 0 when every row was handed out.
+    fn next_rows(&self) -> u32;
+    /// Rows handed out so far.
+    fn rows_done(&self) -> u32;
+}
+
+impl BandRows for BandedFit<'_> {
+    fn next_rows(&self) -> u32 {
+        BandedFit::next_rows(self)
+    }
+    fn rows_done(&self) -> u32 {
+        BandedFit::rows_done(self)
+    }
+}
+
 /// What [`run_bands`] does with each band: the fit, every light's rows, the
 /// ambient photo's rows when the colour comes from it, and a clock to lap
 /// each stage on.
-type OnBand<'a, 's> = dyn FnMut(
-        &mut BandedFit<'s>,
-        &[(usize, &Image)],
-        Option<&Image>,
-        &mut stage_cpu::Clock,
-    ) -> Result<(), PipelineError>
+type OnBand<'a, S> = dyn FnMut(&mut S, &[(usize, &Image)], Option<&Image>, &mut stage_cpu::Clock) -> Result<(), PipelineError>
     + 'a;
 
 /// The band loop of the fit: every photo read by its own band reader, the
 /// readers spread over one thread per core, and each band's rows of all
 /// photos handed to `on_band` before the next band is read. Returns every
 /// light photo's clipped texels, counted by the decoding threads.
-fn run_bands<'s>(
+pub(crate) fn run_bands<S: BandRows>(
     cap: &Capture,
     opts: &FitOptions,
     progress: &dyn Progress,
-    fit: &mut BandedFit<'s>,
-    on_band: &mut OnBand<'_, 's>,
+    fit: &mut S,
+    on_band: &mut OnBand<'_, S>,
 ) -> Result<Vec<ClipCount>, PipelineError> {
     let lights = cap.lights();
     let height = cap.height();

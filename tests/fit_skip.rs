@@ -300,3 +300,48 @@ async fn a_tar_gz_upload_is_inflated_once_and_shows_what_was_left_out() {
     assert_eq!(m["lights"].as_array().unwrap().len(), 11);
     s.stop().await;
 }
+
+/// The model-ladder fit leaves the same photos out: a black and a saturated
+/// photo among 24, in bands of one row of 8-texel tiles (8, 8 and 1 rows):
+/// the report names them and the archive is the one of the 22 others, to the
+/// byte.
+#[test]
+fn the_ladder_fit_leaves_clipped_photos_out_too() {
+    use relume::pipeline::ladder::{fit_ladder_to_file, ModelChoice};
+    let tmp = tempfile::tempdir().unwrap();
+    let full = tmp.path().join("full");
+    write_dir(&full, &files_with(24, &[(3, 0), (7, 255)], |_| true));
+    let rest = tmp.path().join("rest");
+    write_dir(&rest, &files_with(24, &[], |i| i != 3 && i != 7));
+    let opts = FitOptions {
+        tile_size: 8,
+        title: Some("t".into()),
+        ..options()
+    };
+    for model in ["auto", "twolobe"] {
+        let model = ModelChoice::parse(model).unwrap();
+        let fit = |dir: &Path, name: &str| {
+            let path = tmp.path().join(name);
+            let mut file = std::fs::File::options()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(true)
+                .open(&path)
+                .unwrap();
+            let (manifest, report) = fit_ladder_to_file(dir, &opts, model, &NoProgress, &mut file).unwrap();
+            (manifest, report, std::fs::read(&path).unwrap())
+        };
+        let (manifest, report, bytes) = fit(&full, "full.pmtiles");
+        let names: Vec<&str> = report.left_out_photos.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["img_03.png", "img_07.png"]);
+        assert_eq!((manifest.lights.len(), report.lights), (22, 22));
+        assert_eq!(report.tiles.len(), 9);
+        let (_, rest_report, rest_bytes) = fit(&rest, "rest.pmtiles");
+        assert!(rest_report.left_out_photos.is_empty());
+        assert!(
+            bytes == rest_bytes,
+            "{model:?}: the archive is not the 22 photos' one"
+        );
+    }
+}

@@ -457,6 +457,71 @@ fn ladder_archives_relight_as_their_fit_within_the_quantisation_bound() {
     }
 }
 
+/// `fit_ladder_to_file` reads and fits a row of tiles at a time; the
+/// archive is the one the fit of the whole decoded image writes, to the byte:
+/// a 72² capture in tiles of 32 (bands of 32, 32 and 8 rows), every choice,
+/// with and without a budget.
+#[test]
+fn the_banded_ladder_fit_writes_the_whole_image_fits_archive() {
+    let dir = tempfile::tempdir().unwrap();
+    let synth = SynthOptions {
+        scene: Scene::Slippery,
+        size: 72,
+        lights: Some(24),
+        held: 0,
+        ambient: false,
+        seed: 3,
+        format: ImageFormat::Png8,
+    };
+    let capture = write_capture(&synth, &dir.path().join("c.zip")).unwrap().capture;
+    let (w, h, lights, images) = photos(&capture);
+    let obs = Observations::new(w, h, &lights, images.iter().map(Vec::as_slice).collect(), None).unwrap();
+    for storage in [
+        relume::pipeline::Storage::Lossless,
+        relume::pipeline::Storage::Budget(1.0),
+    ] {
+        let opts = FitOptions {
+            tile_size: 32,
+            normals: false,
+            storage,
+            // both archives' title (else the banded one takes the capture's)
+            title: Some("banded".into()),
+            ..FitOptions::default()
+        };
+        for choice in ["lrgb", "twolobe", "auto"] {
+            let model = ModelChoice::parse(choice).unwrap();
+            let banded = dir.path().join("banded.pmtiles");
+            let whole = dir.path().join("whole.pmtiles");
+            let mut file = rw_file(&banded);
+            let (_, report) = fit_ladder_to_file(&capture, &opts, model, &NoProgress, &mut file).unwrap();
+            drop(file);
+            let mut file = rw_file(&whole);
+            let (_, whole_report) = relume::pipeline::ladder::fit_ladder_observations(
+                &obs,
+                ladder::BaseColour::Fitted,
+                ValueSpace::Encoded,
+                opts.title.clone(),
+                &opts,
+                model,
+                &NoProgress,
+                &mut file,
+                std::time::Instant::now(),
+            )
+            .unwrap();
+            drop(file);
+            assert_eq!(report.tiles.len(), 9);
+            let rungs = |r: &relume::pipeline::ladder::LadderFitReport| -> Vec<String> {
+                r.tiles.iter().map(|t| t.rung.clone()).collect()
+            };
+            assert_eq!(rungs(&report), rungs(&whole_report), "{choice} {storage:?}");
+            assert!(
+                std::fs::read(&banded).unwrap() == std::fs::read(&whole).unwrap(),
+                "{choice} {storage:?}: the banded archive differs from the whole-image one"
+            );
+        }
+    }
+}
+
 fn relume(args: &[&str]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_relume"))
         .args(args)

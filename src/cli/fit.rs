@@ -234,6 +234,9 @@ fn fit_ladder(a: &FitArgs, opts: &pipeline::FitOptions, model: pipeline::ladder:
                 );
             }
         }
+        for p in &report.left_out_photos {
+            eprintln!("warning: {}", p.warning());
+        }
         if a.no_normals {
             eprintln!("normals: not stored (a ladder archive stores none yet)");
         }

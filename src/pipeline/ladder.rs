@@ -1,10 +1,11 @@
 //! `relume fit --model lrgb|twolobe|rgb|auto`: a model-ladder archive
 //! (version 3, docs/FORMAT.md §9) from a capture.
 //!
-//! Whole-image memory: every photo is decoded into f32 RGB and held (N ×
-//! W × H × 12 bytes, 480 MB for 40 photos of 1024²), because the ladder's
-//! fit and cross-validation (`model::ladder`) read the images as a whole;
-//! the streamed fit of the biquadratic is not used here. Level 0 stores
+//! The photos are read a row of tiles at a time by the biquadratic fit's
+//! band readers and fitted band by band: every texel's fit reads its own
+//! samples only and `auto`'s choice its tile's, so nothing needs the whole
+//! image but the fitted maps (one band of every photo in f32 is held: N ×
+//! W × tile size × 12 bytes, 126 MB for 40 photos 1024 wide). Level 0 stores
 //! the rung asked for (or each tile's `auto` choice); levels ≥ 1 store the
 //! ptm rung (rung 1), fitted from the same photos and filtered by the fit's
 //! mip filter exactly as a ptm texture's levels are (§9.3). With
@@ -17,7 +18,7 @@ use crate::model::image::ValueMap;
 use crate::model::ladder::{
     self, BaseColour, Chooser, CvOptions, LadderMaps, Observations, Rung, LADDER_BASIS,
 };
-use crate::model::{FloatMaps, PlaneQuant, QuantParams, TERMS};
+use crate::model::{FloatMaps, LightDir, PlaneQuant, QuantParams, TERMS};
 
 /// What `--model` asks for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -82,19 +83,141 @@ pub struct LadderFitReport {
     /// measured in the G-metric (docs/FORMAT.md §9.5).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub storage: Option<Vec<LadderLevelStorage>>,
+    /// Photos left out of the fit as black or saturated nearly everywhere
+    /// (as the biquadratic fit leaves them out, docs/CAPTURES.md).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub left_out_photos: Vec<crate::model::fit::LeftOutPhoto>,
 }
 
-/// Level 0's tiles: the rung and fitted maps of each, row-major.
-enum Level0 {
-    /// One fit of the whole image.
-    Whole(LadderMaps),
-    /// One fit per tile (`auto`), each on the tile's texels.
-    Tiles(Vec<LadderMaps>),
+/// Level 0 of a ladder fit and the ptm rung the levels above are filtered
+/// from, filled a band of whole tile rows at a time
+/// ([`LadderLevel0::add_band`]) before the archive is written.
+struct LadderLevel0 {
+    width: u32,
+    tile_size: u32,
+    /// Per level-0 tile, row-major: its rung, its cross-validated RMSE
+    /// (8-bit units, `auto` only) and which of `maps` holds its coefficients.
+    rungs: Vec<Rung>,
+    cv_rmse: Vec<Option<f64>>,
+    maps_of: Vec<Option<usize>>,
+    /// Fitted maps, each over a rectangle of the image (their sets in image
+    /// coordinates): one per band for a fixed rung, one per tile for `auto`.
+    maps: Vec<LadderMaps>,
+    /// The ptm rung of the whole image as the biquadratic's float maps.
+    ptm: FloatMaps,
+}
+
+impl LadderLevel0 {
+    fn new(width: u32, height: u32, tile_size: u32) -> LadderLevel0 {
+        let tiles = (width.div_ceil(tile_size) * height.div_ceil(tile_size)) as usize;
+        LadderLevel0 {
+            width,
+            tile_size,
+            rungs: vec![Rung::Ptm; tiles],
+            cv_rmse: vec![None; tiles],
+            maps_of: vec![None; tiles],
+            maps: Vec::new(),
+            ptm: FloatMaps::zeros(width, height),
+        }
+    }
+
+    /// Fits rows `y0 .. y0 + obs.height()` of the image (`obs` holds those
+    /// rows; `y0` a multiple of the tile size, the rows whole tile rows or
+    /// the image's last). Every texel's fit depends on its own samples only,
+    /// and `auto`'s choice on its tile's, so a band's fit is the whole
+    /// image's restricted to it.
+    fn add_band(
+        &mut self,
+        obs: &Observations,
+        y0: u32,
+        choice: ModelChoice,
+        fit_opts: &ladder::FitOptions,
+    ) -> Result<(), PipelineError> {
+        let ts = self.tile_size;
+        let tiles_x = self.width.div_ceil(ts);
+        if obs.width() != self.width || y0 % ts != 0 || y0 + obs.height() > self.ptm.height {
+            return Err(bad_ladder("a band of the ladder fit is not whole rows of tiles"));
+        }
+        let mut place = |mut maps: LadderMaps| -> usize {
+            maps.set.y0 += y0;
+            self.maps.push(maps);
+            self.maps.len() - 1
+        };
+        match choice {
+            ModelChoice::Ptm => return Err(bad_ladder("the ptm model is written by the biquadratic fit")),
+            ModelChoice::Rung(rung) => {
+                let fit = ladder::fit(obs, rung, fit_opts).map_err(ladder_error)?;
+                let at = place(fit.maps);
+                for ty in y0 / ts..(y0 + obs.height()).div_ceil(ts) {
+                    for tx in 0..tiles_x {
+                        let i = (ty * tiles_x + tx) as usize;
+                        self.rungs[i] = rung;
+                        self.maps_of[i] = Some(at);
+                    }
+                }
+            }
+            ModelChoice::Auto => {
+                let cv = CvOptions {
+                    tile: ts,
+                    fit: *fit_opts,
+                    ..CvOptions::default()
+                };
+                let auto = ladder::fit_auto(obs, &Rung::ladder(LADDER_BASIS), &cv, &Chooser::default())
+                    .map_err(ladder_error)?;
+                for t in auto.tiles {
+                    let set = t.fit.maps.set;
+                    let i = (((y0 + set.y0) / ts) * tiles_x + set.x0 / ts) as usize;
+                    if set.x0 % ts != 0 || set.y0 % ts != 0 || i >= self.rungs.len() || set.stride != 1 {
+                        return Err(bad_ladder("the cross-validation's tiles are not the archive's"));
+                    }
+                    self.rungs[i] = t.chosen;
+                    self.cv_rmse[i] =
+                        t.cv.errors
+                            .iter()
+                            .find(|(r, _)| *r == t.chosen)
+                            .map(|(_, e)| e * 255.0);
+                    self.maps_of[i] = Some(place(t.fit.maps));
+                }
+            }
+        }
+        // levels ≥ 1: the ptm rung, filtered as a ptm texture's levels are
+        let ptm = ladder::fit(obs, Rung::Ptm, fit_opts).map_err(ladder_error)?;
+        let first = y0 as usize * self.width as usize;
+        let texels = obs.width() as usize * obs.height() as usize;
+        for t in 0..texels {
+            let (c, at) = (ptm.maps.texel(t), first + t);
+            self.ptm.color[at * 3..at * 3 + 3].copy_from_slice(&c[..3]);
+            self.ptm.coef[at * TERMS..(at + 1) * TERMS].copy_from_slice(&c[3..3 + TERMS]);
+        }
+        Ok(())
+    }
+}
+
+/// The ladder fit's bands: one row of tiles each.
+struct TileRows {
+    tile_size: u32,
+    height: u32,
+    done: u32,
+}
+
+impl BandRows for TileRows {
+    fn next_rows(&self) -> u32 {
+        self.tile_size.min(self.height - self.done)
+    }
+    fn rows_done(&self) -> u32 {
+        self.done
+    }
 }
 
 /// Fits the capture at `capture` with the ladder and writes a version-3
 /// archive into `file`. `choice` must not be [`ModelChoice::Ptm`] (that is
 /// [`fit_to_archive`]). The archive has border 0 (§9.1).
+///
+/// The photos are read a row of tiles at a time by the band readers of the
+/// biquadratic fit ([`run_bands`]): what is held is one band of every photo
+/// in f32 (N × W × tile size × 12 bytes) and the fitted maps. Photos black
+/// or saturated nearly everywhere are left out as the biquadratic fit leaves
+/// them out ([`fit_leaving_out`]).
 pub fn fit_ladder_to_file(
     capture: &Path,
     opts: &FitOptions,
@@ -106,68 +229,104 @@ pub fn fit_ladder_to_file(
         return Err(bad_ladder("the ptm model is written by the biquadratic fit"));
     }
     let started = std::time::Instant::now();
-    let cap = open_capture(capture, opts, progress)?;
-    let (w, h) = (cap.width(), cap.height());
-    let space = opts.space_for(cap.sample_kind());
-    let values = ValueMap::new(space);
-    let n = w as usize * h as usize;
-    let to_rgb = |img: &Image| {
-        let mut out = vec![0f32; n * 3];
-        values.rgb_into(img, 0, &mut out);
-        out
-    };
-    // every photo decoded on all cores (in .lp order in `images`), as the
-    // biquadratic fit's decode pass does
-    let count = cap.lights().len();
-    let decoded = std::sync::atomic::AtomicUsize::new(0);
-    let cancelled = std::sync::atomic::AtomicBool::new(false);
-    let images: Vec<Vec<f32>> = {
-        use rayon::prelude::*;
-        use std::sync::atomic::Ordering::Relaxed;
-        (0..count)
-            .into_par_iter()
-            .map(|i| {
-                if cancelled.load(Relaxed) {
-                    return Err(PipelineError::Cancelled);
-                }
-                let rgb = to_rgb(&cap.decode(i)?);
-                let done = decoded.fetch_add(1, Relaxed) + 1;
-                if !progress.report("decode", 0.5 * done as f64 / count as f64) {
-                    cancelled.store(true, Relaxed);
-                    return Err(PipelineError::Cancelled);
-                }
-                Ok(rgb)
-            })
-            .collect::<Result<_, _>>()?
-    };
-    let ambient = match opts.color {
-        ColorMode::Fit => None,
-        ColorMode::Auto | ColorMode::Ambient => cap.decode_ambient()?.map(|a| to_rgb(&a)),
-    };
-    if opts.color == ColorMode::Ambient && ambient.is_none() {
+    let mut cap = open_capture(capture, opts, progress)?;
+    if opts.color == ColorMode::Ambient && cap.ambient_name().is_none() {
         return Err(bad_ladder("colour mode 'ambient' needs an ambient photo"));
     }
-    let base = if ambient.is_some() {
+    let base = if fits_with_ambient(&cap, opts) {
         BaseColour::Ambient
     } else {
         BaseColour::Fitted
     };
-    let obs = Observations::new(
-        w,
-        h,
-        cap.lights(),
-        images.iter().map(Vec::as_slice).collect(),
-        ambient.as_deref(),
-    )
-    .map_err(ladder_error)?;
+    let fit_opts = ladder::FitOptions {
+        base,
+        ..ladder::FitOptions::default()
+    };
+    let level0 = fit_leaving_out(&mut cap, |cap| {
+        fit_ladder_bands(cap, opts, choice, &fit_opts, progress)
+    })?;
     let title = opts.title.clone().or_else(|| cap.title().map(str::to_string));
-    fit_ladder_observations(&obs, base, space, title, opts, choice, progress, file, started)
+    let space = opts.space_for(cap.sample_kind());
+    let mut fitted = write_ladder(
+        level0,
+        cap.lights(),
+        base,
+        space,
+        title,
+        opts,
+        choice,
+        progress,
+        file,
+        started,
+    )?;
+    fitted.1.left_out_photos = cap.left_out().to_vec();
+    Ok(fitted)
+}
+
+/// Level 0 and the ptm rung of `cap`, read and fitted a row of tiles at a
+/// time; a clipped photo ends it with [`PipelineError::ClippedPhotos`].
+fn fit_ladder_bands(
+    cap: &Capture,
+    opts: &FitOptions,
+    choice: ModelChoice,
+    fit_opts: &ladder::FitOptions,
+    progress: &dyn Progress,
+) -> Result<LadderLevel0, PipelineError> {
+    let (w, h, ts) = (cap.width(), cap.height(), opts.tile_size);
+    let values = ValueMap::new(opts.space_for(cap.sample_kind()));
+    let mut level0 = LadderLevel0::new(w, h, ts);
+    let mut bands = TileRows {
+        tile_size: ts,
+        height: h,
+        done: 0,
+    };
+    // the band's photos in f32, reused band after band
+    let mut rgb: Vec<Vec<f32>> = Vec::new();
+    let counts = run_bands(
+        cap,
+        opts,
+        progress,
+        &mut bands,
+        &mut |bands, refs, ambient, clock| {
+            let rows = bands.next_rows();
+            let len = w as usize * rows as usize * 3;
+            let photos = refs.len() + ambient.is_some() as usize;
+            rgb.resize_with(photos, Vec::new);
+            {
+                use rayon::prelude::*;
+                let images: Vec<&Image> = refs.iter().map(|(_, img)| *img).chain(ambient).collect();
+                rgb.par_iter_mut().zip(images).for_each(|(out, img)| {
+                    out.resize(len, 0.0);
+                    values.rgb_into(img, 0, out);
+                });
+            }
+            clock.lap("accumulate");
+            let (lights, amb) = rgb.split_at(refs.len());
+            let obs = Observations::new(
+                w,
+                rows,
+                cap.lights(),
+                lights.iter().map(Vec::as_slice).collect(),
+                amb.first().map(Vec::as_slice),
+            )
+            .map_err(ladder_error)?;
+            level0.add_band(&obs, bands.done, choice, fit_opts)?;
+            clock.lap("solve");
+            bands.done += rows;
+            Ok(())
+        },
+    )?;
+    clipped_photos(cap, &counts)?;
+    if level0.maps_of.iter().any(Option::is_none) {
+        return Err(bad_ladder("a level-0 tile has no fit"));
+    }
+    Ok(level0)
 }
 
 /// The ladder fit and archive of observations already in memory (what
-/// [`fit_ladder_to_file`] does once it has decoded the photos; `relume
-/// bench ladder` calls it on its synthetic scenes). `base` must be the one
-/// the observations support (ambient only with an ambient photo).
+/// [`fit_ladder_to_file`] does band by band; `relume bench ladder` calls
+/// it on its synthetic scenes). `base` must be the one the observations
+/// support (ambient only with an ambient photo).
 #[allow(clippy::too_many_arguments)]
 pub fn fit_ladder_observations(
     obs: &Observations,
@@ -180,64 +339,57 @@ pub fn fit_ladder_observations(
     file: &mut std::fs::File,
     started: std::time::Instant,
 ) -> Result<(Manifest, LadderFitReport), PipelineError> {
-    if choice == ModelChoice::Ptm {
-        return Err(bad_ladder("the ptm model is written by the biquadratic fit"));
-    }
-    let (w, h) = (obs.width(), obs.height());
-    let n = w as usize * h as usize;
     let fit_opts = ladder::FitOptions {
         base,
         ..ladder::FitOptions::default()
     };
-    let ts = opts.tile_size;
-    let (tiles_x, tiles_y) = (w.div_ceil(ts), h.div_ceil(ts));
-    let mut tiles = Vec::with_capacity((tiles_x * tiles_y) as usize);
-    let (level0, rungs0): (Level0, Vec<Rung>) = match choice {
-        ModelChoice::Rung(rung) => {
-            let fit = ladder::fit(obs, rung, &fit_opts).map_err(ladder_error)?;
-            (Level0::Whole(fit.maps), vec![rung; (tiles_x * tiles_y) as usize])
-        }
-        _ => {
-            let cv = CvOptions {
-                tile: ts,
-                fit: fit_opts,
-                ..CvOptions::default()
-            };
-            let auto = ladder::fit_auto(obs, &Rung::ladder(LADDER_BASIS), &cv, &Chooser::default())
-                .map_err(ladder_error)?;
-            let mut maps: Vec<Option<LadderMaps>> = vec![None; (tiles_x * tiles_y) as usize];
-            let mut rungs = vec![Rung::Ptm; maps.len()];
-            let mut cv_rmse = vec![None; maps.len()];
-            for t in auto.tiles {
-                let set = t.fit.maps.set;
-                let i = ((set.y0 / ts) * tiles_x + set.x0 / ts) as usize;
-                if set.x0 % ts != 0 || set.y0 % ts != 0 || i >= maps.len() || set.stride != 1 {
-                    return Err(bad_ladder("the cross-validation's tiles are not the archive's"));
-                }
-                rungs[i] = t.chosen;
-                cv_rmse[i] =
-                    t.cv.errors
-                        .iter()
-                        .find(|(r, _)| *r == t.chosen)
-                        .map(|(_, e)| e * 255.0);
-                maps[i] = Some(t.fit.maps);
-            }
-            let maps = maps
-                .into_iter()
-                .collect::<Option<Vec<_>>>()
-                .ok_or_else(|| bad_ladder("a level-0 tile has no fit"))?;
-            for (i, e) in cv_rmse.into_iter().enumerate() {
-                tiles.push((i, e));
-            }
-            (Level0::Tiles(maps), rungs)
-        }
-    };
-    if !progress.report("mips", 0.75) {
+    let mut level0 = LadderLevel0::new(obs.width(), obs.height(), opts.tile_size);
+    level0.add_band(obs, 0, choice, &fit_opts)?;
+    write_ladder(
+        level0,
+        obs.lights(),
+        base,
+        space,
+        title,
+        opts,
+        choice,
+        progress,
+        file,
+        started,
+    )
+}
+
+/// The mips (the ptm rung, reduced by the fit's mip filter), the manifest
+/// and the version-3 archive of a fitted level 0.
+#[allow(clippy::too_many_arguments)]
+fn write_ladder(
+    level0: LadderLevel0,
+    lights: &[LightDir],
+    base: BaseColour,
+    space: ValueSpace,
+    title: Option<String>,
+    opts: &FitOptions,
+    choice: ModelChoice,
+    progress: &dyn Progress,
+    file: &mut std::fs::File,
+    started: std::time::Instant,
+) -> Result<(Manifest, LadderFitReport), PipelineError> {
+    if !progress.report("mips", 0.9) {
         return Err(PipelineError::Cancelled);
     }
-    // levels ≥ 1: the ptm rung, filtered as a ptm texture's levels are
-    let ptm = ladder::fit(obs, Rung::Ptm, &fit_opts).map_err(ladder_error)?;
-    let mut mips = vec![ptm_float_maps(&ptm.maps, w, h)];
+    let LadderLevel0 {
+        width: w,
+        tile_size: ts,
+        rungs: rungs0,
+        cv_rmse,
+        maps_of,
+        maps,
+        ptm,
+    } = level0;
+    let h = ptm.height;
+    let n = w as usize * h as usize;
+    let tiles_x = w.div_ceil(ts);
+    let mut mips = vec![ptm];
     while mips.last().is_some_and(|m| m.width > 1 || m.height > 1) {
         let next = crate::pyramid::reduce_maps(mips.last().expect("one level"), opts.mip_filter);
         mips.push(next);
@@ -256,7 +408,7 @@ pub fn fit_ladder_observations(
             }; TERMS],
         },
         residual: None,
-        lights: obs.lights().to_vec(),
+        lights: lights.to_vec(),
         fit: None,
         title,
         source_sha256: opts.source_sha256.clone(),
@@ -281,7 +433,7 @@ pub fn fit_ladder_observations(
         bits,
         max_error,
     )?;
-    if !progress.report("write", 0.85) {
+    if !progress.report("write", 0.95) {
         return Err(PipelineError::Cancelled);
     }
     let tile_values = |level: usize, geom: &TileGeometry| -> Result<(Rung, Vec<f32>), String> {
@@ -289,20 +441,24 @@ pub fn fit_ladder_observations(
             return Ok((Rung::Ptm, ptm_values(&mips[level], geom)));
         }
         let i = ((geom.y / ts) * tiles_x + geom.x / ts) as usize;
-        Ok(match &level0 {
-            Level0::Whole(maps) => (maps.rung, ladder_values(maps, geom)),
-            Level0::Tiles(tiles) => (tiles[i].rung, ladder_values(&tiles[i], geom)),
-        })
+        let tile = maps_of
+            .get(i)
+            .copied()
+            .flatten()
+            .map(|m| &maps[m])
+            .ok_or_else(|| format!("level-0 tile {i} has no fit"))?;
+        Ok((tile.rung, ladder_values(tile, geom)))
     };
     let (stats, storage) =
         write_ladder_within(file, &manifest, opts.zstd_level, budget.as_ref(), tile_values)?;
     let model = manifest.model.clone().expect("a ladder manifest");
-    let tile_reports = (0..tiles_x * tiles_y)
+    let auto = choice == ModelChoice::Auto;
+    let tile_reports = (0..rungs[0].len())
         .map(|i| LadderTileReport {
-            x: i % tiles_x,
-            y: i / tiles_x,
-            rung: rungs[0][i as usize].name(),
-            cv_rmse: tiles.get(i as usize).and_then(|t| t.1),
+            x: i as u32 % tiles_x,
+            y: i as u32 / tiles_x,
+            rung: rungs[0][i].name(),
+            cv_rmse: if auto { cv_rmse[i] } else { None },
         })
         .collect();
     progress.report("done", 1.0);
@@ -311,13 +467,14 @@ pub fn fit_ladder_observations(
         LadderFitReport {
             model,
             tiles: tile_reports,
-            lights: obs.lights().len(),
+            lights: lights.len(),
             base,
             archive_bytes: stats.bytes,
             bytes_per_texel: stats.bytes as f64 / n as f64,
             fit_seconds: started.elapsed().as_secs_f64(),
             max_error,
             storage: max_error.map(|_| storage),
+            left_out_photos: Vec::new(),
         },
     ))
 }
@@ -330,18 +487,6 @@ fn ladder_error(e: ladder::LadderError) -> PipelineError {
     PipelineError::Archive(crate::archive::ArchiveError::BadInput(format!(
         "model ladder: {e}"
     )))
-}
-
-/// A whole-image ptm rung as the biquadratic's float maps (base, k0…k5).
-fn ptm_float_maps(maps: &LadderMaps, w: u32, h: u32) -> FloatMaps {
-    let n = w as usize * h as usize;
-    let mut out = FloatMaps::zeros(w, h);
-    for t in 0..n {
-        let c = maps.texel(t);
-        out.color[t * 3..t * 3 + 3].copy_from_slice(&c[..3]);
-        out.coef[t * TERMS..(t + 1) * TERMS].copy_from_slice(&c[3..3 + TERMS]);
-    }
-    out
 }
 
 /// The nine planes of a ptm level over the stored rectangle of `geom`, planar.

@@ -354,7 +354,8 @@ pub fn upload_to_archive(
 /// [`upload_to_archive`] into a file, or, when `opts.model` is a ladder
 /// model, the ladder fit of a capture ([`ladder::fit_ladder_to_file`]; an
 /// imported `.ptm`, `.rti` or normal-map bundle holds no photos to fit a
-/// ladder from, so it is refused). `file` must be open for reading as well
+/// ladder from, so it is refused, but for an `.rti` with model `rgb`,
+/// which keeps its HSH as it is: [`ladder::import_hsh`]). `file` must be open for reading as well
 /// as writing (the archive writer behind the ladder's reads the file back).
 pub fn upload_to_file(
     upload: &Path,
@@ -368,13 +369,27 @@ pub fn upload_to_file(
         out.flush().map_err(ArchiveError::Io)?;
         return Ok(manifest);
     }
-    let imported = is_ptm_file(upload).map_err(ArchiveError::Io)?
-        || is_rti_file(upload).map_err(ArchiveError::Io)?
+    let rti = is_rti_file(upload).map_err(ArchiveError::Io)?;
+    if rti
+        && matches!(
+            opts.model,
+            ladder::ModelChoice::Rung(crate::model::ladder::Rung::Rgb(_))
+        )
+    {
+        // model=rgb keeps an HSH .rti as it is (rung 4 in its HSH basis)
+        let bytes = std::fs::read(upload).map_err(ArchiveError::Io)?;
+        let texels = crate::interchange::rti::read_coefficients(&bytes)?;
+        drop(bytes);
+        return Ok(ladder::import_hsh(texels, opts, opts.title.clone(), progress, file)?.0);
+    }
+    let imported = rti
+        || is_ptm_file(upload).map_err(ArchiveError::Io)?
         || is_normal_bundle(upload).map_err(ArchiveError::Io)?;
     if imported {
         return Err(PipelineError::Archive(ArchiveError::BadInput(format!(
             "model '{}' fits a model ladder from a capture's photos: an imported PTM, RTI or \
-             normal-map bundle has none (upload it with model=ptm)",
+             normal-map bundle has none (upload it with model=ptm; model=rgb keeps an HSH .rti \
+             as it is)",
             opts.model.name()
         ))));
     }

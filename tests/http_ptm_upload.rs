@@ -264,6 +264,39 @@ async fn an_rti_body_becomes_a_texture_without_a_fit() {
             assert!(worst <= 2.0, "worst {worst} (8-bit)");
         }
     }
+    // model=rgb keeps the HSH as it is: a ladder texture of rung 4 in hsh9
+    let body = [&b"#HSH1.2 kept\n"[..], &rti].concat();
+    let r = post_with(&s, "&model=rgb", "application/x-rti", body).await;
+    assert_eq!(r.status, StatusCode::ACCEPTED, "{}", r.text());
+    let v = r.json();
+    let job = s.wait_job(v["job_id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let tid = v["texture_id"].as_str().unwrap();
+    let m = s.get(&format!("/v1/textures/{tid}")).await.json();
+    let manifest = if m["manifest"].is_object() {
+        m["manifest"].clone()
+    } else {
+        m
+    };
+    assert_eq!(manifest["version"].as_u64(), Some(3), "{manifest}");
+    assert_eq!(manifest["imported_from"], "rti:hsh4", "{manifest}");
+    assert_eq!(manifest["model"]["basis"], "hsh9", "{manifest}");
+    let r = s
+        .get(&format!(
+            "/v1/textures/{tid}/relight?light=0.3,0.2,0.93&format=png"
+        ))
+        .await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.text());
+    let img = image::load_from_memory(&r.body).unwrap().into_rgb8();
+    let worst = img
+        .as_raw()
+        .chunks(3)
+        .zip(&want)
+        .flat_map(|(px, v)| (0..3).map(move |c| (f32::from(px[c]) - v[c] * 255.0).abs()))
+        .fold(0f32, f32::max);
+    // within the budget E = 1 (a constant HSH: the colour planes only) and the PNG's rounding
+    assert!(worst <= 2.5, "model=rgb: worst {worst} (8-bit)");
+
     // refused at upload, nothing kept: declared .rti that is not one, a lying size
     let before = texture_count(&s).await;
     let r = post(&s, "application/x-rti", b"3\n12 7 3\n4 2 1\n".to_vec()).await;

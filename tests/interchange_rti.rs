@@ -417,3 +417,83 @@ fn grey_import_is_the_least_squares_biquadratic() {
         }
     }
 }
+
+/// `relume import --model rgb` keeps the HSH as it is: a model-ladder
+/// archive whose level-0 tiles are rung 4 in HSH order 3 (4 and 9 terms) or
+/// 4 (16 terms), relit by the CPU reference as the HSH itself (clamped at 0)
+/// within 16-bit planes' rounding; the coarser levels are the ptm rung.
+#[test]
+fn cli_import_model_rgb_keeps_the_hsh_as_it_is() {
+    let dir = tempfile::tempdir().unwrap();
+    for (terms, basis) in [(4, "hsh9"), (9, "hsh9"), (16, "hsh16")] {
+        let s = random(37, 21, terms, 11 + terms as u64, false);
+        let input = dir.path().join(format!("tablet {terms}.rti"));
+        std::fs::write(&input, s.bytes()).unwrap();
+        let out = dir.path().join(format!("tablet {terms}.relume"));
+        let res = Command::new(env!("CARGO_BIN_EXE_relume"))
+            .arg("import")
+            .arg(&input)
+            .args(["-o"])
+            .arg(&out)
+            .args(["--model", "rgb", "--lossless", "--bits", "16", "--tile", "16"])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&res.stderr);
+        assert!(res.status.success(), "{stderr}");
+        assert!(stderr.contains("kept rti:hsh"), "{stderr}");
+        let f = std::fs::File::open(&out).unwrap();
+        let index = relume::archive::open(&f).unwrap();
+        let m = &index.manifest;
+        assert_eq!(m.version, 3);
+        assert_eq!(
+            m.imported_from.as_deref(),
+            Some(format!("rti:hsh{terms}").as_str())
+        );
+        let model = m.model.as_ref().unwrap();
+        assert_eq!(
+            (model.basis.as_str(), model.choice.as_str()),
+            (basis, format!("rgb-{basis}").as_str())
+        );
+        assert_eq!((model.levels[0].rgb, model.levels[0].total()), (6, 6));
+        assert!(model.levels[1..].iter().all(|l| l.ptm == l.total()));
+        let plan =
+            relume::relit::plan(m, None, relume::relit::SizeRequest::Level(0), &Default::default()).unwrap();
+        let mut worst = 0f64;
+        for l in grid_lights().iter().step_by(7) {
+            let img = relume::relit::render(&index, &f, &plan, l, 1.0).unwrap();
+            assert_eq!((img.width, img.height), (37, 21));
+            for y in 0..s.h {
+                for x in 0..s.w {
+                    for c in 0..3 {
+                        let got = f64::from(img.rgb[((y * s.w + x) * 3) as usize + c]);
+                        let want = s.eval(x, y, c, l).max(0.0);
+                        worst = worst.max((got - want).abs());
+                    }
+                }
+            }
+        }
+        eprintln!(
+            "rti {terms} terms kept: worst |relit − HSH| {:.2e} (value units)",
+            worst
+        );
+        assert!(worst < 1e-3, "{terms} terms: worst {worst}");
+        // a coarser level relights (the ptm rung)
+        let plan1 =
+            relume::relit::plan(m, None, relume::relit::SizeRequest::Level(1), &Default::default()).unwrap();
+        let img = relume::relit::render(&index, &f, &plan1, &grid_lights()[40], 1.0).unwrap();
+        assert!(img.rgb.iter().all(|v| v.is_finite() && *v >= 0.0));
+    }
+    // a PTM source holds the paper's model: --model rgb is refused, nothing written
+    let res = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("import")
+        .arg(dir.path().join("missing.ptm"))
+        .args(["-o"])
+        .arg(dir.path().join("no.relume"))
+        .args(["--model", "rgb"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success());
+    assert!(stderr.contains("--model rgb keeps an HSH source"), "{stderr}");
+    assert!(!dir.path().join("no.relume").exists());
+}

@@ -75,12 +75,18 @@ fn web_relit(dir: &Path, l: &LightDir) -> Vec<u8> {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
+    // decoded by libjpeg, as the browsers behind OpenLIME decode them
     let planes: Vec<Vec<u8>> = (0..3)
         .map(|j| {
-            image::open(dir.join(format!("plane_{j}.jpg")))
+            let bytes = std::fs::read(dir.join(format!("plane_{j}.jpg"))).unwrap();
+            let mut d = mozjpeg::Decompress::builder()
+                .from_mem(&bytes)
                 .unwrap()
-                .into_rgb8()
-                .into_raw()
+                .rgb()
+                .unwrap();
+            let rgb: Vec<u8> = d.read_scanlines().unwrap();
+            d.finish().unwrap();
+            rgb
         })
         .collect();
     let w = [1.0, l.x, l.y, l.x * l.x, l.x * l.y, l.y * l.y];

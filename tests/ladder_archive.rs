@@ -1173,11 +1173,9 @@ impl WebHsh {
         );
         let planes = (0..9)
             .map(|j| {
-                let img = image::open(dir.join(format!("plane_{j}.jpg")))
-                    .unwrap()
-                    .into_rgb8();
-                assert_eq!(img.dimensions(), (width, height), "plane_{j}");
-                img.into_raw()
+                let (w, h, rgb) = libjpeg_rgb(&dir.join(format!("plane_{j}.jpg")));
+                assert_eq!((w, h), (width, height), "plane_{j}");
+                rgb
             })
             .collect();
         assert!(!dir.join("plane_9.jpg").exists());
@@ -1205,6 +1203,19 @@ impl WebHsh {
         }
         out.iter().map(|v| 255.0 * v.clamp(0.0, 1.0)).collect()
     }
+}
+
+/// A JPEG file as 8-bit RGB through libjpeg, as a browser decodes it
+/// (`image`'s zune-jpeg loses a later component's last row of blocks in
+/// some valid files: zune-image issue 448).
+fn libjpeg_rgb(path: &std::path::Path) -> (u32, u32, Vec<u8>) {
+    let bytes = std::fs::read(path).unwrap();
+    let d = mozjpeg::Decompress::builder().from_mem(&bytes).unwrap();
+    let (w, h) = (d.width() as u32, d.height() as u32);
+    let mut started = d.rgb().unwrap();
+    let rgb: Vec<u8> = started.read_scanlines().unwrap();
+    started.finish().unwrap();
+    (w, h, rgb)
 }
 
 /// The projection's RMSE the export prints ("adds RMSE X").
@@ -1284,10 +1295,11 @@ fn ladder_textures_export_as_relight_hsh_that_relights_as_the_archive() {
     let rmse = (sum / n as f64).sqrt();
     eprintln!("web hsh vs the archive: RMSE {rmse:.2}; the projection alone {projection:.2}");
     // HSH of order 3 cannot hold slippery's sharp coloured highlights (its
-    // best fit is what the projection measures: 5.99 here; relight-cli's own
+    // best fit is what the projection measures: 6.00 here; relight-cli's own
     // HSH-27 fit of the scene at 1024² has held-out RMSE 6.10); what a
     // viewer shows adds the 8-bit planes and JPEG q95 of YCbCr planes to it,
-    // and the clamp to [0, 1] removes some (measured 6.27 over these lights)
+    // and the clamp to [0, 1] removes some (measured 5.43 over these lights,
+    // the planes decoded by libjpeg)
     assert!(projection > 0.0 && projection < 8.0, "{err}");
     assert!(
         rmse <= projection + 1.5,
@@ -1403,4 +1415,163 @@ fn ladder_textures_export_as_relight_hsh_that_relights_as_the_archive() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("linear light"));
     assert!(!refused.exists());
+}
+
+/// A `type: "hsh"` folder imports as it is with `--model rgb`: a ladder
+/// archive of rung 4 in HSH order 3 that relights as the folder's viewers
+/// show it (within 16-bit planes' rounding), from either layout; `--model
+/// ptm` stores its rung-1 fall-back and prints what that costs; a broken
+/// folder is refused by name with nothing written.
+#[test]
+fn relight_hsh_folders_import_as_they_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let capture = slippery_capture(dir.path());
+    let tex = dir.path().join("auto.pmtiles");
+    let o = relume(&[
+        "fit",
+        capture.to_str().unwrap(),
+        "-o",
+        tex.to_str().unwrap(),
+        "--model",
+        "auto",
+        "--tile",
+        "32",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let web = dir.path().join("web hsh");
+    let dz = dir.path().join("web hsh dz");
+    for (folder, layout) in [(&web, "image"), (&dz, "deepzoom")] {
+        let o = relume(&[
+            "export",
+            tex.to_str().unwrap(),
+            "--format",
+            "relight",
+            "--layout",
+            layout,
+            "-o",
+            folder.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let import = |src: &std::path::Path, out: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
+            "import",
+            src.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--tile",
+            "16",
+        ];
+        args.extend_from_slice(extra);
+        relume(&args)
+    };
+    let kept = dir.path().join("kept.pmtiles");
+    let o = import(&web, &kept, &["--model", "rgb", "--lossless", "--bits", "16"]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("kept relight:hsh/rgb as it is (rung 4, basis hsh9)"),
+        "{err}"
+    );
+    let src = std::fs::File::open(&kept).unwrap();
+    let index = archive::open(&src).unwrap();
+    let m = &index.manifest;
+    assert_eq!((m.version, m.width, m.height, m.tile_size), (3, 64, 64, 16));
+    assert_eq!(m.imported_from.as_deref(), Some("relight:hsh/rgb"));
+    let model = m.model.as_ref().unwrap();
+    assert_eq!(
+        (model.basis.as_str(), model.levels[0].rgb, model.levels[0].total()),
+        ("hsh9", 16, 16)
+    );
+    let folder = WebHsh::read(&web);
+    let plan =
+        relume::relit::plan(m, None, relume::relit::SizeRequest::Level(0), &Default::default()).unwrap();
+    let lights = [(0.0, 0.0), (0.3, 0.2), (-0.5, 0.4), (0.6, -0.6), (0.0, -0.9)];
+    let relit_at = |index: &archive::ArchiveIndex, src: &std::fs::File, l: &LightDir| -> Vec<f64> {
+        let plan = relume::relit::plan(
+            &index.manifest,
+            None,
+            relume::relit::SizeRequest::Level(0),
+            &Default::default(),
+        )
+        .unwrap();
+        let img = relume::relit::render(index, src, &plan, l, 1.0).unwrap();
+        img.rgb
+            .iter()
+            .map(|&v| 255.0 * f64::from(v).clamp(0.0, 1.0))
+            .collect()
+    };
+    let _ = plan;
+    let mut worst = 0f64;
+    for (x, y) in lights {
+        let l = LightDir::new(x, y, (1.0f64 - x * x - y * y).sqrt()).unwrap();
+        let shown = folder.relight(&l);
+        let relit = relit_at(&index, &src, &l);
+        worst = relit
+            .iter()
+            .zip(&shown)
+            .fold(worst, |w, (a, b)| w.max((a - b).abs()));
+    }
+    eprintln!("imported hsh folder vs the folder as a viewer shows it: max |diff| {worst:.4} (8-bit units)");
+    assert!(worst < 0.05, "max |diff| {worst}");
+
+    // the Deep Zoom layout: the same function under another material and JPEG
+    let kept_dz = dir.path().join("kept dz.pmtiles");
+    let o = import(&dz, &kept_dz, &["--model", "rgb", "--lossless", "--bits", "16"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let src_dz = std::fs::File::open(&kept_dz).unwrap();
+    let index_dz = archive::open(&src_dz).unwrap();
+    let (mut sq, mut n) = (0f64, 0usize);
+    for (x, y) in lights {
+        let l = LightDir::new(x, y, (1.0f64 - x * x - y * y).sqrt()).unwrap();
+        let (a, b) = (relit_at(&index, &src, &l), relit_at(&index_dz, &src_dz, &l));
+        sq += a.iter().zip(&b).map(|(p, q)| (p - q).powi(2)).sum::<f64>();
+        n += a.len();
+    }
+    let rmse = (sq / n as f64).sqrt();
+    eprintln!("Deep Zoom import vs image-layout import: RMSE {rmse:.2} (8-bit units)");
+    assert!(rmse < 3.0, "RMSE {rmse}");
+
+    // --model ptm (the default): the paper's model, its cost printed and kept
+    let ptm = dir.path().join("ptm.pmtiles");
+    let o = import(&web, &ptm, &[]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{err}");
+    let rmse = printed_rmse_after(&err, "RMSE ");
+    let index_ptm = archive::open(&std::fs::File::open(&ptm).unwrap()).unwrap();
+    assert!(!index_ptm.manifest.is_ladder());
+    assert_eq!(
+        index_ptm.manifest.imported_from.as_deref(),
+        Some("relight:hsh/rgb")
+    );
+    assert!(
+        (index_ptm.manifest.import_rmse.unwrap() - rmse).abs() < 1e-3,
+        "{err}"
+    );
+    assert!(rmse > 0.0 && rmse < 20.0, "{err}");
+
+    // broken folders: named, nothing written
+    let broken = dir.path().join("broken");
+    std::fs::create_dir(&broken).unwrap();
+    for e in std::fs::read_dir(&web).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), broken.join(e.file_name())).unwrap();
+    }
+    std::fs::remove_file(broken.join("plane_5.jpg")).unwrap();
+    let out = dir.path().join("none.pmtiles");
+    let o = import(&broken, &out, &["--model", "rgb"]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success() && err.contains("plane_5.jpg"), "{err}");
+    assert!(!out.exists());
+    let mut info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(web.join("info.json")).unwrap()).unwrap();
+    info["nplanes"] = 26.into();
+    std::fs::write(broken.join("info.json"), serde_json::to_vec(&info).unwrap()).unwrap();
+    let o = import(&broken, &out, &["--model", "rgb"]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(
+        !o.status.success() && err.contains("26 planes") && err.contains("info.json"),
+        "{err}"
+    );
+    assert!(!out.exists());
 }

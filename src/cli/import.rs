@@ -3,7 +3,9 @@
 //! stored as the texture's normals) or an RTIBuilder HSH `.rti` (resampled
 //! into the biquadratic; its RMSE is printed and kept in the manifest's
 //! `import_rmse`) as a texture archive (no fit report, no residual; the
-//! manifest's `imported_from` names the source format).
+//! manifest's `imported_from` names the source format). HSH sources (`.rti`,
+//! a web folder of type hsh) are kept as they are with `--model rgb`: a
+//! model-ladder archive whose level 0 is rung 4 in their HSH basis.
 
 use super::*;
 
@@ -19,6 +21,13 @@ pub(super) struct ImportArgs {
     tile: u32,
     #[command(flatten)]
     storage: super::fit::StorageArgs,
+    /// What an HSH source (`.rti`, a web folder of type hsh) becomes: `ptm`
+    /// resamples it into the paper's model (a texture every reader knows);
+    /// `rgb` keeps it as it is, rung 4 of the model ladder in its HSH basis
+    /// (a version-3 archive, docs/FORMAT.md §9; its coarser levels are the
+    /// ptm rung). PTM sources are the paper's model already: `ptm` only.
+    #[arg(long, default_value = "ptm", value_parser = ["ptm", "rgb"])]
+    model: String,
 }
 
 pub(super) fn import(a: ImportArgs) -> Result<()> {
@@ -28,6 +37,62 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
             .is_some_and(|n| n.eq_ignore_ascii_case("info.json"));
     let is_rti = !is_web
         && (a.input.extension().is_some_and(|e| e.eq_ignore_ascii_case("rti")) || starts_like_rti(&a.input));
+    let keep_hsh = a.model == "rgb";
+    let web_hsh = is_web && {
+        let (_, _, info) = relume::interchange::relight_web::read_info(&a.input)?;
+        relume::interchange::relight_web::is_hsh(&info)
+    };
+    if keep_hsh && !(is_rti || web_hsh) {
+        bail!(
+            "--model rgb keeps an HSH source as it is; {} holds the paper's model (import it with --model ptm)",
+            a.input.display()
+        );
+    }
+    let opts = FitOptions {
+        bits: Bits::from_u32(a.bits)?,
+        tile_size: a.tile,
+        storage: a.storage.choice()?,
+        ..FitOptions::default()
+    };
+    let folder_title = |p: &Path| -> Option<String> {
+        let folder = if p.is_dir() {
+            p
+        } else {
+            p.parent().unwrap_or(Path::new(""))
+        };
+        folder.file_name().map(|s| s.to_string_lossy().into_owned())
+    };
+    if web_hsh || (is_rti && keep_hsh) {
+        let (texels, title) = if web_hsh {
+            let texels = relume::interchange::relight_web::read_hsh_folder(&a.input)?;
+            (texels, folder_title(&a.input))
+        } else {
+            let texels = relume::interchange::rti::read_file_coefficients(&a.input)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            (
+                texels,
+                a.input.file_stem().map(|s| s.to_string_lossy().into_owned()),
+            )
+        };
+        if keep_hsh {
+            return import_hsh_ladder(texels, &opts, title, &a.output);
+        }
+        // a web folder's HSH in the paper's model: its rung-1 fall-back
+        let (maps, rmse) = pipeline::ladder::hsh_as_ptm(&texels)?;
+        eprintln!(
+            "HSH of order 3 as the paper's model (its rung-1 fall-back over the hemisphere above 10°): RMSE {rmse:.3} (8-bit units); --model rgb keeps it as it is"
+        );
+        return write_imported_in(
+            maps,
+            &opts,
+            title,
+            texels.origin,
+            Some(rmse),
+            ValueSpace::Encoded,
+            None,
+            &a.output,
+        );
+    }
     // the resampling RMSE of an .rti, for the manifest's `import_rmse`
     let mut import_rmse = None;
     // normals that come with the source (a web folder's normals.png)
@@ -71,12 +136,6 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         let title = a.input.file_stem().map(|s| s.to_string_lossy().into_owned());
         (maps, pipeline::ptm_origin(&bytes)?, title)
     };
-    let opts = FitOptions {
-        bits: Bits::from_u32(a.bits)?,
-        tile_size: a.tile,
-        storage: a.storage.choice()?,
-        ..FitOptions::default()
-    };
     let normals = normals.map(|n| imported_normals(maps.width, maps.height, n));
     write_imported_in(
         maps,
@@ -88,6 +147,33 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         normals,
         &a.output,
     )
+}
+
+/// An HSH source kept as it is: a version-3 archive whose level 0 is rung
+/// 4 in its HSH basis (`pipeline::ladder::import_hsh`).
+fn import_hsh_ladder(
+    texels: relume::interchange::HshTexels,
+    opts: &FitOptions,
+    title: Option<String>,
+    output: &Path,
+) -> Result<()> {
+    let (origin, basis) = (texels.origin.clone(), texels.basis);
+    let (_, report) = write_atomically(output, |file| {
+        pipeline::ladder::import_hsh(texels, opts, title, &pipeline::NoProgress, file)
+            .with_context(|| format!("importing {origin}"))
+    })?;
+    eprintln!(
+        "kept {origin} as it is (rung 4, basis {}): {:.4} bytes/texel (every level); the coarser levels' rung-1 fall-back adds RMSE {:.3} (8-bit units)",
+        basis.name(),
+        report.archive.bytes_per_texel,
+        report.mip_fallback_rmse
+    );
+    if let (Some(e), Some(levels)) = (report.archive.max_error, &report.archive.storage) {
+        let added = levels.first().map_or(0.0, |l| l.added_rmse);
+        eprintln!("stored within --max-error {e}: level 0 adds RMSE {added:.4} (G-metric, 8-bit units)");
+    }
+    eprintln!("wrote {}", output.display());
+    Ok(())
 }
 
 /// Imported unit normals as the archive's normal group: z made ≥ 0 (the

@@ -30,6 +30,62 @@ pub use ptm::{PtmError, PtmFormat, PtmHeader};
 /// The largest texel count any interchange reader accepts, 2^28 (16384²).
 pub const MAX_TEXELS: u64 = ptm::MAX_TEXELS;
 
+/// Decodes a JPEG that must be `width` × `height` to 8-bit RGB with
+/// libjpeg (the `mozjpeg` crate, the decoder the browsers behind OpenLIME
+/// use): `image`'s decoder (zune-jpeg 0.5) drops the last row of blocks of
+/// a later component in some valid files (zune-image issue 448), which
+/// relume's own YCbCr plane tiles hit (`tests/ladder_archive.rs`). The size
+/// is checked from the header before anything is decoded; libjpeg's errors
+/// (raised as panics by the crate) come back as the message.
+pub(crate) fn decode_jpeg_rgb(bytes: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
+    use std::panic::{catch_unwind, AssertUnwindSafe};
+    let decoded = catch_unwind(AssertUnwindSafe(
+        || -> std::io::Result<Result<Vec<u8>, String>> {
+            let d = mozjpeg::Decompress::builder().from_mem(bytes)?;
+            if (d.width(), d.height()) != (width as usize, height as usize) {
+                return Ok(Err(format!(
+                    "it is {}×{}, expected {width}×{height}",
+                    d.width(),
+                    d.height()
+                )));
+            }
+            let mut started = d.rgb()?;
+            let mut rgb = vec![0u8; width as usize * height as usize * 3];
+            started.read_scanlines_into::<u8>(&mut rgb)?;
+            started.finish()?;
+            Ok(Ok(rgb))
+        },
+    ));
+    match decoded {
+        Ok(Ok(result)) => result,
+        Ok(Err(e)) => Err(e.to_string()),
+        Err(panic) => Err(panic
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_else(|| "the JPEG decoder failed".to_string())),
+    }
+}
+
+/// Per-channel hemispherical harmonics of every texel as a file holds them
+/// (an HSH `.rti`, a web-format `type: "hsh"` folder): relume's rung 4
+/// (`Rung::Rgb`) in `basis`, exactly, so an import keeps them as they are
+/// (`pipeline::ladder::import_hsh`). Texels row-major from the top, each
+/// [R_0 … R_{M−1}, G_0 …, B_0 …] (M the basis's terms); values in relume's
+/// units (C = 1 is full scale).
+#[derive(Clone, Debug)]
+pub struct HshTexels {
+    pub width: u32,
+    pub height: u32,
+    /// HSH order 3 (`Hsh9`; an order-2 source is padded with zeros) or 4.
+    pub basis: crate::model::ladder::Basis,
+    pub coefs: Vec<f32>,
+    /// The source's lights, when it lists them (informative).
+    pub lights: Vec<crate::model::LightDir>,
+    /// The manifest's `imported_from`: `rti:hsh9`, `relight:hsh/rgb`, …
+    pub origin: String,
+}
+
 /// Errors of the file-level interchange functions; `file` names the file (or
 /// the in-memory data) concerned.
 #[derive(Debug, thiserror::Error)]

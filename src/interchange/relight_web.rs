@@ -720,41 +720,61 @@ pub fn decode_deepzoom(
     let (w, h, material) = check_info(info).map_err(wrap("info.json"))?;
     let mut maps = FloatMaps::zeros(w, h);
     for image in 0..NPLANES / 3 {
-        let name = dzi_name(image);
-        let text = read(&name, MAX_DZI_BYTES)?;
-        let (dz, format) = DeepZoom::parse_dzi(&text, &name).map_err(wrap(&name))?;
-        if (dz.width, dz.height) != (w, h) {
-            return Err(wrap(&name)(RelightWebError::BadDzi {
-                file: name.clone(),
-                reason: format!("its size is {}×{}, info.json says {w}×{h}", dz.width, dz.height),
-            }));
-        }
-        let top = dz.top_level();
-        let (cols, rows) = dz.tile_counts(top).expect("top level");
-        let mut rgb = vec![0u8; w as usize * h as usize * 3];
-        for y in 0..rows {
-            for x in 0..cols {
-                let region = dz.tile_region(top, x, y).expect("inside the level");
-                let path = tile_path(image, top, x, y, &format);
-                let bytes = read(&path, MAX_PLANE_BYTES)?;
-                let tile =
-                    decode_image(&bytes, format == "jpg", region.w, region.h, &path).map_err(wrap(&path))?;
-                // copy the core: the overlap is the neighbours' texels again
-                let (cx, cy) = (x * dz.tile_size, y * dz.tile_size);
-                let cw = dz.tile_size.min(w - cx);
-                let ch = dz.tile_size.min(h - cy);
-                for row in 0..ch {
-                    let src_row = (cy + row - region.y) as usize;
-                    let src = (src_row * region.w as usize + (cx - region.x) as usize) * 3;
-                    let dst = ((cy + row) as usize * w as usize + cx as usize) * 3;
-                    let len = cw as usize * 3;
-                    rgb[dst..dst + len].copy_from_slice(&tile[src..src + len]);
-                }
-            }
-        }
+        let rgb = deepzoom_plane(w, h, image, read)?;
         put_samples(&mut maps, &material, image, &rgb);
     }
     Ok(maps)
+}
+
+/// Plane image `image` of a Deep Zoom folder (w × h × 3 bytes), assembled
+/// from its full-resolution level's tile cores; its descriptor must say
+/// w × h and each tile must have its geometry's size.
+fn deepzoom_plane(
+    w: u32,
+    h: u32,
+    image: usize,
+    read: &mut ReadFolderFile<'_>,
+) -> Result<Vec<u8>, InterchangeError> {
+    let wrap = |file: &str| {
+        let file = file.to_string();
+        move |source: RelightWebError| InterchangeError::RelightWeb {
+            file: file.clone(),
+            source,
+        }
+    };
+    let name = dzi_name(image);
+    let text = read(&name, MAX_DZI_BYTES)?;
+    let (dz, format) = DeepZoom::parse_dzi(&text, &name).map_err(wrap(&name))?;
+    if (dz.width, dz.height) != (w, h) {
+        return Err(wrap(&name)(RelightWebError::BadDzi {
+            file: name.clone(),
+            reason: format!("its size is {}×{}, info.json says {w}×{h}", dz.width, dz.height),
+        }));
+    }
+    let top = dz.top_level();
+    let (cols, rows) = dz.tile_counts(top).expect("top level");
+    let mut rgb = vec![0u8; w as usize * h as usize * 3];
+    for y in 0..rows {
+        for x in 0..cols {
+            let region = dz.tile_region(top, x, y).expect("inside the level");
+            let path = tile_path(image, top, x, y, &format);
+            let bytes = read(&path, MAX_PLANE_BYTES)?;
+            let tile =
+                decode_image(&bytes, format == "jpg", region.w, region.h, &path).map_err(wrap(&path))?;
+            // copy the core: the overlap is the neighbours' texels again
+            let (cx, cy) = (x * dz.tile_size, y * dz.tile_size);
+            let cw = dz.tile_size.min(w - cx);
+            let ch = dz.tile_size.min(h - cy);
+            for row in 0..ch {
+                let src_row = (cy + row - region.y) as usize;
+                let src = (src_row * region.w as usize + (cx - region.x) as usize) * 3;
+                let dst = ((cy + row) as usize * w as usize + cx as usize) * 3;
+                let len = cw as usize * 3;
+                rgb[dst..dst + len].copy_from_slice(&tile[src..src + len]);
+            }
+        }
+    }
+    Ok(rgb)
 }
 
 /// Checks `info.json` (already parsed) and returns its size and dequantisation.
@@ -767,6 +787,42 @@ pub fn check_info(info: &RelightInfo) -> Result<(u32, u32, Material), RelightWeb
             info.nplanes
         )));
     }
+    check_planes(info, NPLANES, MAX_TEXELS)
+}
+
+/// Whether `info.json` describes per-channel HSH of order 3 (`type: "hsh"`,
+/// `colorspace: "rgb"`, 27 planes), what [`read_hsh_folder`] reads.
+pub fn is_hsh(info: &RelightInfo) -> bool {
+    info.kind == "hsh"
+}
+
+/// Checks a `type: "hsh"` `info.json`: `colorspace: "rgb"` and 27 planes (the
+/// format's order-3 HSH, the one its viewers evaluate), at most
+/// [`MAX_HSH_TEXELS`] texels.
+pub fn check_hsh_info(info: &RelightInfo) -> Result<(u32, u32, Material), RelightWebError> {
+    use super::relight_hsh::HSH_PLANES;
+    if info.kind != "hsh" || info.colorspace != "rgb" || info.nplanes != HSH_PLANES {
+        return Err(RelightWebError::Unsupported(format!(
+            "type \"{}\", colorspace \"{}\", {} planes (an HSH folder is type \"hsh\", colorspace \"rgb\", {HSH_PLANES} planes)",
+            short(&info.kind),
+            short(&info.colorspace),
+            info.nplanes
+        )));
+    }
+    check_planes(info, HSH_PLANES, MAX_HSH_TEXELS)
+}
+
+/// The largest `type: "hsh"` folder read: 2^26 texels (8192²), as its 27
+/// coefficients per texel are held in f32 (108 bytes per texel).
+pub const MAX_HSH_TEXELS: u64 = 1 << 26;
+
+/// The checks every layout shares: the plane format, the size (at most
+/// `max_texels`) and one material of `nplanes` finite scales and biases.
+fn check_planes(
+    info: &RelightInfo,
+    nplanes: usize,
+    max_texels: u64,
+) -> Result<(u32, u32, Material), RelightWebError> {
     if !matches!(info.format.as_str(), "jpg" | "png") {
         return Err(RelightWebError::Unsupported(format!(
             "plane format \"{}\"",
@@ -774,7 +830,7 @@ pub fn check_info(info: &RelightInfo) -> Result<(u32, u32, Material), RelightWeb
         )));
     }
     let texels = info.width.saturating_mul(info.height);
-    if texels == 0 || texels > MAX_TEXELS {
+    if texels == 0 || texels > max_texels {
         return Err(RelightWebError::BadSize {
             width: info.width,
             height: info.height,
@@ -784,9 +840,9 @@ pub fn check_info(info: &RelightInfo) -> Result<(u32, u32, Material), RelightWeb
         .materials
         .first()
         .ok_or_else(|| RelightWebError::BadInfo("no materials".into()))?;
-    if material.scale.len() != NPLANES || material.bias.len() != NPLANES {
+    if material.scale.len() != nplanes || material.bias.len() != nplanes {
         return Err(RelightWebError::BadInfo(format!(
-            "materials[0] has {} scales and {} biases, {NPLANES} planes need {NPLANES} of each",
+            "materials[0] has {} scales and {} biases, {nplanes} planes need {nplanes} of each",
             material.scale.len(),
             material.bias.len()
         )));
@@ -818,31 +874,11 @@ pub fn decode(info: &RelightInfo, planes: &[Vec<u8>]) -> Result<FloatMaps, Relig
             planes.len()
         )));
     }
-    let n = w as usize * h as usize;
     let mut maps = FloatMaps::zeros(w, h);
     for (image, bytes) in planes.iter().enumerate() {
         let file = format!("plane_{image}.{}", info.format);
-        let bad = |reason: String| RelightWebError::BadPlane {
-            file: file.clone(),
-            reason,
-        };
-        if info.format == "jpg" && !ends_with_eoi(bytes) {
-            return Err(bad("truncated JPEG (no end-of-image marker)".into()));
-        }
-        let open = || {
-            image::ImageReader::new(std::io::Cursor::new(bytes))
-                .with_guessed_format()
-                .map_err(|e| bad(e.to_string()))
-        };
-        // the header first: a plane of another size is refused before decoding
-        let (pw, ph) = open()?.into_dimensions().map_err(|e| bad(e.to_string()))?;
-        if (pw, ph) != (w, h) {
-            return Err(bad(format!("it is {pw}×{ph}, info.json says {w}×{h}")));
-        }
-        let mut reader = open()?;
-        reader.limits(limits_for(n));
-        let rgb = reader.decode().map_err(|e| bad(e.to_string()))?.into_rgb8();
-        put_samples(&mut maps, &material, image, rgb.as_raw());
+        let rgb = decode_image_sized(bytes, info.format == "jpg", (w, h, "info.json says"), &file)?;
+        put_samples(&mut maps, &material, image, &rgb);
     }
     Ok(maps)
 }
@@ -865,6 +901,16 @@ fn put_samples(maps: &mut FloatMaps, material: &Material, image: usize, rgb: &[u
 
 /// Decodes one plane or tile image (JPEG or PNG) that must be `w`×`h`, to RGB bytes.
 fn decode_image(bytes: &[u8], jpeg: bool, w: u32, h: u32, file: &str) -> Result<Vec<u8>, RelightWebError> {
+    decode_image_sized(bytes, jpeg, (w, h, "expected"), file)
+}
+
+/// [`decode_image`], the size's source named in the error (`info.json says`).
+fn decode_image_sized(
+    bytes: &[u8],
+    jpeg: bool,
+    (w, h, says): (u32, u32, &str),
+    file: &str,
+) -> Result<Vec<u8>, RelightWebError> {
     let bad = |reason: String| RelightWebError::BadPlane {
         file: file.to_string(),
         reason,
@@ -880,7 +926,10 @@ fn decode_image(bytes: &[u8], jpeg: bool, w: u32, h: u32, file: &str) -> Result<
     // the header first: an image of another size is refused before decoding
     let (pw, ph) = open()?.into_dimensions().map_err(|e| bad(e.to_string()))?;
     if (pw, ph) != (w, h) {
-        return Err(bad(format!("it is {pw}×{ph}, expected {w}×{h}")));
+        return Err(bad(format!("it is {pw}×{ph}, {says} {w}×{h}")));
+    }
+    if jpeg && bytes.starts_with(&[0xFF, 0xD8]) {
+        return super::decode_jpeg_rgb(bytes, w, h).map_err(bad);
     }
     let mut reader = open()?;
     reader.limits(limits_for(w as usize * h as usize));
@@ -955,6 +1004,23 @@ pub fn read_folder_with_normals(path: &Path) -> Result<(FloatMaps, Option<UnitNo
 
 /// The maps of a web-format folder's planes (either layout).
 fn read_planes(path: &Path) -> Result<FloatMaps, InterchangeError> {
+    let (dir, info_path, info) = read_info(path)?;
+    check_info(&info).map_err(web(&info_path))?;
+    // the image layout has plane_0.jpg; the Deep Zoom layout plane_0.dzi
+    if !dir.join(format!("plane_0.{}", info.format)).exists() && dir.join(dzi_name(0)).exists() {
+        return decode_deepzoom(&info, &mut |name, limit| read_limited(&dir.join(name), limit));
+    }
+    let mut planes = Vec::with_capacity(3);
+    for image in 0..NPLANES / 3 {
+        let file = dir.join(format!("plane_{image}.{}", info.format));
+        planes.push(read_limited(&file, MAX_PLANE_BYTES)?);
+    }
+    decode(&info, &planes).map_err(web(&dir))
+}
+
+/// A web-format folder's (the folder, or its `info.json`) folder, the
+/// path of its `info.json`, and the parsed `info.json` (not yet checked).
+pub fn read_info(path: &Path) -> Result<(PathBuf, PathBuf, RelightInfo), InterchangeError> {
     let (dir, info_path): (PathBuf, PathBuf) = if path.is_dir() {
         (path.to_path_buf(), path.join("info.json"))
     } else {
@@ -967,17 +1033,47 @@ fn read_planes(path: &Path) -> Result<FloatMaps, InterchangeError> {
     let info: RelightInfo = serde_json::from_slice(&text)
         .map_err(|e| RelightWebError::BadInfo(e.to_string()))
         .map_err(web(&info_path))?;
-    check_info(&info).map_err(web(&info_path))?;
-    // the image layout has plane_0.jpg; the Deep Zoom layout plane_0.dzi
-    if !dir.join(format!("plane_0.{}", info.format)).exists() && dir.join(dzi_name(0)).exists() {
-        return decode_deepzoom(&info, &mut |name, limit| read_limited(&dir.join(name), limit));
+    Ok((dir, info_path, info))
+}
+
+/// Reads a `type: "hsh"` folder (either layout; the folder or its
+/// `info.json`) as it is: every texel's 27 coefficients, term j of channel
+/// c being plane 3·j + c, value = (q/255 − bias)·scale, in relume's units
+/// and order (rung 4 in HSH order 3, docs/INTERCHANGE.md §2). The plane
+/// images are decoded one at a time (each checked against info.json's
+/// size before it is decoded).
+pub fn read_hsh_folder(path: &Path) -> Result<super::HshTexels, InterchangeError> {
+    use super::relight_hsh::{HSH_PLANES, HSH_TERMS};
+    let (dir, info_path, info) = read_info(path)?;
+    let (w, h, material) = check_hsh_info(&info).map_err(web(&info_path))?;
+    let deepzoom = !dir.join(format!("plane_0.{}", info.format)).exists() && dir.join(dzi_name(0)).exists();
+    let n = w as usize * h as usize;
+    let mut coefs = vec![0f32; n * HSH_PLANES];
+    let mut read = |name: &str, limit: u64| read_limited(&dir.join(name), limit);
+    for j in 0..HSH_TERMS {
+        let rgb = if deepzoom {
+            deepzoom_plane(w, h, j, &mut read)?
+        } else {
+            let name = format!("plane_{j}.{}", info.format);
+            let bytes = read(&name, MAX_PLANE_BYTES)?;
+            decode_image_sized(&bytes, info.format == "jpg", (w, h, "info.json says"), &name)
+                .map_err(web(&dir))?
+        };
+        for (texel, q) in coefs.chunks_exact_mut(HSH_PLANES).zip(rgb.chunks_exact(3)) {
+            for c in 0..3 {
+                let p = 3 * j + c;
+                texel[c * HSH_TERMS + j] = (f32::from(q[c]) / 255.0 - material.bias[p]) * material.scale[p];
+            }
+        }
     }
-    let mut planes = Vec::with_capacity(3);
-    for image in 0..NPLANES / 3 {
-        let file = dir.join(format!("plane_{image}.{}", info.format));
-        planes.push(read_limited(&file, MAX_PLANE_BYTES)?);
-    }
-    decode(&info, &planes).map_err(web(&dir))
+    Ok(super::HshTexels {
+        width: w,
+        height: h,
+        basis: crate::model::ladder::Basis::Hsh9,
+        coefs,
+        lights: Vec::new(),
+        origin: "relight:hsh/rgb".into(),
+    })
 }
 
 /// Writes the web-format folder of `maps` to `dir`, which must not exist or

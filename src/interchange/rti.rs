@@ -286,8 +286,9 @@ pub fn read_header(bytes: &[u8]) -> Result<RtiHeader, RtiError> {
     })
 }
 
-/// Reads an HSH `.rti` from memory and resamples it (module docs).
-pub fn read(bytes: &[u8]) -> Result<HshImport, RtiError> {
+/// The checked header and the dequantisation tables of an HSH `.rti` in
+/// memory; the body is `bytes[header.data_offset + 8 · terms..]`.
+fn read_tables(bytes: &[u8]) -> Result<(RtiHeader, Vec<f64>, Vec<f64>), RtiError> {
     let header = read_header(bytes)?;
     let found = (bytes.len() - header.data_offset) as u64;
     if found != header.body_len() {
@@ -317,26 +318,83 @@ pub fn read(bytes: &[u8]) -> Result<HshImport, RtiError> {
             }
         }
     }
+    Ok((header, scale, bias))
+}
+
+/// Texel (x, y) of file row `row` (the bottom row first): a_c,k = (q / 255)
+/// · scale_k + bias_k for its three channels, zero past `terms`.
+fn texel_coefficients(
+    body: &[u8],
+    header: &RtiHeader,
+    scale: &[f64],
+    bias: &[f64],
+    row: usize,
+    x: usize,
+) -> [[f64; 16]; 3] {
+    let n = header.terms;
+    let stride = 3 * n;
+    let at = (row * header.width as usize + x) * stride;
+    let raw = &body[at..at + stride];
+    std::array::from_fn(|c| {
+        std::array::from_fn(|k| {
+            if k < n {
+                raw[c * n + k] as f64 / 255.0 * scale[k] + bias[k]
+            } else {
+                0.0
+            }
+        })
+    })
+}
+
+/// Reads an HSH `.rti` from memory as it is: every texel's coefficients in
+/// relume's order (rows from the top), order 2 padded to order 3.
+pub fn read_coefficients(bytes: &[u8]) -> Result<super::HshTexels, RtiError> {
+    use crate::model::ladder::{Basis, LightBasis};
+    let (header, scale, bias) = read_tables(bytes)?;
+    let body = &bytes[header.data_offset + 8 * header.terms..];
+    let basis = if header.terms <= 9 {
+        Basis::Hsh9
+    } else {
+        Basis::Hsh16
+    };
+    let m = basis.terms();
+    let (w, h) = (header.width as usize, header.height as usize);
+    let mut coefs = vec![0f32; w * h * 3 * m];
+    for (y, out_row) in coefs.chunks_exact_mut(w * 3 * m).enumerate() {
+        let row = h - 1 - y;
+        for (x, texel) in out_row.chunks_exact_mut(3 * m).enumerate() {
+            let a = texel_coefficients(body, &header, &scale, &bias, row, x);
+            for c in 0..3 {
+                for k in 0..m {
+                    texel[c * m + k] = a[c][k] as f32;
+                }
+            }
+        }
+    }
+    Ok(super::HshTexels {
+        width: header.width,
+        height: header.height,
+        basis,
+        coefs,
+        lights: Vec::new(),
+        origin: format!("rti:hsh{}", header.terms),
+    })
+}
+
+/// Reads an HSH `.rti` from memory and resamples it (module docs).
+pub fn read(bytes: &[u8]) -> Result<HshImport, RtiError> {
+    let (header, scale, bias) = read_tables(bytes)?;
+    let n = header.terms;
     let r = Resampler::new(n)?;
     let body = &bytes[header.data_offset + 8 * n..];
     let (w, h) = (header.width as usize, header.height as usize);
     let mut maps = FloatMaps::zeros(header.width, header.height);
     let mut sse = 0.0;
-    let stride = 3 * n;
     for row in 0..h {
         // rows are stored bottom first
         let y = h - 1 - row;
         for x in 0..w {
-            let raw = &body[(row * w + x) * stride..(row * w + x + 1) * stride];
-            let a: [[f64; 16]; 3] = std::array::from_fn(|c| {
-                std::array::from_fn(|k| {
-                    if k < n {
-                        raw[c * n + k] as f64 / 255.0 * scale[k] + bias[k]
-                    } else {
-                        0.0
-                    }
-                })
-            });
+            let a = texel_coefficients(body, &header, &scale, &bias, row, x);
             let (base, kf, e) = r.texel(&a);
             sse += e;
             let t = y * w + x;
@@ -362,21 +420,34 @@ pub fn read_file(path: &Path) -> Result<HshImport, super::InterchangeError> {
         file: super::file_name(path),
         source,
     };
-    let check = |head: &[u8], len: u64| -> Result<(), RtiError> {
-        let header = read_header(head)?;
-        if len != header.file_len() {
-            return Err(RtiError::BodyLength {
-                width: header.width,
-                height: header.height,
-                terms: header.terms,
-                expected: header.body_len(),
-                found: len.saturating_sub(header.data_offset as u64),
-            });
-        }
-        Ok(())
-    };
-    let bytes = super::read_sized(path, MAX_HEADER as u64 + 256, check, rti)?;
+    let bytes = super::read_sized(path, MAX_HEADER as u64 + 256, check_length, rti)?;
     read(&bytes).map_err(rti)
+}
+
+/// A file's header (its first bytes) against its length, before the file is read.
+fn check_length(head: &[u8], len: u64) -> Result<(), RtiError> {
+    let header = read_header(head)?;
+    if len != header.file_len() {
+        return Err(RtiError::BodyLength {
+            width: header.width,
+            height: header.height,
+            terms: header.terms,
+            expected: header.body_len(),
+            found: len.saturating_sub(header.data_offset as u64),
+        });
+    }
+    Ok(())
+}
+
+/// Reads an `.rti` file as it is ([`read_coefficients`]), checked as
+/// [`read_file`] checks it.
+pub fn read_file_coefficients(path: &Path) -> Result<super::HshTexels, super::InterchangeError> {
+    let rti = |source| super::InterchangeError::Rti {
+        file: super::file_name(path),
+        source,
+    };
+    let bytes = super::read_sized(path, MAX_HEADER as u64 + 256, check_length, rti)?;
+    read_coefficients(&bytes).map_err(rti)
 }
 
 /// The per-light-set matrices of the resampling, computed once.

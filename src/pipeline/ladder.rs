@@ -71,7 +71,9 @@ pub struct LadderFitReport {
     pub model: crate::archive::LadderModel,
     pub tiles: Vec<LadderTileReport>,
     pub lights: usize,
-    pub base: BaseColour,
+    /// Where a fit's base colour came from (none for an import).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub base: Option<BaseColour>,
     pub archive_bytes: u64,
     /// Archive bytes per level-0 texel (every level, headers and directories).
     pub bytes_per_texel: f64,
@@ -250,9 +252,10 @@ pub fn fit_ladder_to_file(
     let mut fitted = write_ladder(
         level0,
         cap.lights(),
-        base,
+        Some(base),
         space,
         title,
+        None,
         opts,
         choice,
         progress,
@@ -348,9 +351,10 @@ pub fn fit_ladder_observations(
     write_ladder(
         level0,
         obs.lights(),
-        base,
+        Some(base),
         space,
         title,
+        None,
         opts,
         choice,
         progress,
@@ -365,9 +369,10 @@ pub fn fit_ladder_observations(
 fn write_ladder(
     level0: LadderLevel0,
     lights: &[LightDir],
-    base: BaseColour,
+    base: Option<BaseColour>,
     space: ValueSpace,
     title: Option<String>,
+    imported_from: Option<String>,
     opts: &FitOptions,
     choice: ModelChoice,
     progress: &dyn Progress,
@@ -394,7 +399,7 @@ fn write_ladder(
         let next = crate::pyramid::reduce_maps(mips.last().expect("one level"), opts.mip_filter);
         mips.push(next);
     }
-    let base_manifest = crate::archive::build_manifest(ManifestInput {
+    let mut base_manifest = crate::archive::build_manifest(ManifestInput {
         width: w,
         height: h,
         tile_size: ts,
@@ -414,6 +419,7 @@ fn write_ladder(
         source_sha256: opts.source_sha256.clone(),
         mip_filter: opts.mip_filter,
     })?;
+    base_manifest.imported_from = imported_from;
     let mut rungs = vec![rungs0];
     for info in &base_manifest.levels[1..] {
         rungs.push(vec![Rung::Ptm; (info.tiles_x * info.tiles_y) as usize]);
@@ -428,7 +434,10 @@ fn write_ladder(
     let manifest = ladder_manifest(
         base_manifest,
         &choice.name(),
-        LADDER_BASIS,
+        match choice {
+            ModelChoice::Rung(rung) => rung.basis(),
+            _ => LADDER_BASIS,
+        },
         &rungs,
         bits,
         max_error,
@@ -477,6 +486,135 @@ fn write_ladder(
             left_out_photos: Vec::new(),
         },
     ))
+}
+
+/// What [`import_hsh`] did: the archive's report, and the error its
+/// coarser levels' rung-1 fall-back adds (RMSE over the hemisphere above
+/// 10°, every level-0 texel and channel, 8-bit units; docs/INTERCHANGE.md §5).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct HshImportReport {
+    #[serde(flatten)]
+    pub archive: LadderFitReport,
+    pub mip_fallback_rmse: f64,
+}
+
+/// Imports per-channel hemispherical harmonics (an HSH `.rti`, a web-format
+/// `type: "hsh"` folder) as a version-3 archive that keeps them as they are:
+/// every level-0 tile is rung 4 (`rgb`) in the source's HSH basis, stored
+/// as a fit's tiles are (`--bits`, or within `--max-error`); the coarser
+/// levels are the ptm rung, each texel's rung-1 fall-back (`PtmFallback`),
+/// filtered by the mip filter as a fit's levels are. No lights are fitted
+/// and none are needed; the manifest's `imported_from` names the source.
+pub fn import_hsh(
+    texels: crate::interchange::HshTexels,
+    opts: &FitOptions,
+    title: Option<String>,
+    progress: &dyn Progress,
+    file: &mut std::fs::File,
+) -> Result<(Manifest, HshImportReport), PipelineError> {
+    use crate::model::ladder::TexelSet;
+    let started = std::time::Instant::now();
+    let crate::interchange::HshTexels {
+        width: w,
+        height: h,
+        basis,
+        coefs,
+        lights,
+        origin,
+    } = texels;
+    if !matches!(basis, ladder::Basis::Hsh9 | ladder::Basis::Hsh16) {
+        return Err(bad_ladder("an HSH import holds HSH of order 3 or 4"));
+    }
+    let rung = Rung::Rgb(basis);
+    let per_texel = rung.coefficients();
+    let n = w as usize * h as usize;
+    if n == 0 || coefs.len() != n * per_texel {
+        return Err(bad_ladder("the HSH coefficients do not match the texture's size"));
+    }
+    if coefs.iter().any(|v| !v.is_finite()) {
+        return Err(bad_ladder("an HSH coefficient is not finite"));
+    }
+    let mut level0 = LadderLevel0::new(w, h, opts.tile_size);
+    // levels ≥ 1: each texel's rung-1 fall-back, as a ptm texture's level 0
+    let (ptm, mip_fallback_rmse) = fallback_maps(rung, w, h, &coefs)?;
+    level0.ptm = ptm;
+    level0.maps.push(LadderMaps {
+        rung,
+        set: TexelSet::full(w, h),
+        coefs,
+    });
+    level0.rungs.iter_mut().for_each(|r| *r = rung);
+    level0.maps_of.iter_mut().for_each(|m| *m = Some(0));
+    if !progress.report("import", 0.5) {
+        return Err(PipelineError::Cancelled);
+    }
+    let (manifest, archive) = write_ladder(
+        level0,
+        &lights,
+        None,
+        ValueSpace::Encoded,
+        title,
+        Some(origin),
+        opts,
+        ModelChoice::Rung(rung),
+        progress,
+        file,
+        started,
+    )?;
+    Ok((
+        manifest,
+        HshImportReport {
+            archive,
+            mip_fallback_rmse,
+        },
+    ))
+}
+
+/// Per-channel HSH as the paper's model: each texel's rung-1 fall-back
+/// (`PtmFallback`, docs/INTERCHANGE.md §5), and the RMSE it adds over the
+/// hemisphere above 10° (every texel and channel, 8-bit units): what
+/// `relume import --model ptm` stores of an HSH folder.
+pub fn hsh_as_ptm(texels: &crate::interchange::HshTexels) -> Result<(FloatMaps, f64), PipelineError> {
+    let rung = Rung::Rgb(texels.basis);
+    if texels.coefs.len() != texels.width as usize * texels.height as usize * rung.coefficients() {
+        return Err(bad_ladder("the HSH coefficients do not match the texture's size"));
+    }
+    fallback_maps(rung, texels.width, texels.height, &texels.coefs)
+}
+
+/// The rung-1 fall-back of every texel of `rung` (`coefs` in storage order,
+/// row-major, w × h) as the biquadratic's float maps, with its RMSE.
+fn fallback_maps(rung: Rung, w: u32, h: u32, coefs: &[f32]) -> Result<(FloatMaps, f64), PipelineError> {
+    use crate::model::ladder::project::PtmFallback;
+    use rayon::prelude::*;
+    let fallback = PtmFallback::shared().map_err(ladder_error)?;
+    let per_texel = rung.coefficients();
+    let mut maps = FloatMaps::zeros(w, h);
+    let row = w as usize;
+    let sum_mse: f64 = maps
+        .color
+        .par_chunks_mut(3 * row)
+        .zip(maps.coef.par_chunks_mut(TERMS * row))
+        .zip(coefs.par_chunks(per_texel * row))
+        .map(|((color, coef), src)| {
+            let mut sum = 0.0;
+            let mut values = vec![0f64; per_texel];
+            let (mut c3, mut k6) = ([0f64; 3], [0f64; TERMS]);
+            for (t, texel) in src.chunks_exact(per_texel).enumerate() {
+                values.iter_mut().zip(texel).for_each(|(d, &v)| *d = f64::from(v));
+                sum += fallback.texel(rung, &values, &mut c3, &mut k6);
+                for c in 0..3 {
+                    color[t * 3 + c] = c3[c] as f32;
+                }
+                for j in 0..TERMS {
+                    coef[t * TERMS + j] = k6[j] as f32;
+                }
+            }
+            sum
+        })
+        .sum();
+    let n = (w as usize * h as usize).max(1);
+    Ok((maps, (sum_mse.max(0.0) / n as f64).sqrt()))
 }
 
 fn bad_ladder(message: &str) -> PipelineError {

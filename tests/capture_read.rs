@@ -416,10 +416,26 @@ fn grey_stays_one_channel_and_alpha_is_dropped() {
     assert_eq!((la.channels, la.data), (1, PixelData::U16(l)));
 }
 
+/// A JPEG as libjpeg decodes it (what the capture reader decodes with, whole
+/// or in bands), as an `image` RGB image.
+fn libjpeg_rgb(jpeg: &[u8]) -> image::RgbImage {
+    let d = mozjpeg::Decompress::builder().from_mem(jpeg).unwrap();
+    let (w, h) = (d.width() as u32, d.height() as u32);
+    let mut started = d.rgb().unwrap();
+    let rgb: Vec<u8> = started.read_scanlines().unwrap();
+    started.finish().unwrap();
+    image::RgbImage::from_raw(w, h, rgb).unwrap()
+}
+
+/// Whole JPEGs are decoded by libjpeg, as the band readers read them (not
+/// by `image`'s decoder, which loses a block row of some valid files); the
+/// two differ by the IDCTs' rounding only.
 #[test]
-fn jpeg_decodes_like_the_image_crate() {
+fn jpeg_decodes_like_libjpeg() {
     let jpeg = encode(&rgb8(W, H, 4), ImageFormat::Jpeg);
-    let reference = image::load_from_memory(&jpeg).unwrap().to_rgb8().into_raw();
+    let reference = libjpeg_rgb(&jpeg).into_raw();
+    let zune = image::load_from_memory(&jpeg).unwrap().to_rgb8().into_raw();
+    assert!(reference.iter().zip(&zune).all(|(a, b)| a.abs_diff(*b) <= 3));
     let files = Files::default()
         .with("l.lp", "1\na.jpg 0 0 1\n")
         .with("a.jpg", jpeg);
@@ -1061,7 +1077,11 @@ fn exif_orientation_turns_photos_and_lp_lights_upright() {
                 .find(|(n, _)| n == &format!("p{k}.{ext}"))
                 .unwrap()
                 .1;
-            let mut reference = image::load_from_memory(bytes).unwrap();
+            let mut reference = if ext == "jpg" {
+                image::DynamicImage::ImageRgb8(libjpeg_rgb(bytes))
+            } else {
+                image::load_from_memory(bytes).unwrap()
+            };
             reference.apply_orientation(Orientation::Rotate90);
             let got = c.decode(k).unwrap();
             assert_eq!((got.width, got.height), (H, W));

@@ -368,6 +368,19 @@ pub(crate) fn decode(
     }
     let image = match header.format {
         Format::Exr => decode_exr(name, bytes, &header)?,
+        Format::Jpeg => {
+            check_jpeg_complete(name, bytes)?;
+            match decode_jpeg_libjpeg(name, bytes, &header, reuse)? {
+                Ok(image) => image,
+                // CMYK and other colour spaces: `image` converts them
+                Err(reuse) => {
+                    let mut reader = ImageReader::with_format(Cursor::new(bytes), ImageFormat::Jpeg);
+                    reader.limits(codec_limits(header.pixels() * 8 + (256 << 20)));
+                    let decoder = reader.into_decoder().map_err(|e| image_error(name, e))?;
+                    decode_reusing(name, decoder, &header, reuse)?
+                }
+            }
+        }
         format => {
             let image_format = match format {
                 Format::Png => ImageFormat::Png,
@@ -394,6 +407,63 @@ pub(crate) fn decode(
         ));
     }
     Ok(image)
+}
+
+/// A grey or YCbCr/RGB JPEG decoded whole by libjpeg (the `mozjpeg`
+/// crate), the decoder of the band readers (`capture::bands`), so a photo
+/// decoded whole (turned by EXIF, sphere-masked) has the pixels its rows
+/// would have, and because `image`'s decoder (zune-jpeg 0.5) drops a later
+/// component's last row of blocks in some valid files (zune-image issue
+/// 448). Another colour space (CMYK) gives `reuse` back for `image`.
+fn decode_jpeg_libjpeg(
+    name: &str,
+    bytes: &[u8],
+    header: &Header,
+    reuse: Option<PixelData>,
+) -> Result<Result<Image, Option<PixelData>>, CaptureError> {
+    use std::panic::{catch_unwind, AssertUnwindSafe};
+    let samples = header.pixels() as usize * header.channels as usize;
+    let mut reuse = Some(reuse);
+    let decoded = catch_unwind(AssertUnwindSafe(|| -> std::io::Result<Option<Vec<u8>>> {
+        let d = mozjpeg::Decompress::builder().from_mem(bytes)?;
+        if (d.width(), d.height()) != (header.width as usize, header.height as usize) {
+            return Err(std::io::Error::other(
+                "the decoder disagrees with the image header",
+            ));
+        }
+        let mut started = match (header.channels, d.color_space()) {
+            (1, _) => d.grayscale()?,
+            (3, mozjpeg::ColorSpace::JCS_YCbCr | mozjpeg::ColorSpace::JCS_RGB) => d.rgb()?,
+            _ => return Ok(None),
+        };
+        let mut v = match reuse.take().flatten() {
+            Some(PixelData::U8(v)) => v,
+            _ => Vec::new(),
+        };
+        v.truncate(samples);
+        v.resize(samples, 0);
+        started.read_scanlines_into::<u8>(&mut v)?;
+        started.finish()?;
+        Ok(Some(v))
+    }));
+    let message = |panic: Box<dyn std::any::Any + Send>| {
+        panic
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_else(|| "the JPEG decoder failed".to_string())
+    };
+    match decoded {
+        Ok(Ok(Some(data))) => Ok(Ok(Image {
+            width: header.width,
+            height: header.height,
+            channels: header.channels,
+            data: PixelData::U8(data),
+        })),
+        Ok(Ok(None)) => Ok(Err(reuse.flatten())),
+        Ok(Err(e)) => Err(corrupt(name, format!("JPEG: {e}"))),
+        Err(panic) => Err(corrupt(name, format!("JPEG: {}", message(panic)))),
+    }
 }
 
 /// The JPEG decoder is lenient and fills a truncated scan with grey, so check

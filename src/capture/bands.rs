@@ -20,6 +20,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use image::metadata::Orientation;
 
 use super::images::{self, Format};
+use crate::codec::libjpeg::panic_message;
 use super::source::EntryStream;
 use super::{Capture, CaptureError, ImageRef, LightOrigin};
 use crate::model::image::{Image, PixelData, SampleKind};
@@ -53,15 +54,6 @@ fn corrupt(name: &str, reason: impl std::fmt::Display) -> CaptureError {
         name: name.to_string(),
         reason: reason.to_string(),
     }
-}
-
-/// The message of a libjpeg error (raised as an unwinding panic by mozjpeg).
-fn panic_message(payload: Box<dyn std::any::Any + Send>) -> String {
-    payload
-        .downcast_ref::<String>()
-        .cloned()
-        .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
-        .unwrap_or_else(|| "the JPEG decoder failed".to_string())
 }
 
 impl Capture {

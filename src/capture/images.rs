@@ -421,48 +421,20 @@ fn decode_jpeg_libjpeg(
     header: &Header,
     reuse: Option<PixelData>,
 ) -> Result<Result<Image, Option<PixelData>>, CaptureError> {
-    use std::panic::{catch_unwind, AssertUnwindSafe};
-    let samples = header.pixels() as usize * header.channels as usize;
-    let mut reuse = Some(reuse);
-    let decoded = catch_unwind(AssertUnwindSafe(|| -> std::io::Result<Option<Vec<u8>>> {
-        let d = mozjpeg::Decompress::builder().from_mem(bytes)?;
-        if (d.width(), d.height()) != (header.width as usize, header.height as usize) {
-            return Err(std::io::Error::other(
-                "the decoder disagrees with the image header",
-            ));
-        }
-        let mut started = match (header.channels, d.color_space()) {
-            (1, _) => d.grayscale()?,
-            (3, mozjpeg::ColorSpace::JCS_YCbCr | mozjpeg::ColorSpace::JCS_RGB) => d.rgb()?,
-            _ => return Ok(None),
-        };
-        let mut v = match reuse.take().flatten() {
-            Some(PixelData::U8(v)) => v,
-            _ => Vec::new(),
-        };
-        v.truncate(samples);
-        v.resize(samples, 0);
-        started.read_scanlines_into::<u8>(&mut v)?;
-        started.finish()?;
-        Ok(Some(v))
-    }));
-    let message = |panic: Box<dyn std::any::Any + Send>| {
-        panic
-            .downcast_ref::<String>()
-            .cloned()
-            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-            .unwrap_or_else(|| "the JPEG decoder failed".to_string())
+    // a U8 buffer is decoded into; another is given back as it came
+    let (mut data, other) = match reuse {
+        Some(PixelData::U8(v)) => (v, None),
+        other => (Vec::new(), other),
     };
-    match decoded {
-        Ok(Ok(Some(data))) => Ok(Ok(Image {
+    match crate::codec::libjpeg::decode_into(bytes, header.width, header.height, header.channels, &mut data) {
+        Ok(true) => Ok(Ok(Image {
             width: header.width,
             height: header.height,
             channels: header.channels,
             data: PixelData::U8(data),
         })),
-        Ok(Ok(None)) => Ok(Err(reuse.flatten())),
-        Ok(Err(e)) => Err(corrupt(name, format!("JPEG: {e}"))),
-        Err(panic) => Err(corrupt(name, format!("JPEG: {}", message(panic)))),
+        Ok(false) => Ok(Err(other.or(Some(PixelData::U8(data))))),
+        Err(e) => Err(corrupt(name, format!("JPEG: {e}"))),
     }
 }
 

@@ -3,6 +3,7 @@
 //! their writers share.
 
 pub mod image_out;
+pub mod libjpeg;
 pub mod raw_tile;
 pub mod tile;
 pub mod zstd_pool;

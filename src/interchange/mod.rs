@@ -34,36 +34,13 @@ pub const MAX_TEXELS: u64 = ptm::MAX_TEXELS;
 /// libjpeg (the `mozjpeg` crate, the decoder the browsers behind OpenLIME
 /// use): `image`'s decoder (zune-jpeg 0.5) drops the last row of blocks of
 /// a later component in some valid files (zune-image issue 448), which
-/// relume's own YCbCr plane tiles hit (`tests/ladder_archive.rs`). The size
-/// is checked from the header before anything is decoded; libjpeg's errors
-/// (raised as panics by the crate) come back as the message.
+/// relume's own YCbCr plane tiles hit (`tests/ladder_archive.rs`;
+/// [`crate::codec::libjpeg`]).
 pub(crate) fn decode_jpeg_rgb(bytes: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
-    use std::panic::{catch_unwind, AssertUnwindSafe};
-    let decoded = catch_unwind(AssertUnwindSafe(
-        || -> std::io::Result<Result<Vec<u8>, String>> {
-            let d = mozjpeg::Decompress::builder().from_mem(bytes)?;
-            if (d.width(), d.height()) != (width as usize, height as usize) {
-                return Ok(Err(format!(
-                    "it is {}×{}, expected {width}×{height}",
-                    d.width(),
-                    d.height()
-                )));
-            }
-            let mut started = d.rgb()?;
-            let mut rgb = vec![0u8; width as usize * height as usize * 3];
-            started.read_scanlines_into::<u8>(&mut rgb)?;
-            started.finish()?;
-            Ok(Ok(rgb))
-        },
-    ));
-    match decoded {
-        Ok(Ok(result)) => result,
-        Ok(Err(e)) => Err(e.to_string()),
-        Err(panic) => Err(panic
-            .downcast_ref::<String>()
-            .cloned()
-            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-            .unwrap_or_else(|| "the JPEG decoder failed".to_string())),
+    let mut rgb = Vec::new();
+    match crate::codec::libjpeg::decode_into(bytes, width, height, 3, &mut rgb)? {
+        true => Ok(rgb),
+        false => Err("a JPEG that is neither YCbCr nor RGB".into()),
     }
 }
 

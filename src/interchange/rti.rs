@@ -425,7 +425,7 @@ pub fn read_file(path: &Path) -> Result<HshImport, super::InterchangeError> {
 }
 
 /// A file's header (its first bytes) against its length, before the file is read.
-fn check_length(head: &[u8], len: u64) -> Result<(), RtiError> {
+pub fn check_length(head: &[u8], len: u64) -> Result<(), RtiError> {
     let header = read_header(head)?;
     if len != header.file_len() {
         return Err(RtiError::BodyLength {

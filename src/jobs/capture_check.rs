@@ -109,7 +109,7 @@ fn read_head(path: &Path, max_header: usize) -> Result<(Vec<u8>, u64), super::Jo
 /// An HSH `.rti` upload: a readable header, at most `pixels_per_image`
 /// texels, and exactly the bytes the header announces.
 pub fn check_rti(path: &Path, limits: &UploadLimits) -> Result<(), super::JobError> {
-    use crate::interchange::rti::{read_header, RtiError, MAX_HEADER};
+    use crate::interchange::rti::{check_length, read_header, RtiError, MAX_HEADER};
     use crate::pipeline::PipelineError;
     let bad = |e: RtiError| super::JobError::Pipeline(PipelineError::Rti(e));
     let (head, len) = read_head(path, MAX_HEADER)?;
@@ -122,16 +122,7 @@ pub fn check_rti(path: &Path, limits: &UploadLimits) -> Result<(), super::JobErr
             limit: limits.pixels_per_image,
         }));
     }
-    if len != header.file_len() {
-        return Err(bad(RtiError::BodyLength {
-            width: header.width,
-            height: header.height,
-            terms: header.terms,
-            expected: header.body_len(),
-            found: len.saturating_sub(header.data_offset as u64),
-        }));
-    }
-    Ok(())
+    check_length(&head, len).map_err(bad)
 }
 
 /// A `.ptm` upload: a readable header, at most `pixels_per_image` texels, and

@@ -20,9 +20,9 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use image::metadata::Orientation;
 
 use super::images::{self, Format};
-use crate::codec::libjpeg::panic_message;
 use super::source::EntryStream;
 use super::{Capture, CaptureError, ImageRef, LightOrigin};
+use crate::codec::libjpeg::panic_message;
 use crate::model::image::{Image, PixelData, SampleKind};
 
 /// Reads one photo's rows in order.

@@ -22,7 +22,13 @@ pub fn panic_message(payload: Box<dyn std::any::Any + Send>) -> String {
 /// YCbCr or RGB JPEG. `Ok(false)`: a JPEG of another colour space (CMYK)
 /// with 3 channels asked for, nothing decoded. The size is checked from
 /// the header before anything is decoded.
-pub fn decode_into(bytes: &[u8], width: u32, height: u32, channels: u8, out: &mut Vec<u8>) -> Result<bool, String> {
+pub fn decode_into(
+    bytes: &[u8],
+    width: u32,
+    height: u32,
+    channels: u8,
+    out: &mut Vec<u8>,
+) -> Result<bool, String> {
     let decoded = catch_unwind(AssertUnwindSafe(|| -> std::io::Result<Result<bool, String>> {
         let d = mozjpeg::Decompress::builder().from_mem(bytes)?;
         if (d.width(), d.height()) != (width as usize, height as usize) {

@@ -496,4 +496,18 @@ fn cli_import_model_rgb_keeps_the_hsh_as_it_is() {
     assert!(!res.status.success());
     assert!(stderr.contains("--model rgb keeps an HSH source"), "{stderr}");
     assert!(!dir.path().join("no.relume").exists());
+    // a tile size the archive cannot hold: named, no panic, nothing written
+    let input = dir.path().join("tablet 9.rti");
+    let res = Command::new(env!("CARGO_BIN_EXE_relume"))
+        .arg("import")
+        .arg(&input)
+        .args(["-o"])
+        .arg(dir.path().join("no.relume"))
+        .args(["--model", "rgb", "--tile", "0"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert_eq!(res.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("--tile 0 is outside 16..4096"), "{stderr}");
+    assert!(!dir.path().join("no.relume").exists());
 }

@@ -37,6 +37,9 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
             .is_some_and(|n| n.eq_ignore_ascii_case("info.json"));
     let is_rti = !is_web
         && (a.input.extension().is_some_and(|e| e.eq_ignore_ascii_case("rti")) || starts_like_rti(&a.input));
+    if a.tile < 16 || a.tile > 4096 {
+        bail!("--tile {} is outside 16..4096", a.tile);
+    }
     let keep_hsh = a.model == "rgb";
     let web_hsh = is_web && {
         let (_, _, info) = relume::interchange::relight_web::read_info(&a.input)?;

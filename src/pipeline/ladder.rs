@@ -110,9 +110,17 @@ struct LadderLevel0 {
 }
 
 impl LadderLevel0 {
-    fn new(width: u32, height: u32, tile_size: u32) -> LadderLevel0 {
+    /// Refuses a tile size the archive cannot hold (as its manifest would,
+    /// but before anything is divided by it).
+    fn new(width: u32, height: u32, tile_size: u32) -> Result<LadderLevel0, PipelineError> {
+        use crate::codec::tile::MAX_TILE_SIZE;
+        if tile_size == 0 || tile_size > MAX_TILE_SIZE {
+            return Err(bad_ladder(&format!(
+                "tile size {tile_size} (must be 1 to {MAX_TILE_SIZE})"
+            )));
+        }
         let tiles = (width.div_ceil(tile_size) * height.div_ceil(tile_size)) as usize;
-        LadderLevel0 {
+        Ok(LadderLevel0 {
             width,
             tile_size,
             rungs: vec![Rung::Ptm; tiles],
@@ -120,7 +128,7 @@ impl LadderLevel0 {
             maps_of: vec![None; tiles],
             maps: Vec::new(),
             ptm: FloatMaps::zeros(width, height),
-        }
+        })
     }
 
     /// Fits rows `y0 .. y0 + obs.height()` of the image (`obs` holds those
@@ -277,7 +285,7 @@ fn fit_ladder_bands(
 ) -> Result<LadderLevel0, PipelineError> {
     let (w, h, ts) = (cap.width(), cap.height(), opts.tile_size);
     let values = ValueMap::new(opts.space_for(cap.sample_kind()));
-    let mut level0 = LadderLevel0::new(w, h, ts);
+    let mut level0 = LadderLevel0::new(w, h, ts)?;
     let mut bands = TileRows {
         tile_size: ts,
         height: h,
@@ -346,7 +354,7 @@ pub fn fit_ladder_observations(
         base,
         ..ladder::FitOptions::default()
     };
-    let mut level0 = LadderLevel0::new(obs.width(), obs.height(), opts.tile_size);
+    let mut level0 = LadderLevel0::new(obs.width(), obs.height(), opts.tile_size)?;
     level0.add_band(obs, 0, choice, &fit_opts)?;
     write_ladder(
         level0,
@@ -534,7 +542,7 @@ pub fn import_hsh(
     if coefs.iter().any(|v| !v.is_finite()) {
         return Err(bad_ladder("an HSH coefficient is not finite"));
     }
-    let mut level0 = LadderLevel0::new(w, h, opts.tile_size);
+    let mut level0 = LadderLevel0::new(w, h, opts.tile_size)?;
     // levels ≥ 1: each texel's rung-1 fall-back, as a ptm texture's level 0
     let (ptm, mip_fallback_rmse) = fallback_maps(rung, w, h, &coefs)?;
     level0.ptm = ptm;

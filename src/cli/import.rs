@@ -117,11 +117,6 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
         let origin = hsh.origin();
         (hsh.maps, origin, title)
     } else if is_web {
-        let folder = if a.input.is_dir() {
-            a.input.clone()
-        } else {
-            a.input.parent().map(Path::to_path_buf).unwrap_or_default()
-        };
         let (maps, web_normals) = relume::interchange::relight_web::read_folder_with_normals(&a.input)?;
         if web_normals.is_some() {
             eprintln!(
@@ -130,7 +125,7 @@ pub(super) fn import(a: ImportArgs) -> Result<()> {
             );
         }
         normals = web_normals;
-        let title = folder.file_name().map(|s| s.to_string_lossy().into_owned());
+        let title = folder_title(&a.input);
         (maps, "relight:ptm/lrgb".to_string(), title)
     } else {
         let bytes = std::fs::read(&a.input).with_context(|| format!("cannot read {}", a.input.display()))?;

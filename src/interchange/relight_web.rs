@@ -1007,7 +1007,7 @@ fn read_planes(path: &Path) -> Result<FloatMaps, InterchangeError> {
     let (dir, info_path, info) = read_info(path)?;
     check_info(&info).map_err(web(&info_path))?;
     // the image layout has plane_0.jpg; the Deep Zoom layout plane_0.dzi
-    if !dir.join(format!("plane_0.{}", info.format)).exists() && dir.join(dzi_name(0)).exists() {
+    if is_deepzoom(&dir, &info) {
         return decode_deepzoom(&info, &mut |name, limit| read_limited(&dir.join(name), limit));
     }
     let mut planes = Vec::with_capacity(3);
@@ -1016,6 +1016,12 @@ fn read_planes(path: &Path) -> Result<FloatMaps, InterchangeError> {
         planes.push(read_limited(&file, MAX_PLANE_BYTES)?);
     }
     decode(&info, &planes).map_err(web(&dir))
+}
+
+/// Whether a folder is in the Deep Zoom layout: it has `plane_0.dzi` and
+/// not the image layout's `plane_0.jpg` (or `.png`).
+fn is_deepzoom(dir: &Path, info: &RelightInfo) -> bool {
+    !dir.join(format!("plane_0.{}", info.format)).exists() && dir.join(dzi_name(0)).exists()
 }
 
 /// A web-format folder's (the folder, or its `info.json`) folder, the
@@ -1046,7 +1052,7 @@ pub fn read_hsh_folder(path: &Path) -> Result<super::HshTexels, InterchangeError
     use super::relight_hsh::{HSH_PLANES, HSH_TERMS};
     let (dir, info_path, info) = read_info(path)?;
     let (w, h, material) = check_hsh_info(&info).map_err(web(&info_path))?;
-    let deepzoom = !dir.join(format!("plane_0.{}", info.format)).exists() && dir.join(dzi_name(0)).exists();
+    let deepzoom = is_deepzoom(&dir, &info);
     let n = w as usize * h as usize;
     let mut coefs = vec![0f32; n * HSH_PLANES];
     let mut read = |name: &str, limit: u64| read_limited(&dir.join(name), limit);

@@ -530,18 +530,7 @@ pub fn import_hsh(
         lights,
         origin,
     } = texels;
-    if !matches!(basis, ladder::Basis::Hsh9 | ladder::Basis::Hsh16) {
-        return Err(bad_ladder("an HSH import holds HSH of order 3 or 4"));
-    }
-    let rung = Rung::Rgb(basis);
-    let per_texel = rung.coefficients();
-    let n = w as usize * h as usize;
-    if n == 0 || coefs.len() != n * per_texel {
-        return Err(bad_ladder("the HSH coefficients do not match the texture's size"));
-    }
-    if coefs.iter().any(|v| !v.is_finite()) {
-        return Err(bad_ladder("an HSH coefficient is not finite"));
-    }
+    let rung = hsh_rung(basis, w, h, &coefs)?;
     let mut level0 = LadderLevel0::new(w, h, opts.tile_size)?;
     // levels ≥ 1: each texel's rung-1 fall-back, as a ptm texture's level 0
     let (ptm, mip_fallback_rmse) = fallback_maps(rung, w, h, &coefs)?;
@@ -583,11 +572,25 @@ pub fn import_hsh(
 /// hemisphere above 10° (every texel and channel, 8-bit units): what
 /// `relume import --model ptm` stores of an HSH folder.
 pub fn hsh_as_ptm(texels: &crate::interchange::HshTexels) -> Result<(FloatMaps, f64), PipelineError> {
-    let rung = Rung::Rgb(texels.basis);
-    if texels.coefs.len() != texels.width as usize * texels.height as usize * rung.coefficients() {
+    let rung = hsh_rung(texels.basis, texels.width, texels.height, &texels.coefs)?;
+    fallback_maps(rung, texels.width, texels.height, &texels.coefs)
+}
+
+/// The rung of imported HSH (rung 4 in its basis), once its basis, its
+/// coefficient count for w × h texels and their finiteness are checked.
+fn hsh_rung(basis: ladder::Basis, w: u32, h: u32, coefs: &[f32]) -> Result<Rung, PipelineError> {
+    if !matches!(basis, ladder::Basis::Hsh9 | ladder::Basis::Hsh16) {
+        return Err(bad_ladder("an HSH import holds HSH of order 3 or 4"));
+    }
+    let rung = Rung::Rgb(basis);
+    let n = w as usize * h as usize;
+    if n == 0 || coefs.len() != n * rung.coefficients() {
         return Err(bad_ladder("the HSH coefficients do not match the texture's size"));
     }
-    fallback_maps(rung, texels.width, texels.height, &texels.coefs)
+    if coefs.iter().any(|v| !v.is_finite()) {
+        return Err(bad_ladder("an HSH coefficient is not finite"));
+    }
+    Ok(rung)
 }
 
 /// The rung-1 fall-back of every texel of `rung` (`coefs` in storage order,

@@ -759,27 +759,44 @@ struct Predicted {
 
 /// Bins per octave of [`Predicted`]'s histograms, and the magnitude of the
 /// first bin's lower edge (smaller ones share it).
-const BINS_PER_OCTAVE: f64 = 4.0;
+const BINS_PER_OCTAVE: usize = 4;
 const FIRST_EDGE: f64 = 1.0 / 1024.0;
-const BINS: usize = 4 * 32;
+const BINS: usize = BINS_PER_OCTAVE * 32;
+
+/// The bin of [`Predicted`]'s histograms a coefficient falls in:
+/// ⌊log2(|c| / FIRST_EDGE) · 4⌋ + 1 (0 at or under the first edge, at most
+/// BINS − 1), from the exponent and the three mantissa thresholds 2^(k/4)
+/// rather than a log2 per coefficient (FIRST_EDGE is a power of two, so the
+/// division is exact).
+fn magnitude_bin(c: f64) -> usize {
+    const QUARTERS: [f64; BINS_PER_OCTAVE - 1] = [
+        1.189_207_115_002_721,
+        std::f64::consts::SQRT_2,
+        1.681_792_830_507_429,
+    ];
+    let x = c.abs() / FIRST_EDGE;
+    if x.is_nan() || x <= 1.0 {
+        0
+    } else if x >= 4_294_967_296.0 {
+        BINS - 1
+    } else {
+        let bits = x.to_bits();
+        let octave = ((bits >> 52) & 0x7ff) as usize - 1023;
+        let m = f64::from_bits((bits & ((1u64 << 52) - 1)) | (1023u64 << 52));
+        let quarter = QUARTERS.iter().filter(|&&q| m >= q).count();
+        (BINS_PER_OCTAVE * octave + quarter + 1).min(BINS - 1)
+    }
+}
 
 impl Predicted {
     fn new(transformed: &[Vec<f64>], mean_w: &[f64]) -> Predicted {
-        let bin_of = |c: f64| -> usize {
-            let a = c.abs();
-            if a <= FIRST_EDGE {
-                0
-            } else {
-                (((a / FIRST_EDGE).log2() * BINS_PER_OCTAVE) as usize + 1).min(BINS - 1)
-            }
-        };
         let planes = transformed
             .iter()
             .zip(mean_w)
             .map(|(coefs, &w)| {
                 let mut bins = vec![(0.0, 0.0); BINS];
                 for &c in coefs {
-                    let b = &mut bins[bin_of(c)];
+                    let b = &mut bins[magnitude_bin(c)];
                     b.0 += 1.0;
                     b.1 += c * c;
                 }
@@ -848,7 +865,44 @@ struct Trial {
 #[cfg(test)]
 mod tests {
     use super::*;
+
     use rand::{Rng, SeedableRng};
+
+    /// The histogram bins as first written (a log2 per coefficient): the
+    /// faster form must give the same bins, so that the search's guesses,
+    /// and with them the encoder's bytes, do not move.
+    #[test]
+    fn the_magnitude_bins_are_those_of_the_log2() {
+        let mut seed = 7u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let plain: Vec<f64> = (0..4000)
+            .map(|_| (rnd() - 0.5) * 2f64.powf(rnd() * 40.0 - 14.0))
+            .collect();
+        let log_bin = |c: f64| -> usize {
+            let a = c.abs();
+            if a <= FIRST_EDGE {
+                0
+            } else {
+                (((a / FIRST_EDGE).log2() * BINS_PER_OCTAVE as f64) as usize + 1).min(BINS - 1)
+            }
+        };
+        let mut checked = 0;
+        for &c in plain
+            .iter()
+            .chain(&[0.0, FIRST_EDGE, 2.0 * FIRST_EDGE, -3.0, 1e12, 5e6, 4.1e6])
+        {
+            for scale in [1.0, 1e-3, 1e-5, 0.37] {
+                assert_eq!(magnitude_bin(c * scale), log_bin(c * scale), "{}", c * scale);
+                checked += 1;
+            }
+        }
+        assert!(checked > 1000);
+    }
 
     /// One block's inverse transform, in the order docs/FORMAT.md §5.4 fixes:
     /// T[u][x] = Σ_v F[u][v] M[v][x], then b[y][x] = Σ_u M[u][y] T[u][x], each

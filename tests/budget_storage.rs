@@ -16,6 +16,7 @@ use relume::archive::{self, build_manifest, BudgetQuantiser, ManifestInput, Stor
 use relume::capture::{Capture, CaptureLimits};
 use relume::codec::tile::{decode_tile, Group, PlaneCoding};
 use relume::model::budget::{gram, MIN_ELEVATION_DEG};
+use relume::model::fit::{normal_mips, CaptureNormals};
 use relume::model::{relight_float, Bits, FloatMaps, LightDir, Region, ValueSpace, TERMS};
 use relume::pipeline::{self, FitOptions, NoProgress, Storage};
 use relume::pyramid::{self, MipFilter};
@@ -400,6 +401,148 @@ fn the_residual_stays_within_its_own_bound() {
     assert_eq!(
         w.index.manifest.storage.as_ref().unwrap().residual_max_error,
         None
+    );
+}
+
+/// The normals are stored within their own bound (docs/FORMAT.md §5.3): at
+/// E > 0 every tile's decoded n_x, n_y and conf are within
+/// `NORMAL_MAX_ERROR` 8-bit steps RMS (2/255, 2/255, 1/255) of the
+/// unquantised level's over its core texels, the manifest says so, and
+/// smooth normals take the transform codec in fewer bytes than uniform
+/// codes; at E = 0 they stay in uniform codes (no bound stated).
+#[test]
+fn the_normals_stay_within_their_own_bound() {
+    let m = maps(5, 1.0);
+    let (w, h) = (m.width, m.height);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(9);
+    let mut level0 = CaptureNormals {
+        width: w,
+        height: h,
+        normals: Vec::new(),
+        albedo: vec![0.5; m.texels()],
+        confidence: Vec::new(),
+        fallbacks: 0,
+    };
+    for t in 0..m.texels() {
+        let (x, y) = ((t % w as usize) as f32, (t / w as usize) as f32);
+        let (nx, ny) = (
+            0.4 * (x * 0.19).sin() + rng.gen_range(-0.01..0.01),
+            0.3 * (y * 0.23).cos(),
+        );
+        let nz = (1.0 - nx * nx - ny * ny).sqrt();
+        level0.normals.push([nx, ny, nz]);
+        level0
+            .confidence
+            .push((0.8 + 0.1 * (x * 0.1).cos() + rng.gen_range(0.0..0.02)).min(1.0));
+    }
+    let normals: Vec<CaptureNormals> = std::iter::once(level0.clone())
+        .chain(normal_mips(&level0))
+        .collect();
+    let write = |max_error: f32| {
+        let residual = vec![0f32; m.texels()];
+        let pyr = pyramid::build(&m, &residual, MipFilter::Refactor);
+        let mut manifest = build_manifest(ManifestInput {
+            width: w,
+            height: h,
+            tile_size: T,
+            border: 1,
+            value_space: ValueSpace::Encoded,
+            quant: pyr.quant_params(Bits::B8),
+            residual: None,
+            lights: vec![LightDir::new(0.0, 0.0, 1.0).unwrap()],
+            fit: None,
+            title: None,
+            source_sha256: None,
+            mip_filter: MipFilter::Refactor,
+        })
+        .unwrap();
+        manifest.add_normal_planes().unwrap();
+        let manifest = manifest.into_per_tile(Bits::B16);
+        let opts = WriteOptions {
+            tile_size: T,
+            border: 1,
+            zstd_level: 3,
+        };
+        let quantiser = BudgetQuantiser::new(max_error, Bits::B8).unwrap();
+        let mut file = tempfile::tempfile().unwrap();
+        let (_, report) = archive::write_per_tile_report(
+            &mut file,
+            &manifest,
+            &pyr.levels,
+            &[],
+            &normals,
+            &opts,
+            &quantiser,
+        )
+        .unwrap();
+        let index = archive::open(&file).unwrap();
+        (file, index, report)
+    };
+    let (file, index, report) = write(1.0);
+    let bound = archive::NORMAL_MAX_ERROR;
+    assert_eq!(report.normal_max_error, Some(bound));
+    assert_eq!(
+        index.manifest.storage.as_ref().unwrap().normal_max_error,
+        Some(bound)
+    );
+    assert_eq!(report.residual_max_error, None, "no residual stored");
+    let max = index.manifest.max_tile_texels();
+    let steps = [2.0 / 255.0, 2.0 / 255.0, 1.0 / 255.0];
+    let (mut transformed, mut worst) = (0, 0f64);
+    for (l, info) in index.manifest.levels.iter().enumerate() {
+        let want = &normals[l];
+        let cores = tiles(info.width, info.height);
+        for ty in 0..info.tiles_y {
+            for tx in 0..info.tiles_x {
+                let p = archive::read_tile(&index, &file, l as u32, tx, ty).unwrap();
+                let header = relume::codec::tile::parse_header(&p).unwrap();
+                let entry = header.groups.iter().find(|g| g.group == Group::Normal).unwrap();
+                transformed += (entry.codec == relume::codec::tile::dct::CODEC_ID) as usize;
+                let d = decode_tile(&p, max).unwrap();
+                let (sw, bl, bt) = (d.width as usize, d.border.left as usize, d.border.top as usize);
+                let core = &cores[(ty * info.tiles_x + tx) as usize];
+                let mut se = 0f64;
+                for (i, step) in steps.iter().enumerate() {
+                    let q = d.plane_quant(Group::Normal, i).unwrap();
+                    let codes = d.plane(Group::Normal, i).unwrap();
+                    for &t in core {
+                        let (x, y) = (t % info.width as usize, t / info.width as usize);
+                        let (sx, sy) = (
+                            x - tx as usize * T as usize + bl,
+                            y - ty as usize * T as usize + bt,
+                        );
+                        let exact = match i {
+                            2 => want.confidence[t],
+                            _ => want.normals[t][i],
+                        };
+                        se += ((q.decode(codes[sy * sw + sx]) - exact) as f64 / step).powi(2);
+                    }
+                }
+                let rms = (se / (3 * core.len()) as f64).sqrt();
+                worst = worst.max(rms);
+                assert!(
+                    rms <= bound as f64,
+                    "level {l} tile ({tx}, {ty}): normals RMS {rms} steps"
+                );
+            }
+        }
+    }
+    assert!(transformed > 0, "no normal group took the transform codec");
+    assert!(worst > 0.3, "the bound is spent, not idle: worst {worst}");
+    // E = 0: uniform codes, no bound stated, more bytes
+    let (file0, index0, report0) = write(0.0);
+    assert_eq!(report0.normal_max_error, None);
+    assert_eq!(index0.manifest.storage.as_ref().unwrap().normal_max_error, None);
+    let p = archive::read_tile(&index0, &file0, 0, 1, 1).unwrap();
+    let header = relume::codec::tile::parse_header(&p).unwrap();
+    assert_eq!(
+        header
+            .groups
+            .iter()
+            .find(|g| g.group == Group::Normal)
+            .unwrap()
+            .codec,
+        0
     );
 }
 

@@ -183,35 +183,47 @@ fn no_normals_stores_no_group_and_leaves_the_coefficients_unchanged() {
     assert!(printed.contains("normals from the coefficients"), "{printed}");
 }
 
+/// Up to the storage: exact codes (`--lossless`, every texel within 1°),
+/// or the default budget, which stores every level's normals within one
+/// 8-bit step RMS on its own (docs/FORMAT.md §5.3), so the stored mips
+/// agree with the average of the stored level 0 in RMS, not per texel.
 #[test]
 fn normal_mips_are_the_renormalised_block_average_of_level_0() {
-    let tmp = tempfile::tempdir().unwrap();
-    // odd size: partial blocks at the right and bottom edges
-    let (index, file, _) = synth_and_fit(tmp.path(), "bumps", 45, &[]);
-    let level0 = stored(&index, &file, 0);
-    let levels = index.manifest.levels.len();
-    assert_eq!(levels, 7, "45 → 23 → 12 → 6 → 3 → 2 → 1");
-    let mut worst: f64 = 0.0;
-    for l in 1..levels {
-        let level = stored(&index, &file, l as u32);
-        let block = 1usize << l;
-        for py in 0..level.height as usize {
-            for px in 0..level.width as usize {
-                let mut sum = [0f64; 3];
-                for y in py * block..((py + 1) * block).min(45) {
-                    for x in px * block..((px + 1) * block).min(45) {
-                        let n = level0.normals[y * 45 + x];
-                        (0..3).for_each(|c| sum[c] += n[c] as f64);
+    for (storage, rms_bound, worst_bound) in [(&["--lossless"][..], 1.0, 1.0), (&[][..], 1.0, 4.0)] {
+        let tmp = tempfile::tempdir().unwrap();
+        // odd size: partial blocks at the right and bottom edges
+        let (index, file, _) = synth_and_fit(tmp.path(), "bumps", 45, storage);
+        let level0 = stored(&index, &file, 0);
+        let levels = index.manifest.levels.len();
+        assert_eq!(levels, 7, "45 → 23 → 12 → 6 → 3 → 2 → 1");
+        let mut worst: f64 = 0.0;
+        for l in 1..levels {
+            let level = stored(&index, &file, l as u32);
+            let block = 1usize << l;
+            let mut squares = 0.0;
+            for py in 0..level.height as usize {
+                for px in 0..level.width as usize {
+                    let mut sum = [0f64; 3];
+                    for y in py * block..((py + 1) * block).min(45) {
+                        for x in px * block..((px + 1) * block).min(45) {
+                            let n = level0.normals[y * 45 + x];
+                            (0..3).for_each(|c| sum[c] += n[c] as f64);
+                        }
                     }
+                    let got = level.normals[py * level.width as usize + px];
+                    let e = angle_deg(got, sum.map(|v| v as f32));
+                    assert!(e <= worst_bound, "{storage:?} level {l} texel ({px}, {py}): {e}°");
+                    worst = worst.max(e);
+                    squares += e * e;
                 }
-                let got = level.normals[py * level.width as usize + px];
-                let e = angle_deg(got, sum.map(|v| v as f32));
-                assert!(e <= 1.0, "level {l} texel ({px}, {py}): {e}°");
-                worst = worst.max(e);
             }
+            let rms = (squares / (level.width * level.height) as f64).sqrt();
+            assert!(rms <= rms_bound, "{storage:?} level {l}: RMS {rms}°");
         }
+        eprintln!(
+            "{storage:?}: stored normal mips vs the renormalised block average of stored level 0: worst {worst:.3}°"
+        );
     }
-    eprintln!("stored normal mips vs the renormalised block average of stored level 0: worst {worst:.3}°");
 }
 
 #[test]

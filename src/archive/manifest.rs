@@ -166,6 +166,12 @@ pub struct StorageSummary {
     /// none (then each residual code is within half its tile's step).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_max_error: Option<f32>,
+    /// The bound the normal group is stored within: the RMS error of n_x,
+    /// n_y and conf in 8-bit steps of their full ranges, over each tile's
+    /// core texels; absent when the archive stores no normals or its writer
+    /// states none (then each code is within half its tile's step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal_max_error: Option<f32>,
 }
 
 /// One level of a [`StorageSummary`].
@@ -656,7 +662,8 @@ impl Manifest {
         }
         let fine = |v: f64| v.is_finite() && v >= 0.0;
         let budget_fine = storage.max_error.is_none_or(|e| fine(e as f64))
-            && storage.residual_max_error.is_none_or(|e| fine(e as f64));
+            && storage.residual_max_error.is_none_or(|e| fine(e as f64))
+            && storage.normal_max_error.is_none_or(|e| fine(e as f64));
         let ranges_fine = storage
             .coef_range
             .iter()

@@ -51,7 +51,8 @@ pub use stream::StreamWriter;
 pub use write::{write, write_to_file, write_with_normals, write_with_stats, WriteOptions, WriteStats};
 pub use write_v2::{
     added_squared_error, write_per_tile, write_per_tile_report, BudgetQuantiser, StorageReport,
-    TileQuantiser, TileRanges, TileValues, BUDGET_ZSTD_LEVEL, RESIDUAL_MAX_ERROR, RESIDUAL_STEP,
+    TileQuantiser, TileRanges, TileValues, BUDGET_ZSTD_LEVEL, NORMAL_MAX_ERROR, RESIDUAL_MAX_ERROR,
+    RESIDUAL_STEP,
 };
 
 /// Errors reading or writing a texture archive.

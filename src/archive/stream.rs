@@ -501,8 +501,8 @@ impl<'q> StreamWriter<'q> {
             )));
         }
         let max_error = self.quantiser.max_error();
-        let residual_max_error = self.quantiser.residual_max_error();
+        let own_bounds = super::write_v2::OwnBounds::of(self.quantiser);
         let tiles = self.levels.into_iter().map(|lv| lv.payloads).collect();
-        write_encoded(file, manifest, tiles, max_error, residual_max_error)
+        write_encoded(file, manifest, tiles, max_error, own_bounds)
     }
 }

@@ -76,6 +76,13 @@ pub trait TileQuantiser: Sync {
     fn residual_max_error(&self) -> Option<f32> {
         None
     }
+
+    /// The bound the normal group is stored within (RMS error in 8-bit
+    /// normal steps, per tile), if it has one (recorded in the storage
+    /// summary).
+    fn normal_max_error(&self) -> Option<f32> {
+        None
+    }
 }
 
 /// Per-tile ranges at a fixed depth per group: a plane whose values are all
@@ -469,7 +476,7 @@ impl TileQuantiser for BudgetQuantiser {
                 Group::Color if color.is_some() => Ok(color.take().expect("checked")),
                 Group::Coef if coef.is_some() => Ok(coef.take().expect("checked")),
                 Group::Residual => self.residual(tile, values),
-                Group::Normal => GroupCodes::quantise(*group, self.normal, values, texels),
+                Group::Normal => self.normals(tile, values),
                 // a lone colour or coefficient group: nothing to weigh it by
                 _ => GroupCodes::quantise(*group, Bits::B16, values, texels),
             })
@@ -488,6 +495,10 @@ impl TileQuantiser for BudgetQuantiser {
     fn residual_max_error(&self) -> Option<f32> {
         (self.max_error > 0.0).then_some(RESIDUAL_MAX_ERROR)
     }
+
+    fn normal_max_error(&self) -> Option<f32> {
+        (self.max_error > 0.0).then_some(NORMAL_MAX_ERROR)
+    }
 }
 
 /// The zstd level of a budgeted tile's final blocks. The size comparisons
@@ -505,6 +516,19 @@ pub const BUDGET_ZSTD_LEVEL: i32 = 13;
 /// when E > 0 (docs/FORMAT.md §5.3). The residual is a diagnostic, not part
 /// of the relit image, so E does not cover it.
 pub const RESIDUAL_MAX_ERROR: f32 = 0.5;
+
+/// The normal group's own bound in a budgeted archive when E > 0: the RMS
+/// error of n_x, n_y and conf over each tile's core texels, in 8-bit steps
+/// of their full ranges (2/255 in n_x or n_y, about 0.45° for a normal
+/// facing the camera; 1/255 in conf), against the unquantised values
+/// (docs/FORMAT.md §5.3). The normals are not part of the relit image, so E
+/// does not cover them; one step is under the photometric-stereo normals'
+/// own noise on 8-bit photos.
+pub const NORMAL_MAX_ERROR: f32 = 1.0;
+
+/// The unit of [`NORMAL_MAX_ERROR`] per normal plane (n_x, n_y, conf): one
+/// 8-bit step of the plane's full range ([−1, 1], [−1, 1], [0, 1]).
+const NORMAL_STEP: [f32; 3] = [2.0 / 255.0, 2.0 / 255.0, 1.0 / 255.0];
 
 impl BudgetQuantiser {
     /// The residual plane: [`coarse_residual`]'s uniform codes, or, when
@@ -553,6 +577,77 @@ impl BudgetQuantiser {
         let candidate = GroupCodes {
             group: Group::Residual,
             bits: Bits::B8,
+            planes: uniform.planes.clone(),
+            codes: found.codes,
+            transform: Some(found.block),
+        };
+        Ok(if size(&candidate)? < size(&uniform)? {
+            candidate
+        } else {
+            uniform
+        })
+    }
+}
+
+impl BudgetQuantiser {
+    /// The normal group: uniform codes at `normal` bits over the tile's
+    /// range of each plane, or, when E > 0, the transform codec (docs/FORMAT.md
+    /// §5.4) on the same grid with its steps searched so that the decoded
+    /// planes stay within [`NORMAL_MAX_ERROR`] RMS over the core texels
+    /// (every stored texel counted), when that payload is smaller. The
+    /// photometric-stereo normals vary smoothly but are never flat: coded
+    /// losslessly they were most of a budgeted archive's bytes (bumps at
+    /// 2048²: 2.54 of 3.36 MB) and of its writer's time.
+    fn normals(&self, tile: &TileValues, values: &[f32]) -> Result<GroupCodes, TileError> {
+        use crate::codec::tile::dct;
+        let texels = tile.texels();
+        let uniform = GroupCodes::quantise(Group::Normal, self.normal, values, texels)?;
+        let Some(bound) = self.normal_max_error() else {
+            return Ok(uniform);
+        };
+        let coded: Vec<(usize, PlaneQuant)> = uniform
+            .planes
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| match p {
+                PlaneCoding::Coded(q) => Some((i, *q)),
+                _ => None,
+            })
+            .collect();
+        if coded.is_empty() {
+            return Ok(uniform);
+        }
+        let (sw, sh) = (
+            tile.geom.stored_width() as usize,
+            tile.geom.stored_height() as usize,
+        );
+        let bits = uniform.bits;
+        let top = bits.max_code() as f32;
+        let mut grid = Vec::with_capacity(coded.len() * texels);
+        let mut weights = Vec::with_capacity(coded.len() * texels);
+        for &(i, q) in &coded {
+            // code units to the bound's: one code is scale / NORMAL_STEP of them
+            let unit = ((q.scale / NORMAL_STEP[i]) as f64).powi(2) as f32;
+            grid.extend(values[i * texels..(i + 1) * texels].iter().map(|&v| {
+                if v.is_finite() {
+                    (v / q.scale + q.bias).clamp(0.0, top)
+                } else {
+                    0.0
+                }
+            }));
+            weights.extend(std::iter::repeat_n(unit, texels));
+        }
+        let core = tile.core_indices().len() as f64;
+        let budget = (bound as f64).powi(2) * core * coded.len() as f64;
+        let Some(found) = dct::encode_within(&grid, &weights, sw, sh, bits, budget, 3)? else {
+            return Ok(uniform);
+        };
+        let size = |c: &GroupCodes| -> Result<usize, TileError> {
+            Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &tile::DEFAULT_FILTERS)?.len())
+        };
+        let candidate = GroupCodes {
+            group: Group::Normal,
+            bits,
             planes: uniform.planes.clone(),
             codes: found.codes,
             transform: Some(found.block),
@@ -649,6 +744,9 @@ pub struct StorageReport {
     /// As in the manifest's summary: the residual's own bound, if stated.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_max_error: Option<f32>,
+    /// As in the manifest's summary: the normals' own bound, if stated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal_max_error: Option<f32>,
 }
 
 impl StorageReport {
@@ -661,6 +759,7 @@ impl StorageReport {
             coef_range: summary.coef_range,
             levels: summary.levels.clone(),
             residual_max_error: summary.residual_max_error,
+            normal_max_error: summary.normal_max_error,
         }
     }
 
@@ -672,6 +771,7 @@ impl StorageReport {
             coef_range: self.coef_range,
             levels: self.levels.clone(),
             residual_max_error: self.residual_max_error,
+            normal_max_error: self.normal_max_error,
         }
     }
 }
@@ -747,6 +847,24 @@ pub(super) fn storage_summary(
         coef_range: range.map(|[lo, hi]| if lo <= hi { [lo, hi] } else { [0.0, 0.0] }),
         levels,
         residual_max_error: None,
+        normal_max_error: None,
+    }
+}
+
+/// The bounds of the planes outside E that a quantiser states (recorded in
+/// the storage summary when the archive stores those planes).
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct OwnBounds {
+    pub residual: Option<f32>,
+    pub normal: Option<f32>,
+}
+
+impl OwnBounds {
+    pub fn of(quantiser: &dyn TileQuantiser) -> OwnBounds {
+        OwnBounds {
+            residual: quantiser.residual_max_error(),
+            normal: quantiser.normal_max_error(),
+        }
     }
 }
 
@@ -758,7 +876,7 @@ pub(super) fn write_encoded(
     manifest: &Manifest,
     tiles: Vec<Vec<Mutex<EncodedTile>>>,
     max_error: Option<f32>,
-    residual_max_error: Option<f32>,
+    own_bounds: OwnBounds,
 ) -> Result<(Manifest, WriteStats, StorageReport), ArchiveError> {
     let tiles: Vec<Vec<EncodedTile>> = tiles
         .into_iter()
@@ -770,7 +888,10 @@ pub(super) fn write_encoded(
         .collect();
     let mut summary = storage_summary(manifest, &tiles, max_error);
     if manifest.residual_quant().is_some() {
-        summary.residual_max_error = residual_max_error;
+        summary.residual_max_error = own_bounds.residual;
+    }
+    if manifest.has_normals() {
+        summary.normal_max_error = own_bounds.normal;
     }
     let mut written = manifest.clone();
     written.storage = Some(summary.clone());
@@ -1045,7 +1166,7 @@ pub fn write_per_tile_report(
         manifest,
         tiles,
         quantiser.max_error(),
-        quantiser.residual_max_error(),
+        OwnBounds::of(quantiser),
     )?;
     Ok((stats, report))
 }

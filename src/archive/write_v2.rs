@@ -538,7 +538,6 @@ impl BudgetQuantiser {
     /// counted, so at least the core's error), when that payload is smaller.
     /// A transform blurs where a coarser uniform step would posterise.
     fn residual(&self, tile: &TileValues, values: &[f32]) -> Result<GroupCodes, TileError> {
-        use crate::codec::tile::dct;
         let texels = tile.texels();
         let uniform = coarse_residual(values, texels)?;
         let Some(PlaneCoding::Coded(q)) = uniform.planes.first().copied() else {
@@ -548,10 +547,6 @@ impl BudgetQuantiser {
             return Ok(uniform);
         };
         let bound = bound as f64;
-        let (sw, sh) = (
-            tile.geom.stored_width() as usize,
-            tile.geom.stored_height() as usize,
-        );
         let top = Bits::B8.max_code() as f32;
         let grid: Vec<f32> = values
             .iter()
@@ -567,26 +562,44 @@ impl BudgetQuantiser {
         let unit = (q.scale as f64 * 255.0).powi(2) as f32;
         let weights = vec![unit; texels];
         let core = tile.core_indices().len() as f64;
-        let Some(found) = dct::encode_within(&grid, &weights, sw, sh, Bits::B8, bound * bound * core, 3)?
-        else {
-            return Ok(uniform);
-        };
-        let size = |c: &GroupCodes| -> Result<usize, TileError> {
-            Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &tile::DEFAULT_FILTERS)?.len())
-        };
-        let candidate = GroupCodes {
-            group: Group::Residual,
-            bits: Bits::B8,
-            planes: uniform.planes.clone(),
-            codes: found.codes,
-            transform: Some(found.block),
-        };
-        Ok(if size(&candidate)? < size(&uniform)? {
-            candidate
-        } else {
-            uniform
-        })
+        transform_if_smaller(tile, uniform, &grid, &weights, bound * bound * core)
     }
+}
+
+/// `uniform` (a group of one tile), or the transform codec of its coded
+/// planes' `grid` (code units) whose decoded codes stay within `budget` (Σ
+/// weight · error², [`dct::encode_within`]) when that payload is smaller:
+/// the group's planes and depth stay `uniform`'s.
+fn transform_if_smaller(
+    tile: &TileValues,
+    uniform: GroupCodes,
+    grid: &[f32],
+    weights: &[f32],
+    budget: f64,
+) -> Result<GroupCodes, TileError> {
+    use crate::codec::tile::dct;
+    let (sw, sh) = (
+        tile.geom.stored_width() as usize,
+        tile.geom.stored_height() as usize,
+    );
+    let Some(found) = dct::encode_within(grid, weights, sw, sh, uniform.bits, budget, 3)? else {
+        return Ok(uniform);
+    };
+    let size = |c: &GroupCodes| -> Result<usize, TileError> {
+        Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &tile::DEFAULT_FILTERS)?.len())
+    };
+    let candidate = GroupCodes {
+        group: uniform.group,
+        bits: uniform.bits,
+        planes: uniform.planes.clone(),
+        codes: found.codes,
+        transform: Some(found.block),
+    };
+    Ok(if size(&candidate)? < size(&uniform)? {
+        candidate
+    } else {
+        uniform
+    })
 }
 
 impl BudgetQuantiser {
@@ -599,7 +612,6 @@ impl BudgetQuantiser {
     /// losslessly they were most of a budgeted archive's bytes (bumps at
     /// 2048²: 2.54 of 3.36 MB) and of its writer's time.
     fn normals(&self, tile: &TileValues, values: &[f32]) -> Result<GroupCodes, TileError> {
-        use crate::codec::tile::dct;
         let texels = tile.texels();
         let uniform = GroupCodes::quantise(Group::Normal, self.normal, values, texels)?;
         let Some(bound) = self.normal_max_error() else {
@@ -617,10 +629,6 @@ impl BudgetQuantiser {
         if coded.is_empty() {
             return Ok(uniform);
         }
-        let (sw, sh) = (
-            tile.geom.stored_width() as usize,
-            tile.geom.stored_height() as usize,
-        );
         let bits = uniform.bits;
         let top = bits.max_code() as f32;
         let mut grid = Vec::with_capacity(coded.len() * texels);
@@ -639,24 +647,7 @@ impl BudgetQuantiser {
         }
         let core = tile.core_indices().len() as f64;
         let budget = (bound as f64).powi(2) * core * coded.len() as f64;
-        let Some(found) = dct::encode_within(&grid, &weights, sw, sh, bits, budget, 3)? else {
-            return Ok(uniform);
-        };
-        let size = |c: &GroupCodes| -> Result<usize, TileError> {
-            Ok(tile::encode_tile_v2(std::slice::from_ref(c), tile.geom, 3, &tile::DEFAULT_FILTERS)?.len())
-        };
-        let candidate = GroupCodes {
-            group: Group::Normal,
-            bits,
-            planes: uniform.planes.clone(),
-            codes: found.codes,
-            transform: Some(found.block),
-        };
-        Ok(if size(&candidate)? < size(&uniform)? {
-            candidate
-        } else {
-            uniform
-        })
+        transform_if_smaller(tile, uniform, &grid, &weights, budget)
     }
 }
 

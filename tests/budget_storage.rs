@@ -57,23 +57,39 @@ fn write_budget(m: &FloatMaps, max_error: f32, border: u32) -> Written {
 }
 
 fn write_budget_residual(m: &FloatMaps, max_error: f32, border: u32, residual: &[f32]) -> Written {
-    let pyr = pyramid::build(m, residual, MipFilter::Refactor);
-    let manifest = build_manifest(ManifestInput {
+    write_budget_with(m, max_error, border, Some(residual), &[])
+}
+
+/// `m` within `max_error`, with the residual when given and the normals'
+/// levels when there are any.
+fn write_budget_with(
+    m: &FloatMaps,
+    max_error: f32,
+    border: u32,
+    residual: Option<&[f32]>,
+    normals: &[CaptureNormals],
+) -> Written {
+    let zero = vec![0f32; m.texels()];
+    let pyr = pyramid::build(m, residual.unwrap_or(&zero), MipFilter::Refactor);
+    let mut manifest = build_manifest(ManifestInput {
         width: m.width,
         height: m.height,
         tile_size: T,
         border,
         value_space: ValueSpace::Encoded,
         quant: pyr.quant_params(Bits::B8),
-        residual: pyr.residual_quant(Bits::B8),
+        residual: residual.and(pyr.residual_quant(Bits::B8)),
         lights: vec![LightDir::new(0.0, 0.0, 1.0).unwrap()],
         fit: None,
         title: None,
         source_sha256: None,
         mip_filter: MipFilter::Refactor,
     })
-    .unwrap()
-    .into_per_tile(Bits::B16);
+    .unwrap();
+    if !normals.is_empty() {
+        manifest.add_normal_planes().unwrap();
+    }
+    let manifest = manifest.into_per_tile(Bits::B16);
     let opts = WriteOptions {
         tile_size: T,
         border,
@@ -85,8 +101,8 @@ fn write_budget_residual(m: &FloatMaps, max_error: f32, border: u32, residual: &
         &mut file,
         &manifest,
         &pyr.levels,
-        &pyr.residual,
-        &[],
+        if residual.is_some() { &pyr.residual } else { &[] },
+        normals,
         &opts,
         &quantiser,
     )
@@ -438,47 +454,9 @@ fn the_normals_stay_within_their_own_bound() {
     let normals: Vec<CaptureNormals> = std::iter::once(level0.clone())
         .chain(normal_mips(&level0))
         .collect();
-    let write = |max_error: f32| {
-        let residual = vec![0f32; m.texels()];
-        let pyr = pyramid::build(&m, &residual, MipFilter::Refactor);
-        let mut manifest = build_manifest(ManifestInput {
-            width: w,
-            height: h,
-            tile_size: T,
-            border: 1,
-            value_space: ValueSpace::Encoded,
-            quant: pyr.quant_params(Bits::B8),
-            residual: None,
-            lights: vec![LightDir::new(0.0, 0.0, 1.0).unwrap()],
-            fit: None,
-            title: None,
-            source_sha256: None,
-            mip_filter: MipFilter::Refactor,
-        })
-        .unwrap();
-        manifest.add_normal_planes().unwrap();
-        let manifest = manifest.into_per_tile(Bits::B16);
-        let opts = WriteOptions {
-            tile_size: T,
-            border: 1,
-            zstd_level: 3,
-        };
-        let quantiser = BudgetQuantiser::new(max_error, Bits::B8).unwrap();
-        let mut file = tempfile::tempfile().unwrap();
-        let (_, report) = archive::write_per_tile_report(
-            &mut file,
-            &manifest,
-            &pyr.levels,
-            &[],
-            &normals,
-            &opts,
-            &quantiser,
-        )
-        .unwrap();
-        let index = archive::open(&file).unwrap();
-        (file, index, report)
-    };
-    let (file, index, report) = write(1.0);
+    let write = |max_error: f32| write_budget_with(&m, max_error, 1, None, &normals);
+    let w = write(1.0);
+    let (file, index, report) = (&w.file, &w.index, &w.report);
     let bound = archive::NORMAL_MAX_ERROR;
     assert_eq!(report.normal_max_error, Some(bound));
     assert_eq!(
@@ -494,7 +472,7 @@ fn the_normals_stay_within_their_own_bound() {
         let cores = tiles(info.width, info.height);
         for ty in 0..info.tiles_y {
             for tx in 0..info.tiles_x {
-                let p = archive::read_tile(&index, &file, l as u32, tx, ty).unwrap();
+                let p = archive::read_tile(index, file, l as u32, tx, ty).unwrap();
                 let header = relume::codec::tile::parse_header(&p).unwrap();
                 let entry = header.groups.iter().find(|g| g.group == Group::Normal).unwrap();
                 transformed += (entry.codec == relume::codec::tile::dct::CODEC_ID) as usize;
@@ -530,10 +508,10 @@ fn the_normals_stay_within_their_own_bound() {
     assert!(transformed > 0, "no normal group took the transform codec");
     assert!(worst > 0.3, "the bound is spent, not idle: worst {worst}");
     // E = 0: uniform codes, no bound stated, more bytes
-    let (file0, index0, report0) = write(0.0);
-    assert_eq!(report0.normal_max_error, None);
-    assert_eq!(index0.manifest.storage.as_ref().unwrap().normal_max_error, None);
-    let p = archive::read_tile(&index0, &file0, 0, 1, 1).unwrap();
+    let w0 = write(0.0);
+    assert_eq!(w0.report.normal_max_error, None);
+    assert_eq!(w0.index.manifest.storage.as_ref().unwrap().normal_max_error, None);
+    let p = archive::read_tile(&w0.index, &w0.file, 0, 1, 1).unwrap();
     let header = relume::codec::tile::parse_header(&p).unwrap();
     assert_eq!(
         header

@@ -500,9 +500,7 @@ impl<'q> StreamWriter<'q> {
                 lv.have, lv.height
             )));
         }
-        let max_error = self.quantiser.max_error();
-        let own_bounds = super::write_v2::OwnBounds::of(self.quantiser);
         let tiles = self.levels.into_iter().map(|lv| lv.payloads).collect();
-        write_encoded(file, manifest, tiles, max_error, own_bounds)
+        write_encoded(file, manifest, tiles, self.quantiser)
     }
 }

@@ -41,6 +41,11 @@ impl TileValues<'_> {
             .map(|(_, v)| v.as_slice())
     }
 
+    /// Texels of the core (what the tile shows).
+    pub fn core_texels(&self) -> usize {
+        self.geom.core_width as usize * self.geom.core_height as usize
+    }
+
     /// Indices into the stored rectangle of the core texels (what the tile
     /// shows; the border repeats the neighbours' cores), row-major.
     pub fn core_indices(&self) -> Vec<usize> {
@@ -339,7 +344,7 @@ impl BudgetQuantiser {
     ) -> Result<[GroupCodes; 2], TileError> {
         use crate::codec::tile::dct;
         let n = tile.texels();
-        let core = tile.core_indices().len().max(1) as f64;
+        let core = tile.core_texels().max(1) as f64;
         let (sw, sh) = (
             tile.geom.stored_width() as usize,
             tile.geom.stored_height() as usize,
@@ -403,11 +408,8 @@ impl BudgetQuantiser {
                 for (&i, &(lo, hi)) in planes.iter().zip(&ranges) {
                     let q = PlaneQuant::for_range(lo, hi, bits);
                     codings[i] = PlaneCoding::Coded(q);
-                    let top = bits.max_code() as f32;
-                    for t in 0..n {
-                        grid.push((values[i * n + t] / q.scale + q.bias).clamp(0.0, top));
-                        weights.push((weight(i, t) * (q.scale as f64).powi(2)) as f32);
-                    }
+                    grid.extend(on_grid(&values[i * n..(i + 1) * n], q, bits));
+                    weights.extend((0..n).map(|t| (weight(i, t) * (q.scale as f64).powi(2)) as f32));
                 }
                 let Some(found) = dct::encode_within(&grid, &weights, sw, sh, bits, group_budget, 3)? else {
                     continue;
@@ -547,23 +549,26 @@ impl BudgetQuantiser {
             return Ok(uniform);
         };
         let bound = bound as f64;
-        let top = Bits::B8.max_code() as f32;
-        let grid: Vec<f32> = values
-            .iter()
-            .map(|&v| {
-                if v.is_finite() {
-                    (v / q.scale + q.bias).clamp(0.0, top)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let grid: Vec<f32> = on_grid(values, q, Bits::B8).collect();
         // code units to 8-bit units: one code is scale · 255 of them
         let unit = (q.scale as f64 * 255.0).powi(2) as f32;
         let weights = vec![unit; texels];
-        let core = tile.core_indices().len() as f64;
+        let core = tile.core_texels() as f64;
         transform_if_smaller(tile, uniform, &grid, &weights, bound * bound * core)
     }
+}
+
+/// `values` in the code units of `q` at `bits`, unrounded and clamped to
+/// the codes (a non-finite value as 0): the grid the transform codec codes.
+fn on_grid(values: &[f32], q: PlaneQuant, bits: Bits) -> impl Iterator<Item = f32> + '_ {
+    let top = bits.max_code() as f32;
+    values.iter().map(move |&v| {
+        if v.is_finite() {
+            (v / q.scale + q.bias).clamp(0.0, top)
+        } else {
+            0.0
+        }
+    })
 }
 
 /// `uniform` (a group of one tile), or the transform codec of its coded
@@ -630,22 +635,15 @@ impl BudgetQuantiser {
             return Ok(uniform);
         }
         let bits = uniform.bits;
-        let top = bits.max_code() as f32;
         let mut grid = Vec::with_capacity(coded.len() * texels);
         let mut weights = Vec::with_capacity(coded.len() * texels);
         for &(i, q) in &coded {
             // code units to the bound's: one code is scale / NORMAL_STEP of them
             let unit = ((q.scale / NORMAL_STEP[i]) as f64).powi(2) as f32;
-            grid.extend(values[i * texels..(i + 1) * texels].iter().map(|&v| {
-                if v.is_finite() {
-                    (v / q.scale + q.bias).clamp(0.0, top)
-                } else {
-                    0.0
-                }
-            }));
+            grid.extend(on_grid(&values[i * texels..(i + 1) * texels], q, bits));
             weights.extend(std::iter::repeat_n(unit, texels));
         }
-        let core = tile.core_indices().len() as f64;
+        let core = tile.core_texels() as f64;
         let budget = (bound as f64).powi(2) * core * coded.len() as f64;
         transform_if_smaller(tile, uniform, &grid, &weights, budget)
     }
@@ -842,23 +840,6 @@ pub(super) fn storage_summary(
     }
 }
 
-/// The bounds of the planes outside E that a quantiser states (recorded in
-/// the storage summary when the archive stores those planes).
-#[derive(Clone, Copy, Debug, Default)]
-pub(super) struct OwnBounds {
-    pub residual: Option<f32>,
-    pub normal: Option<f32>,
-}
-
-impl OwnBounds {
-    pub fn of(quantiser: &dyn TileQuantiser) -> OwnBounds {
-        OwnBounds {
-            residual: quantiser.residual_max_error(),
-            normal: quantiser.normal_max_error(),
-        }
-    }
-}
-
 /// Writes the tiles encoded beforehand, `tiles[L]` level L's row-major
 /// (each taken), under `manifest` with their storage summary added. Returns
 /// the manifest written, what was stored and the report.
@@ -866,8 +847,7 @@ pub(super) fn write_encoded(
     file: &mut std::fs::File,
     manifest: &Manifest,
     tiles: Vec<Vec<Mutex<EncodedTile>>>,
-    max_error: Option<f32>,
-    own_bounds: OwnBounds,
+    quantiser: &dyn TileQuantiser,
 ) -> Result<(Manifest, WriteStats, StorageReport), ArchiveError> {
     let tiles: Vec<Vec<EncodedTile>> = tiles
         .into_iter()
@@ -877,12 +857,13 @@ pub(super) fn write_encoded(
                 .collect()
         })
         .collect();
-    let mut summary = storage_summary(manifest, &tiles, max_error);
+    let mut summary = storage_summary(manifest, &tiles, quantiser.max_error());
+    // the bounds of planes outside E, for the planes the archive stores
     if manifest.residual_quant().is_some() {
-        summary.residual_max_error = own_bounds.residual;
+        summary.residual_max_error = quantiser.residual_max_error();
     }
     if manifest.has_normals() {
-        summary.normal_max_error = own_bounds.normal;
+        summary.normal_max_error = quantiser.normal_max_error();
     }
     let mut written = manifest.clone();
     written.storage = Some(summary.clone());
@@ -1152,12 +1133,6 @@ pub fn write_per_tile_report(
             .collect::<Result<Vec<_>, _>>()?;
         tiles.push(encoded);
     }
-    let (_, stats, report) = write_encoded(
-        file,
-        manifest,
-        tiles,
-        quantiser.max_error(),
-        OwnBounds::of(quantiser),
-    )?;
+    let (_, stats, report) = write_encoded(file, manifest, tiles, quantiser)?;
     Ok((stats, report))
 }
